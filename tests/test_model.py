@@ -1,0 +1,127 @@
+"""LinearAffineModel, ZOH discretisation, steady states (eq. 6) and LQR (eq. 16)."""
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from lbmpc.model import (
+    LinearAffineModel,
+    SteadyStateError,
+    dlqr,
+    steady_state_parametrization,
+    zoh_discretize,
+)
+
+
+def double_integrator(dt=0.1):
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[dt**2 / 2], [dt]])
+    return LinearAffineModel(A, B, np.array([[1.0, 0.0]]), np.zeros(2), dt)
+
+
+def test_shape_errors_name_argument_and_shapes():
+    A = np.eye(10)
+    with pytest.raises(ValueError, match=r"B must have shape \(10, n\), got \(9, 2\)"):
+        LinearAffineModel(A, np.zeros((9, 2)), np.zeros((5, 10)), np.zeros(10), 0.025)
+    with pytest.raises(ValueError, match=r"k must have shape \(10,\), got \(9,\)"):
+        LinearAffineModel(A, np.zeros((10, 3)), np.zeros((5, 10)), np.zeros(9), 0.025)
+    with pytest.raises(ValueError, match=r"C must have shape \(n, 10\), got \(5, 9\)"):
+        LinearAffineModel(A, np.zeros((10, 3)), np.zeros((5, 9)), np.zeros(10), 0.025)
+    with pytest.raises(ValueError, match="A must be finite"):
+        bad = A.copy()
+        bad[0, 0] = np.nan
+        LinearAffineModel(bad, np.zeros((10, 3)), np.zeros((5, 10)), np.zeros(10), 0.025)
+    with pytest.raises(ValueError, match="dt must be finite and > 0"):
+        LinearAffineModel(A, np.zeros((10, 3)), np.zeros((5, 10)), np.zeros(10), 0.0)
+
+
+def test_model_is_immutable_value():
+    m = double_integrator()
+    with pytest.raises(ValueError):
+        m.A[0, 0] = 2.0
+    with pytest.raises(AttributeError):
+        m.dt = 1.0  # type: ignore[misc]
+    np.testing.assert_allclose(m.step([1.0, 2.0], [3.0]), m.A @ [1, 2] + m.B @ [3])
+
+
+def test_zoh_matches_closed_form_double_integrator_with_gravity():
+    # ẍ = u − g: exact ZOH gives x+ = x + dt v + dt²/2 (u − g), v+ = v + dt (u − g).
+    dt, g = 0.025, 9.81
+    Ad, Bd, kd = zoh_discretize([[0, 1], [0, 0]], [[0], [1]], [0, -g], dt)
+    np.testing.assert_allclose(Ad, [[1, dt], [0, 1]], atol=1e-14)
+    np.testing.assert_allclose(Bd, [[dt**2 / 2], [dt]], atol=1e-14)
+    np.testing.assert_allclose(kd, [-g * dt**2 / 2, -g * dt], atol=1e-14)
+
+
+def test_zoh_affine_term_matches_integral_for_stable_system():
+    rng = np.random.default_rng(0)
+    Ac = rng.normal(size=(3, 3)) - 3 * np.eye(3)
+    Bc = rng.normal(size=(3, 2))
+    kc = rng.normal(size=3)
+    dt = 0.1
+    Ad, Bd, kd = zoh_discretize(Ac, Bc, kc, dt)
+    np.testing.assert_allclose(Ad, sla.expm(Ac * dt), rtol=1e-12)
+    integral = np.linalg.solve(Ac, Ad - np.eye(3))  # ∫ e^{As} ds for invertible A
+    np.testing.assert_allclose(Bd, integral @ Bc, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(kd, integral @ kc, rtol=1e-10, atol=1e-12)
+
+
+def test_from_continuous_builds_discrete_model():
+    m = LinearAffineModel.from_continuous([[0, 1], [0, 0]], [[0], [1]], [[1, 0]], [0, -1], 0.5)
+    assert m.dt == 0.5
+    np.testing.assert_allclose(m.k, [-0.125, -0.5])
+
+
+def test_steady_state_solves_eq6_for_random_thetas():
+    dt = 0.1
+    A = np.array([[1.0, dt], [0.0, 0.9]])
+    B = np.array([[0.0], [dt]])
+    model = LinearAffineModel(A, B, np.array([[1.0, 0.0]]), np.array([0.0, -0.2]), dt)
+    ss = steady_state_parametrization(model)
+    assert ss.n_theta == 1
+    for theta in np.linspace(-3, 3, 7):
+        xs, us, ys = ss.x_s([theta]), ss.u_s([theta]), ss.y_s([theta])
+        np.testing.assert_allclose(A @ xs + B @ us + model.k, xs, atol=1e-12)
+        np.testing.assert_allclose(model.C @ xs, ys, atol=1e-12)
+    ss2 = steady_state_parametrization(model, theta_outputs=[0])
+    np.testing.assert_allclose(ss2.y_s([1.7]), [1.7], atol=1e-12)
+
+
+def test_steady_state_error_when_eq6_has_no_solution():
+    # x+ = x + 1 (no input): no steady state exists.
+    model = LinearAffineModel([[1.0]], [[0.0]], [[1.0]], [1.0], 1.0)
+    with pytest.raises(SteadyStateError, match="no solution"):
+        steady_state_parametrization(model)
+
+
+def test_steady_state_bad_theta_outputs():
+    with pytest.raises(SteadyStateError, match="must have 1 entries"):
+        steady_state_parametrization(double_integrator(), theta_outputs=[0, 0])
+
+
+def test_dlqr_satisfies_eq16_and_is_stabilising():
+    rng = np.random.default_rng(1)
+    for _ in range(5):
+        A = rng.normal(size=(4, 4))
+        B = rng.normal(size=(4, 2))
+        Q = np.diag(rng.uniform(0.1, 2, 4))
+        R = np.diag(rng.uniform(0.1, 2, 2))
+        K, P = dlqr(A, B, Q, R)
+        Acl = A + B @ K
+        np.testing.assert_allclose(Acl.T @ P @ Acl - P, -(Q + K.T @ R @ K), atol=1e-8)
+        assert np.max(np.abs(np.linalg.eigvals(Acl))) < 1
+
+
+def test_dlqr_scalar_reference_value():
+    # x+ = x + u, Q = R = 1: P = (1 + √5)/2, K = −P/(1+P).
+    K, P = dlqr([[1.0]], [[1.0]], [[1.0]], [[1.0]])
+    p = (1 + np.sqrt(5)) / 2
+    np.testing.assert_allclose(P, [[p]])
+    np.testing.assert_allclose(K, [[-p / (1 + p)]])
+
+
+def test_dlqr_rejects_bad_weights():
+    with pytest.raises(ValueError, match="R must be symmetric positive definite"):
+        dlqr(np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"Q must have shape \(2, 2\)"):
+        dlqr(np.eye(2), np.eye(2), np.eye(3), np.eye(2))
