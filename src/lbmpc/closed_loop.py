@@ -27,6 +27,7 @@ __all__ = [
     "Trajectory",
     "flatten_info",
     "run_closed_loop",
+    "status_name",
     "step_manoeuvre",
 ]
 
@@ -50,14 +51,20 @@ class Plant(Protocol):
         ...
 
     @property
-    def running(self) -> bool:
-        """False once the run has ended (ground contact, out of bounds, non-finite)."""
+    def done(self) -> bool:
+        """True once the run has ended (ground contact, out of bounds, non-finite)."""
         ...
 
     @property
-    def status_name(self) -> str:
-        """Name of the plant's status, e.g. ``"ok"`` or ``"ground_contact"``."""
+    def status(self) -> Any:
+        """The plant's status, an Enum such as :class:`lbmpc.simulator.SimStatus`."""
         ...
+
+
+def status_name(status: Any) -> str:
+    """``"ok"``, ``"ground_contact"``, ... from a status Enum (or any object)."""
+    name = getattr(status, "name", None)
+    return str(name if name is not None else status).lower()
 
 
 @dataclass(frozen=True, eq=False)
@@ -356,7 +363,7 @@ def run_closed_loop(
     """
     check_positive(duration, "duration")
     dt = float(plant.dt)
-    steps = int(round(duration / dt))
+    steps = round(duration / dt)
     y = plant.reset(x0, seed=seed)
     controller.reset(y)
     n_sp = schedule.values.shape[1]
@@ -381,7 +388,7 @@ def run_closed_loop(
         y = plant.step(u)
         if progress is not None:
             progress(i + 1, steps)
-        if not plant.running:
+        if plant.done:
             break
     keys: list[str] = []
     for d in infos:
@@ -393,16 +400,16 @@ def run_closed_loop(
             info_arrays[key] = np.array(values, dtype=str)
         elif all(isinstance(v, float) for v in values):
             info_arrays[key] = np.array(values, dtype=float)
-        elif all(isinstance(v, np.ndarray) for v in values):
-            shapes = {np.shape(v) for v in values}
-            if len(shapes) == 1:
-                info_arrays[key] = np.vstack(values)  # type: ignore[arg-type]
+        else:
+            vectors = [v for v in values if isinstance(v, np.ndarray)]
+            if len(vectors) == len(values) and len({v.shape for v in vectors}) == 1:
+                info_arrays[key] = np.vstack(vectors)
     run_meta: dict[str, Any] = {
         "dt": dt,
         "duration": duration,
         "steps_requested": steps,
         "steps_run": len(ts),
-        "plant_status": plant.status_name,
+        "plant_status": status_name(plant.status),
         "seed": seed,
         "schedule": schedule.to_dict(),
         "wall_time_s": time.perf_counter() - wall0,

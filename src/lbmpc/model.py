@@ -99,7 +99,7 @@ class LinearAffineModel:
     ) -> LinearAffineModel:
         """Discretise ``ẋ = A x + B u + k`` by zero-order hold (see :func:`zoh_discretize`)."""
         Ad, Bd, kd = zoh_discretize(A, B, k, dt)
-        return cls(Ad, Bd, C, kd, dt)
+        return cls(Ad, Bd, as_matrix(C, "C", None, Ad.shape[0]), kd, dt)
 
     def step(self, x: ArrayLike, u: ArrayLike) -> FloatArray:
         """One step of the nominal dynamics, ``A x + B u + k``."""

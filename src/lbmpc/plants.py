@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 
 from lbmpc._validation import FloatArray, as_vector
 from lbmpc.model import LinearAffineModel
+from lbmpc.simulator import SimStatus
 
 __all__ = ["LinearAffinePlant"]
 
@@ -63,7 +64,7 @@ class LinearAffinePlant:
         )
         self._x = np.zeros(n)
         self._rng = np.random.default_rng()
-        self._status = "ok"
+        self._status = SimStatus.OK
 
     @property
     def state(self) -> FloatArray:
@@ -71,13 +72,13 @@ class LinearAffinePlant:
         return self._x.copy()
 
     @property
-    def running(self) -> bool:
-        """True while the status is ``"ok"``."""
-        return self._status == "ok"
+    def done(self) -> bool:
+        """True once the run has ended (status other than OK)."""
+        return self._status is not SimStatus.OK
 
     @property
-    def status_name(self) -> str:
-        """``"ok"``, ``"out_of_bounds"`` or ``"non_finite"``."""
+    def status(self) -> SimStatus:
+        """OK, OUT_OF_BOUNDS or NON_FINITE."""
         return self._status
 
     def _measure(self) -> FloatArray:
@@ -91,14 +92,14 @@ class LinearAffinePlant:
         if seed is not None or not hasattr(self, "_seeded"):
             self._rng = np.random.default_rng(seed)
             self._seeded = True
-        self._status = "ok"
+        self._status = SimStatus.OK
         return self._measure()
 
     def step(self, u: ArrayLike) -> FloatArray:
         """Apply ``u`` for one period and return the next measurement."""
         uv = as_vector(u, "u", self.model.n_inputs)
-        if not self.running:
-            raise RuntimeError(f"the run has ended (status {self._status}); call reset()")
+        if self.done:
+            raise RuntimeError(f"the run has ended (status {self._status.value}); call reset()")
         m = self.model
         x_next = m.A @ self._x + m.B @ uv + m.k
         if self.h is not None:
@@ -106,13 +107,13 @@ class LinearAffinePlant:
                                         finite=False)
         x_next = x_next + self._rng.normal(size=m.n_states) * self.process_std
         if not np.all(np.isfinite(x_next)):
-            self._status = "non_finite"
+            self._status = SimStatus.NON_FINITE
             return np.full(m.n_outputs, np.nan)
         self._x = x_next
         if (self.state_lower is not None and np.any(x_next < self.state_lower)) or (
             self.state_upper is not None and np.any(x_next > self.state_upper)
         ):
-            self._status = "out_of_bounds"
+            self._status = SimStatus.OUT_OF_BOUNDS
         return self._measure()
 
 
