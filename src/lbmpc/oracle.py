@@ -1,0 +1,393 @@
+"""The affine oracle O(x, u) = F(β)x + H(β)u + z(β) (paper eq. 3, 5, 17, 24).
+
+The oracle is linear in its parameter vector β: each β_i adds ``scale · β_i`` to one
+or more entries of F (n × n), H (n × m) or z (n). Its sparsity pattern is fixed
+(paper III-D: "F, H and z are sparse"), and each β_i is bounded,
+β_min ≤ β ≤ β_max (eq. 17). :class:`AffineOracle` precomputes flat index arrays so
+that :meth:`AffineOracle.matrices` and :meth:`AffineOracle.jacobian` (eq. 24) run
+without Python loops over the entries.
+
+:func:`quadrotor_oracle` is the 12-parameter pattern of the quadrotor
+(``quadrotor-facts.md``, "The oracle").
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lbmpc._validation import FloatArray, as_vector
+
+__all__ = [
+    "AffineOracle",
+    "OracleEntry",
+    "OracleParameter",
+    "quadrotor_oracle",
+]
+
+Target = Literal["F", "H", "z"]
+
+
+@dataclass(frozen=True)
+class OracleEntry:
+    """One matrix entry moved by a parameter: ``target[index] += scale · β_i``.
+
+    Parameters
+    ----------
+    target : {"F", "H", "z"}
+        Which part of the oracle the entry belongs to.
+    row : int
+        Row (state) index, 0-based.
+    col : int
+        Column index, 0-based: a state for F, an input for H; must be 0 for z.
+    scale : float, default 1.0
+        Multiplier of β_i (non-zero, finite).
+    """
+
+    target: Target
+    row: int
+    col: int = 0
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class OracleParameter:
+    """One learned parameter β_i: its name, the entries it moves and its bounds (17).
+
+    Parameters
+    ----------
+    name : str
+        Unique, non-empty name.
+    entries : tuple of OracleEntry
+        At least one entry.
+    lower, upper : float
+        Bounds β_min,i ≤ β_i ≤ β_max,i (finite, lower ≤ upper; 0 need not lie inside).
+    """
+
+    name: str
+    entries: tuple[OracleEntry, ...]
+    lower: float
+    upper: float
+
+
+def _readonly(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class AffineOracle:
+    """Linear-in-β oracle with a fixed sparsity pattern (paper eq. 5).
+
+    Parameters
+    ----------
+    n_states : int
+        State dimension n (F is n × n, z has n entries).
+    n_inputs : int
+        Input dimension m (H is n × m).
+    parameters : sequence of OracleParameter
+        β_1 … β_p in order.
+
+    Raises
+    ------
+    ValueError
+        If an index is out of range, a scale is zero or non-finite, bounds are
+        non-finite or crossed, a name is empty or repeated, or there are no parameters.
+
+    Notes
+    -----
+    Internally the oracle is the n × (n + m + 1) block ``T = [F | H | z]`` with
+    ``vec(T) = G β``; ``G`` is stored as coordinate arrays (entry → flat index,
+    parameter, scale), so both ``T(β)`` and the Jacobian (24) are one ``bincount``.
+    """
+
+    n_states: int
+    n_inputs: int
+    parameters: tuple[OracleParameter, ...]
+    beta_min: FloatArray = field(init=False, repr=False)
+    beta_max: FloatArray = field(init=False, repr=False)
+    names: tuple[str, ...] = field(init=False, repr=False)
+    _flat: np.ndarray = field(init=False, repr=False)
+    _param: np.ndarray = field(init=False, repr=False)
+    _scale: FloatArray = field(init=False, repr=False)
+    _row: np.ndarray = field(init=False, repr=False)
+    _col: np.ndarray = field(init=False, repr=False)
+    _jflat: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n, m = int(self.n_states), int(self.n_inputs)
+        if n < 1 or m < 0:
+            raise ValueError(f"n_states must be >= 1 and n_inputs >= 0, got {n}, {m}")
+        params = tuple(self.parameters)
+        if not params:
+            raise ValueError("parameters must hold at least one OracleParameter")
+        names = tuple(p.name for p in params)
+        if any(not isinstance(s, str) or not s for s in names):
+            raise ValueError("every parameter needs a non-empty name")
+        if len(set(names)) != len(names):
+            dup = sorted({s for s in names if names.count(s) > 1})
+            raise ValueError(f"parameter names must be unique, repeated: {dup}")
+        width = n + m + 1
+        offset = {"F": 0, "H": n, "z": n + m}
+        ncols = {"F": n, "H": m, "z": 1}
+        flat, pidx, scale, rows, cols = [], [], [], [], []
+        lo, hi = [], []
+        for i, p in enumerate(params):
+            if not p.entries:
+                raise ValueError(f"parameter {p.name!r} moves no entry")
+            lower, upper = float(p.lower), float(p.upper)
+            if not (np.isfinite(lower) and np.isfinite(upper) and lower <= upper):
+                raise ValueError(
+                    f"bounds of {p.name!r} must be finite with lower <= upper, "
+                    f"got [{p.lower!r}, {p.upper!r}]"
+                )
+            lo.append(lower)
+            hi.append(upper)
+            for e in p.entries:
+                if e.target not in offset:
+                    raise ValueError(
+                        f"{p.name!r}: target must be 'F', 'H' or 'z', got {e.target!r}"
+                    )
+                if not 0 <= e.row < n:
+                    raise ValueError(f"{p.name!r}: row {e.row} out of range [0, {n})")
+                if not 0 <= e.col < ncols[e.target]:
+                    raise ValueError(
+                        f"{p.name!r}: column {e.col} of {e.target} out of range "
+                        f"[0, {ncols[e.target]})"
+                    )
+                if not (np.isfinite(e.scale) and e.scale != 0.0):
+                    raise ValueError(f"{p.name!r}: scale must be finite and non-zero")
+                col = offset[e.target] + e.col
+                flat.append(e.row * width + col)
+                pidx.append(i)
+                scale.append(float(e.scale))
+                rows.append(e.row)
+                cols.append(col)
+        set_ = object.__setattr__
+        set_(self, "n_states", n)
+        set_(self, "n_inputs", m)
+        set_(self, "parameters", params)
+        set_(self, "names", names)
+        set_(self, "beta_min", _readonly(np.array(lo)))
+        set_(self, "beta_max", _readonly(np.array(hi)))
+        set_(self, "_flat", _readonly(np.array(flat, dtype=np.intp)))
+        set_(self, "_param", _readonly(np.array(pidx, dtype=np.intp)))
+        set_(self, "_scale", _readonly(np.array(scale)))
+        set_(self, "_row", _readonly(np.array(rows, dtype=np.intp)))
+        set_(self, "_col", _readonly(np.array(cols, dtype=np.intp)))
+        # Flat index of each entry in the n × p Jacobian (24).
+        set_(self, "_jflat", _readonly(np.array(rows, dtype=np.intp) * len(params)
+                                       + np.array(pidx, dtype=np.intp)))
+
+    # ----------------------------------------------------------------- properties
+    @property
+    def n_params(self) -> int:
+        """Number of parameters p = len(β)."""
+        return len(self.parameters)
+
+    @property
+    def F_mask(self) -> np.ndarray:
+        """Boolean n × n pattern of the entries of F that some β_i moves."""
+        return self._mask()[:, : self.n_states]
+
+    @property
+    def H_mask(self) -> np.ndarray:
+        """Boolean n × m pattern of H."""
+        n = self.n_states
+        return self._mask()[:, n : n + self.n_inputs]
+
+    @property
+    def z_mask(self) -> np.ndarray:
+        """Boolean n pattern of z."""
+        return self._mask()[:, -1]
+
+    def _mask(self) -> np.ndarray:
+        width = self.n_states + self.n_inputs + 1
+        mask = np.zeros(self.n_states * width, dtype=bool)
+        mask[self._flat] = True
+        return mask.reshape(self.n_states, width)
+
+    # -------------------------------------------------------------------- methods
+    def _beta(self, beta: ArrayLike) -> FloatArray:
+        return as_vector(beta, "beta", self.n_params)
+
+    def zero(self) -> FloatArray:
+        """β = 0 (the oracle switched off: F = H = z = 0)."""
+        return np.zeros(self.n_params)
+
+    def clip(self, beta: ArrayLike) -> FloatArray:
+        """The bound() of eq. (25): β clipped into [β_min, β_max] (a new array)."""
+        return np.clip(self._beta(beta), self.beta_min, self.beta_max)
+
+    def contains(self, beta: ArrayLike, tol: float = 0.0) -> bool:
+        """True if β lies in the box (17), up to ``tol``."""
+        b = self._beta(beta)
+        return bool(np.all(b >= self.beta_min - tol) and np.all(b <= self.beta_max + tol))
+
+    def matrices(self, beta: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """F(β), H(β), z(β) of eq. (5).
+
+        Parameters
+        ----------
+        beta : array_like, shape (p,)
+
+        Returns
+        -------
+        F : ndarray, shape (n, n)
+        H : ndarray, shape (n, m)
+        z : ndarray, shape (n,)
+        """
+        return self._matrices(self._beta(beta))
+
+    def _matrices(self, b: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """:meth:`matrices` without argument checks (hot path of the dual EKF)."""
+        n, m = self.n_states, self.n_inputs
+        T = np.asarray(np.bincount(self._flat, weights=self._scale * b[self._param],
+                                   minlength=n * (n + m + 1)), dtype=np.float64)
+        T = T.reshape(n, n + m + 1)
+        return T[:, :n], T[:, n : n + m], T[:, n + m]
+
+    def jacobian(self, x: ArrayLike, u: ArrayLike) -> FloatArray:
+        """M = ∂(F x + H u + z)/∂β at (x, u), eq. (24); independent of β.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+        u : array_like, shape (m,)
+
+        Returns
+        -------
+        ndarray, shape (n, p)
+        """
+        xv = as_vector(x, "x", self.n_states)
+        uv = as_vector(u, "u", self.n_inputs)
+        return self._jacobian(xv, uv)
+
+    def _jacobian(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        """:meth:`jacobian` without argument checks (hot path of the dual EKF)."""
+        w = np.concatenate((x, u, (1.0,)))
+        p = self.n_params
+        Mflat = np.bincount(self._jflat, weights=self._scale * w[self._col],
+                            minlength=self.n_states * p)
+        return np.asarray(Mflat, dtype=np.float64).reshape(self.n_states, p)
+
+    def evaluate(self, x: ArrayLike, u: ArrayLike, beta: ArrayLike) -> FloatArray:
+        """O(x, u) = F(β)x + H(β)u + z(β) = M(x, u) β (the oracle is linear in β)."""
+        return self.jacobian(x, u) @ self._beta(beta)
+
+    def vertices(self) -> FloatArray:
+        """All 2^p vertices of the box (17), shape (2^p, p); p ≤ 20 enforced."""
+        p = self.n_params
+        if p > 20:
+            raise ValueError(f"vertex enumeration needs p <= 20, got {p}")
+        bits = (np.arange(2**p)[:, None] >> np.arange(p)[None, :]) & 1
+        return np.asarray(np.where(bits == 1, self.beta_max, self.beta_min), dtype=np.float64)
+
+
+# ------------------------------------------------------------------ the quadrotor
+#: Fractional bound on β1–β6 (facts: ±5% of the nominal entry).
+_ATTITUDE_FRACTION = 0.05
+#: β7 bounds as fractions of B[10,3] (facts, z up: −1.5% … +15%, more lift positive).
+_THRUST_FRACTION = (-0.015, 0.15)
+#: Bound of the velocity-like affine terms: one m/s² (or rad/s²) of acceleration for
+#: one step, dt·1 = 0.025 (facts, inferred from the bound sizes).
+_Z_VELOCITY_BOUND = 0.025
+#: Bound of the "position-like" affine term, dt²/2 = 3.125e-4 (facts).
+_Z_SMALL_BOUND = 3.125e-4
+
+
+def quadrotor_oracle(A: ArrayLike | None = None, B: ArrayLike | None = None) -> AffineOracle:
+    """The 12-parameter quadrotor oracle of ``quadrotor-facts.md`` ("The oracle").
+
+    Parameters
+    ----------
+    A, B : array_like, optional
+        Nominal model matrices (10 × 10, 10 × 3) whose entries set the bounds; default
+        :func:`lbmpc.quadrotor.nominal_model` (imported lazily, no import cycle).
+
+    Returns
+    -------
+    AffineOracle
+        ``n_states = 10``, ``n_inputs = 3``, parameters ``beta1`` … ``beta12``.
+
+    Notes
+    -----
+    Indices below are 1-based as in the paper; the code uses 0-based ones.
+
+    * β1, β2, β3: F[4,3], F[4,4], H[4,1] (axis-1 attitude row), ±5% of |A[4,3]|,
+      |A[4,4]|, |B[4,1]| = ±0.0899, ±0.0488, ±0.0496.
+    * β4, β5, β6: F[8,7], F[8,8], H[8,2], the same for axis 2.
+    * β7: H[10,3], the thrust-to-vertical-velocity entry (ground effect), bounds
+      −1.5% … +15% of B[10,3] = −2.625e-4 … +2.625e-3 (z up: more lift is positive).
+    * β8 … β12: affine terms z. The placement was not published; this module puts them on
+
+      - β8 → z[2]  (ẋ1 row), ±0.025
+      - β9 → z[4]  (axis-1 second attitude state row), ±0.025
+      - β10 → z[6] (ẋ2 row), ±0.025
+      - β11 → z[8] (axis-2 second attitude state row), ±0.025
+      - β12 → z[10] (ẋ3 row), ±3.125e-4.
+
+    Why (paper V-A): a constant offset is identifiable only if the augmented
+    system (18) stays observable, and for constant offsets that needs
+    ``rank [[A − I, E], [C, 0]] = n + n_z`` (E the offset directions). In each lateral
+    axis only (x_i, θ_i) are measured, so at most two offsets per lateral axis and one
+    in the vertical axis can be identified (5 in total, matching the five published
+    bounds). Offsets on a position row (x_i or x3) are never identifiable: one step of
+    position offset is indistinguishable from an initial velocity error (the position
+    rows are integrators of the velocity). Both offsets of an axis in the attitude pair
+    (θ_i, second state) is also unobservable (two offsets from one measured angle). What
+    remains is one offset on the velocity row and one on the attitude subsystem per
+    lateral axis, and the velocity row in the vertical axis. On the attitude subsystem
+    the second-state row is chosen because it is where the input enters (B[4,1] = 0.99
+    against B[3,1] = 0.01), i.e. where an attitude-loop trim error acts, and where β1–β3
+    already correct the model. The published bound sizes (four of dt, one of dt²/2)
+    are kept as printed: the four dt-sized ones go to the lateral rows and the small
+    one to ẋ3, where β7 already covers the thrust-proportional error, so only a small
+    residual vertical acceleration offset (0.0125 m/s²) is left to z.
+
+    :func:`lbmpc.dual_ekf.joint_observability` checks the full 12-parameter pattern
+    (with F and H) along an exciting trajectory: it is jointly observable, while the
+    paper's dense z (β8 … β17 on every row) is not.
+    """
+    if A is None or B is None:
+        from lbmpc.quadrotor import nominal_model  # lazy: quadrotor imports this module
+
+        model = nominal_model()
+        A = model.A if A is None else A
+        B = model.B if B is None else B
+    Am = np.asarray(A, dtype=np.float64)
+    Bm = np.asarray(B, dtype=np.float64)
+    if Am.shape != (10, 10):
+        raise ValueError(f"A must have shape (10, 10), got {Am.shape}")
+    if Bm.shape != (10, 3):
+        raise ValueError(f"B must have shape (10, 3), got {Bm.shape}")
+
+    def sym(name: str, target: Target, row: int, col: int, nominal: float) -> OracleParameter:
+        bound = _ATTITUDE_FRACTION * abs(nominal)
+        return OracleParameter(name, (OracleEntry(target, row, col),), -bound, bound)
+
+    b10 = abs(float(Bm[9, 2]))
+    params = [
+        sym("beta1", "F", 3, 2, Am[3, 2]),
+        sym("beta2", "F", 3, 3, Am[3, 3]),
+        sym("beta3", "H", 3, 0, Bm[3, 0]),
+        sym("beta4", "F", 7, 6, Am[7, 6]),
+        sym("beta5", "F", 7, 7, Am[7, 7]),
+        sym("beta6", "H", 7, 1, Bm[7, 1]),
+        OracleParameter("beta7", (OracleEntry("H", 9, 2),), _THRUST_FRACTION[0] * b10,
+                        _THRUST_FRACTION[1] * b10),
+    ]
+    z_rows: Sequence[tuple[int, float]] = (
+        (1, _Z_VELOCITY_BOUND),
+        (3, _Z_VELOCITY_BOUND),
+        (5, _Z_VELOCITY_BOUND),
+        (7, _Z_VELOCITY_BOUND),
+        (9, _Z_SMALL_BOUND),
+    )
+    for i, (row, bound) in enumerate(z_rows, start=8):
+        params.append(OracleParameter(f"beta{i}", (OracleEntry("z", row),), -bound, bound))
+    return AffineOracle(10, 3, tuple(params))

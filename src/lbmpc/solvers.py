@@ -1,0 +1,889 @@
+"""Dense QP backends behind one registry (paper VI, eq. 27–30).
+
+Every backend solves the same problem
+
+    minimise    ½ μ'Wμ + v'μ                                    (29)
+    subject to  b_L ≤ Uμ ≤ b_U,    lb ≤ μ ≤ ub                  (30)
+
+where any bound entry may be ±inf (a one-sided or free row), or the constrained
+least-squares form (27)–(28)
+
+    minimise    ‖W₁μ − v₁‖²    subject to the same constraints,
+
+which is the QP with ``W = 2 W₁'W₁`` and ``v = −2 W₁'v₁`` (:func:`lsq_to_qp`) plus
+the constant ``‖v₁‖²``. Note the paper writes (29) without the ½; this module uses
+the ½ convention throughout (``W₂ = W/2``).
+
+Multipliers follow one sign convention for every backend (the one of DAQP and
+OSQP): with ``y`` for the rows of ``U`` and ``z`` for the simple bounds,
+
+    W μ + v + U'y + z = 0,   y_i > 0 only if row i is at b_U, y_i < 0 only at b_L.
+
+The MPC loop uses a persistent :class:`QPSolver` (osqp-python pattern): construct
+once with the problem data (which fixes the dimensions), then per control period
+``update(...)`` only what changed and ``solve()``, which warm/hot-starts from the
+previous solution. :func:`make_solver` picks a backend by name from the registry
+:data:`SOLVERS`, which holds only the backends whose package imports.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+from typing import Any, ClassVar
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import ArrayLike
+
+from lbmpc._validation import FloatArray, as_matrix, as_vector
+
+__all__ = [
+    "DEFAULT_SOLVER",
+    "SOLVERS",
+    "QPResult",
+    "QPSolver",
+    "QPStatus",
+    "available_solvers",
+    "lsq_to_qp",
+    "make_lsq_solver",
+    "make_solver",
+    "solve_lsq",
+    "solve_qp",
+]
+
+#: Backend used when none is named: DAQP, a dense dual active-set solver, the closest
+#: modern relative of the LSSOL solver the paper used onboard (section VI).
+DEFAULT_SOLVER = "daqp"
+
+
+class QPStatus(Enum):
+    """Termination status of a QP solve, common to all backends."""
+
+    OPTIMAL = "optimal"
+    #: The backend stopped at its (loose) tolerance; the point is usable but inexact.
+    OPTIMAL_INACCURATE = "optimal_inaccurate"
+    INFEASIBLE = "infeasible"
+    UNBOUNDED = "unbounded"
+    MAX_ITER = "max_iter"
+    TIME_LIMIT = "time_limit"
+    NUMERICAL_ERROR = "numerical_error"
+
+
+_SUCCESS = frozenset({QPStatus.OPTIMAL, QPStatus.OPTIMAL_INACCURATE})
+
+
+def _readonly(arr: FloatArray | None) -> FloatArray | None:
+    if arr is None:
+        return None
+    out = np.array(arr, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class QPResult:
+    """Outcome of one QP solve.
+
+    Attributes
+    ----------
+    status : QPStatus
+        Termination status.
+    x : ndarray or None
+        Primal solution μ (read-only); None if the backend produced no usable point.
+    objective : float
+        ``½ x'Wx + v'x`` (QP form) or ``‖W₁x − v₁‖²`` (least-squares form) at ``x``;
+        NaN when ``x`` is None.
+    iterations : int
+        Backend iteration count (active-set changes for DAQP, ADMM steps for OSQP,
+        interior-point steps for Clarabel).
+    solve_time : float
+        Wall-clock seconds measured around the backend call only.
+    solver : str
+        Registry name of the backend.
+    y : ndarray or None
+        Multipliers of the rows of ``U`` (sign convention in the module docstring).
+    z : ndarray or None
+        Multipliers of the simple bounds (None if the problem has none).
+    """
+
+    status: QPStatus
+    x: FloatArray | None
+    objective: float
+    iterations: int
+    solve_time: float
+    solver: str
+    y: FloatArray | None = None
+    z: FloatArray | None = None
+
+    @property
+    def success(self) -> bool:
+        """True when ``x`` is an (approximately) optimal point."""
+        return self.status in _SUCCESS
+
+
+def lsq_to_qp(W1: ArrayLike, v1: ArrayLike) -> tuple[FloatArray, FloatArray]:
+    """Convert ``‖W₁μ − v₁‖²`` (eq. 27) to ``½ μ'Wμ + v'μ`` (eq. 29, ½ convention).
+
+    Parameters
+    ----------
+    W1 : array_like, shape (k, n)
+        Least-squares matrix; full column rank for a strictly convex QP.
+    v1 : array_like, shape (k,)
+        Least-squares target.
+
+    Returns
+    -------
+    W : ndarray, shape (n, n)
+        ``2 W₁'W₁``.
+    v : ndarray, shape (n,)
+        ``−2 W₁'v₁``. The dropped constant is ``v₁'v₁``.
+    """
+    W1m = as_matrix(W1, "W1")
+    v1v = as_vector(v1, "v1", W1m.shape[0])
+    return 2.0 * (W1m.T @ W1m), -2.0 * (W1m.T @ v1v)
+
+
+def _bound_vector(value: ArrayLike | None, name: str, length: int, fill: float) -> FloatArray:
+    """A bound vector that may hold ±inf but no NaN (None means all ``fill``)."""
+    if value is None:
+        return np.full(length, fill)
+    arr = as_vector(value, name, length, finite=False)
+    if np.isnan(arr).any():
+        raise ValueError(f"{name} must not contain NaN")
+    return arr
+
+
+class QPSolver(ABC):
+    """Persistent dense QP solver: set up once, then ``update`` and ``solve``.
+
+    Parameters
+    ----------
+    W : array_like, shape (n, n)
+        Symmetric positive definite Hessian (½ convention).
+    v : array_like, shape (n,)
+        Linear cost.
+    U : array_like, shape (m, n), optional
+        Constraint matrix; omitted means no general constraints (m = 0).
+    b_L, b_U : array_like, shape (m,), optional
+        Row bounds, entries may be ∓inf; omitted means −inf / +inf.
+    lb, ub : array_like, shape (n,), optional
+        Simple bounds on μ. If either is given the problem carries n bound rows
+        (the missing side is ∓inf); whether bounds exist is fixed at set-up.
+    **settings
+        Backend settings passed through (e.g. ``iter_limit`` for DAQP, ``eps_abs``
+        for OSQP, ``max_iter`` for Clarabel).
+
+    Notes
+    -----
+    The dimensions ``n``, ``m`` and the presence of simple bounds are fixed at
+    construction; ``update`` copies new data into buffers allocated here, so a
+    control-loop iteration allocates nothing of size ``m × n``.
+    """
+
+    name: ClassVar[str] = ""
+
+    def __init__(
+        self,
+        W: ArrayLike,
+        v: ArrayLike,
+        U: ArrayLike | None = None,
+        b_L: ArrayLike | None = None,
+        b_U: ArrayLike | None = None,
+        lb: ArrayLike | None = None,
+        ub: ArrayLike | None = None,
+        **settings: Any,
+    ) -> None:
+        Wm = as_matrix(W, "W", None, None)
+        n = Wm.shape[0]
+        if Wm.shape != (n, n) or n == 0:
+            raise ValueError(f"W must be a non-empty square matrix, got shape {Wm.shape}")
+        self._n = n
+        self._W = np.array(Wm, dtype=np.float64, order="C", copy=True)
+        self._v = np.array(as_vector(v, "v", n), copy=True)
+        Um = np.zeros((0, n)) if U is None else as_matrix(U, "U", None, n)
+        self._m = Um.shape[0]
+        self._U = np.array(Um, dtype=np.float64, order="C", copy=True)
+        self._bL = np.array(_bound_vector(b_L, "b_L", self._m, -np.inf), copy=True)
+        self._bU = np.array(_bound_vector(b_U, "b_U", self._m, np.inf), copy=True)
+        self._has_bounds = lb is not None or ub is not None
+        self._lb = np.array(_bound_vector(lb, "lb", n, -np.inf), copy=True)
+        self._ub = np.array(_bound_vector(ub, "ub", n, np.inf), copy=True)
+        # Least-squares bookkeeping: the constant ‖v₁‖² of eq. (27), and W₁, v₁ kept so
+        # that update_lsq can change either alone.
+        self._obj_const = 0.0
+        self._W1: FloatArray | None = None
+        self._v1: FloatArray | None = None
+        self._settings = dict(settings)
+        self._crossed = False
+        self._sanitise_bounds()
+        self._setup()
+
+    # ------------------------------------------------------------------ public API
+    @classmethod
+    def from_lsq(
+        cls,
+        W1: ArrayLike,
+        v1: ArrayLike,
+        U: ArrayLike | None = None,
+        b_L: ArrayLike | None = None,
+        b_U: ArrayLike | None = None,
+        lb: ArrayLike | None = None,
+        ub: ArrayLike | None = None,
+        **settings: Any,
+    ) -> QPSolver:
+        """Set up from the least-squares form (27)–(28) instead of (29)–(30).
+
+        The objective reported by :meth:`solve` is then ``‖W₁μ − v₁‖²``. Backends that
+        can use the factor directly (quadprog's ``factorized`` mode) do; the others
+        convert with :func:`lsq_to_qp`.
+        """
+        W1m = as_matrix(W1, "W1")
+        v1v = as_vector(v1, "v1", W1m.shape[0])
+        W, v = lsq_to_qp(W1m, v1v)
+        solver = cls(W, v, U, b_L, b_U, lb, ub, **settings)
+        solver._W1 = np.array(W1m, copy=True)
+        solver._v1 = np.array(v1v, copy=True)
+        solver._obj_const = float(v1v @ v1v)
+        solver._lsq_factor_changed()
+        return solver
+
+    @property
+    def n_variables(self) -> int:
+        """Number of decision variables n."""
+        return self._n
+
+    @property
+    def n_constraints(self) -> int:
+        """Number of rows m of U (simple bounds not counted)."""
+        return self._m
+
+    @property
+    def has_bounds(self) -> bool:
+        """Whether the problem carries simple bounds lb ≤ μ ≤ ub."""
+        return self._has_bounds
+
+    def update(
+        self,
+        *,
+        W: ArrayLike | None = None,
+        v: ArrayLike | None = None,
+        U: ArrayLike | None = None,
+        b_L: ArrayLike | None = None,
+        b_U: ArrayLike | None = None,
+        lb: ArrayLike | None = None,
+        ub: ArrayLike | None = None,
+    ) -> None:
+        """Replace the given parts of the problem; the rest and the warm start stay.
+
+        Shapes must match the set-up dimensions. Updating ``lb``/``ub`` on a problem
+        set up without simple bounds raises.
+        """
+        n, m = self._n, self._m
+        changed: set[str] = set()
+        if W is not None:
+            np.copyto(self._W, as_matrix(W, "W", n, n))
+            changed.add("W")
+        if v is not None:
+            np.copyto(self._v, as_vector(v, "v", n))
+            changed.add("v")
+        if U is not None:
+            np.copyto(self._U, as_matrix(U, "U", m, n))
+            changed.add("U")
+        if b_L is not None:
+            np.copyto(self._bL, _bound_vector(b_L, "b_L", m, -np.inf))
+            changed.add("b_L")
+        if b_U is not None:
+            np.copyto(self._bU, _bound_vector(b_U, "b_U", m, np.inf))
+            changed.add("b_U")
+        if (lb is not None or ub is not None) and not self._has_bounds:
+            raise ValueError("lb/ub cannot be updated: the solver was set up without bounds")
+        if lb is not None:
+            np.copyto(self._lb, _bound_vector(lb, "lb", n, -np.inf))
+            changed.add("lb")
+        if ub is not None:
+            np.copyto(self._ub, _bound_vector(ub, "ub", n, np.inf))
+            changed.add("ub")
+        if changed & {"b_L", "b_U", "lb", "ub"}:
+            self._sanitise_bounds()
+        if changed:
+            self._update(changed)
+
+    def _sanitise_bounds(self) -> None:
+        """Record crossed bounds (b_L > b_U or lb > ub) and hide them from the backend.
+
+        Crossed bounds make the problem infeasible, which :meth:`solve` reports without
+        calling the backend; several backends reject such data at set-up/update time
+        instead of reporting infeasibility, so they are given ``b_L := min(b_L, b_U)``,
+        which is never solved while the flag is set.
+        """
+        crossed = bool(np.any(self._bL > self._bU))
+        if self._has_bounds:
+            crossed = crossed or bool(np.any(self._lb > self._ub))
+            np.minimum(self._lb, self._ub, out=self._lb)
+        np.minimum(self._bL, self._bU, out=self._bL)
+        self._crossed = crossed
+
+    def update_lsq(self, *, W1: ArrayLike | None = None, v1: ArrayLike | None = None) -> None:
+        """Change ``W₁`` and/or ``v₁`` of a solver set up with :meth:`from_lsq`."""
+        if self._W1 is None or self._v1 is None:
+            raise ValueError("update_lsq needs a solver set up with from_lsq")
+        if W1 is not None:
+            np.copyto(self._W1, as_matrix(W1, "W1", *self._W1.shape))
+        if v1 is not None:
+            np.copyto(self._v1, as_vector(v1, "v1", self._v1.shape[0]))
+        self._obj_const = float(self._v1 @ self._v1)
+        if W1 is not None:
+            self._lsq_factor_changed()
+            self.update(W=2.0 * (self._W1.T @ self._W1), v=-2.0 * (self._W1.T @ self._v1))
+        elif v1 is not None:
+            self.update(v=-2.0 * (self._W1.T @ self._v1))
+
+    def solve(self) -> QPResult:
+        """Solve the current problem, warm/hot-started from the previous solve."""
+        # Crossed bounds are infeasible for every backend; say so without asking one
+        # (some raise instead of reporting it).
+        if self._crossed:
+            return QPResult(QPStatus.INFEASIBLE, None, float("nan"), 0, 0.0, self.name)
+        status, x, iters, elapsed, y, z = self._solve()
+        if x is not None and not np.all(np.isfinite(x)):
+            status, x = QPStatus.NUMERICAL_ERROR, None
+        if x is None:
+            objective = float("nan")
+            y = z = None
+            self.reset_warm_start()
+        else:
+            objective = float(0.5 * (x @ (self._W @ x)) + self._v @ x) + self._obj_const
+        return QPResult(
+            status=status,
+            x=_readonly(x),
+            objective=objective,
+            iterations=int(iters),
+            solve_time=float(elapsed),
+            solver=self.name,
+            y=_readonly(y),
+            z=_readonly(z) if self._has_bounds else None,
+        )
+
+    def reset_warm_start(self) -> None:  # noqa: B027 - optional hook, default no-op
+        """Forget the previous solution so the next solve starts cold."""
+
+    # ------------------------------------------------------------- backend hooks
+    def _lsq_factor_changed(self) -> None:  # noqa: B027
+        """Hook called when W₁ changes (backends that use the factor refresh it)."""
+
+    @abstractmethod
+    def _setup(self) -> None:
+        """Allocate the backend workspace from the buffers."""
+
+    @abstractmethod
+    def _update(self, changed: set[str]) -> None:
+        """Push the changed buffers (names as in :meth:`update`) to the backend."""
+
+    @abstractmethod
+    def _solve(
+        self,
+    ) -> tuple[QPStatus, FloatArray | None, int, float, FloatArray | None, FloatArray | None]:
+        """Return (status, x, iterations, seconds, y, z)."""
+
+
+# --------------------------------------------------------------------------- DAQP
+class DAQPSolver(QPSolver):
+    """DAQP (dual active-set, dense): the default, hot-started from the last active set.
+
+    ``daqp.Model`` keeps its working set between solves, and ``Model.update`` without
+    ``sense`` keeps it as the starting active set of the next solve: that is the hot
+    start. After a failed solve the working set is reset (cold start).
+
+    The least-squares form is converted with :func:`lsq_to_qp`: the Python API of
+    daqp 0.11 takes only the Hessian (it factors ``W = R'R`` itself), not ``W₁``.
+    """
+
+    name = "daqp"
+
+    def _setup(self) -> None:
+        import daqp
+
+        n, m = self._n, self._m
+        nb = n if self._has_bounds else 0
+        self._nb = nb
+        # DAQP reads simple bounds as the first n entries of bupper/blower. The
+        # workspace may point into these arrays, so they live as long as the solver.
+        self._bupper = np.empty(nb + m)
+        self._blower = np.empty(nb + m)
+        self._fill_bounds()
+        self._sense0 = np.zeros(nb + m, dtype=np.int32)
+        self._model = daqp.Model()
+        if self._settings:
+            self._model.settings = dict(self._settings)
+        flag, _ = self._model.setup(self._W, self._v, self._U, self._bupper, self._blower)
+        if flag < 0:
+            raise ValueError(f"daqp setup failed with exit flag {flag}")
+
+    def _fill_bounds(self) -> None:
+        nb = self._nb
+        if nb:
+            self._bupper[:nb] = self._ub
+            self._blower[:nb] = self._lb
+        self._bupper[nb:] = self._bU
+        self._blower[nb:] = self._bL
+
+    def _update(self, changed: set[str]) -> None:
+        kwargs: dict[str, Any] = {}
+        if "W" in changed:
+            kwargs["H"] = self._W
+        if "v" in changed:
+            kwargs["f"] = self._v
+        if "U" in changed:
+            kwargs["A"] = self._U
+        if changed & {"b_L", "b_U", "lb", "ub"}:
+            self._fill_bounds()
+            kwargs["bupper"] = self._bupper
+            kwargs["blower"] = self._blower
+        flag = self._model.update(**kwargs)
+        if flag is not None and flag < 0:
+            raise ValueError(f"daqp update failed with exit flag {flag}")
+
+    def reset_warm_start(self) -> None:
+        """Clear DAQP's working set (all constraints inactive)."""
+        self._model.update(sense=self._sense0)
+
+    _STATUS: ClassVar[dict[int, QPStatus]] = {
+        1: QPStatus.OPTIMAL,
+        2: QPStatus.OPTIMAL,  # soft-optimal; this module sets no soft constraints
+        -1: QPStatus.INFEASIBLE,
+        -2: QPStatus.NUMERICAL_ERROR,  # cycling
+        -3: QPStatus.UNBOUNDED,
+        -4: QPStatus.MAX_ITER,
+        -5: QPStatus.NUMERICAL_ERROR,  # non-convex
+        -6: QPStatus.NUMERICAL_ERROR,  # over-determined initial working set
+        -7: QPStatus.TIME_LIMIT,
+    }
+
+    def _solve(
+        self,
+    ) -> tuple[QPStatus, FloatArray | None, int, float, FloatArray | None, FloatArray | None]:
+        t0 = time.perf_counter()
+        x, _fval, flag, info = self._model.solve()
+        elapsed = time.perf_counter() - t0
+        status = self._STATUS.get(int(flag), QPStatus.NUMERICAL_ERROR)
+        if status not in _SUCCESS:
+            return status, None, int(info["iterations"]), elapsed, None, None
+        lam = np.asarray(info["lam"], dtype=np.float64)
+        nb = self._nb
+        z = lam[:nb] if nb else None
+        return status, np.asarray(x, dtype=np.float64), int(info["iterations"]), elapsed, \
+            lam[nb:], z
+
+
+# ------------------------------------------------------------------------ quadprog
+class QuadprogSolver(QPSolver):
+    """quadprog (Goldfarb–Idnani dual active set). No warm start.
+
+    Only finite bound sides become rows of quadprog's ``C'x ≥ b``; rows with
+    ``b_L == b_U`` become equalities. The least-squares form uses quadprog's
+    ``factorized`` mode: with ``W₁ = QR`` (thin QR), ``W = 2R'R`` and quadprog is given
+    ``(√2 R)⁻¹`` instead of factoring ``W`` itself.
+    """
+
+    name = "quadprog"
+
+    def _setup(self) -> None:
+        import quadprog
+
+        self._qp_solve: Callable[..., Any] = quadprog.solve_qp
+        self._rinv: FloatArray | None = None
+        self._pattern: tuple[bytes, ...] | None = None
+        self._refresh_rows()
+
+    def _lsq_factor_changed(self) -> None:
+        if self._W1 is None:
+            return
+        R: FloatArray = sla.qr(self._W1, mode="r")[0][: self._W1.shape[1]]
+        if R.shape[0] < R.shape[1] or np.min(np.abs(np.diag(R))) <= 1e-12 * max(
+            1.0, float(np.max(np.abs(np.diag(R))))
+        ):
+            self._rinv = None  # rank deficient: fall back to the (regularised) Hessian
+            return
+        # G = 2 R'R = (√2 R)'(√2 R); quadprog wants the inverse of that factor.
+        self._rinv = sla.solve_triangular(np.sqrt(2.0) * R, np.eye(R.shape[1]))
+
+    def _refresh_rows(self) -> None:
+        """Rebuild the index sets of finite bound sides (only when they change)."""
+        fin_lo = np.isfinite(self._bL)
+        fin_hi = np.isfinite(self._bU)
+        eq = fin_lo & fin_hi & (self._bL == self._bU)
+        b_lo = np.isfinite(self._lb) if self._has_bounds else np.zeros(self._n, bool)
+        b_hi = np.isfinite(self._ub) if self._has_bounds else np.zeros(self._n, bool)
+        pattern = (eq.tobytes(), fin_lo.tobytes(), fin_hi.tobytes(), b_lo.tobytes(),
+                   b_hi.tobytes())
+        if pattern == self._pattern:
+            return
+        self._pattern = pattern
+        self._eq = np.flatnonzero(eq)
+        self._lo = np.flatnonzero(fin_lo & ~eq)
+        self._hi = np.flatnonzero(fin_hi & ~eq)
+        self._blo = np.flatnonzero(b_lo)
+        self._bhi = np.flatnonzero(b_hi)
+
+    def _update(self, changed: set[str]) -> None:
+        if changed & {"b_L", "b_U", "lb", "ub"}:
+            self._refresh_rows()
+
+    def _solve(
+        self,
+    ) -> tuple[QPStatus, FloatArray | None, int, float, FloatArray | None, FloatArray | None]:
+        n = self._n
+        U = self._U
+        eye = np.eye(n)
+        # C'x ≥ b with the columns: equalities, U x ≥ b_L, −U x ≥ −b_U, x ≥ lb, −x ≥ −ub.
+        C = np.concatenate(
+            [U[self._eq].T, U[self._lo].T, -U[self._hi].T, eye[:, self._blo], -eye[:, self._bhi]],
+            axis=1,
+        )
+        b = np.concatenate(
+            [self._bL[self._eq], self._bL[self._lo], -self._bU[self._hi], self._lb[self._blo],
+             -self._ub[self._bhi]]
+        )
+        if b.size == 0:
+            # quadprog needs at least one column in C: add the vacuous 0'x ≥ −1.
+            C = np.zeros((n, 1))
+            b = np.array([-1.0])
+        factorized = self._rinv is not None
+        G = self._rinv if factorized else self._W
+        t0 = time.perf_counter()
+        try:
+            x, _f, _xu, iters, lag, _act = self._qp_solve(
+                G, -self._v, C, b, len(self._eq), factorized
+            )
+        except ValueError as exc:
+            elapsed = time.perf_counter() - t0
+            text = str(exc).lower()
+            status = (QPStatus.INFEASIBLE if "inconsistent" in text
+                      else QPStatus.NUMERICAL_ERROR)
+            return status, None, 0, elapsed, None, None
+        elapsed = time.perf_counter() - t0
+        # Back to the common sign convention W x + v + U'y + z = 0.
+        k = np.cumsum([0, len(self._eq), len(self._lo), len(self._hi), len(self._blo),
+                       len(self._bhi)])
+        y = np.zeros(self._m)
+        y[self._eq] = -lag[k[0]:k[1]]
+        y[self._lo] -= lag[k[1]:k[2]]
+        y[self._hi] += lag[k[2]:k[3]]
+        z = None
+        if self._has_bounds:
+            z = np.zeros(n)
+            z[self._blo] -= lag[k[3]:k[4]]
+            z[self._bhi] += lag[k[4]:k[5]]
+        return QPStatus.OPTIMAL, np.asarray(x), int(iters[0]), elapsed, y, z
+
+
+# ---------------------------------------------------------------------------- OSQP
+class OSQPSolver(QPSolver):
+    """OSQP (ADMM, sparse) on the dense data, warm-started from the previous x and y.
+
+    ``P`` and ``A = [U; I]`` are stored with a full (dense) pattern so that any
+    update of ``W`` or ``U`` is a value update (``Px``/``Ax``) without a new set-up.
+    Default settings are tightened (``eps_abs = eps_rel = 1e-7``, polishing on) so
+    its answers agree with the active-set backends; pass others as keywords.
+    """
+
+    name = "osqp"
+
+    _DEFAULTS: ClassVar[dict[str, Any]] = {
+        "verbose": False,
+        "eps_abs": 1e-7,
+        "eps_rel": 1e-7,
+        "polishing": True,
+        "max_iter": 20000,
+        "warm_starting": True,
+    }
+
+    def _setup(self) -> None:
+        import osqp
+        import scipy.sparse as sp
+
+        n, m = self._n, self._m
+        nb = n if self._has_bounds else 0
+        self._nb = nb
+        # Upper triangle of W, column-major (CSC) order: column j holds rows 0..j.
+        cols = np.concatenate([np.full(j + 1, j) for j in range(n)])
+        rows = np.concatenate([np.arange(j + 1) for j in range(n)])
+        self._p_rows, self._p_cols = rows, cols
+        indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
+        P = sp.csc_matrix((self._W[rows, cols], rows, indptr), shape=(n, n))
+        # A = [U; I]: column j holds rows 0..m-1 (U[:, j]) then row m + j (bound).
+        per_col = m + (1 if nb else 0)
+        a_rows = np.tile(np.arange(per_col), n)
+        if nb:
+            a_rows = a_rows.reshape(n, per_col)
+            a_rows[:, m] = m + np.arange(n)
+            a_rows = a_rows.ravel()
+        self._ax = np.ones((n, per_col))
+        self._ax[:, :m] = self._U.T
+        if per_col:
+            A = sp.csc_matrix(
+                (self._ax.ravel(), a_rows, np.arange(0, n * per_col + 1, per_col)),
+                shape=(m + nb, n),
+            )
+        else:
+            # OSQP needs at least one constraint row: add the free row −inf ≤ 0'x ≤ inf.
+            A = sp.csc_matrix((1, n))
+        self._l = np.full(max(m + nb, 1), -np.inf)
+        self._u = np.full(max(m + nb, 1), np.inf)
+        self._fill_bounds()
+        settings = {**self._DEFAULTS, **self._settings}
+        self._osqp = osqp.OSQP()
+        self._osqp.setup(P, self._v, A, self._l, self._u, **settings)
+        self._osqp_status = osqp.SolverStatus
+
+    def _fill_bounds(self) -> None:
+        m = self._m
+        self._l[:m] = self._bL
+        self._u[:m] = self._bU
+        if self._nb:
+            self._l[m:] = self._lb
+            self._u[m:] = self._ub
+
+    def _update(self, changed: set[str]) -> None:
+        kwargs: dict[str, Any] = {}
+        if "v" in changed:
+            kwargs["q"] = self._v
+        if changed & {"b_L", "b_U", "lb", "ub"}:
+            self._fill_bounds()
+            kwargs["l"] = self._l
+            kwargs["u"] = self._u
+        if "W" in changed:
+            kwargs["Px"] = self._W[self._p_rows, self._p_cols]
+        if "U" in changed:
+            self._ax[:, : self._m] = self._U.T
+            kwargs["Ax"] = self._ax.ravel()
+        self._osqp.update(**kwargs)
+
+    def reset_warm_start(self) -> None:
+        """Restart ADMM from x = 0, y = 0."""
+        self._osqp.warm_start(x=np.zeros(self._n), y=np.zeros(self._l.shape[0]))
+
+    def _solve(
+        self,
+    ) -> tuple[QPStatus, FloatArray | None, int, float, FloatArray | None, FloatArray | None]:
+        S = self._osqp_status
+        t0 = time.perf_counter()
+        res = self._osqp.solve(raise_error=False)
+        elapsed = time.perf_counter() - t0
+        code = res.info.status_val
+        mapping = {
+            S.OSQP_SOLVED: QPStatus.OPTIMAL,
+            S.OSQP_SOLVED_INACCURATE: QPStatus.OPTIMAL_INACCURATE,
+            S.OSQP_PRIMAL_INFEASIBLE: QPStatus.INFEASIBLE,
+            S.OSQP_PRIMAL_INFEASIBLE_INACCURATE: QPStatus.INFEASIBLE,
+            S.OSQP_DUAL_INFEASIBLE: QPStatus.UNBOUNDED,
+            S.OSQP_DUAL_INFEASIBLE_INACCURATE: QPStatus.UNBOUNDED,
+            S.OSQP_MAX_ITER_REACHED: QPStatus.MAX_ITER,
+            S.OSQP_TIME_LIMIT_REACHED: QPStatus.TIME_LIMIT,
+        }
+        status = mapping.get(S(code), QPStatus.NUMERICAL_ERROR)
+        if status not in _SUCCESS:
+            return status, None, int(res.info.iter), elapsed, None, None
+        y_all = np.asarray(res.y, dtype=np.float64)
+        m = self._m
+        z = y_all[m : m + self._nb] if self._nb else None
+        return status, np.array(res.x, dtype=np.float64), int(res.info.iter), elapsed, \
+            y_all[:m], z
+
+
+# ------------------------------------------------------------------------ Clarabel
+class ClarabelSolver(QPSolver):
+    """Clarabel (primal-dual interior point): a reference backend, no warm start.
+
+    Interior-point methods do not warm-start, so each ``solve`` builds a fresh Clarabel
+    solver from the finite bound sides (``Ax + s = b``, ``s ≥ 0``; equal bounds go to
+    the zero cone). Accurate but the slowest per call; use it to cross-check.
+    """
+
+    name = "clarabel"
+
+    _DEFAULTS: ClassVar[dict[str, Any]] = {"verbose": False}
+
+    def _setup(self) -> None:
+        import clarabel
+        import scipy.sparse as sp
+
+        self._clarabel = clarabel
+        self._sp = sp
+        settings = clarabel.DefaultSettings()
+        for key, value in {**self._DEFAULTS, **self._settings}.items():
+            if not hasattr(settings, key):
+                raise ValueError(f"unknown clarabel setting {key!r}")
+            setattr(settings, key, value)
+        self._cl_settings = settings
+        self._status_map = {
+            clarabel.SolverStatus.Solved: QPStatus.OPTIMAL,
+            clarabel.SolverStatus.AlmostSolved: QPStatus.OPTIMAL_INACCURATE,
+            clarabel.SolverStatus.PrimalInfeasible: QPStatus.INFEASIBLE,
+            clarabel.SolverStatus.AlmostPrimalInfeasible: QPStatus.INFEASIBLE,
+            clarabel.SolverStatus.DualInfeasible: QPStatus.UNBOUNDED,
+            clarabel.SolverStatus.AlmostDualInfeasible: QPStatus.UNBOUNDED,
+            clarabel.SolverStatus.MaxIterations: QPStatus.MAX_ITER,
+            clarabel.SolverStatus.MaxTime: QPStatus.TIME_LIMIT,
+        }
+
+    def _update(self, changed: set[str]) -> None:
+        """Nothing to push: every solve rebuilds from the buffers."""
+
+    def _solve(
+        self,
+    ) -> tuple[QPStatus, FloatArray | None, int, float, FloatArray | None, FloatArray | None]:
+        sp, cl = self._sp, self._clarabel
+        n, m = self._n, self._m
+        rows = np.eye(n)
+        fin_lo, fin_hi = np.isfinite(self._bL), np.isfinite(self._bU)
+        eq = fin_lo & fin_hi & (self._bL == self._bU)
+        lo, hi = np.flatnonzero(fin_lo & ~eq), np.flatnonzero(fin_hi & ~eq)
+        eqi = np.flatnonzero(eq)
+        blocks = [self._U[eqi], -self._U[lo], self._U[hi]]
+        rhs = [self._bU[eqi], -self._bL[lo], self._bU[hi]]
+        blo = bhi = np.zeros(0, dtype=np.intp)
+        if self._has_bounds:
+            blo, bhi = np.flatnonzero(np.isfinite(self._lb)), np.flatnonzero(np.isfinite(self._ub))
+            blocks += [-rows[blo], rows[bhi]]
+            rhs += [-self._lb[blo], self._ub[bhi]]
+        A = sp.csc_matrix(np.concatenate(blocks, axis=0)) if sum(len(r) for r in rhs) else \
+            sp.csc_matrix((0, n))
+        b = np.concatenate(rhs)
+        cones = []
+        if len(eqi):
+            cones.append(cl.ZeroConeT(len(eqi)))
+        n_ineq = len(b) - len(eqi)
+        if n_ineq:
+            cones.append(cl.NonnegativeConeT(n_ineq))
+        P = sp.csc_matrix(np.triu(self._W))
+        t0 = time.perf_counter()
+        solver = cl.DefaultSolver(P, self._v, A, b, cones, self._cl_settings)
+        sol = solver.solve()
+        elapsed = time.perf_counter() - t0
+        status = self._status_map.get(sol.status, QPStatus.NUMERICAL_ERROR)
+        if status not in _SUCCESS:
+            return status, None, int(sol.iterations), elapsed, None, None
+        dual = np.asarray(sol.z, dtype=np.float64)
+        k = np.cumsum([0, len(eqi), len(lo), len(hi), len(blo), len(bhi)])
+        y = np.zeros(m)
+        y[eqi] = dual[k[0]:k[1]]
+        y[lo] -= dual[k[1]:k[2]]
+        y[hi] += dual[k[2]:k[3]]
+        z = None
+        if self._has_bounds:
+            z = np.zeros(n)
+            z[blo] -= dual[k[3]:k[4]]
+            z[bhi] += dual[k[4]:k[5]]
+        return status, np.array(sol.x, dtype=np.float64), int(sol.iterations), elapsed, y, z
+
+
+# ------------------------------------------------------------------------ registry
+def _build_registry() -> dict[str, type[QPSolver]]:
+    """Name → adapter class, for the backends whose package imports (DAQP first)."""
+    registry: dict[str, type[QPSolver]] = {}
+    for module, cls in (
+        ("daqp", DAQPSolver),
+        ("quadprog", QuadprogSolver),
+        ("osqp", OSQPSolver),
+        ("clarabel", ClarabelSolver),
+    ):
+        try:
+            __import__(module)
+        except ImportError:
+            continue
+        registry[cls.name] = cls
+    return registry
+
+
+#: Installed backends, name → adapter class. Built once at import; read-only by convention.
+SOLVERS: dict[str, type[QPSolver]] = _build_registry()
+
+
+def available_solvers() -> tuple[str, ...]:
+    """Names of the installed backends, the default first."""
+    return tuple(SOLVERS)
+
+
+def _solver_class(name: str) -> type[QPSolver]:
+    try:
+        return SOLVERS[name]
+    except KeyError:
+        installed = ", ".join(available_solvers()) or "none"
+        raise ValueError(f"unknown QP solver {name!r}; installed: {installed}") from None
+
+
+def make_solver(
+    name: str = DEFAULT_SOLVER,
+    *,
+    W: ArrayLike,
+    v: ArrayLike,
+    U: ArrayLike | None = None,
+    b_L: ArrayLike | None = None,
+    b_U: ArrayLike | None = None,
+    lb: ArrayLike | None = None,
+    ub: ArrayLike | None = None,
+    **settings: Any,
+) -> QPSolver:
+    """A persistent solver of backend ``name`` set up with the QP form (29)–(30).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not installed (the message lists the installed ones).
+    """
+    return _solver_class(name)(W, v, U, b_L, b_U, lb, ub, **settings)
+
+
+def make_lsq_solver(
+    name: str = DEFAULT_SOLVER,
+    *,
+    W1: ArrayLike,
+    v1: ArrayLike,
+    U: ArrayLike | None = None,
+    b_L: ArrayLike | None = None,
+    b_U: ArrayLike | None = None,
+    lb: ArrayLike | None = None,
+    ub: ArrayLike | None = None,
+    **settings: Any,
+) -> QPSolver:
+    """A persistent solver of backend ``name`` set up with the LSQ form (27)–(28)."""
+    return _solver_class(name).from_lsq(W1, v1, U, b_L, b_U, lb, ub, **settings)
+
+
+def solve_qp(
+    W: ArrayLike,
+    v: ArrayLike,
+    U: ArrayLike | None = None,
+    b_L: ArrayLike | None = None,
+    b_U: ArrayLike | None = None,
+    lb: ArrayLike | None = None,
+    ub: ArrayLike | None = None,
+    *,
+    solver: str = DEFAULT_SOLVER,
+    **settings: Any,
+) -> QPResult:
+    """One-shot solve of (29)–(30) (sets up a solver, solves, discards it)."""
+    return make_solver(solver, W=W, v=v, U=U, b_L=b_L, b_U=b_U, lb=lb, ub=ub,
+                       **settings).solve()
+
+
+def solve_lsq(
+    W1: ArrayLike,
+    v1: ArrayLike,
+    U: ArrayLike | None = None,
+    b_L: ArrayLike | None = None,
+    b_U: ArrayLike | None = None,
+    lb: ArrayLike | None = None,
+    ub: ArrayLike | None = None,
+    *,
+    solver: str = DEFAULT_SOLVER,
+    **settings: Any,
+) -> QPResult:
+    """One-shot solve of the least-squares form (27)–(28)."""
+    return make_lsq_solver(solver, W1=W1, v1=v1, U=U, b_L=b_L, b_U=b_U, lb=lb, ub=ub,
+                           **settings).solve()
