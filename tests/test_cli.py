@@ -30,7 +30,7 @@ def test_demo_writes_trajectory_metrics_and_figure(tmp_path, capsys):
     assert metrics["metrics"]["lqr"]["plant_status"] == "ok"
     assert (tmp_path / "step_response.png").stat().st_size > 10_000
     traj = Trajectory.load_csv(tmp_path / "trajectory_lqr.csv")
-    assert len(traj) == int(round((3.0 + 7.0) / 0.025))
+    assert len(traj) == round((3.0 + 7.0) / 0.025)
     assert np.all(traj.x_true[:, 8] > 0.5)
 
 

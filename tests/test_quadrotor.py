@@ -20,7 +20,7 @@ def test_nominal_matrices_as_in_facts():
 
 
 def test_hover_thrust():
-    assert q.HOVER_THRUST == pytest.approx(14.014, abs=5e-4)
+    assert pytest.approx(14.014, abs=5e-4) == q.HOVER_THRUST
     np.testing.assert_allclose(q.steady_state().u0, [0, 0, q.HOVER_THRUST], atol=1e-9)
 
 

@@ -74,11 +74,10 @@ def as_array(
         )
     except (TypeError, ValueError) as exc:
         raise TypeError(f"{name} must be a real numeric array, got {type(value).__name__}") from exc
-    if shape is not None:
-        if arr.ndim != len(shape) or any(
-            s is not None and a != s for a, s in zip(arr.shape, shape, strict=False)
-        ):
-            raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {arr.shape}")
+    if shape is not None and (arr.ndim != len(shape) or any(
+        s is not None and a != s for a, s in zip(arr.shape, shape, strict=False)
+    )):
+        raise ValueError(f"{name} must have shape {_shape_text(shape)}, got {arr.shape}")
     if finite and not np.all(np.isfinite(arr)):
         bad = int(np.size(arr) - np.count_nonzero(np.isfinite(arr)))
         raise ValueError(f"{name} must be finite, got {bad} non-finite entr{'y' if bad == 1 else 'ies'}")

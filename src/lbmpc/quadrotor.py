@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -26,8 +27,8 @@ __all__ = [
     "AXIS_INPUTS",
     "A_LATERAL",
     "B_LATERAL",
-    "D_BOUND",
     "DT",
+    "D_BOUND",
     "GRAVITY",
     "HORIZON",
     "HOVER_THRUST",
@@ -35,15 +36,15 @@ __all__ = [
     "MULT_PREDICTION",
     "MULT_TERMINAL",
     "OUTPUT_STATES",
-    "Q",
-    "R",
     "ROTOR_DIAMETER",
     "THRUST_RATIO",
     "U_LOWER",
     "U_UPPER",
     "X_LOWER",
     "X_UPPER",
+    "Q",
     "QuadrotorGains",
+    "R",
     "gains",
     "make_controller",
     "nominal_model",
@@ -228,7 +229,7 @@ def observer_gain_quadrotor() -> FloatArray:
     return L
 
 
-def make_controller(kind: str = "lbmpc", **options: object) -> object:
+def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
     """A ready controller for the quadrotor of the facts.
 
     Parameters
@@ -253,7 +254,7 @@ def make_controller(kind: str = "lbmpc", **options: object) -> object:
         unknown = set(options) - {"multiplier"}
         if unknown:
             raise TypeError(f"unknown options for kind='lqr': {sorted(unknown)}")
-        mult = float(options.get("multiplier", MULT_PREDICTION))  # type: ignore[arg-type]
+        mult = float(options.get("multiplier", MULT_PREDICTION))
         model = nominal_model()
         K, _ = dlqr(model.A, model.B, Q, mult * R)
         return LQRController(model, steady_state(), K, observer_gain_quadrotor(), U_LOWER, U_UPPER)

@@ -1,0 +1,580 @@
+"""Condensing of the modified LBMPC (paper VI): eq. (12)–(15) as a QP in μ = (c, θ) only.
+
+The decision variables of eq. (12)–(15) are ``c[0..N−1]`` and ``θ``; the predictions
+``x̄`` (nominal, eq. 4 / the ``x̄`` line of 15), ``x̃`` (learned, eq. 14) and the input
+``ǔ = K x̄ + c`` are affine functions of ``(x̂, c)`` and are eliminated:
+
+* nominal: ``x̄_0 = x̂``, ``ǔ_j = K x̄_j + c_j``, ``x̄_{j+1} = Φ x̄_j + B c_j + k`` with
+  ``Φ = A + BK``. The maps ``(x̂, c) → (x̄, ǔ)`` do not depend on β: they are
+  computed once (:func:`nominal_prediction`).
+
+  Eq. (26) as printed uses ``K̄`` and the input ``c[m+i−1]`` inside a sum over ``j``;
+  from the dynamics of (15) the correct expression is
+  ``x̄_i = Φ^i x̂ + Σ_{j<i} Φ^{i−1−j} (B c_j + k)`` with ``Φ = A + BK`` (the gain of
+  the prediction, not the terminal-set gain). That is what is built here, and the
+  tests compare it with a direct rollout.
+* learned: ``x̃_0 = x̂``, ``x̃_{j+1} = (A+F) x̃_j + (B+H) ǔ_j + k + z`` (eq. 14) with the
+  *same* ``ǔ``. Its map depends on β through (F, H, z) and is recomputed per step
+  by an O(N) block recursion (:func:`learned_prediction`).
+
+The cost (12) plus the θ regulariser becomes the least-squares form (27)
+
+    ‖W₁μ − v₁‖²,   W₁ = [S_Q T_c 0; S_R U_c 0; 0 √ε I],
+
+with ``S_Q = blkdiag(√Q, …, √Q, √P)`` and ``S_R = blkdiag(√R, …)`` (``√M`` is any
+``S`` with ``S'S = M``), or equivalently the QP (29) ``½ μ'Wμ + v'μ`` with
+``W = 2W₁'W₁`` and ``v = −2W₁'v₁`` (the ½ convention of :mod:`lbmpc.solvers`).
+The stage ``j = 0`` state term is constant (``x̃_0 = x̂``) and is kept only in the
+objective value.
+
+All constraints of (15) act on ``x̄``, ``ǔ`` and ``θ``, so their matrix is constant
+and only the bounds move with ``x̂``: ``b_L − E x̂ ≤ A_μ μ ≤ b_U − E x̂``. Rows whose
+``A_μ`` row vanishes (e.g. positions at ``i = 1``, which ``c_0`` cannot move) are
+not passed to the solver; they are checked directly (:meth:`CondensedLBMPC.fixed_rows_ok`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
+
+__all__ = [
+    "CondensedLBMPC",
+    "ConstraintRows",
+    "LearnedPrediction",
+    "NominalPrediction",
+    "learned_prediction",
+    "nominal_prediction",
+    "psd_sqrt",
+]
+
+
+def _frozen(arr: ArrayLike) -> FloatArray:
+    out = np.array(arr, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+def psd_sqrt(M: ArrayLike, name: str = "M") -> FloatArray:
+    """A square root ``S`` with ``S'S = M`` of a symmetric positive semi-definite ``M``.
+
+    By eigendecomposition, so that singular weights (e.g. a zero entry of Q) work.
+
+    Raises
+    ------
+    ValueError
+        If ``M`` is not symmetric or has a clearly negative eigenvalue.
+    """
+    Mm = as_square(M, name)
+    if not np.allclose(Mm, Mm.T, atol=1e-10 * max(1.0, float(np.max(np.abs(Mm))))):
+        raise ValueError(f"{name} must be symmetric")
+    w, V = np.linalg.eigh(0.5 * (Mm + Mm.T))
+    if w.size and w[0] < -1e-9 * max(1.0, float(w[-1])):
+        raise ValueError(f"{name} must be positive semi-definite, smallest eigenvalue {w[0]:.3g}")
+    return np.asarray(np.sqrt(np.clip(w, 0.0, None))[:, None] * V.T)
+
+
+# --------------------------------------------------------------------------- predictions
+
+
+@dataclass(frozen=True, eq=False)
+class NominalPrediction:
+    """Affine maps of the nominal prediction (15), constant in β.
+
+    With ``c = (c_0, …, c_{N−1})`` stacked (length ``N m``):
+
+    * ``x̄ = (x̄_0, …, x̄_N) = Sx x̂ + Sc c + s`` (length ``(N+1) n``),
+    * ``ǔ = (ǔ_0, …, ǔ_{N−1}) = Ux x̂ + Uc c + ua`` (length ``N m``).
+
+    Attributes
+    ----------
+    horizon : int
+    Sx, Sc, s, Ux, Uc, ua : ndarray
+        Read-only.
+    """
+
+    horizon: int
+    Sx: FloatArray
+    Sc: FloatArray
+    s: FloatArray
+    Ux: FloatArray
+    Uc: FloatArray
+    ua: FloatArray
+
+    @property
+    def n_states(self) -> int:
+        """n."""
+        return int(self.Sx.shape[1])
+
+    @property
+    def n_inputs(self) -> int:
+        """m."""
+        return int(self.Uc.shape[0] // self.horizon)
+
+
+def nominal_prediction(
+    A: ArrayLike, B: ArrayLike, k: ArrayLike, K: ArrayLike, horizon: int
+) -> NominalPrediction:
+    """Build the nominal maps ``(x̂, c) → (x̄, ǔ)`` of eq. (15) (corrected eq. 26).
+
+    Parameters
+    ----------
+    A, B, k : array_like
+        Nominal model, shapes (n, n), (n, m), (n,).
+    K : array_like, shape (m, n)
+        Prediction gain (``ǔ = K x̄ + c``).
+    horizon : int
+        N ≥ 1.
+
+    Returns
+    -------
+    NominalPrediction
+    """
+    Am = as_square(A, "A")
+    n = Am.shape[0]
+    Bm = as_matrix(B, "B", n, None)
+    m = Bm.shape[1]
+    kv = as_vector(k, "k", n)
+    Km = as_matrix(K, "K", m, n)
+    N = int(horizon)
+    if N < 1:
+        raise ValueError(f"horizon must be >= 1, got {horizon}")
+    Phi = Am + Bm @ Km
+    Sx = np.zeros(((N + 1) * n, n))
+    Sc = np.zeros(((N + 1) * n, N * m))
+    s = np.zeros((N + 1) * n)
+    Sx[:n] = np.eye(n)
+    for j in range(N):
+        r0, r1 = j * n, (j + 1) * n
+        Sx[r1 : r1 + n] = Phi @ Sx[r0:r1]
+        Sc[r1 : r1 + n] = Phi @ Sc[r0:r1]
+        Sc[r1 : r1 + n, j * m : (j + 1) * m] += Bm
+        s[r1 : r1 + n] = Phi @ s[r0:r1] + kv
+    Ux = np.zeros((N * m, n))
+    Uc = np.zeros((N * m, N * m))
+    ua = np.zeros(N * m)
+    for j in range(N):
+        rows = slice(j * m, (j + 1) * m)
+        xs = slice(j * n, (j + 1) * n)
+        Ux[rows] = Km @ Sx[xs]
+        Uc[rows] = Km @ Sc[xs]
+        Uc[rows, j * m : (j + 1) * m] += np.eye(m)
+        ua[rows] = Km @ s[xs]
+    return NominalPrediction(
+        horizon=N,
+        Sx=_frozen(Sx),
+        Sc=_frozen(Sc),
+        s=_frozen(s),
+        Ux=_frozen(Ux),
+        Uc=_frozen(Uc),
+        ua=_frozen(ua),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class LearnedPrediction:
+    """Affine map of the learned prediction (14): ``x̃ = Tx x̂ + Tc c + t``, length ``(N+1) n``."""
+
+    Tx: FloatArray
+    Tc: FloatArray
+    t: FloatArray
+
+
+def _learned_recursion(
+    A_l: FloatArray, B_l: FloatArray, k_l: FloatArray, G: FloatArray, out: FloatArray
+) -> None:
+    """Fill ``out[j]`` (shape (N+1, n, w)) with the map of x̃_j from ``(x̂, c, 1)``.
+
+    ``G[j]`` (shape (N, m, w)) is the map of ǔ_j. One (n×n)(n×w) product per stage:
+    O(N) small products, no N² block loop.
+    """
+    n = A_l.shape[0]
+    N = G.shape[0]
+    BG = np.matmul(B_l, G)  # (N, n, w): all the input terms at once
+    BG[:, :, -1] += k_l
+    out[0] = 0.0
+    out[0, :, :n] = np.eye(n)
+    for j in range(N):
+        np.matmul(A_l, out[j], out=out[j + 1])
+        out[j + 1] += BG[j]
+
+
+def learned_prediction(
+    A_l: ArrayLike, B_l: ArrayLike, k_l: ArrayLike, nominal: NominalPrediction
+) -> LearnedPrediction:
+    """Map ``(x̂, c) → x̃`` of eq. (14) for the learned model ``(A+F, B+H, k+z)``.
+
+    Parameters
+    ----------
+    A_l, B_l, k_l : array_like
+        ``A + F``, ``B + H``, ``k + z``.
+    nominal : NominalPrediction
+        Gives the map of the common input ǔ (eq. 15: same ǔ in both models).
+    """
+    n, m, N = nominal.n_states, nominal.n_inputs, nominal.horizon
+    Al = as_matrix(A_l, "A_l", n, n)
+    Bl = as_matrix(B_l, "B_l", n, m)
+    kl = as_vector(k_l, "k_l", n)
+    w = n + N * m + 1
+    G = np.concatenate(
+        [nominal.Ux, nominal.Uc, nominal.ua[:, None]], axis=1
+    ).reshape(N, m, w)
+    out = np.empty((N + 1, n, w))
+    _learned_recursion(Al, Bl, kl, G, out)
+    flat = out.reshape((N + 1) * n, w)
+    return LearnedPrediction(
+        Tx=_frozen(flat[:, :n]), Tc=_frozen(flat[:, n : n + N * m]), t=_frozen(flat[:, -1])
+    )
+
+
+# --------------------------------------------------------------------------- constraints
+
+
+@dataclass(frozen=True, eq=False)
+class ConstraintRows:
+    """Rows ``lo ≤ G w ≤ hi`` on the trajectory vector ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``.
+
+    ``lo``/``hi`` entries may be ∓inf. ``labels`` names each row's origin (for info
+    and tests), e.g. ``"X"``, ``"X-D"``, ``"U"``, ``"terminal"``.
+    """
+
+    G: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    labels: tuple[str, ...]
+
+    def __post_init__(self) -> None:
+        G = as_matrix(self.G, "G")
+        r = G.shape[0]
+        lo = as_vector(self.lo, "lo", r, finite=False)
+        hi = as_vector(self.hi, "hi", r, finite=False)
+        if np.isnan(lo).any() or np.isnan(hi).any():
+            raise ValueError("constraint bounds must not be NaN")
+        if len(self.labels) != r:
+            raise ValueError(f"labels must have {r} entries, got {len(self.labels)}")
+        object.__setattr__(self, "G", _frozen(G))
+        object.__setattr__(self, "lo", _frozen(lo))
+        object.__setattr__(self, "hi", _frozen(hi))
+        object.__setattr__(self, "labels", tuple(self.labels))
+
+
+class ConstraintBuilder:
+    """Collects rows on states ``x̄_i`` (i = 1..N), inputs ``ǔ_j`` (j = 0..N−1) and θ.
+
+    Parameters
+    ----------
+    n, m, n_theta, horizon : int
+        Dimensions.
+    """
+
+    def __init__(self, n: int, m: int, n_theta: int, horizon: int) -> None:
+        self.n, self.m, self.n_theta, self.N = n, m, n_theta, horizon
+        self.width = horizon * n + horizon * m + n_theta
+        self._G: list[FloatArray] = []
+        self._lo: list[FloatArray] = []
+        self._hi: list[FloatArray] = []
+        self._labels: list[str] = []
+
+    def _append(self, G: FloatArray, lo: FloatArray, hi: FloatArray, label: str) -> None:
+        self._G.append(G)
+        self._lo.append(lo)
+        self._hi.append(hi)
+        self._labels.extend([label] * G.shape[0])
+
+    def state(
+        self, i: int, F: FloatArray, lo: FloatArray, hi: FloatArray, label: str,
+        F_theta: FloatArray | None = None,
+    ) -> None:
+        """``lo ≤ F x̄_i (+ F_theta θ) ≤ hi`` for ``1 ≤ i ≤ N``."""
+        if not 1 <= i <= self.N:
+            raise ValueError(f"state index must be in 1..{self.N}, got {i}")
+        G = np.zeros((F.shape[0], self.width))
+        G[:, (i - 1) * self.n : i * self.n] = F
+        if F_theta is not None:
+            G[:, self.width - self.n_theta :] = F_theta
+        self._append(G, lo, hi, label)
+
+    def input(self, j: int, F: FloatArray, lo: FloatArray, hi: FloatArray, label: str) -> None:
+        """``lo ≤ F ǔ_j ≤ hi`` for ``0 ≤ j ≤ N−1``."""
+        if not 0 <= j < self.N:
+            raise ValueError(f"input index must be in 0..{self.N - 1}, got {j}")
+        G = np.zeros((F.shape[0], self.width))
+        off = self.N * self.n + j * self.m
+        G[:, off : off + self.m] = F
+        self._append(G, lo, hi, label)
+
+    def build(self) -> ConstraintRows:
+        """The collected rows."""
+        if not self._G:
+            return ConstraintRows(np.zeros((0, self.width)), np.zeros(0), np.zeros(0), ())
+        return ConstraintRows(
+            np.vstack(self._G), np.concatenate(self._lo), np.concatenate(self._hi),
+            tuple(self._labels),
+        )
+
+
+# --------------------------------------------------------------------------- the QP
+
+
+class CondensedLBMPC:
+    """The condensed QP of eq. (12)–(15) in μ = (c_0, …, c_{N−1}, θ).
+
+    Cost (12) plus ``ε‖θ − θ_sp‖²``:
+
+        Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R + ‖x̃_N − x_s‖²_P + ε‖θ − θ_sp‖²
+
+    (R is the stage input weight as used in (12), e.g. 8·R_base for the quadrotor.)
+
+    Parameters
+    ----------
+    nominal : NominalPrediction
+        Maps of x̄ and ǔ.
+    Q, R, P : array_like
+        Stage and terminal weights (Q, P PSD; R PD).
+    n_theta : int
+        Dimension of θ.
+    theta_weight : float
+        ε > 0 of the θ regulariser (makes the QP strictly convex in θ).
+    constraints : ConstraintRows
+        The rows of (15) on ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``.
+
+    Notes
+    -----
+    Per step: :meth:`set_learned_model` (only when β changed) recomputes the β
+    dependent part ``T_c`` and the Hessian's state part; :meth:`cost_vectors` and
+    :meth:`bounds` are matrix-vector products with precomputed matrices.
+    """
+
+    def __init__(
+        self,
+        nominal: NominalPrediction,
+        Q: ArrayLike,
+        R: ArrayLike,
+        P: ArrayLike,
+        n_theta: int,
+        theta_weight: float,
+        constraints: ConstraintRows,
+    ) -> None:
+        self.nominal = nominal
+        n, m, N = nominal.n_states, nominal.n_inputs, nominal.horizon
+        self.n, self.m, self.N, self.n_theta = n, m, N, int(n_theta)
+        self.n_var = N * m + self.n_theta
+        self.theta_weight = check_positive(theta_weight, "theta_weight")
+        SQ = psd_sqrt(as_square(Q, "Q", n), "Q")
+        SP = psd_sqrt(as_square(P, "P", n), "P")
+        Rm = as_square(R, "R", m)
+        if np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
+            raise ValueError("R must be symmetric positive definite")
+        SR = psd_sqrt(Rm, "R")
+        self.Q, self.R, self.P = _frozen(Q), _frozen(Rm), _frozen(P)
+        # Block-diagonal state weight roots for x̃_1..x̃_N (P on the last stage).
+        self._SQ_blocks = np.stack([SQ] * (N - 1) + [SP])  # (N, n, n)
+        SRbar = np.kron(np.eye(N), SR)
+        # Input part of W₁ and of the Hessian: constant (ǔ does not depend on β).
+        self._Wu = SRbar @ nominal.Uc  # (N m, N m)
+        self._SRbar = SRbar
+        self._H_const = np.zeros((self.n_var, self.n_var))
+        self._H_const[: N * m, : N * m] = 2.0 * (self._Wu.T @ self._Wu)
+        self._H_const[N * m :, N * m :] = 2.0 * self.theta_weight * np.eye(self.n_theta)
+        self._sqrt_eps = float(np.sqrt(self.theta_weight))
+        # Stacked ǔ map (N, m, w) with w = n + N m + 1, input of the learned recursion.
+        w = n + N * m + 1
+        self._G = np.ascontiguousarray(
+            np.concatenate([nominal.Ux, nominal.Uc, nominal.ua[:, None]], axis=1).reshape(N, m, w)
+        )
+        self._M = np.empty((N + 1, n, w))  # x̃ maps, refreshed by set_learned_model
+        self._M_flat = self._M.reshape((N + 1) * n, w)  # a view: one matvec gives all x̃
+        # Nominal maps on (x̂, c, 1) for the plan: x̄ and ǔ in one matvec each.
+        self._Xbar_map = np.concatenate([nominal.Sx, nominal.Sc, nominal.s[:, None]], axis=1)
+        self._Ubar_map = np.concatenate([nominal.Ux, nominal.Uc, nominal.ua[:, None]], axis=1)
+        self._z = np.empty(w)
+        self._z[-1] = 1.0
+        # Block-diagonal S_Q as one matrix, for v₁ in one matvec.
+        SQbar = np.zeros((N * n, N * n))
+        for j in range(N):
+            SQbar[j * n : (j + 1) * n, j * n : (j + 1) * n] = self._SQ_blocks[j]
+        self._SQbar = SQbar
+        # v₁ is affine in (x̂, x_s, u_s, θ_sp): v₁ = V_x x̂ + V_s (x_s, u_s) + v₀ (+ √ε θ_sp).
+        # The x_s and u_s maps are constant; the x̂ map and v₀ of the state rows depend
+        # on β and are refreshed by set_learned_model.
+        Nn, Nm = N * n, N * m
+        self._Vxs = self._SQ_blocks.reshape(Nn, n).copy()  # S_Q (1 ⊗ I)
+        self._Vus = np.kron(np.ones((N, 1)), SR)  # S_R (1 ⊗ I)
+        self._Vx = np.zeros((Nn + Nm, n))
+        self._Vx[Nn:] = -(SRbar @ nominal.Ux)
+        self._v0 = np.zeros(Nn + Nm)
+        self._v0[Nn:] = -(SRbar @ nominal.ua)
+        self._W1 = np.zeros((N * n + N * m + self.n_theta, self.n_var))
+        self._W1[N * n : N * n + N * m, : N * m] = self._Wu
+        self._W1[N * n + N * m :, N * m :] = self._sqrt_eps * np.eye(self.n_theta)
+        self._v1 = np.zeros(self._W1.shape[0])
+        self._H = self._H_const.copy()
+        # --- constraints: w = Wx x̂ + Wmu μ + w0 (constant maps) ----------------------
+        Wmu = np.zeros((N * n + N * m + self.n_theta, self.n_var))
+        Wmu[: N * n, : N * m] = nominal.Sc[n:]
+        Wmu[N * n : N * n + N * m, : N * m] = nominal.Uc
+        Wmu[N * n + N * m :, N * m :] = np.eye(self.n_theta)
+        Wx = np.zeros((Wmu.shape[0], n))
+        Wx[: N * n] = nominal.Sx[n:]
+        Wx[N * n : N * n + N * m] = nominal.Ux
+        w0 = np.zeros(Wmu.shape[0])
+        w0[: N * n] = nominal.s[n:]
+        w0[N * n : N * n + N * m] = nominal.ua
+        if constraints.G.shape[1] != Wmu.shape[0]:
+            raise ValueError(
+                f"constraints must act on {Wmu.shape[0]} trajectory entries, "
+                f"got {constraints.G.shape[1]}"
+            )
+        self.constraints = constraints
+        A_all = constraints.G @ Wmu
+        E_all = constraints.G @ Wx
+        e_all = constraints.G @ w0
+        scale = np.maximum(1.0, np.max(np.abs(constraints.G), axis=1)) if A_all.size else None
+        moving = (
+            np.max(np.abs(A_all), axis=1) > 1e-12 * scale
+            if scale is not None
+            else np.zeros(0, dtype=bool)
+        )
+        self._rows_qp = np.flatnonzero(moving)
+        self._rows_fixed = np.flatnonzero(~moving)
+        self.U = _frozen(A_all[self._rows_qp])
+        self._E = np.ascontiguousarray(E_all[self._rows_qp])
+        self._lo = np.asarray(constraints.lo[self._rows_qp] - e_all[self._rows_qp])
+        self._hi = np.asarray(constraints.hi[self._rows_qp] - e_all[self._rows_qp])
+        self._E_fixed = np.ascontiguousarray(E_all[self._rows_fixed])
+        self._lo_fixed = np.asarray(constraints.lo[self._rows_fixed] - e_all[self._rows_fixed])
+        self._hi_fixed = np.asarray(constraints.hi[self._rows_fixed] - e_all[self._rows_fixed])
+        self.qp_labels = tuple(constraints.labels[i] for i in self._rows_qp)
+        self._bL = np.empty(self._rows_qp.size)
+        self._bU = np.empty(self._rows_qp.size)
+        self._have_model = False
+
+    # ------------------------------------------------------------------ β-dependent part
+    def set_learned_model(self, A_l: FloatArray, B_l: FloatArray, k_l: FloatArray) -> None:
+        """Recompute the learned prediction (14) and the state part of W₁ and the Hessian."""
+        n, m, N = self.n, self.m, self.N
+        _learned_recursion(A_l, B_l, k_l, self._G, self._M)
+        Tc = self._M[1:, :, n : n + N * m]  # (N, n, N m), view
+        Wx = np.matmul(self._SQ_blocks, Tc).reshape(N * n, N * m)
+        self._W1[: N * n, : N * m] = Wx
+        Hs = self._H[: N * m, : N * m]
+        np.matmul(Wx.T, Wx, out=Hs)
+        Hs *= 2.0
+        Hs += self._H_const[: N * m, : N * m]
+        # β-dependent part of v₁: −S_Q (Tx x̂ + t) on the state rows.
+        self._Vx[: N * n] = -np.matmul(self._SQ_blocks, self._M[1:, :, :n]).reshape(N * n, n)
+        self._v0[: N * n] = -np.matmul(self._SQ_blocks, self._M[1:, :, -1:]).reshape(N * n)
+        self._have_model = True
+
+    @property
+    def hessian(self) -> FloatArray:
+        """Current Hessian W of (29) (½ convention), shape (n_var, n_var)."""
+        return self._H
+
+    @property
+    def W1(self) -> FloatArray:
+        """Current least-squares matrix W₁ of (27)."""
+        return self._W1
+
+    def learned_maps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Current ``(Tx, Tc, t)`` of ``x̃ = Tx x̂ + Tc c + t`` (views, (N+1) n rows)."""
+        n, N, m = self.n, self.N, self.m
+        flat = self._M.reshape((N + 1) * n, -1)
+        return flat[:, :n], flat[:, n : n + N * m], flat[:, -1]
+
+    # ------------------------------------------------------------------ per-step vectors
+    def lsq_target(
+        self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray
+    ) -> FloatArray:
+        """v₁ of (27) for the current estimate and target (W₁ from :meth:`set_learned_model`)."""
+        if not self._have_model:
+            raise RuntimeError("set_learned_model must be called before lsq_target")
+        n, m, N = self.n, self.m, self.N
+        Nn, Nm = N * n, N * m
+        v1 = self._v1
+        # −S_Q (Tx x̂ + t − 1⊗x_s) and −S_R (Ux x̂ + ua − 1⊗u_s), from precomputed maps.
+        np.matmul(self._Vx, x_hat, out=v1[: Nn + Nm])
+        v1[: Nn + Nm] += self._v0
+        v1[:Nn] += self._Vxs @ x_s
+        v1[Nn : Nn + Nm] += self._Vus @ u_s
+        np.multiply(theta_sp, self._sqrt_eps, out=v1[Nn + Nm :])
+        return self._v1
+
+    def stage0_cost(self, x_hat: FloatArray, x_s: FloatArray) -> float:
+        """The constant ``‖x̃_0 − x_s‖²_Q`` term of (12) (x̃_0 = x̂ does not depend on μ)."""
+        d = x_hat - x_s
+        return float(d @ self.Q @ d)
+
+    def bounds(self, x_hat: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """Row bounds ``(b_L, b_U)`` of (30) at the estimate ``x̂`` (buffers, reused)."""
+        Ex = self._E @ x_hat
+        np.subtract(self._lo, Ex, out=self._bL)
+        np.subtract(self._hi, Ex, out=self._bU)
+        return self._bL, self._bU
+
+    def fixed_rows_ok(self, x_hat: FloatArray, tol: float = 1e-9) -> bool:
+        """Whether the rows that μ cannot move (e.g. x̄_1 positions) hold at ``x̂``."""
+        if self._rows_fixed.size == 0:
+            return True
+        v = self._E_fixed @ x_hat
+        d = self._lo_fixed - v
+        np.maximum(d, v - self._hi_fixed, out=d)
+        return bool(d.max() <= tol)
+
+    def violation(self, mu: FloatArray, x_hat: FloatArray) -> float:
+        """Largest violation of any row of (15) (QP and fixed rows) by μ at ``x̂``."""
+        worst = 0.0
+        if self._rows_qp.size:
+            Ex = self._E @ x_hat
+            r = self.U @ mu
+            r += Ex  # compare G w with the original bounds: one pass, no buffers touched
+            d = self._lo - r
+            np.maximum(d, r - self._hi, out=d)
+            worst = float(d.max())
+        if self._rows_fixed.size:
+            v = self._E_fixed @ x_hat
+            d = self._lo_fixed - v
+            np.maximum(d, v - self._hi_fixed, out=d)
+            worst = max(worst, float(d.max()))
+        return max(worst, 0.0)
+
+    # ------------------------------------------------------------------ plans
+    def plan(
+        self, mu: FloatArray, x_hat: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(c, θ, ǔ, x̄, x̃)`` of μ from ``x̂``.
+
+        Shapes (N, m), (n_θ,), (N, m), (N+1, n), (N+1, n).
+        """
+        n, m, N = self.n, self.m, self.N
+        c = mu[: N * m]
+        z = self._z
+        z[:n] = x_hat
+        z[n:-1] = c
+        x_bar = (self._Xbar_map @ z).reshape(N + 1, n)
+        u_plan = (self._Ubar_map @ z).reshape(N, m)
+        x_tilde = (self._M_flat @ z).reshape(N + 1, n)
+        return c.reshape(N, m).copy(), mu[N * m :].copy(), u_plan, x_bar, x_tilde
+
+    def lsq_objective(self, mu: FloatArray, v1: FloatArray) -> float:
+        """``‖W₁μ − v₁‖²`` for the current W₁ (add :meth:`stage0_cost` for the value of 12)."""
+        r = self._W1 @ mu - v1
+        return float(r @ r)
+
+    def cost(
+        self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+        theta_sp: FloatArray,
+    ) -> float:
+        """Value of (12) (stage j = 0 included) plus the θ regulariser, from the plan."""
+        _, theta, u_plan, _, x_tilde = self.plan(mu, x_hat)
+        dx = x_tilde - x_s
+        du = u_plan - u_s
+        val = float(np.einsum("ij,jk,ik->", dx[:-1], self.Q, dx[:-1]))
+        val += float(dx[-1] @ self.P @ dx[-1])
+        val += float(np.einsum("ij,jk,ik->", du, self.R, du))
+        dth = theta - theta_sp
+        return val + self.theta_weight * float(dth @ dth)

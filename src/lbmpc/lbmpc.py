@@ -1,0 +1,977 @@
+"""The modified LBMPC of paper IV-C, eq. (12)–(16), condensed as in section VI.
+
+At every control period the controller solves
+
+    min_{c, θ}  ‖x̃_N − x_s‖²_P + Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R  (+ ε‖θ − θ_sp‖²)
+    s.t.        x̃_0 = x̄_0 = x̂                                                   (13)
+                x̃_{i} = (A+F) x̃_{i−1} + (B+H) ǔ_{i−1} + k + z                   (14)
+                x̄_{i} = A x̄_{i−1} + B ǔ_{i−1} + k,   ǔ_{i−1} = K x̄_{i−1} + c_{i−1}
+                x̄_i ∈ X,  ǔ_{i−1} ∈ U (i = 1…N),  x̄_1 ∈ X ⊖ D,  (x̄_1, θ) ∈ ω    (15)
+
+(cost on the learned prediction, constraints on the nominal one, the same ǔ in both),
+condensed to μ = (c, θ) by :mod:`lbmpc.condensing`, and applies ``u = ǔ_0``.
+
+Design choices (where the paper leaves room)
+--------------------------------------------
+Steady-state target (the bars on ``x̄_s, ū_s`` in (12)).
+    IV-C says the controller tracks ``x_s`` with the ``u_s`` that holds it under the
+    *learned* model, ``(A+F)x_s + (B+H)u_s + k + z = x_s``, solved by pseudo-inverse.
+    The cost (12) is evaluated on the learned prediction x̃, so its target must be an
+    equilibrium of the learned model: otherwise the zero-cost plan does not exist at
+    the set point and the optimum has a steady-state offset. With the quadrotor
+    oracle, however, z also acts on the lateral velocity rows (``z[1]``, ``z[5]``),
+    which no input reaches directly: for those, no ``u_s`` holds the set point with
+    zero tilt and the literal formula leaves a residual. The default target
+    (``target="learned"``) therefore solves the learned version of eq. (6) by
+    pseudo-inverse, in ``(x_s, u_s)`` jointly, with the tracked outputs pinned to the
+    set point:
+
+        [(A+F) − I, B+H; Π⁺C, 0] (x_s, u_s) = (−(k+z), θ_sp + Π⁺y0),
+
+    i.e. the positions are the set point and the attitude states/inputs are whatever
+    holds them under the learned model. When the literal formula has an exact
+    solution this *is* that solution; with learning off it is the nominal
+    ``(x_s(θ_sp), u_s(θ_sp))``. ``target="paper"`` gives the literal formula
+    (``x_s = Λθ_sp + x0``, ``u_s = (B+H)⁺((I − A − F)x_s − k − z)``) and
+    ``target="nominal"`` the nominal steady state ignoring the oracle.
+
+θ in the cost.
+    θ appears only in ω (15), so the Hessian of (12) is singular in θ. The controller
+    adds ``ε‖θ − θ_sp‖²`` (``theta_weight``, default 1e-3): the QP becomes strictly
+    convex and, among the θ that make ω feasible, the one closest to the set point
+    is chosen (the original LBMPC's offset cost with a small weight). Because the
+    regulariser is separable, it does not change the c part of the optimum while ω
+    is inactive (tested).
+
+Estimator ordering (eq. 19).
+    ``step(y[n])`` uses the estimate ``x̂[n]`` and ``β[n]`` predicted by the previous
+    update, solves the QP, applies ``u[n] = ǔ_0`` and only then calls
+    ``estimator.update(y[n], u[n])``, which gives ``x̂[n+1], β[n+1]``.
+
+Failures at run time never raise out of :meth:`LBMPCController.step`.
+    If the QP is infeasible, the solver fails or its point violates (15) by more than
+    ``feasibility_tol``, the controller falls back to (1) the previous plan shifted by
+    one step, ``(c_1, …, c_{N−1}, 0, θ_prev)``, if it satisfies every constraint of (15)
+    from the current x̂, else (2) ``u = u_s(θ_last) + K̄(x̂ − x_s(θ_last))`` (the
+    terminal-set law of (7) toward the last feasible θ) clipped to U. The info says
+    which (``status``) and why (``qp_status``, ``message``). Non-finite
+    measurements are passed to the estimator, which rejects them (prediction-only
+    step, see :mod:`lbmpc.dual_ekf`). Wrong shapes and non-finite set points raise.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
+from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
+from lbmpc.model import LinearAffineModel, SteadyState, dlqr
+from lbmpc.sets import Box, ConvexSet, Polytope, support
+from lbmpc.solvers import DEFAULT_SOLVER, QPResult, QPSolver, available_solvers, make_lsq_solver, make_solver
+
+__all__ = [
+    "Estimator",
+    "LBMPCController",
+    "LBMPCParameters",
+    "LBMPCStepInfo",
+    "Oracle",
+    "StepStatus",
+    "lbmpc_parameters",
+    "learned_steady_state",
+    "make_quadrotor_controller",
+]
+
+TERMINAL_SETS = ("omega", "Omega")
+TIGHTENINGS = ("first_step", "tube")
+QP_FORMS = ("qp", "lsq")
+TARGETS = ("learned", "paper", "nominal")
+
+
+def _frozen(arr: ArrayLike) -> FloatArray:
+    out = np.array(arr, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+# --------------------------------------------------------------------------- protocols
+
+
+class Oracle(Protocol):
+    """What the controller needs of an oracle (:class:`lbmpc.oracle.AffineOracle`)."""
+
+    @property
+    def n_params(self) -> int:
+        """len(β)."""
+        ...
+
+    def matrices(self, beta: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """F(β), H(β), z(β) of eq. (5)."""
+        ...
+
+
+class Estimator(Protocol):
+    """What the controller needs of a state/parameter estimator (:class:`lbmpc.dual_ekf.DualEKF`).
+
+    ``x_hat`` and ``beta`` are the *predicted* values for the current period (eq. 19,
+    25); ``update(y, u)`` advances them with the measurement of this period and the
+    command applied in it.
+    """
+
+    @property
+    def x_hat(self) -> FloatArray:
+        """x̂[n]."""
+        ...
+
+    @property
+    def beta(self) -> FloatArray:
+        """β[n]."""
+        ...
+
+    def reset(self, x_hat0: ArrayLike, beta0: ArrayLike | None = None) -> None:
+        """Restart from ``x̂[0] = x_hat0`` (and β[0])."""
+        ...
+
+    def update(self, y: ArrayLike, u: ArrayLike) -> Any:
+        """Advance with the measurement ``y[n]`` and the applied ``u[n]``."""
+        ...
+
+
+# --------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True, eq=False)
+class LBMPCParameters:
+    """Everything that defines the optimisation problem (12)–(15); arrays read-only.
+
+    Attributes
+    ----------
+    model : LinearAffineModel
+        Nominal model (A, B, C, k).
+    steady : SteadyState
+        Steady-state parametrisation of eq. (6); θ of the QP lives in its space.
+    Q : ndarray (n, n)
+        Stage state weight of (12).
+    R : ndarray (m, m)
+        Stage input weight of (12), as used (for the quadrotor ``8·R_base``).
+    P : ndarray (n, n)
+        Terminal weight; eq. (16) with K.
+    K : ndarray (m, n)
+        Prediction gain (``ǔ = K x̄ + c``), LQR for (A, B, Q, R).
+    K_bar : ndarray (m, n)
+        Terminal-set gain of ω / Ω (used only there and in the feedback fallback).
+    X, U : Polytope
+        State and input constraint sets.
+    D : ConvexSet
+        One-step disturbance set (a :class:`~lbmpc.sets.Box` for the quadrotor).
+    terminal : Polytope
+        Terminal set on ``(x, θ)``: ω of eq. (11) or Ω.
+    terminal_name : str
+        ``"omega"``, ``"Omega"`` or ``"custom"``.
+    horizon : int
+        N.
+    tightening : str
+        ``"first_step"`` (paper, eq. 15) or ``"tube"`` (original LBMPC).
+    theta_weight : float
+        ε of the θ regulariser.
+    """
+
+    model: LinearAffineModel
+    steady: SteadyState
+    Q: FloatArray
+    R: FloatArray
+    P: FloatArray
+    K: FloatArray
+    K_bar: FloatArray
+    X: Polytope
+    U: Polytope
+    D: ConvexSet
+    terminal: Polytope
+    terminal_name: str
+    horizon: int
+    tightening: str = "first_step"
+    theta_weight: float = 1e-3
+
+    def __post_init__(self) -> None:
+        n, m = self.model.n_states, self.model.n_inputs
+        nt = self.steady.n_theta
+        set_ = object.__setattr__
+        set_(self, "Q", _frozen(as_square(self.Q, "Q", n)))
+        set_(self, "R", _frozen(as_square(self.R, "R", m)))
+        set_(self, "P", _frozen(as_square(self.P, "P", n)))
+        set_(self, "K", _frozen(as_matrix(self.K, "K", m, n)))
+        set_(self, "K_bar", _frozen(as_matrix(self.K_bar, "K_bar", m, n)))
+        for name, S, dim in (("X", self.X, n), ("U", self.U, m), ("D", self.D, n),
+                             ("terminal", self.terminal, n + nt)):
+            if S.dim != dim:
+                raise ValueError(f"{name} must have dimension {dim}, got {S.dim}")
+        if int(self.horizon) < 1:
+            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        set_(self, "horizon", int(self.horizon))
+        if self.tightening not in TIGHTENINGS:
+            raise ValueError(f"tightening must be one of {TIGHTENINGS}, got {self.tightening!r}")
+        set_(self, "theta_weight", check_positive(self.theta_weight, "theta_weight"))
+
+
+def lbmpc_parameters(
+    model: LinearAffineModel,
+    steady: SteadyState,
+    *,
+    Q: ArrayLike,
+    R: ArrayLike,
+    X: Polytope,
+    U: Polytope,
+    D: ConvexSet,
+    horizon: int,
+    K: ArrayLike | None = None,
+    P: ArrayLike | None = None,
+    K_bar: ArrayLike | None = None,
+    R_terminal: ArrayLike | None = None,
+    terminal_set: str | Polytope = "omega",
+    tightening: str = "first_step",
+    theta_weight: float = 1e-3,
+    omega_max_seconds: float = 60.0,
+    omega_kwargs: dict[str, Any] | None = None,
+) -> LBMPCParameters:
+    """Build :class:`LBMPCParameters` for any linear affine model, computing what is not given.
+
+    Parameters
+    ----------
+    model, steady
+        Nominal model and its steady-state parametrisation (eq. 6).
+    Q, R : array_like
+        Stage weights of (12) (R as used in the cost).
+    X, U : Polytope
+        Constraint sets. ``D`` : one-step disturbance set.
+    horizon : int
+        N.
+    K, P : array_like, optional
+        Default: ``dlqr(A, B, Q, R)``, i.e. K from the DARE and P from eq. (16).
+    K_bar : array_like, optional
+        Terminal-set gain; default LQR for (A, B, Q, R_terminal).
+    R_terminal : array_like, optional
+        Input weight for K̄ (default R: then K̄ = K).
+    terminal_set : {"omega", "Omega"} or Polytope
+        ω of eq. (11) (default), the exact Ω (raises if it cannot be computed), or a
+        polytope on (x, θ) given by the user.
+    tightening : {"first_step", "tube"}
+    theta_weight : float
+        ε of the θ regulariser.
+    omega_max_seconds : float
+        Time cap for Ω.
+    omega_kwargs : dict, optional
+        Extra arguments for :func:`lbmpc.invariant.maximal_invariant_set`.
+    """
+    from lbmpc import invariant
+
+    Km, Pm = dlqr(model.A, model.B, Q, R) if (K is None or P is None) else (K, P)
+    if K is not None:
+        Km = as_matrix(K, "K", model.n_inputs, model.n_states)
+    if P is not None:
+        Pm = as_square(P, "P", model.n_states)
+    if K_bar is None:
+        K_bar, _ = dlqr(model.A, model.B, Q, R if R_terminal is None else R_terminal)
+    if isinstance(terminal_set, Polytope):
+        T, name = terminal_set, "custom"
+    elif terminal_set == "omega":
+        T = invariant.outer_approximation(model, K_bar, X, U, D, steady, remove_redundant=True)
+        name = "omega"
+    elif terminal_set == "Omega":
+        res = invariant.maximal_invariant_set(
+            model, K_bar, X, U, D, steady, max_seconds=omega_max_seconds,
+            **(omega_kwargs or {}),
+        )
+        if not res.converged or res.is_empty:
+            raise ValueError(
+                f"the exact Ω does not exist or was not found for this model "
+                f"(status: {res.status.value}); use terminal_set='omega'"
+            )
+        T, name = res.polytope, "Omega"
+    else:
+        raise ValueError(f"terminal_set must be one of {TERMINAL_SETS} or a Polytope, "
+                         f"got {terminal_set!r}")
+    return LBMPCParameters(
+        model=model, steady=steady, Q=np.asarray(Q), R=np.asarray(R), P=np.asarray(Pm),
+        K=np.asarray(Km), K_bar=np.asarray(K_bar), X=X, U=U, D=D, terminal=T,
+        terminal_name=name, horizon=horizon, tightening=tightening, theta_weight=theta_weight,
+    )
+
+
+# --------------------------------------------------------------------------- constraints
+
+
+def _two_sided(F: FloatArray, h: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Rows ``F x ≤ h`` as double-sided rows ``lo ≤ G x ≤ hi``, merging opposite pairs.
+
+    A box then gives one row per coordinate (what active-set solvers like best: no
+    pair of parallel rows that could both be active). Rows are normalised; exact
+    duplicates keep the tighter bound. Zero rows are dropped (``0 ≤ h_i`` holds or
+    the set is empty, which the set constructions report).
+    """
+    F = np.asarray(F, dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    norms = np.linalg.norm(F, axis=1)
+    keep = norms > 0.0
+    Fn = F[keep] / norms[keep, None]
+    hn = h[keep] / norms[keep]
+    rows: dict[bytes, int] = {}
+    G: list[FloatArray] = []
+    lo: list[float] = []
+    hi: list[float] = []
+    for f, b in zip(Fn, hn, strict=True):
+        key = np.round(f, 12) + 0.0  # + 0.0 turns -0.0 into 0.0
+        k_pos, k_neg = key.tobytes(), (-key + 0.0).tobytes()
+        if k_pos in rows:
+            i = rows[k_pos]
+            hi[i] = min(hi[i], b)
+        elif k_neg in rows:
+            i = rows[k_neg]
+            lo[i] = max(lo[i], -b)
+        else:
+            rows[k_pos] = len(G)
+            G.append(f)
+            lo.append(-np.inf)
+            hi.append(b)
+    if not G:
+        return np.zeros((0, F.shape[1])), np.zeros(0), np.zeros(0)
+    return np.array(G), np.array(lo), np.array(hi)
+
+
+def _build_constraints(params: LBMPCParameters) -> Any:
+    """The rows of (15) (or the tube variant) on ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``."""
+    from lbmpc import invariant
+
+    n, m = params.model.n_states, params.model.n_inputs
+    nt, N = params.steady.n_theta, params.horizon
+    X, U, D, T = params.X, params.U, params.D, params.terminal
+    b = ConstraintBuilder(n, m, nt, N)
+    if params.tightening == "first_step":
+        XD = invariant.tighten_by_disturbance(X, D)
+        # X ⊖ D ⊆ X row by row when h_D(F_i) ≥ 0 (D ∋ 0): then x̄_1 ∈ X is implied.
+        skip_x1 = bool(np.all(support(D, X.F) >= 0.0)) if X.n_rows else True
+        Gd, lod, hid = _two_sided(XD.F, XD.h)
+        b.state(1, Gd, lod, hid, "X-D")
+        Gx, lox, hix = _two_sided(X.F, X.h)
+        for i in range(1 if skip_x1 else 0, N):
+            b.state(i + 1, Gx, lox, hix, "X")
+        Gu, lou, hiu = _two_sided(U.F, U.h)
+        for j in range(N):
+            b.input(j, Gu, lou, hiu, "U")
+        Gt, lot, hit = _two_sided(T.F, T.h)
+        b.state(1, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:])
+    else:
+        # Original LBMPC: x̄_i ∈ X ⊖ R_i, ǔ_i ∈ U ⊖ K R_i, (x̄_N, θ) ∈ T ⊖ (R_N × {0}),
+        # with R_i = ⊕_{j<i} (A+BK)^j D (support functions, lbmpc.invariant).
+        A, B, K = params.model.A, params.model.B, params.K
+        tube = invariant.tube_tightening(A, B, K, X, U, D, N)
+        for i in range(1, N + 1):
+            G_, lo_, hi_ = _two_sided(tube.Fx, tube.hx[i])
+            b.state(i, G_, lo_, hi_, "X-R")
+        for j in range(N):
+            G_, lo_, hi_ = _two_sided(tube.Fu, tube.hu[j])
+            b.input(j, G_, lo_, hi_, "U-KR")
+        # Tighten only the x part of the terminal rows: h_i − h_{R_N}(F_i,x).
+        Tx = Polytope(T.F[:, :n], T.h)
+        tt = invariant.tube_tightening(A, B, K, Tx, U, D, N)
+        Gt, lot, hit = _two_sided(T.F, tt.hx[N])
+        b.state(N, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:])
+    return b.build()
+
+
+# --------------------------------------------------------------------------- target
+
+
+def learned_steady_state(
+    model: LinearAffineModel,
+    steady: SteadyState,
+    F: FloatArray,
+    H: FloatArray,
+    z: FloatArray,
+    theta_sp: FloatArray,
+    target: str = "learned",
+) -> tuple[FloatArray, FloatArray]:
+    """The target ``(x̄_s, ū_s)`` of (12) for set point ``θ_sp`` (see the module docstring).
+
+    Parameters
+    ----------
+    model, steady
+        Nominal model and steady-state parametrisation.
+    F, H, z : ndarray
+        Oracle of the current step.
+    theta_sp : ndarray (n_θ,)
+        Set point.
+    target : {"learned", "paper", "nominal"}
+        ``"learned"``: learned eq. (6) with the tracked outputs pinned to the set point;
+        ``"paper"``: ``x_s = Λθ_sp + x0`` and the pseudo-inverse ``u_s`` of IV-C;
+        ``"nominal"``: ``x_s(θ_sp), u_s(θ_sp)`` ignoring the oracle.
+    """
+    return _Target(model, steady, target)(F, H, z, theta_sp)
+
+
+class _Target:
+    """Precomputed pieces of :func:`learned_steady_state` (the per-step solve is one LU)."""
+
+    def __init__(self, model: LinearAffineModel, steady: SteadyState, kind: str) -> None:
+        if kind not in TARGETS:
+            raise ValueError(f"target must be one of {TARGETS}, got {kind!r}")
+        self.kind = kind
+        self.model, self.steady = model, steady
+        n, m, nt = model.n_states, model.n_inputs, steady.n_theta
+        self.n, self.m, self.nt = n, m, nt
+        # Tracked-output selector S with S x_s(θ) = θ: Π⁺C if that works, else Λ⁺.
+        Pi_pinv = np.asarray(np.linalg.pinv(steady.Pi), dtype=np.float64)
+        S: FloatArray = Pi_pinv @ model.C
+        s0: FloatArray = Pi_pinv @ steady.y0
+        if not np.allclose(S @ steady.Lambda, np.eye(nt), atol=1e-8):
+            S = np.asarray(np.linalg.pinv(steady.Lambda), dtype=np.float64)
+            s0 = S @ steady.x0
+        self.S, self.s0 = S, s0
+        self.M = np.zeros((n + nt, n + m))
+        self.M[:n, :n] = model.A - np.eye(n)
+        self.M[:n, n:] = model.B
+        self.M[n:, :n] = S
+        self.rhs = np.zeros(n + nt)
+
+    def __call__(
+        self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
+        oracle_zero: bool | None = None,
+    ) -> tuple[FloatArray, FloatArray]:
+        st, md, n = self.steady, self.model, self.n
+        if oracle_zero is None:
+            oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
+        if self.kind == "nominal" or oracle_zero:
+            # Learning off: the learned and nominal targets coincide by construction.
+            return st.Lambda @ theta_sp + st.x0, st.Psi @ theta_sp + st.u0
+        if self.kind == "paper":
+            x_s = st.Lambda @ theta_sp + st.x0
+            r = x_s - (md.A + F) @ x_s - md.k - z
+            u_s = np.asarray(np.linalg.lstsq(md.B + H, r, rcond=None)[0], dtype=np.float64)
+            return x_s, u_s
+        M = self.M.copy()
+        M[:n, :n] += F
+        M[:n, n:] += H
+        self.rhs[:n] = -(md.k + z)
+        self.rhs[n:] = theta_sp + self.s0
+        if M.shape[0] == M.shape[1]:
+            try:
+                sol = np.linalg.solve(M, self.rhs)
+            except np.linalg.LinAlgError:
+                sol = np.linalg.lstsq(M, self.rhs, rcond=None)[0]
+        else:
+            sol = np.linalg.lstsq(M, self.rhs, rcond=None)[0]
+        out: FloatArray = np.asarray(sol, dtype=np.float64)
+        return out[:n], out[n:]
+
+
+# --------------------------------------------------------------------------- info
+
+
+class StepStatus(enum.StrEnum):
+    """What the applied command came from."""
+
+    OPTIMAL = "optimal"
+    FALLBACK_SHIFTED = "fallback_shifted"
+    FALLBACK_FEEDBACK = "fallback_feedback"
+
+
+@dataclass(eq=False)
+class LBMPCStepInfo:
+    """Info of one :meth:`LBMPCController.step` (``ctrl.last``).
+
+    Attributes
+    ----------
+    status : StepStatus
+        ``optimal``, ``fallback_shifted`` or ``fallback_feedback``.
+    qp_status : str
+        The solver's status (:class:`lbmpc.solvers.QPStatus` value), ``"not_solved"``
+        when the QP was skipped (rows that no μ can move were already violated), or
+        ``"error"`` when the solver raised.
+    message : str
+        Why a fallback was taken (empty when optimal).
+    x_hat : ndarray (n,)
+        The estimate x̂[n] the command was computed from.
+    beta : ndarray (p,)
+        β[n] used (zeros without an oracle).
+    F, H, z : ndarray
+        Oracle matrices used.
+    setpoint : ndarray (n_θ,)
+    x_s, u_s : ndarray
+        Target of the cost (12).
+    u : ndarray (m,)
+        The command applied.
+    c : ndarray (N, m)
+        The optimal (or shifted) c; NaN for the feedback fallback.
+    theta : ndarray (n_θ,)
+        The optimal θ (the last feasible θ for the feedback fallback).
+    u_plan, x_bar, x_tilde : ndarray (N, m), (N+1, n), (N+1, n)
+        Planned ǔ, nominal prediction x̄ and learned prediction x̃ (NaN for the
+        feedback fallback).
+    objective : float
+        Value of (12) plus the θ regulariser at the plan (NaN when none).
+    iterations : int
+        Solver iterations.
+    t_estimate, t_build, t_solve, t_total : float
+        Seconds: estimator update, QP data update, solver call, whole step.
+    """
+
+    status: StepStatus
+    qp_status: str
+    message: str
+    x_hat: FloatArray
+    beta: FloatArray
+    F: FloatArray
+    H: FloatArray
+    z: FloatArray
+    setpoint: FloatArray
+    x_s: FloatArray
+    u_s: FloatArray
+    u: FloatArray
+    c: FloatArray
+    theta: FloatArray
+    u_plan: FloatArray
+    x_bar: FloatArray
+    x_tilde: FloatArray
+    objective: float
+    iterations: int
+    t_estimate: float
+    t_build: float
+    t_solve: float
+    t_total: float
+
+
+# --------------------------------------------------------------------------- controller
+
+
+class LBMPCController:
+    """LBMPC (eq. 12–16) with an estimator; linear MPC when the oracle is off.
+
+    Parameters
+    ----------
+    params : LBMPCParameters
+        The optimisation problem.
+    estimator : Estimator
+        Gives x̂[n], β[n]; updated after each command (eq. 19).
+    oracle : Oracle, optional
+        Maps β to (F, H, z). ``None`` (or ``learning=False`` with β frozen at 0 in the
+        estimator) gives linear MPC: F = H = z = 0.
+    solver : str
+        QP backend name (:func:`lbmpc.solvers.available_solvers`); default DAQP.
+    qp_form : {"qp", "lsq"}
+        Pass the QP as (29)–(30) or as the least-squares problem (27)–(28).
+    target : {"learned", "paper", "nominal"}
+        Steady-state target of the cost, see the module docstring.
+    feasibility_tol : float
+        A solver point violating a row of (15) by more than this is rejected.
+    solver_settings : dict, optional
+        Passed to the backend.
+    """
+
+    def __init__(
+        self,
+        params: LBMPCParameters,
+        estimator: Estimator,
+        oracle: Oracle | None = None,
+        *,
+        solver: str = DEFAULT_SOLVER,
+        qp_form: str = "qp",
+        target: str = "learned",
+        feasibility_tol: float = 1e-6,
+        solver_settings: dict[str, Any] | None = None,
+    ) -> None:
+        if solver not in available_solvers():
+            raise ValueError(
+                f"unknown QP solver {solver!r}; installed: {', '.join(available_solvers())}"
+            )
+        if qp_form not in QP_FORMS:
+            raise ValueError(f"qp_form must be one of {QP_FORMS}, got {qp_form!r}")
+        self.params = params
+        self.estimator = estimator
+        self.oracle = oracle
+        self.solver_name = solver
+        self.qp_form = qp_form
+        self.feasibility_tol = check_positive(feasibility_tol, "feasibility_tol")
+        md = params.model
+        n, m, nt, N = md.n_states, md.n_inputs, params.steady.n_theta, params.horizon
+        self.n, self.m, self.n_theta, self.N = n, m, nt, N
+        self._n_beta = oracle.n_params if oracle is not None else 0
+        self._target = _Target(md, params.steady, target)
+        nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
+        self.qp = CondensedLBMPC(
+            nominal, params.Q, params.R, params.P, nt, params.theta_weight,
+            _build_constraints(params),
+        )
+        # Clip box for the applied command (guards round-off of the solver).
+        box = params.U.bounding_box()
+        self._u_lo, self._u_hi = np.asarray(box.lower), np.asarray(box.upper)
+        self._zeros = (_frozen(np.zeros((n, n))), _frozen(np.zeros((n, m))), _frozen(np.zeros(n)))
+        self._FHz = self._zeros
+        self._oracle_zero = True
+        self._beta_used: FloatArray | None = None
+        self._set_model(*self._zeros)
+        W1 = self.qp.W1
+        v1 = np.zeros(W1.shape[0])
+        bL, bU = self.qp.bounds(np.zeros(n))
+        settings = dict(solver_settings or {})
+        self._solver: QPSolver
+        if qp_form == "lsq":
+            self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self.qp.U, b_L=bL, b_U=bU,
+                                           **settings)
+        else:
+            self._solver = make_solver(solver, W=self.qp.hessian, v=np.zeros(self.qp.n_var),
+                                       U=self.qp.U, b_L=bL, b_U=bU, **settings)
+        self._model_dirty = False
+        self._prev_mu: FloatArray | None = None
+        self._last_result: QPResult | None = None
+        self._theta_last: FloatArray | None = None
+        self._last: LBMPCStepInfo | None = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def last(self) -> LBMPCStepInfo | None:
+        """Info of the last step (None before the first)."""
+        return self._last
+
+    @property
+    def beta(self) -> FloatArray:
+        """Current β (the estimator's, zeros without an oracle)."""
+        if self.oracle is None:
+            return np.zeros(0)
+        return np.array(self.estimator.beta, dtype=np.float64)
+
+    @property
+    def x_hat(self) -> FloatArray:
+        """Current estimate x̂ (the one the next step will use)."""
+        return np.array(self.estimator.x_hat, dtype=np.float64)
+
+    # ------------------------------------------------------------------ lifecycle
+    def reset(self, y0: ArrayLike, beta0: ArrayLike | None = None) -> None:
+        """Start a run: x̂ from ``y0`` (measured states, zeros elsewhere), β = ``beta0`` or 0."""
+        md = self.params.model
+        y = as_vector(y0, "y0", md.n_outputs)
+        x0 = np.asarray(np.linalg.pinv(md.C) @ y)
+        b0 = None if beta0 is None else as_vector(beta0, "beta0", self._n_beta)
+        self.estimator.reset(x0, b0)
+        self._prev_mu = None
+        self._theta_last = None
+        self._beta_used = None
+        self._last = None
+        self._solver.reset_warm_start()
+
+    def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
+        md = self.params.model
+        self.qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+        self._model_dirty = True
+
+    def _oracle_matrices(self, beta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+        if self.oracle is None:
+            return self._zeros
+        out = tuple(_frozen(a) for a in self.oracle.matrices(beta))  # shared by infos
+        return out[0], out[1], out[2]
+
+    # ------------------------------------------------------------------ the step
+    def step(self, y: ArrayLike, setpoint: ArrayLike) -> FloatArray:
+        """Command for measurement ``y`` and set point ``setpoint`` (θ_sp).
+
+        Uses x̂[n], β[n] predicted by the previous update, solves the QP, then updates
+        the estimator with ``(y[n], u[n])`` (eq. 19). Raises only for bad arguments
+        (wrong shapes, non-finite set point); a non-finite ``y`` is passed on to the
+        estimator, which rejects it; solver failures fall back to a safe command
+        (module docstring).
+        """
+        t_start = time.perf_counter()
+        yv = as_vector(y, "y", self.params.model.n_outputs, finite=False)
+        sp = as_vector(setpoint, "setpoint", self.n_theta, copy=True)
+        x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
+        info = self._control(x_hat, self.beta, sp, t_start)
+        t_est0 = time.perf_counter()
+        self.estimator.update(yv, info.u)
+        t_end = time.perf_counter()
+        # The info is created by this step and not shared: fill in the timings in place.
+        info.t_estimate = t_end - t_est0
+        info.t_total = t_end - t_start
+        self._last = info
+        return info.u.copy()
+
+    def solve_at(
+        self, x_hat: ArrayLike, setpoint: ArrayLike, beta: ArrayLike | None = None
+    ) -> LBMPCStepInfo:
+        """Run the optimisation (and fallbacks) from a given ``x̂`` and β, estimator untouched.
+
+        For analysis and tests. It does use and update the controller's plan memory
+        (shifted fallback) and the solver's hot start, like :meth:`step`.
+        """
+        t_start = time.perf_counter()
+        xv = as_vector(x_hat, "x_hat", self.n, copy=True)
+        sp = as_vector(setpoint, "setpoint", self.n_theta, copy=True)
+        b = self.beta if beta is None else as_vector(beta, "beta", self._n_beta, copy=True)
+        info = self._control(xv, b, sp, t_start)
+        info.t_total = time.perf_counter() - t_start
+        return info
+
+    @property
+    def last_qp_result(self) -> QPResult | None:
+        """The solver's result of the last QP solved (multipliers for KKT checks), if any."""
+        return self._last_result
+
+    def _control(
+        self, x_hat: FloatArray, beta: FloatArray, sp: FloatArray, t_start: float
+    ) -> LBMPCStepInfo:
+        """The QP, or a fallback, from ``x̂``; never raises."""
+        F, H, z = self._FHz
+        qp = self.qp
+        status = StepStatus.OPTIMAL
+        qp_status, message, iterations = "not_solved", "", 0
+        mu: FloatArray | None = None
+        t_build = t_solve = 0.0
+        x_s = np.full(self.n, np.nan)
+        u_s = np.full(self.m, np.nan)
+        v1: FloatArray | None = None
+        self._last_result = None
+        try:
+            if not np.all(np.isfinite(x_hat)):
+                raise FloatingPointError("the state estimate is not finite")
+            if self._beta_used is None or not np.array_equal(beta, self._beta_used):
+                # Only the β-dependent parts are recomputed, and only when β moved.
+                F, H, z = self._oracle_matrices(beta)
+                self._FHz = (F, H, z)
+                self._oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
+                self._set_model(F, H, z)
+                self._beta_used = beta.copy()
+            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero)
+            v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
+            bL, bU = qp.bounds(x_hat)
+            # One update call per step where possible: each call makes DAQP refresh
+            # its internal (LDP) form.
+            if self.qp_form == "lsq":
+                if self._model_dirty:
+                    self._solver.update_lsq(W1=qp.W1, v1=v1)
+                else:
+                    self._solver.update_lsq(v1=v1)
+                self._solver.update(b_L=bL, b_U=bU)
+            else:
+                v = -2.0 * (qp.W1.T @ v1)
+                if self._model_dirty:
+                    self._solver.update(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                else:
+                    self._solver.update(v=v, b_L=bL, b_U=bU)
+            self._model_dirty = False
+            t_built = time.perf_counter()
+            t_build = t_built - t_start
+            if not qp.fixed_rows_ok(x_hat, self.feasibility_tol):
+                message = "x̄_1 violates a constraint that no input can change: QP infeasible"
+                qp_status = "infeasible"
+            else:
+                res = self._solver.solve()
+                t_solve = time.perf_counter() - t_built
+                self._last_result = res
+                qp_status = res.status.value
+                iterations = res.iterations
+                if res.success and res.x is not None:
+                    viol = qp.violation(res.x, x_hat)
+                    if viol <= self.feasibility_tol:
+                        mu = np.array(res.x)
+                    else:
+                        message = f"solver point violates (15) by {viol:.3g}"
+                else:
+                    message = f"QP {qp_status}"
+        except Exception as exc:  # step() must never raise at run time
+            qp_status = "error" if qp_status == "not_solved" else qp_status
+            message = f"{type(exc).__name__}: {exc}"
+            mu = None
+        if mu is None:
+            mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
+        objective = float("nan")
+        if mu is not None:
+            c, theta, u_plan, x_bar, x_tilde = qp.plan(mu, x_hat)
+            u = np.clip(u_plan[0], self._u_lo, self._u_hi)
+            if v1 is not None:
+                objective = qp.lsq_objective(mu, v1) + qp.stage0_cost(x_hat, x_s)
+            self._prev_mu = mu
+            self._theta_last = theta.copy()
+        else:
+            status = StepStatus.FALLBACK_FEEDBACK
+            theta = sp.copy() if self._theta_last is None else self._theta_last.copy()
+            u = self._feedback(x_hat, theta)
+            nan_u = np.full((self.N, self.m), np.nan)
+            nan_x = np.full((self.N + 1, self.n), np.nan)
+            c, u_plan, x_bar, x_tilde = nan_u, nan_u.copy(), nan_x, nan_x.copy()
+            self._prev_mu = None
+        return LBMPCStepInfo(
+            status=status,
+            qp_status=qp_status,
+            message=message,
+            x_hat=x_hat,
+            beta=beta,
+            F=F,
+            H=H,
+            z=z,
+            setpoint=sp,
+            x_s=np.asarray(x_s),
+            u_s=np.asarray(u_s),
+            u=u,
+            c=c,
+            theta=theta,
+            u_plan=u_plan,
+            x_bar=x_bar,
+            x_tilde=x_tilde,
+            objective=objective,
+            iterations=iterations,
+            t_estimate=0.0,
+            t_build=t_build,
+            t_solve=t_solve,
+            t_total=0.0,
+        )
+
+    def _shifted_plan(self, x_hat: FloatArray) -> FloatArray | None:
+        """The previous plan one step on, if it satisfies (15) from ``x̂``, else None.
+
+        ``(c_1, …, c_{N−1}, c_tail, θ_prev)`` with ``c_tail = u_s(θ) − K x_s(θ)`` at
+        θ = θ_prev, so the appended input is ``u_s + K(x̄_N − x_s)``: "c = 0" in
+        deviation coordinates. (A literal c = 0 would append ``ǔ = K x̄``, which for the
+        affine quadrotor model asks for negative thrust.)
+        """
+        prev = self._prev_mu
+        if prev is None or not np.all(np.isfinite(x_hat)):
+            return None
+        m, N = self.m, self.N
+        st = self.params.steady
+        theta = prev[N * m :]
+        mu = np.empty_like(prev)
+        mu[: (N - 1) * m] = prev[m : N * m]
+        mu[(N - 1) * m : N * m] = (st.Psi @ theta + st.u0) - self.params.K @ (
+            st.Lambda @ theta + st.x0)
+        mu[N * m :] = theta
+        try:
+            if self.qp.violation(mu, x_hat) <= self.feasibility_tol:
+                return mu
+        except Exception:
+            return None
+        return None
+
+    def _feedback(self, x_hat: FloatArray, theta: FloatArray) -> FloatArray:
+        """``u_s(θ) + K̄(x̂ − x_s(θ))`` clipped to U (the law of eq. 7); hover if x̂ is bad."""
+        st = self.params.steady
+        u_s = st.Psi @ theta + st.u0
+        if np.all(np.isfinite(x_hat)):
+            u = u_s + self.params.K_bar @ (x_hat - (st.Lambda @ theta + st.x0))
+        else:
+            u = u_s
+        return np.asarray(np.clip(u, self._u_lo, self._u_hi))
+
+
+# --------------------------------------------------------------------------- quadrotor
+
+
+def make_quadrotor_controller(
+    kind: str = "lbmpc",
+    *,
+    horizon: int | None = None,
+    solver: str = DEFAULT_SOLVER,
+    terminal_set: str = "omega",
+    tightening: str = "first_step",
+    upsilon_scale: float = 1.0,
+    learning: bool | None = None,
+    qp_form: str = "qp",
+    target: str = "learned",
+    theta_weight: float = 1e-3,
+    disturbance_scale: float = 1.0,
+    solver_settings: dict[str, Any] | None = None,
+    estimator: Estimator | None = None,
+    estimator_options: dict[str, Any] | None = None,
+) -> LBMPCController:
+    """A ready LBMPC or linear MPC for the quadrotor of ``quadrotor-facts.md``.
+
+    Parameters
+    ----------
+    kind : {"lbmpc", "linear"}
+        ``"linear"`` is the paper's baseline: the same controller with the oracle off
+        (F = H = z = 0) and the estimator's learning disabled.
+    horizon : int, optional
+        N (default :data:`lbmpc.quadrotor.HORIZON` = 15).
+    solver : str
+        QP backend (default DAQP).
+    terminal_set : {"omega", "Omega"}
+        ω of eq. (11) or the exact Ω (per-axis computation; raises if it is empty).
+    tightening : {"first_step", "tube"}
+    upsilon_scale : float
+        Multiplies Υ of the dual EKF (mis-learning experiment: ≫ 1).
+    learning : bool, optional
+        Learning on/off (default: on for ``"lbmpc"``, off for ``"linear"``).
+    qp_form : {"qp", "lsq"}
+    target : {"learned", "paper", "nominal"}
+    theta_weight : float
+        ε of the θ regulariser.
+    disturbance_scale : float
+        Multiplies the box D of the facts (1.0). With the full D the exact Ω of the
+        quadrotor is empty and the tube tightening ``U ⊖ K R_i`` is empty from i = 6
+        on (paper IV-B, IV-C: the reason for ω and the first-step tightening); a
+        smaller D makes both options usable.
+    solver_settings : dict, optional
+    estimator : Estimator, optional
+        Use this estimator instead of the quadrotor dual EKF.
+    estimator_options : dict, optional
+        Extra keyword arguments for :func:`lbmpc.dual_ekf.quadrotor_ekf_tuning`
+        (e.g. ``delta``).
+
+    Returns
+    -------
+    LBMPCController
+    """
+    from lbmpc import invariant
+    from lbmpc import quadrotor as quad
+    from lbmpc.oracle import quadrotor_oracle
+
+    if kind not in ("lbmpc", "linear"):
+        raise ValueError(f"kind must be 'lbmpc' or 'linear', got {kind!r}")
+    if terminal_set not in TERMINAL_SETS:
+        raise ValueError(f"terminal_set must be one of {TERMINAL_SETS}, got {terminal_set!r}")
+    N = quad.HORIZON if horizon is None else int(horizon)
+    learn = (kind == "lbmpc") if learning is None else bool(learning)
+    check_positive(upsilon_scale, "upsilon_scale")
+    model = quad.nominal_model()
+    steady = quad.steady_state()
+    g = quad.gains()
+    X = Polytope.from_bounds(quad.X_LOWER, quad.X_UPPER)
+    U = Polytope.from_bounds(quad.U_LOWER, quad.U_UPPER)
+    D = Box.symmetric(check_positive(disturbance_scale, "disturbance_scale") * quad.D_BOUND)
+    T: str | Polytope = terminal_set
+    if terminal_set == "Omega":
+        res = invariant.maximal_invariant_set_decoupled(
+            model, g.K_bar, X, U, D, steady, states=quad.AXES,
+            inputs=[[i] for i in quad.AXIS_INPUTS], thetas=[[0], [1], [2]],
+        )
+        if not res.converged or res.is_empty:
+            raise ValueError(
+                f"the exact Ω of the quadrotor could not be computed (status: "
+                f"{res.status.value}); use terminal_set='omega'"
+            )
+        T = res.polytope
+    params = lbmpc_parameters(
+        model, steady, Q=quad.Q, R=quad.MULT_PREDICTION * quad.R, X=X, U=U, D=D, horizon=N,
+        K=g.K, P=g.P, K_bar=g.K_bar, terminal_set=T, tightening=tightening,
+        theta_weight=theta_weight,
+    )
+    if isinstance(T, Polytope):
+        object.__setattr__(params, "terminal_name", terminal_set)
+    # Linear MPC is the same controller with β frozen at 0 (F = H = z = 0): the oracle
+    # stays attached so the estimator and the info are the same for both kinds.
+    oracle = quadrotor_oracle()
+    if estimator is None:
+        from lbmpc.dual_ekf import DualEKF, EKFTuning, quadrotor_ekf_tuning
+
+        base = quadrotor_ekf_tuning(oracle, **(estimator_options or {}))
+        tuning = EKFTuning(Xi=base.Xi, P2_0=base.P2_0, P3_0=base.P3_0,
+                           Upsilon=upsilon_scale * base.Upsilon, delta=base.delta)
+        estimator = DualEKF(model, oracle, quad.observer_gain_quadrotor(), tuning,
+                            learning=learn)
+    elif hasattr(estimator, "learning"):
+        estimator.learning = learn
+    return LBMPCController(
+        params, estimator, oracle, solver=solver, qp_form=qp_form, target=target,
+        solver_settings=solver_settings,
+    )

@@ -1,0 +1,464 @@
+"""The LBMPC controller of eq. (12)–(16), condensed (paper IV-C, VI)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from lbmpc import quadrotor as quad
+from lbmpc.control import Controller
+from lbmpc.lbmpc import (
+    LBMPCController,
+    StepStatus,
+    lbmpc_parameters,
+    learned_steady_state,
+    make_quadrotor_controller,
+)
+from lbmpc.model import LinearAffineModel, steady_state_parametrization
+from lbmpc.oracle import quadrotor_oracle
+from lbmpc.plants import LinearAffinePlant
+from lbmpc.sets import Box, Polytope
+from lbmpc.solvers import QPResult, QPStatus, available_solvers
+
+SP = np.array([0.0, 0.0, 1.0])
+
+
+def hover(x1: float = 0.0, x2: float = 0.0, height: float = 1.0) -> np.ndarray:
+    x = np.zeros(10)
+    x[0], x[4], x[8] = x1, x2, height
+    return x
+
+
+def _fresh(kind: str = "lbmpc", **kw: object) -> LBMPCController:
+    return make_quadrotor_controller(kind, **kw)  # type: ignore[arg-type]
+
+
+def _random_case(rng: np.random.Generator, oracle) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A state near hover, β in its box, a set point up to ~1 m away (some ω / U active)."""
+    x = hover(rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(0.5, 2.0))
+    x[[1, 5, 9]] += rng.uniform(-0.5, 0.5, 3)
+    x[[2, 6]] += rng.uniform(-0.1, 0.1, 2)
+    beta = rng.uniform(oracle.beta_min, oracle.beta_max)
+    sp = np.array([x[0], x[4], x[8]]) + rng.uniform(-1.0, 1.0, 3)
+    sp = np.clip(sp, [-1.8, -2.8, 0.3], [1.8, 2.8, 2.8])
+    return x, beta, sp
+
+
+# --------------------------------------------------------------------------- reference
+
+
+def _cvxpy_reference(ctrl: LBMPCController, x_hat, beta, sp):
+    """eq. (12)–(15) with ALL of x̄, x̃, ǔ, c, θ as variables, written independently."""
+    cp = pytest.importorskip("cvxpy")
+    p = ctrl.params
+    md, st = p.model, p.steady
+    n, m, N, nt = 10, 3, p.horizon, st.n_theta
+    F, H, z = quadrotor_oracle().matrices(beta)
+    # Target: learned eq. (6) with positions pinned (module docstring of lbmpc.lbmpc).
+    M = np.zeros((n + nt, n + m))
+    M[:n, :n] = md.A + F - np.eye(n)
+    M[:n, n:] = md.B + H
+    M[n + np.arange(3), [0, 4, 8]] = 1.0
+    sol = np.linalg.solve(M, np.concatenate([-(md.k + z), sp]))
+    x_s, u_s = sol[:n], sol[n:]
+    xb = cp.Variable((N + 1, n))
+    xt = cp.Variable((N + 1, n))
+    ub = cp.Variable((N, m))
+    c = cp.Variable((N, m))
+    th = cp.Variable(nt)
+    cons = [xb[0] == x_hat, xt[0] == x_hat]
+    lo_d, hi_d = quad.X_LOWER + quad.D_BOUND, quad.X_UPPER - quad.D_BOUND
+    for i in range(N):
+        cons += [
+            ub[i] == p.K @ xb[i] + c[i],
+            xb[i + 1] == md.A @ xb[i] + md.B @ ub[i] + md.k,
+            xt[i + 1] == (md.A + F) @ xt[i] + (md.B + H) @ ub[i] + md.k + z,
+            xb[i + 1] >= quad.X_LOWER, xb[i + 1] <= quad.X_UPPER,
+            ub[i] >= quad.U_LOWER, ub[i] <= quad.U_UPPER,
+        ]
+    cons += [xb[1] >= lo_d, xb[1] <= hi_d,
+             p.terminal.F @ cp.hstack([xb[1], th]) <= p.terminal.h]
+    Q, R, P = p.Q, p.R, p.P
+    cost = cp.quad_form(xt[N] - x_s, P) + p.theta_weight * cp.sum_squares(th - sp)
+    for j in range(N):
+        cost += cp.quad_form(xt[j] - x_s, Q) + cp.quad_form(ub[j] - u_s, R)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal"
+    return c.value, th.value, prob.value, x_s, u_s
+
+
+def test_condensed_optimum_equals_uncondensed_cvxpy_reference() -> None:
+    ctrl = _fresh("lbmpc")
+    rng = np.random.default_rng(0)
+    n_active = 0
+    for _ in range(16):
+        x, beta, sp = _random_case(rng, quadrotor_oracle())
+        info = ctrl.solve_at(x, sp, beta)
+        assert info.status is StepStatus.OPTIMAL, info.message
+        c_ref, th_ref, obj_ref, x_s, u_s = _cvxpy_reference(ctrl, x, beta, sp)
+        np.testing.assert_allclose(info.x_s, x_s, atol=1e-9)
+        np.testing.assert_allclose(info.u_s, u_s, atol=1e-9)
+        assert info.objective == pytest.approx(obj_ref, rel=1e-6, abs=1e-6)
+        np.testing.assert_allclose(info.c, c_ref, atol=2e-4)
+        np.testing.assert_allclose(info.theta, th_ref, atol=2e-3)
+        res = ctrl.last_qp_result
+        assert res is not None and res.y is not None
+        n_active += int(np.count_nonzero(np.abs(res.y) > 1e-9) > 0)
+    assert n_active >= 5  # the cases exercise active constraints, not only LQR
+
+
+def _kkt_residuals(ctrl: LBMPCController, info) -> tuple[float, float, float]:
+    qp = ctrl.qp
+    res = ctrl.last_qp_result
+    mu, y = np.asarray(res.x), np.asarray(res.y)
+    v1 = qp.lsq_target(info.x_hat, info.x_s, info.u_s, info.setpoint)
+    v = -2.0 * qp.W1.T @ v1
+    bL, bU = qp.bounds(info.x_hat)
+    r = qp.U @ mu
+    stat = np.linalg.norm(qp.hessian @ mu + v + qp.U.T @ y) / max(1.0, np.linalg.norm(v))
+    primal = max(0.0, float(np.max(bL - r)), float(np.max(r - bU)))
+    # y_i > 0 only at the upper bound, y_i < 0 only at the lower bound.
+    up, lo = y > 0, y < 0
+    comp = max(float(np.max(np.abs(y[up] * (bU[up] - r[up])), initial=0.0)),
+               float(np.max(np.abs(y[lo] * (r[lo] - bL[lo])), initial=0.0)))
+    return stat, primal, comp
+
+
+def test_kkt_residuals_of_solved_qps_are_small() -> None:
+    ctrl = _fresh("lbmpc")
+    rng = np.random.default_rng(1)
+    for _ in range(30):
+        x, beta, sp = _random_case(rng, quadrotor_oracle())
+        info = ctrl.solve_at(x, sp, beta)
+        assert info.status is StepStatus.OPTIMAL
+        stat, primal, comp = _kkt_residuals(ctrl, info)
+        assert stat < 1e-8 and primal < 1e-8 and comp < 1e-7
+
+
+# --------------------------------------------------------------------------- equivalences
+
+
+def test_linear_mpc_with_inactive_constraints_is_lqr() -> None:
+    """Oracle off and no active constraint: u = u_s + K(x̂ − x_s) (P from the DARE, eq. 16)."""
+    ctrl = _fresh("linear")
+    st, K = quad.steady_state(), quad.gains().K
+    rng = np.random.default_rng(2)
+    for _ in range(10):
+        sp = np.array([rng.uniform(-1, 1), rng.uniform(-1, 1), rng.uniform(0.8, 2.0)])
+        x = st.x_s(sp) + 0.02 * rng.standard_normal(10)
+        info = ctrl.solve_at(x, sp, np.zeros(12))
+        assert info.status is StepStatus.OPTIMAL
+        np.testing.assert_array_equal(ctrl.last_qp_result.y, 0.0)  # nothing active
+        np.testing.assert_allclose(info.u, st.u_s(sp) + K @ (x - st.x_s(sp)), atol=1e-8)
+        np.testing.assert_allclose(info.theta, sp, atol=1e-10)
+        np.testing.assert_array_equal(info.F, 0.0)
+        np.testing.assert_array_equal(info.z, 0.0)
+
+
+def test_theta_regulariser_does_not_change_c_while_omega_is_inactive() -> None:
+    a = _fresh("lbmpc", theta_weight=1e-3)
+    b = _fresh("lbmpc", theta_weight=10.0)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        x, beta, _ = _random_case(rng, quadrotor_oracle())
+        sp = np.array([x[0], x[4], x[8]]) + 0.05
+        ia, ib = a.solve_at(x, sp, beta), b.solve_at(x, sp, beta)
+        np.testing.assert_allclose(ia.c, ib.c, atol=1e-8)
+        np.testing.assert_allclose(ia.theta, sp, atol=1e-8)
+
+
+def test_plan_is_consistent_and_satisfies_every_constraint() -> None:
+    ctrl = _fresh("lbmpc")
+    md, p = quad.nominal_model(), ctrl.params
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        x, beta, sp = _random_case(rng, quadrotor_oracle())
+        info = ctrl.solve_at(x, sp, beta)
+        F, H, z = info.F, info.H, info.z
+        np.testing.assert_allclose(info.x_bar[0], x)
+        np.testing.assert_allclose(info.x_tilde[0], x)
+        for j in range(p.horizon):
+            u = info.u_plan[j]
+            np.testing.assert_allclose(u, p.K @ info.x_bar[j] + info.c[j], atol=1e-9)
+            np.testing.assert_allclose(info.x_bar[j + 1], md.A @ info.x_bar[j] + md.B @ u + md.k,
+                                       atol=1e-9)
+            np.testing.assert_allclose(
+                info.x_tilde[j + 1],
+                (md.A + F) @ info.x_tilde[j] + (md.B + H) @ u + md.k + z, atol=1e-9)
+        tol = 1e-7
+        assert np.all(info.x_bar[1:] >= quad.X_LOWER - tol)
+        assert np.all(info.x_bar[1:] <= quad.X_UPPER + tol)
+        assert np.all(info.u_plan >= quad.U_LOWER - tol)
+        assert np.all(info.u_plan <= quad.U_UPPER + tol)
+        assert np.all(np.abs(info.x_bar[1] - (quad.X_LOWER + quad.X_UPPER) / 2)
+                      <= (quad.X_UPPER - quad.X_LOWER) / 2 - quad.D_BOUND + tol)
+        assert p.terminal.contains(np.concatenate([info.x_bar[1], info.theta]), tol)
+        np.testing.assert_allclose(info.u, info.u_plan[0])
+
+
+@pytest.mark.parametrize("qp_form", ["qp", "lsq"])
+def test_all_solvers_and_both_forms_agree(qp_form: str) -> None:
+    names = available_solvers()
+    assert {"daqp", "quadprog", "osqp", "clarabel"} <= set(names)
+    ctrls = {s: _fresh("lbmpc", solver=s, qp_form=qp_form) for s in names}
+    ref = _fresh("lbmpc")
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        x, beta, sp = _random_case(rng, quadrotor_oracle())
+        base = ref.solve_at(x, sp, beta)
+        for name, ctrl in ctrls.items():
+            info = ctrl.solve_at(x, sp, beta)
+            assert info.status is StepStatus.OPTIMAL, (name, info.message)
+            tol = 1e-4 if name == "osqp" else 1e-6
+            np.testing.assert_allclose(info.c, base.c, atol=tol, err_msg=name)
+            assert info.objective == pytest.approx(base.objective, rel=1e-6, abs=1e-6)
+
+
+def test_unknown_solver_lists_installed_ones() -> None:
+    with pytest.raises(ValueError, match="installed: daqp"):
+        make_quadrotor_controller("lbmpc", solver="lssol")
+
+
+# --------------------------------------------------------------------------- the target
+
+
+def test_target_with_learning_off_is_the_nominal_steady_state() -> None:
+    md, st = quad.nominal_model(), quad.steady_state()
+    sp = np.array([0.3, -0.2, 1.4])
+    zero = (np.zeros((10, 10)), np.zeros((10, 3)), np.zeros(10))
+    for kind in ("learned", "paper", "nominal"):
+        x_s, u_s = learned_steady_state(md, st, *zero, sp, target=kind)
+        np.testing.assert_allclose(x_s, st.x_s(sp), atol=1e-12)
+        np.testing.assert_allclose(u_s, st.u_s(sp), atol=1e-12)
+
+
+def test_learned_target_is_an_equilibrium_of_the_learned_model_at_the_set_point() -> None:
+    md, st = quad.nominal_model(), quad.steady_state()
+    oracle = quadrotor_oracle()
+    beta = 0.7 * oracle.beta_max
+    F, H, z = oracle.matrices(beta)
+    sp = np.array([0.3, -0.2, 1.4])
+    x_s, u_s = learned_steady_state(md, st, F, H, z, sp)
+    np.testing.assert_allclose((md.A + F) @ x_s + (md.B + H) @ u_s + md.k + z, x_s, atol=1e-12)
+    np.testing.assert_allclose(x_s[[0, 4, 8]], sp, atol=1e-12)
+    # The literal IV-C formula keeps zero tilt, so it cannot cancel z on the ẋ rows.
+    xp, up = learned_steady_state(md, st, F, H, z, sp, target="paper")
+    assert np.linalg.norm((md.A + F) @ xp + (md.B + H) @ up + md.k + z - xp) > 1e-3
+
+
+def _true_model(beta: np.ndarray) -> LinearAffineModel:
+    md = quad.nominal_model()
+    F, H, z = quadrotor_oracle().matrices(beta)
+    return LinearAffineModel(md.A + F, md.B + H, md.C, md.k + z, md.dt)
+
+
+@pytest.mark.parametrize("target", ["learned", "paper"])
+def test_known_constant_beta_gives_zero_offset(target: str) -> None:
+    """True system x⁺ = (A+F*)x + (B+H*)u + k + z*, β* known: no steady-state offset.
+
+    The learned target reaches the set point exactly; the literal formula of IV-C
+    (zero tilt at x_s) leaves an offset when z acts on the lateral velocity rows.
+    """
+    oracle = quadrotor_oracle()
+    beta = 0.6 * oracle.beta_max
+    plant = LinearAffinePlant(_true_model(beta))
+    ctrl = _fresh("lbmpc", learning=False, target=target)
+    sp = np.array([0.3, -0.2, 1.2])
+    y = plant.reset(hover(0.0, 0.0, 1.0))
+    ctrl.reset(y, beta0=beta)
+    for _ in range(600):
+        u = ctrl.step(y, sp)
+        assert ctrl.last.status is StepStatus.OPTIMAL
+        y = plant.step(u)
+    err = np.abs(plant.state[[0, 4, 8]] - sp)
+    if target == "learned":
+        assert np.max(err) < 1e-6
+    else:
+        assert np.max(err) > 1e-3
+
+
+# --------------------------------------------------------------------------- run time
+
+
+def test_controller_protocol_reset_step_and_info() -> None:
+    ctrl = _fresh("lbmpc")
+    assert isinstance(ctrl, Controller)
+    assert ctrl.last is None
+    y0 = quad.nominal_model().C @ hover(-1.0)
+    ctrl.reset(y0)
+    np.testing.assert_allclose(ctrl.x_hat, hover(-1.0))
+    np.testing.assert_array_equal(ctrl.beta, 0.0)
+    u = ctrl.step(y0, [1.0, 0.0, 1.0])
+    info = ctrl.last
+    assert info.status is StepStatus.OPTIMAL and info.qp_status == "optimal"
+    assert u.shape == (3,) and np.all(u >= quad.U_LOWER) and np.all(u <= quad.U_UPPER)
+    assert info.c.shape == (15, 3) and info.theta.shape == (3,)
+    assert info.x_bar.shape == (16, 10) and info.x_tilde.shape == (16, 10)
+    assert info.u_plan.shape == (15, 3) and info.F.shape == (10, 10) and info.H.shape == (10, 3)
+    assert info.iterations >= 0 and np.isfinite(info.objective)
+    for t in (info.t_estimate, info.t_build, info.t_solve, info.t_total):
+        assert 0.0 <= t <= info.t_total
+
+
+def test_bad_arguments_raise_nan_measurement_is_rejected() -> None:
+    ctrl = _fresh("lbmpc")
+    y0 = quad.nominal_model().C @ hover()
+    with pytest.raises(ValueError, match=r"y0 must have shape \(5,\)"):
+        ctrl.reset(np.zeros(4))
+    ctrl.reset(y0)
+    with pytest.raises(ValueError, match=r"y must have shape \(5,\)"):
+        ctrl.step(np.zeros(6), SP)
+    with pytest.raises(ValueError, match=r"setpoint must have shape \(3,\)"):
+        ctrl.step(y0, [0.0, 1.0])
+    with pytest.raises(ValueError, match="setpoint must be finite"):
+        ctrl.step(y0, [np.nan, 0.0, 1.0])
+    y_bad = y0.copy()
+    y_bad[0] = np.nan
+    u = ctrl.step(y_bad, SP)  # documented policy: the estimator rejects it
+    assert np.all(np.isfinite(u)) and np.all(np.isfinite(ctrl.x_hat))
+    assert ctrl.estimator.last_rejected  # type: ignore[attr-defined]
+
+
+def test_infeasible_qp_falls_back_to_feedback_without_raising() -> None:
+    ctrl = _fresh("lbmpc")
+    x = hover(2.5)  # outside X: x̄_1 ∈ X ⊖ D cannot hold (no input moves x̄_1[0])
+    info = ctrl.solve_at(x, SP, np.zeros(12))
+    assert info.status is StepStatus.FALLBACK_FEEDBACK and info.qp_status == "infeasible"
+    st, Kb = quad.steady_state(), quad.gains().K_bar
+    expect = np.clip(st.u_s(SP) + Kb @ (x - st.x_s(SP)), quad.U_LOWER, quad.U_UPPER)
+    np.testing.assert_allclose(info.u, expect)
+    assert np.all(np.isnan(info.c))
+
+
+def test_failed_solver_falls_back_to_the_shifted_plan() -> None:
+    ctrl = _fresh("lbmpc")
+    x = hover(-1.0)
+    sp = np.array([0.0, 0.0, 1.0])
+    first = ctrl.solve_at(x, sp, np.zeros(12))
+    assert first.status is StepStatus.OPTIMAL
+
+    def fail() -> QPResult:
+        return QPResult(QPStatus.MAX_ITER, None, float("nan"), 1000, 0.0, "daqp")
+
+    ctrl._solver.solve = fail  # type: ignore[method-assign]
+    # From the predicted x̄_1 the shifted plan is the old plan one step on.
+    second = ctrl.solve_at(first.x_bar[1], sp, np.zeros(12))
+    assert second.status is StepStatus.FALLBACK_SHIFTED and second.qp_status == "max_iter"
+    np.testing.assert_allclose(second.u, first.u_plan[1], atol=1e-9)
+    np.testing.assert_allclose(second.theta, first.theta)
+
+    def boom() -> QPResult:
+        raise RuntimeError("backend crashed")
+
+    ctrl._solver.solve = boom  # type: ignore[method-assign]
+    third = ctrl.solve_at(second.x_bar[1], sp, np.zeros(12))
+    assert third.status is StepStatus.FALLBACK_SHIFTED and "backend crashed" in third.message
+    # A state far from the plan: the shifted plan is rejected, feedback takes over.
+    fourth = ctrl.solve_at(hover(1.99), sp, np.zeros(12))
+    assert fourth.status is StepStatus.FALLBACK_FEEDBACK
+
+
+def test_same_inputs_same_run() -> None:
+    runs = []
+    for _ in range(2):
+        ctrl = _fresh("lbmpc")
+        rng = np.random.default_rng(11)
+        y = quad.nominal_model().C @ hover(-1.0)
+        ctrl.reset(y)
+        us = []
+        for _ in range(60):
+            u = ctrl.step(y + 0.002 * rng.standard_normal(5), [1.0, 0.0, 1.0])
+            us.append(u)
+        runs.append((np.array(us), ctrl.beta))
+    np.testing.assert_array_equal(runs[0][0], runs[1][0])
+    np.testing.assert_array_equal(runs[0][1], runs[1][1])
+
+
+# --------------------------------------------------------------------------- options
+
+
+def test_tube_tightening_option() -> None:
+    """The original tube tightening: with the facts' D, U ⊖ K R_i is empty (i ≥ 6), so the
+    QP is infeasible and the controller falls back; with D/5 it is feasible and tighter."""
+    full = _fresh("linear", tightening="tube")
+    assert full.solve_at(hover(), SP, np.zeros(12)).status is StepStatus.FALLBACK_FEEDBACK
+    ctrl = _fresh("linear", tightening="tube", disturbance_scale=0.2)
+    info = ctrl.solve_at(hover(-1.0), SP, np.zeros(12))
+    assert info.status is StepStatus.OPTIMAL
+    assert "U-KR" in ctrl.qp.qp_labels and "X-R" in ctrl.qp.qp_labels
+
+
+def test_exact_Omega_terminal_set_on_a_small_model() -> None:
+    """terminal_set='Omega' on a double integrator, where Ω exists and is quick to compute."""
+    dt = 0.1
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    B = np.array([[dt**2 / 2], [dt]])
+    model = LinearAffineModel(A, B, np.array([[1.0, 0.0]]), np.zeros(2), dt)
+    steady = steady_state_parametrization(model, theta_outputs=(0,))
+    X = Polytope.from_bounds([-5.0, -2.0], [5.0, 2.0])
+    U = Polytope.from_bounds([-1.0], [1.0])
+    D = Box.symmetric([0.001, 0.002])
+    params = lbmpc_parameters(model, steady, Q=np.diag([1.0, 0.1]), R=np.eye(1), X=X, U=U,
+                              D=D, horizon=10, R_terminal=10 * np.eye(1), terminal_set="Omega")
+    assert params.terminal_name == "Omega"
+    from lbmpc.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.observer import observer_gain
+    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+
+    oracle = AffineOracle(2, 1, (OracleParameter("b", (OracleEntry("H", 1, 0),), -0.01, 0.01),))
+    ekf = DualEKF(model, oracle, observer_gain(A, model.C, [0.5, 0.6]),
+                  EKFTuning(np.eye(1) * 1e-4, np.zeros((2, 1)), np.eye(1) * 1e-6,
+                            np.eye(1) * 1e-8), learning=False)
+    ctrl = LBMPCController(params, ekf, oracle)
+    plant = LinearAffinePlant(model)
+    y = plant.reset(np.array([-3.0, 0.0]))
+    ctrl.reset(y)
+    for _ in range(200):
+        u = ctrl.step(y, [2.0])
+        assert ctrl.last.status is StepStatus.OPTIMAL
+        assert np.all(np.abs(u) <= 1.0 + 1e-9)
+        y = plant.step(u)
+    assert plant.state[0] == pytest.approx(2.0, abs=1e-3)
+
+
+def test_omega_is_rejected_for_the_quadrotor_where_it_does_not_exist() -> None:
+    with pytest.raises(ValueError, match="Ω of the quadrotor could not be computed"):
+        make_quadrotor_controller("lbmpc", terminal_set="Omega")
+
+
+# --------------------------------------------------------------------------- closed loop
+
+
+@pytest.mark.parametrize("kind", ["lbmpc", "linear"])
+def test_closed_loop_step_manoeuvre_on_the_simulator(kind: str) -> None:
+    """Both controllers fly the step manoeuvre on the nonlinear simulator, inside X."""
+    from lbmpc.closed_loop import run_closed_loop, step_manoeuvre
+    from lbmpc.simulator import QuadrotorSimulator
+
+    ctrl = _fresh(kind)
+    schedule = step_manoeuvre(repeats=1, settle=2.0, hold=3.5)
+    traj = run_closed_loop(QuadrotorSimulator(), ctrl, schedule, 9.0, x0=hover(-1.0), seed=0)
+    assert traj.meta.get("plant_status") in (None, "ok")
+    assert len(traj) == 360
+    assert np.all(traj.x_true >= quad.X_LOWER) and np.all(traj.x_true <= quad.X_UPPER)
+    assert np.all(traj.u >= quad.U_LOWER - 1e-12) and np.all(traj.u <= quad.U_UPPER + 1e-12)
+    # It gets there: within 10 cm of +1 m at the end of the up step, back near −1 m at the end.
+    t = traj.t
+    up_end = np.searchsorted(t, 5.5 - 1e-9) - 1
+    assert abs(traj.x_true[up_end, 0] - 1.0) < 0.1
+    assert abs(traj.x_true[-1, 0] + 1.0) < 0.1
+    # Height: the simulator's thrust differs from the nominal model; linear MPC has no
+    # way to learn it and holds a steady offset (~9 cm), LBMPC learns β7 (~1.5 cm).
+    assert abs(traj.x_true[-1, 8] - 1.0) < (0.03 if kind == "lbmpc" else 0.12)
+    assert set(traj.info["status"]) == {"optimal"}
+
+
+def test_horizon_option_and_quadrotor_make_controller() -> None:
+    ctrl = quad.make_controller("lbmpc", horizon=8)
+    assert isinstance(ctrl, LBMPCController)
+    assert ctrl.qp.n_var == 8 * 3 + 3
+    info = ctrl.solve_at(hover(-1.0), SP, np.zeros(12))
+    assert info.status is StepStatus.OPTIMAL and info.c.shape == (8, 3)
+    lin = quad.make_controller("linear")
+    assert not lin.estimator.learning  # type: ignore[attr-defined]
