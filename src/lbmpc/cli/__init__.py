@@ -4,13 +4,16 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
 __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 #: Subcommand modules under :mod:`lbmpc.cli`, in the order ``--help`` lists them.
-SUBCOMMANDS: tuple[str, ...] = ("demo", "simulate")
+SUBCOMMANDS: tuple[str, ...] = (
+    "demo", "simulate", "sets", "step", "mislearning", "ground_effect", "hover", "report",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -29,6 +32,10 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
+    # The controller's matrices are tiny (48 variables): BLAS threads only contend for
+    # the cores and multiply the step time (measured ~10x on 2 cores). Set before numpy loads.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     parser = build_parser()
     args = parser.parse_args(list(argv) if argv is not None else None)
     if not getattr(args, "func", None):

@@ -1,0 +1,206 @@
+"""``lbmpc sets``: the invariant-set question of paper IV-B, answered for the quadrotor.
+
+Prints the rows of X ⊖ D and of ω (eq. 11); whether Ω exists at the published D and,
+if not, why (the minimal disturbance-invariant set of A + BK̄ against X and U); the
+largest scaling α of D for which Ω(αD) is non-empty (bisection); and, at that α or a
+given one, the size of Ω and the time it took. Optionally saves the sets (NPZ) and
+plots 2-D projections (PNG).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers: Any) -> None:
+    """Add the ``sets`` subcommand to an argparse subparsers object."""
+    p = subparsers.add_parser(
+        "sets",
+        help="X ⊖ D, ω (eq. 11) and Ω (IV-A) for the quadrotor; does Ω exist?",
+        description=(
+            "Compute the constraint sets of the paper for the quadrotor with the sets of "
+            "quadrotor-facts.md: rows of X ⊖ D and ω, whether Ω exists (and why not), the "
+            "largest disturbance scaling α with Ω(αD) non-empty, and Ω's size and time."
+        ),
+    )
+    p.add_argument("--alpha", type=float, default=None,
+                   help="compute Ω for this scaling of D instead of bisecting for α*")
+    p.add_argument("--lam", type=float, default=0.99,
+                   help="scaling λ < 1 of the steady-state constraints (default 0.99)")
+    p.add_argument("--bisect-tol", type=float, default=1e-3,
+                   help="bisection tolerance on α (default 1e-3)")
+    p.add_argument("--max-iter", type=int, default=1000, help="iteration cap of the Ω recursion")
+    p.add_argument("--max-seconds", type=float, default=600.0,
+                   help="time cap of one Ω computation in seconds (default 600)")
+    p.add_argument("--general", action="store_true",
+                   help="run the joint (x, θ) recursion instead of the per-axis product (slow)")
+    p.add_argument("--save", action="store_true", help="save the sets to OUT/sets.npz")
+    p.add_argument("--plot", action="store_true", help="plot 2-D projections to OUT/sets.png")
+    p.add_argument("--out", type=Path, default=Path("results/sets"),
+                   help="output folder (default results/sets/)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``lbmpc sets``; returns the exit code."""
+    from lbmpc import quadrotor as quad
+    from lbmpc.invariant import (
+        InvariantSetStatus,
+        largest_disturbance_scaling,
+        maximal_invariant_set,
+        maximal_invariant_set_decoupled,
+        minimal_rpi_bounds,
+        outer_approximation,
+        scale_set,
+        steady_state_feasible,
+        tighten_by_disturbance,
+    )
+    from lbmpc.sets import Box, Polytope
+
+    if not 0.0 < args.lam <= 1.0:
+        print(f"error: --lam must lie in (0, 1], got {args.lam}")
+        return 2
+    if args.alpha is not None and not 0.0 < args.alpha <= 1.0:
+        print(f"error: --alpha must lie in (0, 1], got {args.alpha}")
+        return 2
+
+    model = quad.nominal_model()
+    steady = quad.steady_state()
+    K_bar = quad.gains().K_bar
+    X = Polytope.from_bounds(quad.X_LOWER, quad.X_UPPER)
+    U = Polytope.from_bounds(quad.U_LOWER, quad.U_UPPER)
+    D = Box.symmetric(quad.D_BOUND)
+    lam = float(args.lam)
+
+    XD = tighten_by_disturbance(X, D)
+    omega = outer_approximation(model, K_bar, X, U, D, steady)
+    omega_min = omega.remove_redundant()
+    print("Quadrotor sets (quadrotor-facts.md; K̄ = LQR(A, B, Q, 100R))")
+    print(f"  X ⊖ D : {XD.n_rows} rows")
+    print(f"  ω (eq. 11): {omega.n_rows} rows as laid out, {omega_min.n_rows} after removing "
+          "redundant rows")
+
+    def compute(alpha: float) -> Any:
+        Da = scale_set(D, alpha)
+        if args.general:
+            return maximal_invariant_set(model, K_bar, X, U, Da, steady, lam=lam,
+                                         max_iterations=args.max_iter, max_seconds=args.max_seconds)
+        return maximal_invariant_set_decoupled(
+            model, K_bar, X, U, Da, steady, quad.AXES, quad.AXIS_INPUTS, (0, 1, 2), lam=lam,
+            max_iterations=args.max_iter, max_seconds=args.max_seconds,
+        )
+
+    # Ω at the published D, and the reason in numbers.
+    A_K = model.A + model.B @ K_bar
+    rpi = minimal_rpi_bounds(A_K, D, eps=1e-9)
+    rpi_u = minimal_rpi_bounds(A_K, D, np.vstack([K_bar, -K_bar]), eps=1e-9)
+    half_x = 0.5 * (quad.X_UPPER - quad.X_LOWER)
+    fx = rpi.outer[:10]
+    print(f"\nΩ with λ = {lam}, D as published (α = 1):")
+    at_one = compute(1.0)
+    print(f"  status: {at_one.status.value} after {at_one.iterations} iterations, "
+          f"{at_one.elapsed:.2f} s")
+    names = ("x1", "ẋ1", "θ1", "θ̇1", "x2", "ẋ2", "θ2", "θ̇2", "x3", "ẋ3")
+    print("  minimal disturbance-invariant set F∞ of A + BK̄ (bounding box half-widths) vs X:")
+    for i, nm in enumerate(names):
+        flag = "  > X" if fx[i] > half_x[i] * lam else ""
+        print(f"    {nm:>3}: F∞ ±{fx[i]:.4g}   X half-width {half_x[i]:.4g}{flag}")
+    hover = steady.u_s(np.zeros(3))
+    room_hi = quad.U_UPPER - hover
+    room_lo = hover - quad.U_LOWER
+    fu_hi, fu_lo = rpi_u.outer[:3], rpi_u.outer[3:]
+    print("  K̄F∞ against U around the steady input u_s (hover thrust in u0):")
+    for j, nm in enumerate(("pitch", "roll", "thrust")):
+        flag = "  > U" if (fu_hi[j] > room_hi[j] or fu_lo[j] > room_lo[j]) else ""
+        print(f"    {nm:>6}: K̄F∞ +{fu_hi[j]:.4g}/-{fu_lo[j]:.4g}   room +{room_hi[j]:.4g}"
+              f"/-{room_lo[j]:.4g}{flag}")
+
+    # α*: bisection (screened by the steady-state test, which is exact; see the docs).
+    result = None
+    if args.alpha is None:
+        t0 = time.perf_counter()
+        scal = largest_disturbance_scaling(
+            compute, tol=args.bisect_tol,
+            screen=lambda a: steady_state_feasible(model, K_bar, X, U, scale_set(D, a), steady,
+                                                   lam=lam),
+        )
+        print(f"\nlargest α with Ω(αD) non-empty (bisection, tol {args.bisect_tol}): "
+              f"α* = {scal.alpha:.4f}  ({len(scal.history)} trials, "
+              f"{time.perf_counter() - t0:.1f} s)")
+        alpha = scal.alpha
+        result = scal.result
+    else:
+        alpha = float(args.alpha)
+    if result is None and alpha > 0:
+        result = compute(alpha)
+    if result is None:
+        print("  no α > 0 certified")
+        return 1
+    print(f"Ω(αD) at α = {alpha:.4f}: {result.status.value}, {result.rows} rows, "
+          f"{result.iterations} iterations, {result.elapsed:.1f} s")
+    if hasattr(result, "axes"):
+        for k, r in enumerate(result.axes):
+            print(f"    axis {k + 1}: {r.status.value}, {r.rows} rows, {r.iterations} iterations, "
+                  f"{r.elapsed:.1f} s")
+
+    if args.save or args.plot:
+        args.out.mkdir(parents=True, exist_ok=True)
+    if args.save:
+        path = args.out / "sets.npz"
+        np.savez(
+            path, X_minus_D_F=XD.F, X_minus_D_h=XD.h, omega_F=omega.F, omega_h=omega.h,
+            Omega_F=result.polytope.F, Omega_h=result.polytope.h, alpha=alpha, lam=lam,
+            Omega_status=result.status.value,
+        )
+        print(f"saved {path}")
+    if args.plot:
+        path = args.out / "sets.png"
+        label = "Ω" if result.status is InvariantSetStatus.CONVERGED else (
+            f"Ω outer bound ({result.status.value})"
+        )
+        _plot(result, omega_min, path, label, alpha)
+        print(f"saved {path}")
+    return 0
+
+
+def _projection(result: Any, dims: tuple[int, int]) -> Any:
+    """Ω projected onto two state coordinates; per-axis factor when Ω is a product (faster)."""
+    for states, factor in zip(getattr(result, "states", ()), getattr(result, "axes", ()),
+                              strict=False):
+        if all(d in states for d in dims):
+            return factor.polytope.project([states.index(d) for d in dims])
+    return result.polytope.project(list(dims))
+
+
+def _plot(result: Any, omega: Any, path: Path, label: str, alpha: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pairs = (((0, 1), "x1 [m]", "ẋ1 [m/s]"), ((4, 5), "x2 [m]", "ẋ2 [m/s]"),
+             ((8, 9), "x3 [m]", "ẋ3 [m/s]"))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4))
+    for ax, (dims, xl, yl) in zip(axes, pairs, strict=True):
+        for proj, name, style in ((omega.project(list(dims)), "ω (eq. 11), α = 1", "C1--"),
+                                  (_projection(result, dims), label, "C0-")):
+            V = proj.vertices()
+            c = V.mean(axis=0)
+            order = np.argsort(np.arctan2(V[:, 1] - c[1], V[:, 0] - c[0]))
+            V = np.vstack([V[order], V[order][:1]])
+            ax.plot(V[:, 0], V[:, 1], style, label=name)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+        ax.grid(True, alpha=0.3)
+    axes[0].legend()
+    fig.suptitle(f"Projections onto position–velocity planes (Ω at α = {alpha:.4f})")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
