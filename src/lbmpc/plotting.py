@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -15,7 +16,17 @@ from matplotlib.figure import Figure
 
 from lbmpc.closed_loop import Trajectory
 
-__all__ = ["LINE_STYLES", "new_figure", "plot_step_response", "save_figure"]
+__all__ = [
+    "DISPLAY_NAMES",
+    "LINE_STYLES",
+    "new_figure",
+    "plot_ground_effect",
+    "plot_hover",
+    "plot_mislearning",
+    "plot_step_overshoot",
+    "plot_step_response",
+    "save_figure",
+]
 
 #: Paper style (Fig. 1): reference dotted blue, LBMPC dashed red, linear MPC solid green.
 LINE_STYLES: dict[str, dict[str, object]] = {
@@ -24,6 +35,8 @@ LINE_STYLES: dict[str, dict[str, object]] = {
     "linear": {"color": "tab:green", "linestyle": "-", "linewidth": 1.2},
     "lqr": {"color": "tab:purple", "linestyle": "-.", "linewidth": 1.2},
 }
+#: Legend names of the controller labels.
+DISPLAY_NAMES: dict[str, str] = {"lbmpc": "LBMPC", "linear": "linear MPC", "lqr": "LQR"}
 _FALLBACK_COLORS = ("tab:orange", "tab:brown", "tab:gray", "tab:olive")
 _AXIS_LABELS = ("$x_1$ [m]", "$x_2$ [m]", "height $x_3$ [m]")
 _AXIS_STATES = (0, 4, 8)
@@ -57,6 +70,10 @@ def _style(label: str, i: int) -> dict[str, object]:
     return {"color": _FALLBACK_COLORS[i % len(_FALLBACK_COLORS)], "linestyle": "-"}
 
 
+def _name(label: str) -> str:
+    return DISPLAY_NAMES.get(label, label)
+
+
 def plot_step_response(
     runs: Mapping[str, Trajectory],
     *,
@@ -87,7 +104,7 @@ def plot_step_response(
     axes[0].step(first.t, first.setpoint[:, axis], where="post", label="reference",
                  **_style("reference", 0))  # type: ignore[arg-type]
     for i, (label, traj) in enumerate(runs.items()):
-        axes[0].plot(traj.t, traj.x_true[:, _AXIS_STATES[axis]], label=label,
+        axes[0].plot(traj.t, traj.x_true[:, _AXIS_STATES[axis]], label=_name(label),
                      **_style(label, i))  # type: ignore[arg-type]
     axes[0].set_ylabel(_AXIS_LABELS[axis])
     axes[0].legend(loc="best", fontsize="small")
@@ -96,7 +113,7 @@ def plot_step_response(
         axes[1].step(first.t, first.setpoint[:, 2], where="post", label="reference",
                      **_style("reference", 0))  # type: ignore[arg-type]
         for i, (label, traj) in enumerate(runs.items()):
-            axes[1].plot(traj.t, traj.x_true[:, 8], label=label,
+            axes[1].plot(traj.t, traj.x_true[:, 8], label=_name(label),
                          **_style(label, i))  # type: ignore[arg-type]
         axes[1].set_ylabel(_AXIS_LABELS[2])
         axes[1].grid(True, alpha=0.3)
@@ -106,4 +123,161 @@ def plot_step_response(
     if np.isfinite(first.t[-1]):
         for ax in axes:
             ax.set_xlim(float(first.t[0]), float(first.t[-1]))
+    return fig
+
+
+def plot_step_overshoot(comparison: Mapping[str, Any], *, title: str | None = None) -> Figure:
+    """Overshoot per step index of LBMPC and linear MPC, and LBMPC's reduction.
+
+    Parameters
+    ----------
+    comparison : mapping
+        :func:`lbmpc.scenarios.step_comparison` output (``per_step`` rows).
+    title : str, optional
+    """
+    rows = list(comparison.get("per_step", []))
+    if not rows:
+        raise ValueError("comparison has no per-step rows")
+    fig = new_figure(2, 1, size=(7.5, 5.0))
+    ax, ax2 = fig.axes
+    idx = np.array([r["index"] for r in rows]) + 1
+    w = 0.38
+    ax.bar(idx - w / 2, [r["overshoot_pct_lbmpc"] for r in rows], w, label="LBMPC",
+           color="tab:red", hatch="//", edgecolor="white")
+    ax.bar(idx + w / 2, [r["overshoot_pct_linear"] for r in rows], w, label="linear MPC",
+           color="tab:green")
+    ax.set_ylabel("overshoot [% of step]")
+    ax.legend(loc="best", fontsize="small")
+    ax.grid(True, axis="y", alpha=0.3)
+    red = [r["overshoot_reduction_pct"] for r in rows]
+    ax2.axhline(0.0, color="black", linewidth=0.8)
+    ax2.plot(idx, [np.nan if v is None else v for v in red], "o--", color="tab:red",
+             label="LBMPC overshoot reduction")
+    ax2.axhline(62.0, color="tab:blue", linestyle=":", label="paper, 4th step: 62 %")
+    ax2.set_ylabel("reduction [%]")
+    ax2.set_xlabel("step number (1 = first step after learning was switched on)")
+    ax2.legend(loc="best", fontsize="small")
+    ax2.grid(True, alpha=0.3)
+    for a in (ax, ax2):
+        a.set_xticks(idx)
+    if title:
+        ax.set_title(title)
+    return fig
+
+
+def _vlines(ax: Any, times: Sequence[float | None], **style: Any) -> None:
+    for t in times:
+        if t is not None:
+            ax.axvline(t, **style)
+
+
+def plot_mislearning(
+    runs: Mapping[str, Trajectory],
+    summary: Mapping[str, Any],
+    *,
+    contact_height: float = 0.13,
+    title: str | None = None,
+) -> Figure:
+    """Height on top, thrust command below, fall start and end marked (paper Fig. 2).
+
+    Parameters
+    ----------
+    runs : mapping label -> Trajectory
+        ``"lbmpc"`` (with the mis-learning) and optionally ``"linear"`` (reference).
+    summary : mapping
+        :func:`lbmpc.scenarios.mislearning_summary` (fall markers, learning-on time).
+    contact_height : float
+        Height of the tracked point at touchdown [m], drawn as a grey band.
+    """
+    fig = new_figure(2, 1, size=(7.5, 5.6))
+    ax, ax2 = fig.axes
+    first = next(iter(runs.values()))
+    ax.step(first.t, first.setpoint[:, 2], where="post", label="reference",
+            **_style("reference", 0))  # type: ignore[arg-type]
+    for i, (label, traj) in enumerate(runs.items()):
+        ax.plot(traj.t, traj.x_true[:, 8], label=_name(label), **_style(label, i))  # type: ignore[arg-type]
+        ax2.plot(traj.t, traj.u[:, 2], label=_name(label), **_style(label, i))  # type: ignore[arg-type]
+    ax.axhspan(0.0, contact_height, color="0.85", label="landing gear touches ground")
+    ax.axhline(0.0, color="black", linewidth=1.0)
+    marks = (summary.get("fall_start_s"), summary.get("fall_end_s"))
+    for a in (ax, ax2):
+        _vlines(a, marks, color="black", linestyle="--", linewidth=1.0)
+        _vlines(a, [summary.get("learn_on_s")], color="0.4", linestyle="-.", linewidth=0.8)
+        a.grid(True, alpha=0.3)
+    ax.set_ylim(bottom=-0.02)
+    ax.set_ylabel("height $x_3$ [m]")
+    ax2.set_ylabel("thrust command $u_3$ [N]")
+    ax2.set_xlabel("time [s]  (dash-dot: learning on; dashed: start and end of the fall)")
+    ax.legend(loc="lower right", fontsize="small")
+    if title:
+        ax.set_title(title)
+    for a in (ax, ax2):
+        a.set_xlim(float(first.t[0]), float(first.t[-1]))
+    return fig
+
+
+def plot_ground_effect(
+    runs: Mapping[str, Trajectory],
+    summary: Mapping[str, Any],
+    *,
+    b_10_3: float,
+    contact_height: float = 0.13,
+    title: str | None = None,
+) -> Figure:
+    """Height of each controller on top, LBMPC's β7 / B[10,3] in percent below.
+
+    Parameters
+    ----------
+    runs : mapping label -> Trajectory
+    summary : mapping
+        :func:`lbmpc.scenarios.ground_effect_summary` (entering/leaving times).
+    b_10_3 : float
+        Nominal B[10,3], the scale of β7.
+    contact_height : float
+        Height of the tracked point at touchdown [m].
+    """
+    fig = new_figure(2, 1, size=(7.5, 5.6))
+    ax, ax2 = fig.axes
+    first = next(iter(runs.values()))
+    ax.step(first.t, first.setpoint[:, 2], where="post", label="reference",
+            **_style("reference", 0))  # type: ignore[arg-type]
+    for i, (label, traj) in enumerate(runs.items()):
+        ax.plot(traj.t, traj.x_true[:, 8], label=_name(label), **_style(label, i))  # type: ignore[arg-type]
+        if "beta" in traj.info and label.startswith("lbmpc"):
+            ax2.plot(traj.t, traj.info["beta"][:, 6] / b_10_3 * 100.0, label=_name(label),
+                     **_style(label, i))  # type: ignore[arg-type]
+    ax.axhspan(0.0, contact_height, color="0.85", label="landing gear touches ground")
+    marks = (summary.get("t_enter_s"), summary.get("t_leave_s"))
+    for a in (ax, ax2):
+        _vlines(a, marks, color="black", linestyle="--", linewidth=0.8)
+        a.grid(True, alpha=0.3)
+    ax.set_ylim(bottom=0.0)
+    ax.set_ylabel("height $x_3$ [m]")
+    ax2.set_ylabel(r"$\beta_7 / B_{10,3}$ [%]")
+    ax2.set_xlabel("time [s]  (dashed: entering and leaving ground effect)")
+    ax.legend(loc="upper right", fontsize="small")
+    if title:
+        ax.set_title(title)
+    for a in (ax, ax2):
+        a.set_xlim(float(first.t[0]), float(first.t[-1]))
+    return fig
+
+
+def plot_hover(runs: Mapping[str, Trajectory], *, warmup: float = 0.0,
+               title: str | None = None) -> Figure:
+    """Position error per axis against time for each controller."""
+    fig = new_figure(3, 1, size=(7.5, 6.0))
+    for k, ax in enumerate(fig.axes):
+        for i, (label, traj) in enumerate(runs.items()):
+            ax.plot(traj.t, (traj.x_true[:, _AXIS_STATES[k]] - traj.setpoint[:, k]) * 100.0,
+                    label=_name(label), **_style(label, i))  # type: ignore[arg-type]
+        ax.axhline(0.0, **_style("reference", 0))  # type: ignore[arg-type]
+        if warmup > 0:
+            ax.axvspan(0.0, warmup, color="0.92")
+        ax.set_ylabel(f"error {('$x_1$', '$x_2$', '$x_3$')[k]} [cm]")
+        ax.grid(True, alpha=0.3)
+    fig.axes[0].legend(loc="best", fontsize="small")
+    fig.axes[-1].set_xlabel("time [s]  (grey: warm-up, not in the RMS)")
+    if title:
+        fig.axes[0].set_title(title)
     return fig

@@ -8,9 +8,24 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
-__all__ = ["ProgressBar", "add_run_options", "format_table", "output_dir", "write_json"]
+if TYPE_CHECKING:
+    from lbmpc.config import ExperimentConfig
+
+__all__ = [
+    "ProgressBar",
+    "add_run_options",
+    "add_scenario_options",
+    "controller_options",
+    "experiment_config",
+    "figure_formats",
+    "format_table",
+    "output_dir",
+    "progress_factory",
+    "seed_list",
+    "write_json",
+]
 
 
 def add_run_options(
@@ -99,3 +114,104 @@ class ProgressBar:
         if self.enabled:
             self.stream.write("\n")
             self.stream.flush()
+
+
+# ----------------------------------------------------------------------------- scenarios
+
+#: Controller options of the controller issue, as CLI flags: (flag, option, type, choices, help).
+_CONTROLLER_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
+    ("--horizon", "horizon", int, None, "MPC horizon N (default 15)"),
+    ("--solver", "solver", str, None, "QP solver backend (default daqp)"),
+    ("--terminal-set", "terminal_set", str, ("omega", "Omega"),
+     "terminal set: the outer approximation omega (default) or the exact Omega"),
+    ("--tightening", "tightening", str, ("first_step", "tube"), "constraint tightening"),
+    ("--qp-form", "qp_form", str, ("qp", "lsq"), "QP (29) or least-squares (27) form"),
+    ("--target", "target", str, ("learned", "paper", "nominal"), "steady-state target"),
+    ("--theta-weight", "theta_weight", float, None, "weight of the theta regulariser"),
+    ("--disturbance-scale", "disturbance_scale", float, None, "multiplier of the box D"),
+)
+#: Options that only LBMPC takes (linear MPC is LBMPC with learning off).
+_LBMPC_ONLY_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
+    ("--upsilon-scale", "upsilon_scale", float, None, "multiplier of the EKF's Upsilon"),
+)
+
+
+def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
+                         duration: float | None) -> None:
+    """Options every scenario subcommand takes.
+
+    ``--seed``, ``--duration``, ``--seeds``, ``--config``, ``--out``, ``--pdf``,
+    ``--no-progress`` and the controller options. Defaults are None so that a value
+    from the TOML file is only overridden by a flag that was actually given.
+    """
+    parser.add_argument("--config", metavar="TOML", default=None,
+                        help="read scenario, controller, plant and [truth] options from a "
+                        "TOML file (flags override it)")
+    parser.add_argument("--seed", type=int, default=None, help="noise seed (default 0)")
+    if duration is not None:
+        parser.add_argument("--duration", type=float, default=None,
+                            help=f"length of the run in seconds (default {duration:g})")
+    parser.add_argument("--seeds", type=int, default=1, metavar="N",
+                        help="also run N consecutive seeds from --seed and count, claim by "
+                        "claim, on how many the paper's claims hold (default 1)")
+    parser.add_argument("--out", default=out, help=f"output folder (default {out})")
+    parser.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
+    parser.add_argument("--no-progress", action="store_true", help="do not draw a progress bar")
+    group = parser.add_argument_group("controller options (both MPCs unless noted)")
+    for flag, _name, typ, choices, help_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS:
+        group.add_argument(flag, type=typ, choices=choices, default=None, help=help_)
+
+
+def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
+    """The checked TOML configuration named by ``--config`` (empty without one)."""
+    from lbmpc.config import load_experiment_config
+
+    path = getattr(args, "config", None)
+    if path is not None and not Path(path).is_file():
+        raise FileNotFoundError(f"config file {path} not found")
+    return load_experiment_config(path)
+
+
+def controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
+                       kinds: Sequence[str] = ("lbmpc", "linear")) -> dict[str, dict[str, Any]]:
+    """Options per controller kind: the config's, overridden by the flags given."""
+    common = {name: getattr(args, name, None) for _f, name, *_ in _CONTROLLER_FLAGS}
+    only = {name: getattr(args, name, None) for _f, name, *_ in _LBMPC_ONLY_FLAGS}
+    out: dict[str, dict[str, Any]] = {}
+    for kind in kinds:
+        over = dict(common) if kind != "lqr" else {}
+        if kind == "lbmpc":
+            over.update(only)
+        out[kind] = cfg.options_for(kind, **over)
+    return out
+
+
+def figure_formats(args: argparse.Namespace) -> tuple[str, ...]:
+    """PNG always, PDF with ``--pdf``."""
+    return ("png", "pdf") if getattr(args, "pdf", False) else ("png",)
+
+
+def progress_factory(args: argparse.Namespace) -> Any:
+    """A progress-bar factory honouring ``--no-progress``."""
+    enabled = not getattr(args, "no_progress", False)
+    return lambda label: ProgressBar(label, enabled=enabled)
+
+
+def seed_list(first: int, n: int) -> list[int]:
+    """``n`` consecutive seeds from ``first``."""
+    if n < 1:
+        raise ValueError(f"--seeds must be >= 1, got {n}")
+    return list(range(first, first + n))
+
+
+def write_seed_sweep(out: Path, seeds: Sequence[int],
+                     per_seed: Sequence[dict[str, Any]]) -> str:
+    """Write ``seeds.json`` (every seed's summaries and the claim counts); return a table."""
+    from lbmpc.report import claims_across_seeds, evaluate_claims
+
+    counts = claims_across_seeds(per_seed)
+    verdicts = [{c.key: c.verdict for c in evaluate_claims(s)} for s in per_seed]
+    write_json(out / "seeds.json", {"seeds": list(seeds), "summaries": list(per_seed),
+                                    "verdicts": verdicts, "claims": counts})
+    rows = [[c["claim"], f"{c['reproduced']}/{c['evaluated']}"] for c in counts]
+    return format_table(["claim", f"reproduced on (of {len(seeds)} seeds)"], rows)

@@ -1,0 +1,110 @@
+"""``lbmpc ground-effect``: companion paper Fig. 1, descend to 3 cm ground clearance and back."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from lbmpc.cli._common import (
+    add_scenario_options,
+    controller_options,
+    experiment_config,
+    figure_formats,
+    output_dir,
+    progress_factory,
+    seed_list,
+    write_json,
+    write_seed_sweep,
+)
+from lbmpc.plotting import plot_ground_effect, save_figure
+from lbmpc.scenarios import B_10_3, GroundEffectScenario, run_ground_effect_scenario
+
+__all__ = ["execute", "register", "run", "scenario_from_args", "sweep"]
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "ground-effect",
+        help="companion paper Fig. 1: 3 cm ground clearance, beta7 against time",
+        description="Hover out of ground effect, command 3 cm ground clearance (x3 = 0.16 m), "
+        "then back. Plots beta7 / B[10,3] in percent against time and flies the same "
+        "manoeuvre under linear MPC.",
+    )
+    add_scenario_options(p, out="results/ground-effect",
+                         duration=GroundEffectScenario().run_length())
+    p.add_argument("--high", type=float, default=None, help="height out of ground effect [m]")
+    p.add_argument("--low", type=float, default=None, help="low set point [m] (0.16)")
+    p.add_argument("--hold", type=float, default=None, help="time at the low set point [s]")
+    p.set_defaults(func=run)
+
+
+def scenario_from_args(args: argparse.Namespace, cfg: Any) -> GroundEffectScenario:
+    """The scenario: defaults < TOML [scenario] < flags."""
+    return cfg.scenario_as(
+        GroundEffectScenario, seed=getattr(args, "seed", None),
+        duration=getattr(args, "duration", None),
+        high=getattr(args, "high", None), low=getattr(args, "low", None),
+        hold=getattr(args, "hold", None))
+
+
+def execute(sc: GroundEffectScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Path, *,
+            formats: Sequence[str] = ("png",), progress: Any = None
+            ) -> tuple[dict[str, Any], list[str]]:
+    """Fly, write trajectories, metrics and the figure; return summaries and text."""
+    res = run_ground_effect_scenario(sc, controller_options=opts, truth=cfg.truth,
+                                     plant_options=cfg.plant_options, progress=progress)
+    for label, traj in res.trajectories.items():
+        traj.save_csv(out / f"trajectory_{label}.csv")
+    write_json(out / "metrics.json", {"config": res.config, "metrics": res.metrics,
+                                      "summary": res.summary})
+    fig = plot_ground_effect(res.trajectories, res.summary, b_10_3=B_10_3,
+                             contact_height=res.config["truth"]["ground_contact_height"],
+                             title=f"Ground effect: {sc.high:g} m -> {sc.low:g} m -> {sc.high:g} m")
+    save_figure(fig, out / "ground_effect.png", formats)
+    s = res.summary
+
+    def f(v: Any, fmt: str = ".2f") -> str:
+        return "—" if v is None else format(v, fmt)
+
+    text = [
+        f"beta7/B[10,3]: {f(s.get('beta7_baseline_pct'))} % out of ground effect -> "
+        f"{f(s.get('beta7_plateau_pct'))} % at the low set point (rise "
+        f"{f(s.get('beta7_rise_pct'))} points; true thrust excess there "
+        f"{f(s.get('true_thrust_excess_at_low_pct'))} %)",
+        f"90 % of the rise {f(s.get('t_rise_90_s'))} s after entering ground effect "
+        f"(t = {f(s.get('t_enter_s'))} s); 90 % of the fall {f(s.get('t_fall_90_s'))} s after "
+        f"leaving (t = {f(s.get('t_leave_s'))} s)",
+    ]
+    for label in res.trajectories:
+        text.append(f"{label}: mean height at the low set point "
+                    f"{f(s.get(f'{label}_low_height_mean_m'), '.3f')} m (error "
+                    f"{f(100 * (s.get(f'{label}_low_height_error_m') or 0), '+.1f')} cm), "
+                    f"min {f(s.get(f'{label}_min_height_m'), '.3f')} m, plant "
+                    f"{s.get(f'{label}_plant_status')}")
+    return {"ground_effect": s}, text
+
+
+def sweep(sc: GroundEffectScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
+          cfg: Any) -> list[dict[str, Any]]:
+    """Summaries for each seed, nothing written."""
+    return [{"ground_effect": run_ground_effect_scenario(
+        replace(sc, seed=seed), controller_options=opts, truth=cfg.truth,
+        plant_options=cfg.plant_options).summary} for seed in seeds]
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = experiment_config(args)
+    sc = scenario_from_args(args, cfg)
+    opts = controller_options(args, cfg)
+    out = output_dir(args.out)
+    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
+                      progress=progress_factory(args))
+    print("\n".join(text))
+    if args.seeds > 1:
+        seeds = seed_list(sc.seed, args.seeds)
+        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
+    print(f"wrote results to {out}/")
+    return 0

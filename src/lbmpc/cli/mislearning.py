@@ -1,0 +1,104 @@
+"""``lbmpc mislearning``: the paper's Fig. 2, learning switched on with Υ grossly inflated."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from lbmpc.cli._common import (
+    add_scenario_options,
+    controller_options,
+    experiment_config,
+    figure_formats,
+    output_dir,
+    progress_factory,
+    seed_list,
+    write_json,
+    write_seed_sweep,
+)
+from lbmpc.plotting import plot_mislearning, save_figure
+from lbmpc.scenarios import MislearningScenario, run_mislearning_scenario
+
+__all__ = ["execute", "register", "run", "scenario_from_args", "sweep"]
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "mislearning",
+        help="paper Fig. 2: hover, then learning on with an inflated Upsilon",
+        description="Hover at 0.85 m under linear MPC (LBMPC with learning off); at "
+        "--learn-on the learning goes on with the EKF's Upsilon multiplied by "
+        "--upsilon-scale. Reports the parameters at their bounds, the fall, the QP status "
+        "and the final hover; plots height and thrust command as the paper's Fig. 2.",
+    )
+    add_scenario_options(p, out="results/mislearning", duration=MislearningScenario().duration)
+    p.add_argument("--height", type=float, default=None, help="hover height [m] (0.85)")
+    p.add_argument("--learn-on", type=float, default=None, help="time learning goes on [s] (5)")
+    p.set_defaults(func=run)
+
+
+def scenario_from_args(args: argparse.Namespace, cfg: Any) -> MislearningScenario:
+    """The scenario: defaults < TOML [scenario] < flags (``--upsilon-scale`` included)."""
+    return cfg.scenario_as(
+        MislearningScenario, seed=getattr(args, "seed", None),
+        duration=getattr(args, "duration", None), height=getattr(args, "height", None),
+        learn_on=getattr(args, "learn_on", None),
+        upsilon_scale=getattr(args, "upsilon_scale", None))
+
+
+def execute(sc: MislearningScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Path, *,
+            formats: Sequence[str] = ("png",), progress: Any = None
+            ) -> tuple[dict[str, Any], list[str]]:
+    """Fly, write trajectories, metrics and the figure; return summaries and text."""
+    res = run_mislearning_scenario(sc, controller_options=opts, truth=cfg.truth,
+                                   plant_options=cfg.plant_options, progress=progress)
+    for label, traj in res.trajectories.items():
+        traj.save_csv(out / f"trajectory_{label}.csv")
+    write_json(out / "metrics.json", {"config": res.config, "metrics": res.metrics,
+                                      "summary": res.summary})
+    contact = res.config["truth"]["ground_contact_height"]
+    fig = plot_mislearning(res.trajectories, res.summary, contact_height=contact,
+                           title=f"Mis-learning: Upsilon x {sc.upsilon_scale:g}, hover at "
+                           f"{sc.height:g} m")
+    save_figure(fig, out / "mislearning.png", formats)
+    s = res.summary
+    text = [
+        f"learning on at {s['learn_on_s']:.1f} s with Upsilon x {sc.upsilon_scale:g}",
+        f"parameters at a bound: {s.get('n_params_at_bound')} of 12 "
+        f"({', '.join(s.get('params_at_bound', []))})",
+        f"hover before {s['hover_height_before_m']:.3f} m; fall {s['fall_start_s']:.2f} s -> "
+        f"{s['fall_end_s']:.2f} s, minimum height {s['min_height_m']:.3f} m "
+        f"(drop {s['drop_m']:.3f} m, landing-gear clearance {s['min_gear_clearance_m']:.3f} m)",
+        f"QP: {s['qp_status_counts']}, fallback steps {s['qp_fallbacks']}",
+        f"final hover {s['final_height_mean_m']:.3f} m, std {100 * s['final_height_std_m']:.2f} cm;"
+        f" plant {s['plant_status']}",
+    ]
+    if "linear_final_height_mean_m" in s:
+        text.append(f"linear MPC (no learning) hovers at {s['linear_final_height_mean_m']:.3f} m")
+    return {"mislearning": s}, text
+
+
+def sweep(sc: MislearningScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
+          cfg: Any) -> list[dict[str, Any]]:
+    """Summaries for each seed, nothing written."""
+    return [{"mislearning": run_mislearning_scenario(
+        replace(sc, seed=seed), controller_options=opts, truth=cfg.truth,
+        plant_options=cfg.plant_options, with_linear=False).summary} for seed in seeds]
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = experiment_config(args)
+    sc = scenario_from_args(args, cfg)
+    opts = controller_options(args, cfg)
+    out = output_dir(args.out)
+    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
+                      progress=progress_factory(args))
+    print("\n".join(text))
+    if args.seeds > 1:
+        seeds = seed_list(sc.seed, args.seeds)
+        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
+    print(f"wrote results to {out}/")
+    return 0

@@ -1,0 +1,160 @@
+"""``lbmpc step``: the paper's Fig. 1, repeated ±1 m steps with LBMPC and linear MPC."""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from lbmpc.cli._common import (
+    add_scenario_options,
+    controller_options,
+    experiment_config,
+    figure_formats,
+    format_table,
+    output_dir,
+    progress_factory,
+    seed_list,
+    write_json,
+    write_seed_sweep,
+)
+from lbmpc.plotting import plot_step_overshoot, plot_step_response, save_figure
+from lbmpc.scenarios import MPC_CONTROLLERS, ScenarioResult, StepScenario, run_step_scenario
+
+__all__ = ["comparison_rows", "execute", "register", "run", "scenario_from_args", "sweep",
+           "write_step_outputs"]
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "step",
+        help="paper Fig. 1: repeated x1 steps, LBMPC against linear MPC",
+        description="Hover at x1 = -1 m; command +1 m for 3.5 s, then -1 m; repeated. LBMPC "
+        "(learning on from t = 0) and linear MPC fly the same plant, noise and seed. Also "
+        "flies a closer-spaced variant (--close-hold). Writes trajectories (CSV), "
+        "metrics (JSON) and figures to --out.",
+    )
+    add_scenario_options(p, out="results/step", duration=StepScenario().run_length())
+    p.add_argument("--repeats", type=int, default=None, help="up-and-down pairs (default 6)")
+    p.add_argument("--hold", type=float, default=None, help="time at each position [s] (3.5)")
+    p.add_argument("--close-hold", type=float, default=None,
+                   help="hold of the closer-spaced variant [s] (default 2.5; 0: skip it)")
+    p.add_argument("--height", type=float, default=None, help="hover height [m] (1.0)")
+    p.add_argument("--figure-dir", default=None,
+                   help="also copy step_response.png there (e.g. docs/figures)")
+    p.set_defaults(func=run)
+
+
+def scenario_from_args(args: argparse.Namespace, cfg: Any) -> StepScenario:
+    """The scenario: defaults < TOML [scenario] < flags."""
+    return cfg.scenario_as(
+        StepScenario, seed=getattr(args, "seed", None), duration=getattr(args, "duration", None),
+        repeats=getattr(args, "repeats", None), hold=getattr(args, "hold", None),
+        close_hold=getattr(args, "close_hold", None), height=getattr(args, "height", None))
+
+
+def write_step_outputs(result: ScenarioResult, out: Path, *, title: str,
+                       formats: Sequence[str] = ("png",)) -> list[Path]:
+    """Trajectory CSVs, the metrics JSON and the figures of a step scenario."""
+    files = [traj.save_csv(out / f"trajectory_{label}.csv")
+             for label, traj in result.trajectories.items()]
+    files.append(write_json(out / "metrics.json", {"config": result.config,
+                                                   "metrics": result.metrics,
+                                                   "summary": result.summary}))
+    fig = plot_step_response(result.trajectories, axis=0, title=title)
+    files.extend(save_figure(fig, out / "step_response.png", formats))
+    if result.summary.get("per_step"):
+        fig = plot_step_overshoot(result.summary, title="Overshoot per step")
+        files.extend(save_figure(fig, out / "step_overshoot.png", formats))
+    return files
+
+
+def comparison_rows(summary: dict[str, Any]) -> list[list[object]]:
+    """One row per step: overshoots, reduction, rise times."""
+    nan = float("nan")
+    rows: list[list[object]] = []
+    for r in summary.get("per_step", []):
+        red = r["overshoot_reduction_pct"]
+        rows.append([r["index"] + 1, f"{r['target']:+.1f}", r["overshoot_pct_lbmpc"],
+                     r["overshoot_pct_linear"], nan if red is None else red,
+                     r["rise_time_lbmpc"] or nan, r["rise_time_linear"] or nan,
+                     r["settling_time_lbmpc"] or nan, r["settling_time_linear"] or nan])
+    return rows
+
+
+COMPARISON_HEADERS = ["step", "to m", "OS LBMPC %", "OS linear %", "OS reduction %",
+                      "rise LBMPC s", "rise linear s", "settle LBMPC s", "settle linear s"]
+
+
+def execute(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Path, *,
+            formats: Sequence[str] = ("png",), progress: Any = None,
+            controllers: Sequence[str] = MPC_CONTROLLERS) -> tuple[dict[str, Any], list[str]]:
+    """Fly the scenario (and its close variant), write everything; return summaries and text."""
+    text: list[str] = []
+    summaries: dict[str, Any] = {}
+    variants: list[tuple[str, StepScenario, Path]] = [("step", sc, out)]
+    close = sc.close_variant()
+    if close is not None:
+        variants.append(("step_close", close, out / "close"))
+    for key, scen, where in variants:
+        res = run_step_scenario(scen, controllers, controller_options=opts, truth=cfg.truth,
+                                plant_options=cfg.plant_options, progress=progress)
+        output_dir(where)
+        label = "3.5 s" if key == "step" else "closer-spaced"
+        write_step_outputs(res, where, formats=formats,
+                           title=f"Steps on x1 every {scen.hold:g} s, nonlinear simulator")
+        summaries[key] = res.summary
+        text.append(f"{label} steps (hold {scen.hold:g} s):")
+        if res.summary:
+            text.append(format_table(COMPARISON_HEADERS, comparison_rows(res.summary)))
+            later = res.summary["later"]
+            if later:
+                text.append(f"steps {res.summary['later_from'] + 1}+: mean overshoot LBMPC "
+                            f"{later['overshoot_pct_lbmpc']:.2f} % vs linear MPC "
+                            f"{later['overshoot_pct_linear']:.2f} %")
+        for lab, m in res.metrics.items():
+            text.append(f"{lab}: state-constraint violations {m['state_constraint_violations']}, "
+                        f"controller status {m.get('controller_status_counts')}, plant "
+                        f"{m['plant_status']}")
+        text.append("")
+    return summaries, text
+
+
+def sweep(sc: StepScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
+          cfg: Any) -> list[dict[str, Any]]:
+    """Summaries (main and close variant) for each seed, nothing written."""
+    from dataclasses import replace
+
+    per_seed = []
+    for seed in seeds:
+        s = replace(sc, seed=seed)
+        entry = {"step": run_step_scenario(s, controller_options=opts, truth=cfg.truth,
+                                           plant_options=cfg.plant_options).summary}
+        close = s.close_variant()
+        if close is not None:
+            entry["step_close"] = run_step_scenario(close, controller_options=opts,
+                                                    truth=cfg.truth,
+                                                    plant_options=cfg.plant_options).summary
+        per_seed.append(entry)
+    return per_seed
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = experiment_config(args)
+    sc = scenario_from_args(args, cfg)
+    opts = controller_options(args, cfg)
+    out = output_dir(args.out)
+    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
+                      progress=progress_factory(args))
+    print("\n".join(text))
+    if args.figure_dir:
+        dest = output_dir(args.figure_dir) / "step_response.png"
+        shutil.copyfile(out / "step_response.png", dest)
+        print(f"copied the step figure to {dest}")
+    if args.seeds > 1:
+        seeds = seed_list(sc.seed, args.seeds)
+        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
+    print(f"wrote results to {out}/")
+    return 0

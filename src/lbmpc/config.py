@@ -1,0 +1,364 @@
+"""Experiment configuration from TOML files (stdlib :mod:`tomllib`).
+
+A configuration file describes one scenario run: the scenario's own options, the
+controller options of :func:`lbmpc.lbmpc.make_quadrotor_controller`, the plant
+options of :class:`lbmpc.simulator.QuadrotorSimulator` and the simulator's truth
+parameters (:class:`lbmpc.simulator.QuadrotorTruth`). Every table is optional::
+
+    [scenario]            # fields of the scenario's dataclass, e.g. StepScenario
+    seed = 0
+    hold = 3.5
+
+    [controller]          # options for every MPC controller of the run
+    horizon = 15
+    solver = "daqp"
+
+    [controller.lbmpc]    # options for one controller kind only (override the above)
+    upsilon_scale = 1.0
+
+    [plant]               # simulator options
+    noise_std = [0.002, 0.003, 0.002, 0.003, 0.002]
+    substeps = 25
+
+    [truth]               # QuadrotorTruth fields; unset fields keep the defaults
+    thrust_ratio = 0.9373
+
+Unknown tables or keys and values of the wrong type raise :class:`ConfigError` (a
+:class:`ValueError`) naming the file, the table and the key, so that a typo never
+silently falls back to a default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+__all__ = [
+    "CONTROLLER_KINDS",
+    "ConfigError",
+    "ExperimentConfig",
+    "controller_option_names",
+    "dataclass_from_mapping",
+    "load_experiment_config",
+    "plant_options_from_mapping",
+    "read_toml",
+    "truth_from_mapping",
+]
+
+#: Controller kinds a ``[controller.<kind>]`` table may name.
+CONTROLLER_KINDS: tuple[str, ...] = ("lbmpc", "linear", "lqr")
+
+#: Top-level tables a configuration file may have.
+_TABLES: tuple[str, ...] = ("scenario", "controller", "plant", "truth")
+
+#: Simulator options settable from ``[plant]`` (constant vectors only for wind/force:
+#: a TOML file cannot hold a function of time).
+_PLANT_KEYS: dict[str, str] = {
+    "substeps": "int",
+    "noise_std": "vector5",
+    "wind": "vector3",
+    "disturbance_force": "vector3",
+}
+
+T = TypeVar("T")
+
+
+class ConfigError(ValueError):
+    """A configuration file or mapping that does not describe a valid run."""
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _where(source: str, table: str, key: str | None = None) -> str:
+    loc = f"[{table}]" if key is None else f"[{table}] {key}"
+    return f"{source}: {loc}" if source else loc
+
+
+def _type_name(value: object) -> str:
+    return type(value).__name__
+
+
+def _coerce(value: Any, annotation: Any, where: str) -> Any:
+    """Check ``value`` against a (simple) type annotation and convert it.
+
+    Handles ``float``, ``int``, ``bool``, ``str``, ``X | None``, ``tuple[float, ...]``
+    and fixed-length ``tuple[float, float]``; ints are accepted where a float is due
+    (TOML writes ``1`` for ``1.0``), bools never are.
+    """
+    origin = typing.get_origin(annotation)
+    if origin in (typing.Union, types.UnionType):
+        args = typing.get_args(annotation)
+        errors = []
+        for arg in args:
+            if arg is type(None):
+                continue
+            try:
+                return _coerce(value, arg, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0] if errors else f"{where}: unsupported value {value!r}")
+    if origin is tuple:
+        args = typing.get_args(annotation)
+        if not isinstance(value, list | tuple):
+            raise ConfigError(f"{where}: expected an array, got {_type_name(value)} {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(v, args[0], f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected an array of {len(args)} values, "
+                              f"got {len(value)}")
+        return tuple(_coerce(v, a, f"{where}[{i}]") for i, (v, a) in
+                     enumerate(zip(value, args, strict=True)))
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {_type_name(value)} {value!r}")
+        if not math.isfinite(float(value)):
+            raise ConfigError(f"{where}: expected a finite number, got {value!r}")
+        return float(value)
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {_type_name(value)} {value!r}")
+        return int(value)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {_type_name(value)} "
+                              f"{value!r}")
+        return value
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {_type_name(value)} {value!r}")
+        return value
+    # Anything else (e.g. dict-valued controller options) is passed through unchecked.
+    return value
+
+
+def dataclass_from_mapping(cls: type[T], data: Mapping[str, Any], *, where: str = "",
+                           base: T | None = None) -> T:
+    """Build the dataclass ``cls`` from ``data``, checking names and types of the fields.
+
+    Parameters
+    ----------
+    cls : dataclass type
+    data : mapping
+        Field values; fields not given keep ``base``'s values (or the defaults).
+    where : str
+        Location for error messages, e.g. ``"step.toml: [scenario]"``.
+    base : instance of cls, optional
+        Values for the fields ``data`` does not give.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown field or a value of the wrong type.
+    """
+    if not dataclasses.is_dataclass(cls):
+        raise TypeError(f"{cls!r} is not a dataclass")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.init}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+                          f"{', '.join(sorted(fields))}")
+    kwargs = {k: _coerce(v, hints[k], f"{where} {k}".strip()) for k, v in data.items()}
+    try:
+        if base is not None:
+            return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"{where}: {exc}") from exc
+
+
+def truth_from_mapping(data: Mapping[str, Any], *, where: str = "[truth]") -> Any:
+    """A :class:`~lbmpc.simulator.QuadrotorTruth` with the given fields (defaults elsewhere).
+
+    A key ``preset = "nominal"`` starts from :meth:`QuadrotorTruth.nominal` (the nominal
+    model's physics) instead of the default truth; the other keys then override it.
+    """
+    from lbmpc.simulator import QuadrotorTruth
+
+    values = dict(data)
+    preset = values.pop("preset", "default")
+    if preset not in ("default", "nominal"):
+        raise ConfigError(f"{where} preset: expected 'default' or 'nominal', got {preset!r}")
+    base = QuadrotorTruth.nominal() if preset == "nominal" else QuadrotorTruth()
+    return dataclass_from_mapping(QuadrotorTruth, values, where=where, base=base)
+
+
+def plant_options_from_mapping(data: Mapping[str, Any], *, where: str = "[plant]") -> dict[str, Any]:
+    """Keyword arguments of :class:`~lbmpc.simulator.QuadrotorSimulator` from ``[plant]``."""
+    unknown = sorted(set(data) - set(_PLANT_KEYS))
+    if unknown:
+        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
+                          f"{', '.join(sorted(_PLANT_KEYS))}")
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        kind = _PLANT_KEYS[key]
+        if kind == "int":
+            out[key] = _coerce(value, int, f"{where} {key}")
+        else:
+            n = int(kind[-1])
+            out[key] = _coerce(value, tuple[(float,) * n], f"{where} {key}")  # type: ignore[misc]
+    return out
+
+
+def controller_option_names(kind: str) -> frozenset[str]:
+    """Options ``make_controller(kind, ...)`` accepts."""
+    if kind == "lqr":
+        return frozenset({"multiplier"})
+    if kind not in CONTROLLER_KINDS:
+        raise ConfigError(f"unknown controller kind {kind!r}; allowed: {', '.join(CONTROLLER_KINDS)}")
+    from lbmpc.lbmpc import make_quadrotor_controller
+
+    params = inspect.signature(make_quadrotor_controller).parameters
+    # ``estimator`` is an object, not something a file can describe.
+    return frozenset(p for p in params if p not in ("kind", "estimator"))
+
+
+def _controller_tables(data: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
+    """``[controller]`` (common) and ``[controller.<kind>]`` tables, merged per kind."""
+    common = {k: v for k, v in data.items() if not isinstance(v, dict)}
+    per_kind = {k: v for k, v in data.items() if isinstance(v, dict)}
+    bad = sorted(set(per_kind) - set(CONTROLLER_KINDS))
+    # A dict-valued option (solver_settings, estimator_options) is an option, not a kind.
+    for name in list(bad):
+        if name in ("solver_settings", "estimator_options"):
+            common[name] = per_kind.pop(name)
+            bad.remove(name)
+    if bad:
+        raise ConfigError(f"{where}: unknown controller kind table(s) {', '.join(bad)}; "
+                          f"allowed: {', '.join(CONTROLLER_KINDS)}")
+    mpc_names = controller_option_names("lbmpc")
+    unknown = sorted(set(common) - mpc_names)
+    if unknown:
+        raise ConfigError(f"{where}: unknown controller option(s) {', '.join(unknown)}; "
+                          f"allowed: {', '.join(sorted(mpc_names))}")
+    out: dict[str, dict[str, Any]] = {}
+    for kind in CONTROLLER_KINDS:
+        own = dict(per_kind.get(kind, {}))
+        allowed = controller_option_names(kind)
+        unknown = sorted(set(own) - allowed)
+        if unknown:
+            raise ConfigError(f"{where}.{kind}: unknown option(s) {', '.join(unknown)}; "
+                              f"allowed: {', '.join(sorted(allowed))}")
+        # The common options are MPC options: they do not apply to the LQR.
+        merged = {} if kind == "lqr" else dict(common)
+        merged.update(own)
+        out[kind] = _check_controller_types(merged, f"{where}.{kind}")
+    return out
+
+
+_CONTROLLER_TYPES: dict[str, Any] = {
+    "horizon": int,
+    "solver": str,
+    "terminal_set": str,
+    "tightening": str,
+    "upsilon_scale": float,
+    "learning": bool,
+    "qp_form": str,
+    "target": str,
+    "theta_weight": float,
+    "multiplier": float,
+    "solver_settings": dict,
+    "estimator_options": dict,
+}
+
+
+def _check_controller_types(options: dict[str, Any], where: str) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in options.items():
+        ann = _CONTROLLER_TYPES.get(key)
+        if ann is dict:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{where} {key}: expected a table, got {_type_name(value)}")
+            out[key] = dict(value)
+        elif ann is None:
+            out[key] = value
+        else:
+            out[key] = _coerce(value, ann, f"{where} {key}")
+    return out
+
+
+# ----------------------------------------------------------------------------- the config
+
+
+@dataclass(frozen=True)
+class ExperimentConfig:
+    """Everything a configuration file can set for one scenario.
+
+    Attributes
+    ----------
+    scenario : dict
+        Raw ``[scenario]`` values (checked when the scenario dataclass is built).
+    controller_options : dict[str, dict]
+        Options per controller kind (``"lbmpc"``, ``"linear"``, ``"lqr"``), the common
+        ``[controller]`` options merged under each kind's own table.
+    plant_options : dict
+        Keyword arguments for the simulator (``substeps``, ``noise_std``, ``wind``,
+        ``disturbance_force``).
+    truth : QuadrotorTruth or None
+        The truth parameters, or None when the file has no ``[truth]`` table (the
+        simulator's defaults).
+    source : str
+        The file it came from ("" for a mapping).
+    """
+
+    scenario: dict[str, Any] = field(default_factory=dict)
+    controller_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    plant_options: dict[str, Any] = field(default_factory=dict)
+    truth: Any = None
+    source: str = ""
+
+    @classmethod
+    def from_mapping(cls, data: Mapping[str, Any], *, source: str = "") -> ExperimentConfig:
+        """Check and split a parsed TOML document."""
+        unknown = sorted(set(data) - set(_TABLES))
+        if unknown:
+            raise ConfigError(f"{source or 'config'}: unknown table(s) {', '.join(unknown)}; "
+                              f"allowed: {', '.join(_TABLES)}")
+        for name in _TABLES:
+            if name in data and not isinstance(data[name], dict):
+                raise ConfigError(f"{_where(source, name)}: expected a table, got "
+                                  f"{_type_name(data[name])}")
+        ctrl = _controller_tables(data.get("controller", {}), _where(source, "controller"))
+        plant = plant_options_from_mapping(data.get("plant", {}), where=_where(source, "plant"))
+        truth = (truth_from_mapping(data["truth"], where=_where(source, "truth"))
+                 if "truth" in data else None)
+        return cls(dict(data.get("scenario", {})), ctrl, plant, truth, source)
+
+    def scenario_as(self, cls: type[T], **overrides: Any) -> T:
+        """The ``[scenario]`` table as the dataclass ``cls``; ``overrides`` (not None) win."""
+        values = dict(self.scenario)
+        values.update({k: v for k, v in overrides.items() if v is not None})
+        return dataclass_from_mapping(cls, values, where=_where(self.source, "scenario"))
+
+    def options_for(self, kind: str, **overrides: Any) -> dict[str, Any]:
+        """Controller options of ``kind``, with ``overrides`` (not None) applied."""
+        out = dict(self.controller_options.get(kind, {}))
+        allowed = controller_option_names(kind)
+        out.update({k: v for k, v in overrides.items() if v is not None and k in allowed})
+        return out
+
+
+def read_toml(path: str | Path) -> dict[str, Any]:
+    """Parse a TOML file; a syntax error becomes a :class:`ConfigError` naming the file."""
+    p = Path(path)
+    try:
+        with p.open("rb") as fh:
+            return tomllib.load(fh)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: invalid TOML: {exc}") from exc
+
+
+def load_experiment_config(path: str | Path | None) -> ExperimentConfig:
+    """Read and check a configuration file; ``None`` gives the empty configuration."""
+    if path is None:
+        return ExperimentConfig()
+    return ExperimentConfig.from_mapping(read_toml(path), source=str(path))
