@@ -84,6 +84,22 @@ def sample_box(rng, lower, upper, k):
     return rng.uniform(lower, upper, size=(k, len(lower)))
 
 
+def sample_inside(P, rng, k, keep):
+    """Up to ``keep`` of ``k`` uniform draws in P's bounding box that lie in P."""
+    box = P.bounding_box()
+    pts = sample_box(rng, box.lower, box.upper, k)
+    return pts[P.contains(pts)][:keep]
+
+
+def assert_successors_inside(P, dyn, D, pts, tol=1e-7):
+    """(7) at sample points: A z + b + (d, 0) ∈ P for every z in ``pts`` and vertex d of D."""
+    Dv = D.vertices()
+    pad = np.zeros(dyn.n_theta)
+    for z in pts:
+        for d in Dv:
+            assert P.contains(dyn.A @ z + dyn.b + np.concatenate([d, pad]), tol=tol)
+
+
 # --------------------------------------------------------------------------- X ⊖ D and ω
 
 
@@ -204,18 +220,12 @@ def test_double_integrator_invariance_and_inclusion_in_omega():
     res = maximal_invariant_set(model, K, X, U, D, steady, lam=lam)
     Om = res.polytope
     dyn = augmented_dynamics(model, K, steady)
-    rng = np.random.default_rng(5)
-    box = Om.bounding_box()
-    pts = sample_box(rng, box.lower, box.upper, 3000)
-    pts = pts[Om.contains(pts)][:300]
+    pts = sample_inside(Om, np.random.default_rng(5), 3000, 300)
     assert pts.shape[0] > 100
-    Dv = D.vertices()
     Z = state_constraints(model, K, X, U, steady, lam=lam, D=D)
     for z in pts:
         assert Z.contains(z, tol=1e-7)  # (8)
-        for d in Dv:
-            nxt = dyn.A @ z + dyn.b + np.concatenate([d, np.zeros(1)])
-            assert Om.contains(nxt, tol=1e-7)  # (7)
+    assert_successors_inside(Om, dyn, D, pts)  # (7)
     omega = outer_approximation(model, K, X, U, D, steady)
     assert Om.is_subset(omega)
 
@@ -361,13 +371,7 @@ def test_quadrotor_vertical_axis_invariance():
     assert res.status is InvariantSetStatus.CONVERGED
     vert = res.polytope
     dyn = augmented_dynamics(sub, Kv, sst)
-    rng = np.random.default_rng(0)
-    box = vert.bounding_box()
-    pts = sample_box(rng, box.lower, box.upper, 5000)
-    pts = pts[vert.contains(pts)][:200]
+    pts = sample_inside(vert, np.random.default_rng(0), 5000, 200)
     assert pts.shape[0] > 20
-    Dv = Box(Da.lower[s], Da.upper[s]).vertices()
-    for z in pts:
-        for d in Dv:
-            assert vert.contains(dyn.A @ z + dyn.b + np.concatenate([d, [0.0]]), tol=1e-7)
+    assert_successors_inside(vert, dyn, Dv_set, pts)
     assert vert.is_subset(outer_approximation(sub, Kv, Xv, Uv, Dv_set, sst))

@@ -23,6 +23,7 @@ __all__ = [
     "as_vector",
     "check_positive",
     "check_range",
+    "frozen_array",
 ]
 
 
@@ -120,3 +121,10 @@ def check_range(value: float, name: str, low: float, high: float) -> float:
     if not (np.isfinite(v) and low <= v <= high):
         raise ValueError(f"{name} must lie in [{low}, {high}], got {value!r}")
     return v
+
+
+def frozen_array(value: ArrayLike) -> FloatArray:
+    """A read-only float64 copy of ``value`` (the caller's array stays writable and unshared)."""
+    out = np.array(value, dtype=np.float64, copy=True)
+    out.setflags(write=False)
+    return out

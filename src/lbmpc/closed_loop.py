@@ -18,7 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_array, as_vector, check_positive
+from lbmpc._validation import FloatArray, as_array, as_vector, check_positive, frozen_array
 from lbmpc.control import Controller
 
 __all__ = [
@@ -83,16 +83,14 @@ class SetpointSchedule:
     values: FloatArray
 
     def __post_init__(self) -> None:
-        t = as_vector(self.times, "times", None, copy=True)
-        v = as_array(self.values, "values", (t.size, None), copy=True)
+        t = as_vector(self.times, "times", None)
+        v = as_array(self.values, "values", (t.size, None))
         if t.size == 0 or t[0] != 0.0:
             raise ValueError(f"times must start at 0.0, got {t[:1].tolist()}")
         if np.any(np.diff(t) <= 0):
             raise ValueError("times must be strictly increasing")
-        t.setflags(write=False)
-        v.setflags(write=False)
-        object.__setattr__(self, "times", t)
-        object.__setattr__(self, "values", v)
+        object.__setattr__(self, "times", frozen_array(t))
+        object.__setattr__(self, "values", frozen_array(v))
 
     @classmethod
     def constant(cls, value: ArrayLike) -> SetpointSchedule:

@@ -314,8 +314,32 @@ class InvariantSetStatus(enum.Enum):
     TIME_CAP = "time cap"
 
 
+class _InvariantSetOutcome:
+    """``rows``, ``converged`` and ``is_empty`` of a result with ``polytope`` and ``status``."""
+
+    polytope: Polytope
+    status: InvariantSetStatus
+
+    @property
+    def rows(self) -> int:
+        """Number of inequalities of the (redundancy-free) result; for a product, the sum
+        over the factors."""
+        return self.polytope.n_rows
+
+    @property
+    def converged(self) -> bool:
+        """True if Ω was computed exactly, for a product on every axis (an empty Ω is
+        reported separately)."""
+        return self.status is InvariantSetStatus.CONVERGED
+
+    @property
+    def is_empty(self) -> bool:
+        """True if Ω is empty."""
+        return self.status is InvariantSetStatus.EMPTY
+
+
 @dataclass(frozen=True, eq=False)
-class InvariantSetResult:
+class InvariantSetResult(_InvariantSetOutcome):
     """Result of :func:`maximal_invariant_set`.
 
     Attributes
@@ -337,21 +361,6 @@ class InvariantSetResult:
     iterations: int
     elapsed: float
     lam: float
-
-    @property
-    def rows(self) -> int:
-        """Number of inequalities of the (redundancy-free) result."""
-        return self.polytope.n_rows
-
-    @property
-    def converged(self) -> bool:
-        """True if Ω was computed exactly (possibly empty is reported separately)."""
-        return self.status is InvariantSetStatus.CONVERGED
-
-    @property
-    def is_empty(self) -> bool:
-        """True if Ω is empty."""
-        return self.status is InvariantSetStatus.EMPTY
 
 
 def _default_center(P: Polytope, center: ArrayLike | None, name: str) -> FloatArray:
@@ -612,7 +621,7 @@ class _RowSet:
 
 
 @dataclass(frozen=True, eq=False)
-class DecoupledInvariantSetResult:
+class DecoupledInvariantSetResult(_InvariantSetOutcome):
     """Ω as a product of per-axis sets (see :func:`maximal_invariant_set_decoupled`).
 
     Attributes
@@ -641,21 +650,6 @@ class DecoupledInvariantSetResult:
     iterations: int
     elapsed: float
     lam: float
-
-    @property
-    def rows(self) -> int:
-        """Total number of inequalities (sum over axes)."""
-        return self.polytope.n_rows
-
-    @property
-    def converged(self) -> bool:
-        """True if every axis converged."""
-        return self.status is InvariantSetStatus.CONVERGED
-
-    @property
-    def is_empty(self) -> bool:
-        """True if Ω is empty."""
-        return self.status is InvariantSetStatus.EMPTY
 
 
 def _groups(groups: Sequence[Sequence[int] | int], total: int, name: str) -> tuple[tuple[int, ...], ...]:

@@ -16,7 +16,14 @@ import numpy as np
 import scipy.linalg as sla
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
+from lbmpc._validation import (
+    FloatArray,
+    as_matrix,
+    as_square,
+    as_vector,
+    check_positive,
+    frozen_array,
+)
 
 __all__ = [
     "LinearAffineModel",
@@ -26,12 +33,6 @@ __all__ = [
     "steady_state_parametrization",
     "zoh_discretize",
 ]
-
-
-def _frozen(arr: FloatArray) -> FloatArray:
-    out = np.array(arr, dtype=np.float64, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,7 +71,7 @@ class LinearAffineModel:
         k = as_vector(self.k, "k", n)
         dt = check_positive(self.dt, "dt")
         for name, value in (("A", A), ("B", B), ("C", C), ("k", k)):
-            object.__setattr__(self, name, _frozen(value))
+            object.__setattr__(self, name, frozen_array(value))
         object.__setattr__(self, "dt", dt)
 
     @property
@@ -182,7 +183,7 @@ class SteadyState:
 
     def __post_init__(self) -> None:
         for name in ("Lambda", "Psi", "Pi", "x0", "u0", "y0"):
-            object.__setattr__(self, name, _frozen(getattr(self, name)))
+            object.__setattr__(self, name, frozen_array(getattr(self, name)))
 
     @property
     def n_theta(self) -> int:

@@ -74,6 +74,17 @@ def _name(label: str) -> str:
     return DISPLAY_NAMES.get(label, label)
 
 
+def _plot_positions(ax: Any, runs: Mapping[str, Trajectory], axis: int) -> Trajectory:
+    """The (stepped) reference and each run's position on ``axis``; returns the first run."""
+    first = next(iter(runs.values()))
+    ax.step(first.t, first.setpoint[:, axis], where="post", label="reference",
+            **_style("reference", 0))
+    for i, (label, traj) in enumerate(runs.items()):
+        ax.plot(traj.t, traj.x_true[:, _AXIS_STATES[axis]], label=_name(label),
+                **_style(label, i))
+    return first
+
+
 def plot_step_response(
     runs: Mapping[str, Trajectory],
     *,
@@ -100,21 +111,12 @@ def plot_step_response(
     rows = 2 if with_height and axis != 2 else 1
     fig = new_figure(rows, 1, size=(7.5, 3.2 * rows))
     axes = fig.axes
-    first = next(iter(runs.values()))
-    axes[0].step(first.t, first.setpoint[:, axis], where="post", label="reference",
-                 **_style("reference", 0))  # type: ignore[arg-type]
-    for i, (label, traj) in enumerate(runs.items()):
-        axes[0].plot(traj.t, traj.x_true[:, _AXIS_STATES[axis]], label=_name(label),
-                     **_style(label, i))  # type: ignore[arg-type]
+    first = _plot_positions(axes[0], runs, axis)
     axes[0].set_ylabel(_AXIS_LABELS[axis])
     axes[0].legend(loc="best", fontsize="small")
     axes[0].grid(True, alpha=0.3)
     if rows == 2:
-        axes[1].step(first.t, first.setpoint[:, 2], where="post", label="reference",
-                     **_style("reference", 0))  # type: ignore[arg-type]
-        for i, (label, traj) in enumerate(runs.items()):
-            axes[1].plot(traj.t, traj.x_true[:, 8], label=_name(label),
-                         **_style(label, i))  # type: ignore[arg-type]
+        _plot_positions(axes[1], runs, 2)
         axes[1].set_ylabel(_AXIS_LABELS[2])
         axes[1].grid(True, alpha=0.3)
     axes[-1].set_xlabel("time [s]")
@@ -171,6 +173,14 @@ def _vlines(ax: Any, times: Sequence[float | None], **style: Any) -> None:
             ax.axvline(t, **style)
 
 
+def _finish_panels(axes: Sequence[Any], first: Trajectory, title: str | None) -> None:
+    """Title on the top panel; every panel spans the run's time."""
+    if title:
+        axes[0].set_title(title)
+    for a in axes:
+        a.set_xlim(float(first.t[0]), float(first.t[-1]))
+
+
 def plot_mislearning(
     runs: Mapping[str, Trajectory],
     summary: Mapping[str, Any],
@@ -191,11 +201,8 @@ def plot_mislearning(
     """
     fig = new_figure(2, 1, size=(7.5, 5.6))
     ax, ax2 = fig.axes
-    first = next(iter(runs.values()))
-    ax.step(first.t, first.setpoint[:, 2], where="post", label="reference",
-            **_style("reference", 0))  # type: ignore[arg-type]
+    first = _plot_positions(ax, runs, 2)
     for i, (label, traj) in enumerate(runs.items()):
-        ax.plot(traj.t, traj.x_true[:, 8], label=_name(label), **_style(label, i))  # type: ignore[arg-type]
         ax2.plot(traj.t, traj.u[:, 2], label=_name(label), **_style(label, i))  # type: ignore[arg-type]
     ax.axhspan(0.0, contact_height, color="0.85", label="landing gear touches ground")
     ax.axhline(0.0, color="black", linewidth=1.0)
@@ -209,10 +216,7 @@ def plot_mislearning(
     ax2.set_ylabel("thrust command $u_3$ [N]")
     ax2.set_xlabel("time [s]  (dash-dot: learning on; dashed: start and end of the fall)")
     ax.legend(loc="lower right", fontsize="small")
-    if title:
-        ax.set_title(title)
-    for a in (ax, ax2):
-        a.set_xlim(float(first.t[0]), float(first.t[-1]))
+    _finish_panels((ax, ax2), first, title)
     return fig
 
 
@@ -238,11 +242,8 @@ def plot_ground_effect(
     """
     fig = new_figure(2, 1, size=(7.5, 5.6))
     ax, ax2 = fig.axes
-    first = next(iter(runs.values()))
-    ax.step(first.t, first.setpoint[:, 2], where="post", label="reference",
-            **_style("reference", 0))  # type: ignore[arg-type]
+    first = _plot_positions(ax, runs, 2)
     for i, (label, traj) in enumerate(runs.items()):
-        ax.plot(traj.t, traj.x_true[:, 8], label=_name(label), **_style(label, i))  # type: ignore[arg-type]
         if "beta" in traj.info and label.startswith("lbmpc"):
             ax2.plot(traj.t, traj.info["beta"][:, 6] / b_10_3 * 100.0, label=_name(label),
                      **_style(label, i))  # type: ignore[arg-type]
@@ -256,10 +257,7 @@ def plot_ground_effect(
     ax2.set_ylabel(r"$\beta_7 / B_{10,3}$ [%]")
     ax2.set_xlabel("time [s]  (dashed: entering and leaving ground effect)")
     ax.legend(loc="upper right", fontsize="small")
-    if title:
-        ax.set_title(title)
-    for a in (ax, ax2):
-        a.set_xlim(float(first.t[0]), float(first.t[-1]))
+    _finish_panels((ax, ax2), first, title)
     return fig
 
 

@@ -182,6 +182,27 @@ def _config(scenario: Any, controllers: Sequence[str],
     return cfg
 
 
+def _fly(name: str, sc: Any, ctrls: Mapping[str, Any], schedule: SetpointSchedule,
+         duration: float, x0: np.ndarray, *, kinds: Sequence[str],
+         options: Mapping[str, Mapping[str, Any]] | None, truth: Any,
+         plant_options: Mapping[str, Any] | None, progress: ProgressFactory | None,
+         axis_state: int,
+         summarise: Callable[[dict[str, Trajectory], dict[str, dict[str, Any]]], dict[str, Any]],
+         ) -> ScenarioResult:
+    """What every ``run_*_scenario`` does once its controllers are made.
+
+    Fly ``ctrls`` (:func:`run_runs`, seeded by ``sc.seed``), take :func:`summarise_run`
+    of each run on ``axis_state``, record the configuration (controller ``kinds`` and
+    ``options``) and the scenario summary ``summarise(runs, metrics)``.
+    """
+    runs = run_runs(ctrls, schedule, duration, x0, seed=sc.seed, truth=truth,
+                    plant_options=plant_options, progress=progress)
+    metrics = {label: summarise_run(traj, axis_state=axis_state) for label, traj in runs.items()}
+    summary = summarise(runs, metrics)
+    config = _config(sc, kinds, options, truth, plant_options)
+    return ScenarioResult(name, runs, metrics, config, summary)
+
+
 def _window(t: np.ndarray, start: float, end: float) -> np.ndarray:
     """Boolean mask of ``start <= t < end``."""
     return (t >= start - 1e-9) & (t < end - 1e-9)
@@ -367,14 +388,12 @@ def run_step_scenario(
         ``scenario.close_variant()``.
     """
     sc = scenario or StepScenario()
-    ctrls = _make_controllers(controllers, controller_options)
-    x0 = hover_state(sc.low, 0.0, sc.height)
-    runs = run_runs(ctrls, sc.schedule(), sc.run_length(), x0, seed=sc.seed, truth=truth,
-                    plant_options=plant_options, progress=progress)
-    metrics = {label: summarise_run(traj) for label, traj in runs.items()}
-    config = _config(sc, controllers, controller_options, truth, plant_options)
-    return ScenarioResult("step", runs, metrics, config,
-                          step_comparison(metrics, later_from=sc.later_from))
+    return _fly("step", sc, _make_controllers(controllers, controller_options), sc.schedule(),
+                sc.run_length(), hover_state(sc.low, 0.0, sc.height), kinds=controllers,
+                options=controller_options, truth=truth, plant_options=plant_options,
+                progress=progress, axis_state=0,
+                summarise=lambda _runs, metrics: step_comparison(metrics,
+                                                                 later_from=sc.later_from))
 
 
 # ============================================================================ mis-learning
@@ -570,18 +589,21 @@ def run_mislearning_scenario(
     }
     if with_linear:
         ctrls["linear"] = quad.make_controller("linear", **opts.get("linear", {}))
-    runs = run_runs(ctrls, sc.schedule(), sc.duration, hover_state(0.0, 0.0, sc.height),
-                    seed=sc.seed, truth=truth, plant_options=plant_options, progress=progress)
-    metrics = {label: summarise_run(traj, axis_state=8) for label, traj in runs.items()}
-    tr = _truth_or_default(truth)
-    summary = mislearning_summary(runs["lbmpc"], sc, contact_height=tr.ground_contact_height)
-    if "linear" in runs:
-        lin = runs["linear"]
-        final = lin.t >= lin.t[-1] - sc.final_window + 1e-9
-        summary["linear_final_height_mean_m"] = float(np.mean(lin.x_true[final, 8]))
     opts["lbmpc"] = lb_opts
-    config = _config(sc, list(ctrls), opts, truth, plant_options)
-    return ScenarioResult("mislearning", runs, metrics, config, summary)
+    contact_height = _truth_or_default(truth).ground_contact_height
+
+    def summarise(runs: dict[str, Trajectory], _metrics: Any) -> dict[str, Any]:
+        summary = mislearning_summary(runs["lbmpc"], sc, contact_height=contact_height)
+        if "linear" in runs:
+            lin = runs["linear"]
+            final = lin.t >= lin.t[-1] - sc.final_window + 1e-9
+            summary["linear_final_height_mean_m"] = float(np.mean(lin.x_true[final, 8]))
+        return summary
+
+    return _fly("mislearning", sc, ctrls, sc.schedule(), sc.duration,
+                hover_state(0.0, 0.0, sc.height), kinds=list(ctrls), options=opts, truth=truth,
+                plant_options=plant_options, progress=progress, axis_state=8,
+                summarise=summarise)
 
 
 # ============================================================================ ground effect
@@ -762,13 +784,12 @@ def run_ground_effect_scenario(
         ``summary`` is :func:`ground_effect_summary`.
     """
     sc = scenario or GroundEffectScenario()
-    ctrls = _make_controllers(controllers, controller_options)
-    runs = run_runs(ctrls, sc.schedule(), sc.run_length(), hover_state(0.0, 0.0, sc.high),
-                    seed=sc.seed, truth=truth, plant_options=plant_options, progress=progress)
-    metrics = {label: summarise_run(traj, axis_state=8) for label, traj in runs.items()}
-    summary = ground_effect_summary(runs, sc, _truth_or_default(truth))
-    config = _config(sc, controllers, controller_options, truth, plant_options)
-    return ScenarioResult("ground-effect", runs, metrics, config, summary)
+    return _fly("ground-effect", sc, _make_controllers(controllers, controller_options),
+                sc.schedule(), sc.run_length(), hover_state(0.0, 0.0, sc.high),
+                kinds=controllers, options=controller_options, truth=truth,
+                plant_options=plant_options, progress=progress, axis_state=8,
+                summarise=lambda runs, _metrics: ground_effect_summary(
+                    runs, sc, _truth_or_default(truth)))
 
 
 # ============================================================================ hover
@@ -839,10 +860,8 @@ def run_hover_scenario(
         ``summary`` is :func:`hover_summary`.
     """
     sc = scenario or HoverScenario()
-    ctrls = _make_controllers(controllers, controller_options)
-    runs = run_runs(ctrls, SetpointSchedule.constant(sc.setpoint()), sc.duration,
-                    hover_state(*sc.setpoint()), seed=sc.seed, truth=truth,
-                    plant_options=plant_options, progress=progress)
-    metrics = {label: summarise_run(traj) for label, traj in runs.items()}
-    config = _config(sc, controllers, controller_options, truth, plant_options)
-    return ScenarioResult("hover", runs, metrics, config, hover_summary(runs, sc))
+    return _fly("hover", sc, _make_controllers(controllers, controller_options),
+                SetpointSchedule.constant(sc.setpoint()), sc.duration,
+                hover_state(*sc.setpoint()), kinds=controllers, options=controller_options,
+                truth=truth, plant_options=plant_options, progress=progress, axis_state=0,
+                summarise=lambda runs, _metrics: hover_summary(runs, sc))

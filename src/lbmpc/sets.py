@@ -37,7 +37,14 @@ from numpy.typing import ArrayLike
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-from lbmpc._validation import FloatArray, as_array, as_matrix, as_vector, check_positive
+from lbmpc._validation import (
+    FloatArray,
+    as_array,
+    as_matrix,
+    as_vector,
+    check_positive,
+    frozen_array,
+)
 
 __all__ = [
     "Box",
@@ -59,12 +66,6 @@ class EmptySetError(ValueError):
 
 class UnboundedSetError(ValueError):
     """Raised when an operation needs a bounded set and got an unbounded one."""
-
-
-def _frozen(arr: FloatArray) -> FloatArray:
-    out = np.array(arr, dtype=np.float64, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 def _directions(directions: ArrayLike, dim: int) -> tuple[FloatArray, bool]:
@@ -150,8 +151,8 @@ class Box:
             raise EmptySetError(
                 f"box is empty: lower[{bad}] = {lo[bad]!r} > upper[{bad}] = {up[bad]!r}"
             )
-        object.__setattr__(self, "lower", _frozen(lo))
-        object.__setattr__(self, "upper", _frozen(up))
+        object.__setattr__(self, "lower", frozen_array(lo))
+        object.__setattr__(self, "upper", frozen_array(up))
 
     @classmethod
     def symmetric(cls, half_widths: ArrayLike, center: ArrayLike | None = None) -> Box:
@@ -229,8 +230,8 @@ class Zonotope:
         if c.size == 0:
             raise ValueError("a zonotope needs at least one dimension")
         G = as_matrix(self.generators, "generators", c.size, None)
-        object.__setattr__(self, "center", _frozen(c))
-        object.__setattr__(self, "generators", _frozen(G))
+        object.__setattr__(self, "center", frozen_array(c))
+        object.__setattr__(self, "generators", frozen_array(G))
 
     @property
     def dim(self) -> int:
@@ -326,8 +327,8 @@ class Polytope:
         if F.shape[1] == 0:
             raise ValueError("a polytope needs at least one dimension (F has 0 columns)")
         h = as_vector(self.h, "h", F.shape[0])
-        object.__setattr__(self, "F", _frozen(F))
-        object.__setattr__(self, "h", _frozen(h))
+        object.__setattr__(self, "F", frozen_array(F))
+        object.__setattr__(self, "h", frozen_array(h))
 
     # ----------------------------------------------------------------- constructors
 

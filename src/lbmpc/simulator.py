@@ -85,6 +85,7 @@ from lbmpc._validation import (
     as_vector,
     check_positive,
     check_range,
+    frozen_array,
 )
 from lbmpc.model import LinearAffineModel, zoh_discretize
 from lbmpc.quadrotor import (
@@ -790,8 +791,7 @@ class QuadrotorSimulator:
         std = as_vector(noise_std, "noise_std", 5)
         if np.any(std < 0):
             raise ValueError("noise_std must be non-negative")
-        self._noise_std = std.copy()
-        self._noise_std.setflags(write=False)
+        self._noise_std = frozen_array(std)
         self._wind_const, self._wind_fn = _input_fn(wind, "wind")
         self._force_const, self._force_fn = _input_fn(disturbance_force, "disturbance_force")
         self._envelope = envelope if envelope is not None else Envelope()

@@ -6,12 +6,13 @@ import argparse
 import json
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
     from lbmpc.config import ExperimentConfig
+    from lbmpc.scenarios import ScenarioResult
 
 __all__ = [
     "ProgressBar",
@@ -20,11 +21,16 @@ __all__ = [
     "controller_options",
     "experiment_config",
     "figure_formats",
+    "fly_scenario",
     "format_table",
     "output_dir",
     "progress_factory",
+    "run_scenario_command",
     "seed_list",
+    "seed_summaries",
     "write_json",
+    "write_scenario_files",
+    "write_seed_sweep",
 ]
 
 
@@ -215,3 +221,64 @@ def write_seed_sweep(out: Path, seeds: Sequence[int],
                                     "verdicts": verdicts, "claims": counts})
     rows = [[c["claim"], f"{c['reproduced']}/{c['evaluated']}"] for c in counts]
     return format_table(["claim", f"reproduced on (of {len(seeds)} seeds)"], rows)
+
+
+def write_scenario_files(result: ScenarioResult, out: Path) -> list[Path]:
+    """``trajectory_<label>.csv`` of each run and ``metrics.json`` (config, metrics, summary)."""
+    files = [traj.save_csv(out / f"trajectory_{label}.csv")
+             for label, traj in result.trajectories.items()]
+    files.append(write_json(out / "metrics.json", {"config": result.config,
+                                                   "metrics": result.metrics,
+                                                   "summary": result.summary}))
+    return files
+
+
+def fly_scenario(run: Callable[..., ScenarioResult], sc: Any,
+                 opts: dict[str, dict[str, Any]], cfg: Any, **kw: Any) -> ScenarioResult:
+    """``run(sc, ...)`` (a ``run_*_scenario``) with the controller options and the config's
+    truth and plant options; ``kw`` (``progress``, ...) is passed on."""
+    return run(sc, controller_options=opts, truth=cfg.truth, plant_options=cfg.plant_options,
+               **kw)
+
+
+def seed_summaries(key: str, run: Callable[..., ScenarioResult], sc: Any, seeds: Sequence[int],
+                   opts: dict[str, dict[str, Any]], cfg: Any, **kw: Any) -> list[dict[str, Any]]:
+    """``{key: summary}`` of :func:`fly_scenario` for each seed, nothing written."""
+    from dataclasses import replace
+
+    return [{key: fly_scenario(run, replace(sc, seed=seed), opts, cfg, **kw).summary}
+            for seed in seeds]
+
+
+#: ``execute(sc, opts, cfg, out, formats=..., progress=...) -> (summaries, text lines)``.
+ExecuteFn = Callable[..., tuple[dict[str, Any], list[str]]]
+
+
+def run_scenario_command(
+    args: argparse.Namespace,
+    scenario_from_args: Callable[[argparse.Namespace, Any], Any],
+    execute: ExecuteFn,
+    sweep: Callable[[Any, Sequence[int], dict[str, dict[str, Any]], Any], list[dict[str, Any]]],
+    *,
+    after: Callable[[argparse.Namespace, Path], None] | None = None,
+) -> int:
+    """The ``run`` of a scenario subcommand (step, mislearning, ground-effect, hover).
+
+    Read ``--config``, build the scenario and controller options, ``execute`` it into
+    ``--out`` and print its text; then ``after(args, out)`` if given; with ``--seeds N``
+    (N > 1) ``sweep`` the seeds and write ``seeds.json``. Returns the exit code.
+    """
+    cfg = experiment_config(args)
+    sc = scenario_from_args(args, cfg)
+    opts = controller_options(args, cfg)
+    out = output_dir(args.out)
+    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
+                      progress=progress_factory(args))
+    print("\n".join(text))
+    if after is not None:
+        after(args, out)
+    if args.seeds > 1:
+        seeds = seed_list(sc.seed, args.seeds)
+        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
+    print(f"wrote results to {out}/")
+    return 0

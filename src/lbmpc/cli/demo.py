@@ -9,6 +9,7 @@ from lbmpc.cli._common import (
     add_run_options,
     controller_options,
     experiment_config,
+    fly_scenario,
     format_table,
     output_dir,
     progress_factory,
@@ -57,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
                          duration=args.duration)
     sc = replace(sc, close_hold=0.0)
     opts = controller_options(args, cfg, kinds=args.controllers)
-    result = run_step_scenario(sc, args.controllers, controller_options=opts, truth=cfg.truth,
-                               plant_options=cfg.plant_options, progress=progress_factory(args))
+    result = fly_scenario(run_step_scenario, sc, opts, cfg, controllers=args.controllers,
+                          progress=progress_factory(args))
     out = output_dir(args.out)
     files = write_step_outputs(result, out, title="Step response on the nonlinear simulator")
     if result.summary:

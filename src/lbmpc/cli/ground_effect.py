@@ -4,20 +4,15 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 from lbmpc.cli._common import (
     add_scenario_options,
-    controller_options,
-    experiment_config,
-    figure_formats,
-    output_dir,
-    progress_factory,
-    seed_list,
-    write_json,
-    write_seed_sweep,
+    fly_scenario,
+    run_scenario_command,
+    seed_summaries,
+    write_scenario_files,
 )
 from lbmpc.plotting import plot_ground_effect, save_figure
 from lbmpc.scenarios import B_10_3, GroundEffectScenario, run_ground_effect_scenario
@@ -54,12 +49,8 @@ def execute(sc: GroundEffectScenario, opts: dict[str, dict[str, Any]], cfg: Any,
             formats: Sequence[str] = ("png",), progress: Any = None
             ) -> tuple[dict[str, Any], list[str]]:
     """Fly, write trajectories, metrics and the figure; return summaries and text."""
-    res = run_ground_effect_scenario(sc, controller_options=opts, truth=cfg.truth,
-                                     plant_options=cfg.plant_options, progress=progress)
-    for label, traj in res.trajectories.items():
-        traj.save_csv(out / f"trajectory_{label}.csv")
-    write_json(out / "metrics.json", {"config": res.config, "metrics": res.metrics,
-                                      "summary": res.summary})
+    res = fly_scenario(run_ground_effect_scenario, sc, opts, cfg, progress=progress)
+    write_scenario_files(res, out)
     fig = plot_ground_effect(res.trajectories, res.summary, b_10_3=B_10_3,
                              contact_height=res.config["truth"]["ground_contact_height"],
                              title=f"Ground effect: {sc.high:g} m -> {sc.low:g} m -> {sc.high:g} m")
@@ -90,21 +81,8 @@ def execute(sc: GroundEffectScenario, opts: dict[str, dict[str, Any]], cfg: Any,
 def sweep(sc: GroundEffectScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
           cfg: Any) -> list[dict[str, Any]]:
     """Summaries for each seed, nothing written."""
-    return [{"ground_effect": run_ground_effect_scenario(
-        replace(sc, seed=seed), controller_options=opts, truth=cfg.truth,
-        plant_options=cfg.plant_options).summary} for seed in seeds]
+    return seed_summaries("ground_effect", run_ground_effect_scenario, sc, seeds, opts, cfg)
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = experiment_config(args)
-    sc = scenario_from_args(args, cfg)
-    opts = controller_options(args, cfg)
-    out = output_dir(args.out)
-    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
-                      progress=progress_factory(args))
-    print("\n".join(text))
-    if args.seeds > 1:
-        seeds = seed_list(sc.seed, args.seeds)
-        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
-    print(f"wrote results to {out}/")
-    return 0
+    return run_scenario_command(args, scenario_from_args, execute, sweep)

@@ -10,15 +10,11 @@ from typing import Any
 
 from lbmpc.cli._common import (
     add_scenario_options,
-    controller_options,
-    experiment_config,
-    figure_formats,
+    fly_scenario,
     format_table,
     output_dir,
-    progress_factory,
-    seed_list,
-    write_json,
-    write_seed_sweep,
+    run_scenario_command,
+    write_scenario_files,
 )
 from lbmpc.plotting import plot_step_overshoot, plot_step_response, save_figure
 from lbmpc.scenarios import MPC_CONTROLLERS, ScenarioResult, StepScenario, run_step_scenario
@@ -58,11 +54,7 @@ def scenario_from_args(args: argparse.Namespace, cfg: Any) -> StepScenario:
 def write_step_outputs(result: ScenarioResult, out: Path, *, title: str,
                        formats: Sequence[str] = ("png",)) -> list[Path]:
     """Trajectory CSVs, the metrics JSON and the figures of a step scenario."""
-    files = [traj.save_csv(out / f"trajectory_{label}.csv")
-             for label, traj in result.trajectories.items()]
-    files.append(write_json(out / "metrics.json", {"config": result.config,
-                                                   "metrics": result.metrics,
-                                                   "summary": result.summary}))
+    files = write_scenario_files(result, out)
     fig = plot_step_response(result.trajectories, axis=0, title=title)
     files.extend(save_figure(fig, out / "step_response.png", formats))
     if result.summary.get("per_step"):
@@ -99,8 +91,8 @@ def execute(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Pa
     if close is not None:
         variants.append(("step_close", close, out / "close"))
     for key, scen, where in variants:
-        res = run_step_scenario(scen, controllers, controller_options=opts, truth=cfg.truth,
-                                plant_options=cfg.plant_options, progress=progress)
+        res = fly_scenario(run_step_scenario, scen, opts, cfg, controllers=controllers,
+                           progress=progress)
         output_dir(where)
         label = "3.5 s" if key == "step" else "closer-spaced"
         write_step_outputs(res, where, formats=formats,
@@ -130,31 +122,21 @@ def sweep(sc: StepScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]
     per_seed = []
     for seed in seeds:
         s = replace(sc, seed=seed)
-        entry = {"step": run_step_scenario(s, controller_options=opts, truth=cfg.truth,
-                                           plant_options=cfg.plant_options).summary}
+        entry = {"step": fly_scenario(run_step_scenario, s, opts, cfg).summary}
         close = s.close_variant()
         if close is not None:
-            entry["step_close"] = run_step_scenario(close, controller_options=opts,
-                                                    truth=cfg.truth,
-                                                    plant_options=cfg.plant_options).summary
+            entry["step_close"] = fly_scenario(run_step_scenario, close, opts, cfg).summary
         per_seed.append(entry)
     return per_seed
 
 
-def run(args: argparse.Namespace) -> int:
-    cfg = experiment_config(args)
-    sc = scenario_from_args(args, cfg)
-    opts = controller_options(args, cfg)
-    out = output_dir(args.out)
-    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
-                      progress=progress_factory(args))
-    print("\n".join(text))
+def _copy_figure(args: argparse.Namespace, out: Path) -> None:
+    """``--figure-dir``: copy step_response.png there."""
     if args.figure_dir:
         dest = output_dir(args.figure_dir) / "step_response.png"
         shutil.copyfile(out / "step_response.png", dest)
         print(f"copied the step figure to {dest}")
-    if args.seeds > 1:
-        seeds = seed_list(sc.seed, args.seeds)
-        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
-    print(f"wrote results to {out}/")
-    return 0
+
+
+def run(args: argparse.Namespace) -> int:
+    return run_scenario_command(args, scenario_from_args, execute, sweep, after=_copy_figure)
