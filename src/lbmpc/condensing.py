@@ -203,6 +203,19 @@ def _learned_recursion(
         out[j + 1] += BG[j]
 
 
+def _is_block_toeplitz(Uc: FloatArray, N: int, m: int) -> bool:
+    """Whether the ǔ map ``Uc`` (N m × N m) is block lower Toeplitz (up to round-off)."""
+    B = Uc.reshape(N, m, N, m)
+    scale = max(1.0, float(np.max(np.abs(Uc)))) if Uc.size else 1.0
+    tol = 1e-12 * scale
+    for j in range(N):
+        for i in range(N):
+            ref = B[j - i, :, 0, :] if j >= i else np.zeros((m, m))
+            if np.max(np.abs(B[j, :, i, :] - ref)) > tol:
+                return False
+    return True
+
+
 def learned_prediction(
     A_l: ArrayLike, B_l: ArrayLike, k_l: ArrayLike, nominal: NominalPrediction
 ) -> LearnedPrediction:
@@ -386,12 +399,22 @@ class CondensedLBMPC:
         self._G = np.ascontiguousarray(
             np.concatenate([nominal.Ux, nominal.Uc, nominal.ua[:, None]], axis=1).reshape(N, m, w)
         )
-        self._M = np.empty((N + 1, n, w))  # x̃ maps, refreshed by set_learned_model
-        self._M_flat = self._M.reshape((N + 1) * n, w)  # a view: one matvec gives all x̃
-        # Nominal maps on (x̂, c, 1) for the plan: x̄ and ǔ in one matvec each.
-        self._Xbar_map = np.concatenate([nominal.Sx, nominal.Sc, nominal.s[:, None]], axis=1)
-        self._Ubar_map = np.concatenate([nominal.Ux, nominal.Uc, nominal.ua[:, None]], axis=1)
-        self._z = np.empty(w)
+        # Maps of the plan on (x̂, c, 1), stacked so that one matvec gives x̄, ǔ and x̃:
+        # rows [x̄ (constant) | ǔ (constant) | x̃ (refreshed by set_learned_model)].
+        nx = (N + 1) * n
+        self._plan_maps = np.empty((2 * nx + N * m, w))
+        self._plan_maps[:nx] = np.concatenate([nominal.Sx, nominal.Sc, nominal.s[:, None]],
+                                              axis=1)
+        self._plan_maps[nx : nx + N * m] = np.concatenate(
+            [nominal.Ux, nominal.Uc, nominal.ua[:, None]], axis=1)
+        self._M_flat = self._plan_maps[nx + N * m :]  # a contiguous view: all of x̃
+        self._M = self._M_flat.reshape(N + 1, n, w)  # x̃ maps, refreshed by set_learned_model
+        # --- per-step workspace of set_learned_model (allocated once) -----------------
+        self._toeplitz = _is_block_toeplitz(nominal.Uc, N, m)
+        if self._toeplitz:
+            self._init_fast_learned(SQ, SP)
+        self._Hs_buf = np.empty((N * m, N * m))
+        self._z = np.empty(w)  # (x̂, c, 1) of the plan
         self._z[-1] = 1.0
         # Block-diagonal S_Q as one matrix, for v₁ in one matvec.
         SQbar = np.zeros((N * n, N * n))
@@ -453,21 +476,130 @@ class CondensedLBMPC:
         self._bU = np.empty(self._rows_qp.size)
         self._have_model = False
 
+    def _init_fast_learned(self, SQ: FloatArray, SP: FloatArray) -> None:
+        """Buffers and gather indices of the structured :meth:`set_learned_model`.
+
+        The ǔ map is block lower Toeplitz in c (ǔ_j depends on c_i through
+        ``K Φ^{j−1−i} B``) and the learned model is time invariant, so x̃_j depends on
+        c_i only through ``g_{j−i}``, ``g_k = ∂x̃_k/∂c_0`` (``g_0 = 0``). The learned
+        recursion is therefore run on the columns of ``(x̂, c_0, 1)`` only (width
+        ``n + m + 1`` instead of ``n + N m + 1``), as a doubling scan (``⌈log₂(N+1)⌉``
+        products instead of N), and the maps of x̃, W₁ and v₁ are gathered from it with
+        precomputed indices. Stored transposed, ``T[j, col, r]`` = entry r of the map
+        of x̃_j, so that every product is one contiguous matrix product.
+        """
+        n, m, N = self.n, self.m, self.N
+        w = n + N * m + 1
+        wr = n + m + 1
+        cols = np.r_[np.arange(n + m), w - 1]
+        # ǔ map on (x̂, c_0, 1), laid out (N, wr, m): T[1:] = G B_lᵀ is one product.
+        self._Gr = np.ascontiguousarray(self._G[:, :, cols].transpose(0, 2, 1)).reshape(
+            N * wr, m)
+        size = (N + 1) * wr * n
+        self._T_flat = np.zeros(size + 1)  # trailing 0: gather source of zero blocks
+        self._T = self._T_flat[:size].reshape(N + 1, wr, n)
+        self._T0 = np.zeros((wr, n))
+        self._T0[:n] = np.eye(n)
+        self._shifts: list[tuple[int, FloatArray]] = []
+        shift = 1
+        while shift <= N:
+            self._shifts.append((shift, np.empty(((N + 1 - shift) * wr, n))))
+            shift *= 2
+        self._P_bufs = (np.empty((n, n)), np.empty((n, n)))
+        # S_Q and S_P applied to all of T in one product (entries n.. are S_P's).
+        self._SQPt = np.ascontiguousarray(np.vstack([SQ, SP]).T)  # (n, 2n)
+        size2 = (N + 1) * wr * 2 * n
+        self._src_flat = np.zeros(size2 + 1)
+        self._src = self._src_flat[:size2].reshape((N + 1) * wr, 2 * n)
+        zero_t, zero_src = size, size2
+
+        def t_at(j: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
+            return (j * wr + c) * n + r
+
+        def src_at(j: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
+            return (j * wr + c) * (2 * n) + r
+
+        jr = np.arange(1, N + 1)
+        rows = np.arange(n)
+        # W₁ state block: [(j−1) n + r, i m + k] = (S_j g_{j−i})[r, k], 0 if i ≥ j;
+        # S_j = S_Q, and S_P on the last stage.
+        J = jr[:, None, None, None]
+        R = rows[None, :, None, None]
+        Ii = np.arange(N)[None, None, :, None]
+        K = np.arange(m)[None, None, None, :]
+        idx = src_at(J - Ii, n + K, R + n * (J == N))
+        self._idx_W = np.where(Ii < J, idx, zero_src).reshape(N * n, N * m)
+        # v₁ maps of the state rows: S_j (Tx_j, t_j), negated after the gather.
+        C = np.r_[np.arange(n), wr - 1][None, None, :]
+        J3 = jr[:, None, None]
+        R3 = rows[None, :, None]
+        self._idx_V = src_at(J3, C, R3 + n * (J3 == N)).reshape(N * n, n + 1)
+        self._V_buf = np.empty((N * n, n + 1))
+        self._Wx_buf = np.empty((N * n, N * m))
+        # The x̃ maps (N+1, n, w): x̂ and constant columns of stage j, Toeplitz c blocks.
+        jm = np.arange(N + 1)[:, None, None]
+        col = np.arange(w)[None, None, :]
+        blk = np.clip((col - n) // m, 0, N - 1)
+        k = (col - n) % m
+        is_c = (col >= n) & (col < n + N * m)
+        idx_x = t_at(jm, np.where(col == w - 1, wr - 1, np.minimum(col, wr - 1)), R3)
+        idx_c = np.where(jm > blk, t_at(np.maximum(jm - blk, 0), n + k, R3), zero_t)
+        self._idx_M = np.where(is_c, idx_c, idx_x)
+
     # ------------------------------------------------------------------ β-dependent part
     def set_learned_model(self, A_l: FloatArray, B_l: FloatArray, k_l: FloatArray) -> None:
-        """Recompute the learned prediction (14) and the state part of W₁ and the Hessian."""
+        """Recompute the learned prediction (14) and the state part of W₁ and the Hessian.
+
+        For the usual (block Toeplitz) nominal maps nothing of the size of the QP is
+        allocated: the products write into buffers made by the constructor
+        (:meth:`_init_fast_learned`).
+        """
+        A_l = np.asarray(A_l, dtype=np.float64)
+        B_l = np.asarray(B_l, dtype=np.float64)
+        k_l = np.asarray(k_l, dtype=np.float64)
         n, m, N = self.n, self.m, self.N
-        _learned_recursion(A_l, B_l, k_l, self._G, self._M)
-        Tc = self._M[1:, :, n : n + N * m]  # (N, n, N m), view
-        Wx = np.matmul(self._SQ_blocks, Tc).reshape(N * n, N * m)
-        self._W1[: N * n, : N * m] = Wx
-        Hs = self._H[: N * m, : N * m]
+        Nn, Nm = N * n, N * m
+        W1 = self._W1
+        if self._toeplitz:
+            T = self._T
+            wr = T.shape[1]
+            # T_j for j ≥ 1 starts as the input term B_l ǔ_{j−1} + k_l; T_0 = [I 0 0]ᵀ.
+            np.matmul(self._Gr, B_l.T, out=T[1:].reshape(N * wr, n))
+            T[1:, -1, :] += k_l
+            T[0] = self._T0
+            # Doubling scan of x̃_j = A_l x̃_{j−1} + (input term): after the pass with
+            # shift s, T_j holds the terms of the last 2s stages (Pt = (A_l^s)ᵀ).
+            Pt = A_l.T
+            last = len(self._shifts) - 1
+            for i, (shift, buf) in enumerate(self._shifts):
+                L = N + 1 - shift
+                np.matmul(T[:L].reshape(L * wr, n), Pt, out=buf)
+                T[shift:] += buf.reshape(L, wr, n)
+                if i < last:
+                    nxt = self._P_bufs[i % 2]
+                    np.matmul(Pt, Pt, out=nxt)
+                    Pt = nxt
+            np.take(self._T_flat, self._idx_M, out=self._M, mode="clip")
+            np.matmul(T.reshape(-1, n), self._SQPt, out=self._src)
+            Wx = self._Wx_buf  # contiguous: a faster gather and product than the W₁ view
+            np.take(self._src_flat, self._idx_W, out=Wx, mode="clip")
+            W1[:Nn, :Nm] = Wx
+            V = self._V_buf
+            np.take(self._src_flat, self._idx_V, out=V, mode="clip")
+            np.negative(V[:, :n], out=self._Vx[:Nn])
+            np.negative(V[:, n], out=self._v0[:Nn])
+        else:  # a hand-made NominalPrediction that is not block Toeplitz
+            M = self._M
+            _learned_recursion(A_l, B_l, k_l, self._G, M)
+            Tc = M[1:, :, n : n + Nm]
+            W1[:Nn, :Nm] = np.matmul(self._SQ_blocks, Tc).reshape(Nn, Nm)
+            self._Vx[:Nn] = -np.matmul(self._SQ_blocks, M[1:, :, :n]).reshape(Nn, n)
+            self._v0[:Nn] = -np.matmul(self._SQ_blocks, M[1:, :, -1:]).reshape(Nn)
+            Wx = W1[:Nn, :Nm]
+        Hs = self._Hs_buf
         np.matmul(Wx.T, Wx, out=Hs)
         Hs *= 2.0
-        Hs += self._H_const[: N * m, : N * m]
-        # β-dependent part of v₁: −S_Q (Tx x̂ + t) on the state rows.
-        self._Vx[: N * n] = -np.matmul(self._SQ_blocks, self._M[1:, :, :n]).reshape(N * n, n)
-        self._v0[: N * n] = -np.matmul(self._SQ_blocks, self._M[1:, :, -1:]).reshape(N * n)
+        np.add(Hs, self._H_const[:Nm, :Nm], out=self._H[:Nm, :Nm])
         self._have_model = True
 
     @property
@@ -525,6 +657,22 @@ class CondensedLBMPC:
         np.maximum(d, v - self._hi_fixed, out=d)
         return bool(d.max() <= tol)
 
+    def _qp_rows_violation(self, mu: FloatArray) -> float:
+        """Largest violation of the QP rows by μ at the x̂ of the last :meth:`bounds` call.
+
+        The controller's hot path: uses the bounds ``b_L, b_U`` already computed for this
+        x̂ (no ``E x̂`` product) and leaves out the fixed rows, which the caller checked
+        with :meth:`fixed_rows_ok`. Equals :meth:`violation` up to round-off when those
+        hold.
+        """
+        if not self._rows_qp.size:
+            return 0.0
+        r = self.U @ mu
+        d = self._bL - r
+        r -= self._bU
+        np.maximum(d, r, out=d)
+        return max(float(d.max()), 0.0)
+
     def violation(self, mu: FloatArray, x_hat: FloatArray) -> float:
         """Largest violation of any row of (15) (QP and fixed rows) by μ at ``x̂``."""
         worst = 0.0
@@ -555,9 +703,11 @@ class CondensedLBMPC:
         z = self._z
         z[:n] = x_hat
         z[n:-1] = c
-        x_bar = (self._Xbar_map @ z).reshape(N + 1, n)
-        u_plan = (self._Ubar_map @ z).reshape(N, m)
-        x_tilde = (self._M_flat @ z).reshape(N + 1, n)
+        nx = (N + 1) * n
+        traj = self._plan_maps @ z  # x̄, ǔ, x̃ in one product (fresh array)
+        x_bar = traj[:nx].reshape(N + 1, n)
+        u_plan = traj[nx : nx + N * m].reshape(N, m)
+        x_tilde = traj[nx + N * m :].reshape(N + 1, n)
         return c.reshape(N, m).copy(), mu[N * m :].copy(), u_plan, x_bar, x_tilde
 
     def lsq_objective(self, mu: FloatArray, v1: FloatArray) -> float:

@@ -23,6 +23,7 @@ and :func:`quadrotor_ekf_tuning` (the tuning of ``quadrotor-facts.md``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -221,10 +222,15 @@ class DualEKF:
         # K̂ΞL' = K̂ C P2 and LΞL' = L (C P2) need no Ξ products at run time.
         self._A, self._B, self._C, self._k = model.A, model.B, model.C, model.k
         self._CtXi = _frozen(np.linalg.solve(tuning.Xi, model.C).T)
+        self._negC = _frozen(-model.C)
         self._delta = tuning.delta
         self._Ups = tuning.Upsilon
         self._eig_floor = 1e-12 * max(float(np.max(np.diag(tuning.P3_0))), 1e-300)
         self._learning = bool(learning)
+        # Work buffer Z = [x̂ P2; u 0; 1 0] ((n+m+1) × (1+p)): with [A+F | B+H | k+z]
+        # one product gives both the prediction (A+F)x̂ + (B+H)u + k + z and (A+F)P2.
+        self._Z = np.zeros((n + m + 1, 1 + p))
+        self._ABk0 = np.concatenate([self._A, self._B, self._k[:, None]], axis=1)
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
 
     # ---------------------------------------------------------------- state access
@@ -290,10 +296,17 @@ class DualEKF:
     # -------------------------------------------------------------------- updates
     def reset(self, x_hat0: ArrayLike, beta0: ArrayLike | None = None) -> None:
         """Restart from x̂[0] and β[0] (default 0) with P2[0], P3[0] of the tuning."""
-        self._x = np.array(as_vector(x_hat0, "x_hat0", self._n), copy=True)
+        n, m, p = self._n, self._m, self._p
+        x0 = as_vector(x_hat0, "x_hat0", n)
         beta = self._oracle.zero() if beta0 is None else beta0
-        self._beta = self._oracle.clip(as_vector(beta, "beta0", self._p))
-        self._P2 = np.array(self._tuning.P2_0, copy=True)
+        self._beta = self._oracle.clip(as_vector(beta, "beta0", p))
+        Z = self._Z
+        Z[n:] = 0.0
+        Z[:n, 0] = x0
+        Z[:n, 1:] = self._tuning.P2_0
+        Z[n + m, 0] = 1.0
+        self._x = Z[:n, 0]  # views: x̂ and P2 live in Z
+        self._P2 = Z[:n, 1:]
         self._P3 = np.array(self._tuning.P3_0, copy=True)
         self._n_rejected = 0
         self._n_repairs = 0
@@ -302,10 +315,11 @@ class DualEKF:
         self._refresh_model()
 
     def _refresh_model(self) -> None:
-        F, H, z = self._oracle._matrices(self._beta)
-        self._AF = self._A + F
-        self._BH = self._B + H
-        self._kz = self._k + z
+        n, m = self._n, self._m
+        self._ABk = self._ABk0 + self._oracle._block(self._beta)
+        self._AF = self._ABk[:, :n]
+        self._BH = self._ABk[:, n : n + m]
+        self._kz = self._ABk[:, n + m]
 
     def update(self, y: ArrayLike, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """One step of eq. (19)–(25) with measurement y[n] and applied input u[n].
@@ -329,39 +343,50 @@ class DualEKF:
         if yv.shape != (self._ny,):
             as_vector(y, "y", self._ny, finite=False)
         uv = np.asarray(u, dtype=np.float64)
-        if uv.shape != (self._m,) or not np.isfinite(uv).all():
+        # u'u is finite iff every entry is (barring overflow, which takes the exact path).
+        if uv.shape != (self._m,) or not math.isfinite(float(uv @ uv)):
             as_vector(u, "u", self._m)
-        x, P2, P3 = self._x, self._P2, self._P3
-        AF = self._AF
-        x_pred = AF @ x + self._BH @ uv + self._kz
-        accept = bool(np.isfinite(yv).all())
+        n, m = self._n, self._m
+        Z = self._Z
+        Z[n : n + m, 0] = uv
+        accept = math.isfinite(float(yv @ yv)) or bool(np.isfinite(yv).all())
         self._last_rejected = not accept
         if not accept:
             self._n_rejected += 1
         if not self._learning:
-            self._x = x_pred + self._K @ (yv - self._C @ x) if accept else x_pred
+            x_pred = self._ABk @ Z[:, 0]  # (A+F)x̂ + (B+H)u + (k+z)
+            if accept:
+                x_pred += self._K @ (yv - self._C @ self._x)
+            Z[:n, 0] = x_pred
             self._last_clipped = False
-            return self._x.copy(), self._beta.copy()
-        M = self._oracle._jacobian(x, uv)  # (24), at x̂[n], u[n]
-        MP3 = M @ P3
+            return x_pred.copy(), self._beta.copy()
+        P3 = self._P3
+        M = self._oracle._jacobian_w(Z[:, 0])  # (24), at x̂[n], u[n]
+        # New [x̂ P2] = [(A+F)x̂ + (B+H)u + k + z, (A+F)P2] + [0, M P3] (+ K̂ζ, −K̂ C P2).
+        XP = self._ABk @ Z
+        XP[:, 1:] += M @ P3
         P3P3 = P3 @ P3.T
         if accept:
-            zeta = yv - self._C @ x  # (20)
-            L = P2.T @ self._CtXi  # (21)
-            CP2 = self._C @ P2  # = Ξ L'
-            x_new = x_pred + self._K @ zeta  # (19)
-            P2_new = AF @ P2 + MP3 - self._K @ CP2  # (22)
-            P3_new = P3 - L @ CP2 - self._delta * P3P3 + self._Ups  # (23)
-            raw = self._beta + L @ zeta
-            beta_new = np.clip(raw, self._oracle.beta_min, self._oracle.beta_max)  # (25)
-            self._last_clipped = bool(np.any(beta_new != raw))
+            # ZC = [ζ, −C P2] = [y, 0] − C [x̂ P2]: ζ of (20) and ΞL' = C P2 at once.
+            ZC = self._negC @ Z[:n]
+            ZC[:, 0] += yv
+            L = self._P2.T @ self._CtXi  # (21)
+            XP += self._K @ ZC  # (19), (22)
+            LZ = L @ ZC  # [Lζ, −L C P2] = [Lζ, −LΞL']
+            P3_new = P3 + LZ[:, 1:]  # (23)
+            P3_new -= self._delta * P3P3
+            P3_new += self._Ups
+            raw = self._beta + LZ[:, 0]
+            beta_new = np.minimum(np.maximum(raw, self._oracle.beta_min),
+                                  self._oracle.beta_max)  # (25)
+            self._last_clipped = bool((beta_new != raw).any())
         else:
-            x_new = x_pred
-            P2_new = AF @ P2 + MP3
-            P3_new = P3 - self._delta * P3P3 + self._Ups
+            P3_new = P3 - self._delta * P3P3
+            P3_new += self._Ups
             beta_new = self._beta
             self._last_clipped = False
-        P3_new = 0.5 * (P3_new + P3_new.T)
+        P3_new += P3_new.T
+        P3_new *= 0.5
         # LAPACK potrf directly: info > 0 means not positive definite (numpy's wrapper
         # costs ~10x more at this size).
         if _potrf(P3_new, lower=True, clean=False, overwrite_a=False)[1] != 0:
@@ -369,11 +394,12 @@ class DualEKF:
             P3_new = (V * np.maximum(lam, self._eig_floor)) @ V.T
             P3_new = 0.5 * (P3_new + P3_new.T)
             self._n_repairs += 1
-        self._x, self._P2, self._P3 = x_new, P2_new, P3_new
+        Z[:n] = XP
+        self._P3 = P3_new
         if beta_new is not self._beta:
             self._beta = beta_new
             self._refresh_model()
-        return self._x.copy(), self._beta.copy()
+        return XP[:, 0].copy(), self._beta.copy()
 
 
 # ------------------------------------------------------------- stability (V-B)

@@ -62,12 +62,14 @@ Failures at run time never raise out of :meth:`LBMPCController.step`.
 from __future__ import annotations
 
 import enum
+import math
 import time
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg.lapack import dgesv as _gesv
 
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
@@ -97,6 +99,26 @@ def _frozen(arr: ArrayLike) -> FloatArray:
     out = np.array(arr, dtype=np.float64, copy=True)
     out.setflags(write=False)
     return out
+
+
+def _all_finite(a: FloatArray) -> bool:
+    """``np.isfinite(a).all()`` for a float vector; ``a'a`` first (one cheap call)."""
+    return math.isfinite(float(a @ a)) or bool(np.isfinite(a).all())
+
+
+def _fast_vector(value: ArrayLike, name: str, length: int, *, finite: bool) -> FloatArray:
+    """A fresh float64 vector of ``length``; :func:`as_vector`'s checks and messages.
+
+    The common case (a well-formed array) costs one copy and one dot product; anything
+    else goes through :func:`as_vector`, which raises with the usual wording.
+    """
+    try:
+        arr = np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        arr = None
+    if arr is None or arr.shape != (length,) or (finite and not _all_finite(arr)):
+        return as_vector(value, name, length, finite=finite, copy=True)
+    return arr
 
 
 # --------------------------------------------------------------------------- protocols
@@ -436,6 +458,7 @@ class _Target:
         self.M[:n, n:] = model.B
         self.M[n:, :n] = S
         self.rhs = np.zeros(n + nt)
+        self._M_buf = np.empty_like(self.M)
 
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
@@ -452,18 +475,23 @@ class _Target:
             r = x_s - (md.A + F) @ x_s - md.k - z
             u_s = np.asarray(np.linalg.lstsq(md.B + H, r, rcond=None)[0], dtype=np.float64)
             return x_s, u_s
-        M = self.M.copy()
+        M = self._M_buf
+        np.copyto(M, self.M)
         M[:n, :n] += F
         M[:n, n:] += H
-        self.rhs[:n] = -(md.k + z)
-        self.rhs[n:] = theta_sp + self.s0
+        rhs = self.rhs
+        np.add(md.k, z, out=rhs[:n])
+        np.negative(rhs[:n], out=rhs[:n])
+        np.add(theta_sp, self.s0, out=rhs[n:])
+        sol = None
         if M.shape[0] == M.shape[1]:
-            try:
-                sol = np.linalg.solve(M, self.rhs)
-            except np.linalg.LinAlgError:
-                sol = np.linalg.lstsq(M, self.rhs, rcond=None)[0]
-        else:
-            sol = np.linalg.lstsq(M, self.rhs, rcond=None)[0]
+            # LAPACK gesv directly (np.linalg.solve's wrapper costs more than the LU);
+            # info > 0: singular, as LinAlgError in np.linalg.solve.
+            _lu, _piv, x, info = _gesv(M, rhs, overwrite_a=False, overwrite_b=False)
+            if info == 0:
+                sol = x
+        if sol is None:
+            sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
         out: FloatArray = np.asarray(sol, dtype=np.float64)
         return out[:n], out[n:]
 
@@ -599,6 +627,11 @@ class LBMPCController:
         n, m, nt, N = md.n_states, md.n_inputs, params.steady.n_theta, params.horizon
         self.n, self.m, self.n_theta, self.N = n, m, nt, N
         self._n_beta = oracle.n_params if oracle is not None else 0
+        from lbmpc.dual_ekf import DualEKF
+        from lbmpc.oracle import AffineOracle
+
+        self._trusted_beta = (isinstance(oracle, AffineOracle) and isinstance(estimator, DualEKF)
+                              and estimator.oracle.n_params == oracle.n_params)
         self._target = _Target(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
         self.qp = CondensedLBMPC(
@@ -670,6 +703,14 @@ class LBMPCController:
     def _oracle_matrices(self, beta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         if self.oracle is None:
             return self._zeros
+        if self._trusted_beta:
+            # β from the dual EKF (checked and clipped there) or from solve_at (checked):
+            # the oracle's unchecked path. Its arrays are views of a fresh block that
+            # nothing else references; read-only, they are as safe as copies.
+            out = self.oracle._matrices(beta)  # type: ignore[attr-defined]
+            for a in out:
+                a.setflags(write=False)
+            return out[0], out[1], out[2]
         out = tuple(_frozen(a) for a in self.oracle.matrices(beta))  # shared by infos
         return out[0], out[1], out[2]
 
@@ -684,8 +725,8 @@ class LBMPCController:
         (module docstring).
         """
         t_start = time.perf_counter()
-        yv = as_vector(y, "y", self.params.model.n_outputs, finite=False)
-        sp = as_vector(setpoint, "setpoint", self.n_theta, copy=True)
+        yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
+        sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
         x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
         info = self._control(x_hat, self.beta, sp, t_start)
         t_est0 = time.perf_counter()
@@ -728,37 +769,39 @@ class LBMPCController:
         qp_status, message, iterations = "not_solved", "", 0
         mu: FloatArray | None = None
         t_build = t_solve = 0.0
-        x_s = np.full(self.n, np.nan)
-        u_s = np.full(self.m, np.nan)
+        x_s: FloatArray | None = None
+        u_s: FloatArray | None = None
         v1: FloatArray | None = None
         self._last_result = None
         try:
-            if not np.all(np.isfinite(x_hat)):
+            if not _all_finite(x_hat):
                 raise FloatingPointError("the state estimate is not finite")
-            if self._beta_used is None or not np.array_equal(beta, self._beta_used):
+            used = self._beta_used
+            if used is None or used.shape != beta.shape or not bool((beta == used).all()):
                 # Only the β-dependent parts are recomputed, and only when β moved.
                 F, H, z = self._oracle_matrices(beta)
                 self._FHz = (F, H, z)
-                self._oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
+                self._oracle_zero = not (F.any() or H.any() or z.any())
                 self._set_model(F, H, z)
                 self._beta_used = beta.copy()
             x_s, u_s = self._target(F, H, z, sp, self._oracle_zero)
             v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
             bL, bU = qp.bounds(x_hat)
-            # One update call per step where possible: each call makes DAQP refresh
-            # its internal (LDP) form.
+            # One update call per step: each call makes DAQP refresh its internal (LDP)
+            # form. The data were checked when the QP was built (shapes fixed, x̂
+            # finite), so the solver's unchecked hot path is used.
             if self.qp_form == "lsq":
-                if self._model_dirty:
-                    self._solver.update_lsq(W1=qp.W1, v1=v1)
-                else:
-                    self._solver.update_lsq(v1=v1)
-                self._solver.update(b_L=bL, b_U=bU)
+                # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
+                dirty = self._model_dirty
+                self._solver._update_lsq_fast(
+                    W1=qp.W1 if dirty else None, v1=v1, b_L=bL, b_U=bU,
+                    W=qp.hessian if dirty else None)
             else:
                 v = -2.0 * (qp.W1.T @ v1)
                 if self._model_dirty:
-                    self._solver.update(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                    self._solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
                 else:
-                    self._solver.update(v=v, b_L=bL, b_U=bU)
+                    self._solver._update_fast(v=v, b_L=bL, b_U=bU)
             self._model_dirty = False
             t_built = time.perf_counter()
             t_build = t_built - t_start
@@ -772,7 +815,8 @@ class LBMPCController:
                 qp_status = res.status.value
                 iterations = res.iterations
                 if res.success and res.x is not None:
-                    viol = qp.violation(res.x, x_hat)
+                    # Fixed rows hold (checked above): only the QP rows can be violated.
+                    viol = qp._qp_rows_violation(res.x)
                     if viol <= self.feasibility_tol:
                         mu = np.array(res.x)
                     else:
@@ -788,8 +832,8 @@ class LBMPCController:
         objective = float("nan")
         if mu is not None:
             c, theta, u_plan, x_bar, x_tilde = qp.plan(mu, x_hat)
-            u = np.clip(u_plan[0], self._u_lo, self._u_hi)
-            if v1 is not None:
+            u = np.minimum(np.maximum(u_plan[0], self._u_lo), self._u_hi)  # = np.clip
+            if v1 is not None and x_s is not None:
                 objective = qp.lsq_objective(mu, v1) + qp.stage0_cost(x_hat, x_s)
             self._prev_mu = mu
             self._theta_last = theta.copy()
@@ -811,8 +855,8 @@ class LBMPCController:
             H=H,
             z=z,
             setpoint=sp,
-            x_s=np.asarray(x_s),
-            u_s=np.asarray(u_s),
+            x_s=np.full(self.n, np.nan) if x_s is None else np.asarray(x_s),
+            u_s=np.full(self.m, np.nan) if u_s is None else np.asarray(u_s),
             u=u,
             c=c,
             theta=theta,

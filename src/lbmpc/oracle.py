@@ -117,6 +117,8 @@ class AffineOracle:
     _row: np.ndarray = field(init=False, repr=False)
     _col: np.ndarray = field(init=False, repr=False)
     _jflat: np.ndarray = field(init=False, repr=False)
+    _G_dense: FloatArray = field(init=False, repr=False)
+    _J_dense: FloatArray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         n, m = int(self.n_states), int(self.n_inputs)
@@ -182,6 +184,15 @@ class AffineOracle:
         # Flat index of each entry in the n × p Jacobian (24).
         set_(self, "_jflat", _readonly(np.array(rows, dtype=np.intp) * len(params)
                                        + np.array(pidx, dtype=np.intp)))
+        # The same maps as dense matrices (small: n(n+m+1) × p and n p × (n+m+1)), so
+        # that the hot paths are one matrix-vector product each:
+        # vec(T) = G β and vec(M(x, u)) = J (x, u, 1).
+        G = np.zeros((n * width, len(params)))
+        np.add.at(G, (self._flat, self._param), self._scale)
+        J = np.zeros((n * len(params), width))
+        np.add.at(J, (self._jflat, self._col), self._scale)
+        set_(self, "_G_dense", _readonly(G))
+        set_(self, "_J_dense", _readonly(J))
 
     # ----------------------------------------------------------------- properties
     @property
@@ -246,10 +257,12 @@ class AffineOracle:
     def _matrices(self, b: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:meth:`matrices` without argument checks (hot path of the dual EKF)."""
         n, m = self.n_states, self.n_inputs
-        T = np.asarray(np.bincount(self._flat, weights=self._scale * b[self._param],
-                                   minlength=n * (n + m + 1)), dtype=np.float64)
-        T = T.reshape(n, n + m + 1)
+        T = self._G_dense.dot(b).reshape(n, n + m + 1)
         return T[:, :n], T[:, n : n + m], T[:, n + m]
+
+    def _block(self, b: FloatArray) -> FloatArray:
+        """``[F | H | z]`` at β as one n × (n + m + 1) array (hot path, no checks)."""
+        return self._G_dense.dot(b).reshape(self.n_states, self.n_states + self.n_inputs + 1)
 
     def jacobian(self, x: ArrayLike, u: ArrayLike) -> FloatArray:
         """M = ∂(F x + H u + z)/∂β at (x, u), eq. (24); independent of β.
@@ -269,11 +282,11 @@ class AffineOracle:
 
     def _jacobian(self, x: FloatArray, u: FloatArray) -> FloatArray:
         """:meth:`jacobian` without argument checks (hot path of the dual EKF)."""
-        w = np.concatenate((x, u, (1.0,)))
-        p = self.n_params
-        Mflat = np.bincount(self._jflat, weights=self._scale * w[self._col],
-                            minlength=self.n_states * p)
-        return np.asarray(Mflat, dtype=np.float64).reshape(self.n_states, p)
+        return self._jacobian_w(np.concatenate((x, u, (1.0,))))
+
+    def _jacobian_w(self, w: FloatArray) -> FloatArray:
+        """:meth:`jacobian` at ``w = (x, u, 1)`` (hot path of the dual EKF, no checks)."""
+        return self._J_dense.dot(w).reshape(self.n_states, self.n_params)
 
     def evaluate(self, x: ArrayLike, u: ArrayLike, beta: ArrayLike) -> FloatArray:
         """O(x, u) = F(β)x + H(β)u + z(β) = M(x, u) β (the oracle is linear in β)."""

@@ -79,7 +79,10 @@ _SUCCESS = frozenset({QPStatus.OPTIMAL, QPStatus.OPTIMAL_INACCURATE})
 def _readonly(arr: FloatArray | None) -> FloatArray | None:
     if arr is None:
         return None
-    out = np.array(arr, dtype=np.float64, copy=True)
+    if type(arr) is np.ndarray and arr.dtype == np.float64:
+        out = arr.copy()  # the common case, without np.array's argument handling
+    else:
+        out = np.array(arr, dtype=np.float64, copy=True)
     out.setflags(write=False)
     return out
 
@@ -312,6 +315,70 @@ class QPSolver(ABC):
         if changed:
             self._update(changed)
 
+    def _update_fast(
+        self,
+        W: FloatArray | None = None,
+        v: FloatArray | None = None,
+        b_L: FloatArray | None = None,
+        b_U: FloatArray | None = None,
+    ) -> None:
+        """:meth:`update` without argument checks, for callers that validated once.
+
+        Internal hot path (the LBMPC controller's per-step update): the arrays must be
+        float64 with the set-up shapes, finite (``W``, ``v``) or NaN-free (bounds);
+        nothing is checked here. Same effect as :meth:`update` otherwise (copied into
+        the buffers, crossed bounds recorded, one backend update).
+        """
+        changed: set[str] = set()
+        if W is not None:
+            np.copyto(self._W, W)
+            changed.add("W")
+        if v is not None:
+            np.copyto(self._v, v)
+            changed.add("v")
+        if b_L is not None:
+            np.copyto(self._bL, b_L)
+            changed.add("b_L")
+        if b_U is not None:
+            np.copyto(self._bU, b_U)
+            changed.add("b_U")
+        if b_L is not None or b_U is not None:
+            self._sanitise_bounds()
+        if changed:
+            self._update(changed)
+
+    def _update_lsq_fast(
+        self,
+        W1: FloatArray | None = None,
+        v1: FloatArray | None = None,
+        b_L: FloatArray | None = None,
+        b_U: FloatArray | None = None,
+        W: FloatArray | None = None,
+    ) -> None:
+        """:meth:`update_lsq` (plus bounds, in one backend update) without checks.
+
+        Internal hot path like :meth:`_update_fast`; needs a solver set up with
+        :meth:`from_lsq`. ``W``, if given with ``W1``, is ``2 W₁'W₁`` computed by the
+        caller (the condensed Hessian); otherwise it is formed from ``W₁`` as in
+        :meth:`update_lsq`. ``v = −2 W₁'v₁``.
+        """
+        W1b, v1b = self._W1, self._v1
+        if W1b is None or v1b is None:
+            raise ValueError("update_lsq needs a solver set up with from_lsq")
+        if W1 is not None:
+            np.copyto(W1b, W1)
+        if v1 is not None:
+            np.copyto(v1b, v1)
+        self._obj_const = float(v1b @ v1b)
+        if W1 is not None:
+            self._lsq_factor_changed()
+            if W is None:
+                W = 2.0 * (W1b.T @ W1b)
+        else:
+            W = None
+        v = -2.0 * (W1b.T @ v1b) if (W1 is not None or v1 is not None) else None
+        self._update_fast(W=W, v=v, b_L=b_L, b_U=b_U)
+
     def _sanitise_bounds(self) -> None:
         """Record crossed bounds (b_L > b_U or lb > ub) and hide them from the backend.
 
@@ -320,9 +387,9 @@ class QPSolver(ABC):
         instead of reporting infeasibility, so they are given ``b_L := min(b_L, b_U)``,
         which is never solved while the flag is set.
         """
-        crossed = bool(np.any(self._bL > self._bU))
+        crossed = bool((self._bL > self._bU).any())
         if self._has_bounds:
-            crossed = crossed or bool(np.any(self._lb > self._ub))
+            crossed = crossed or bool((self._lb > self._ub).any())
             np.minimum(self._lb, self._ub, out=self._lb)
         np.minimum(self._bL, self._bU, out=self._bL)
         self._crossed = crossed
@@ -349,7 +416,7 @@ class QPSolver(ABC):
         if self._crossed:
             return QPResult(QPStatus.INFEASIBLE, None, float("nan"), 0, 0.0, self.name)
         status, x, iters, elapsed, y, z = self._solve()
-        if x is not None and not np.all(np.isfinite(x)):
+        if x is not None and not np.isfinite(x).all():
             status, x = QPStatus.NUMERICAL_ERROR, None
         if x is None:
             objective = float("nan")
@@ -398,15 +465,28 @@ class DAQPSolver(QPSolver):
     ``sense`` keeps it as the starting active set of the next solve: that is the hot
     start. After a failed solve the working set is reset (cold start).
 
+    DAQP works on the least-distance form of the QP: with ``W = R'R`` it solves for
+    ``ν = Rμ`` with ``M = U R⁻¹`` and ``R⁻ᵀv``. Without simple bounds (and without
+    proximal iterations, ``eps_prox``), this adapter computes that form itself with
+    LAPACK (Cholesky, triangular solves) and hands DAQP ``H = I``, ``A = U R⁻¹``,
+    ``f = R⁻ᵀv``, mapping the solution back (``μ = R⁻¹ν``; the row multipliers are
+    unchanged, the rows being the same constraints). The problem and the hot start are
+    the same; the refresh after a change of ``W`` costs much less than DAQP's own
+    factorisation (~4× at N = 15). If ``W`` is not positive definite it is passed as
+    is, and DAQP reports it.
+
     The least-squares form is converted with :func:`lsq_to_qp`: the Python API of
-    daqp 0.11 takes only the Hessian (it factors ``W = R'R`` itself), not ``W₁``.
+    daqp 0.11 takes only the Hessian, not ``W₁``.
     """
 
     name = "daqp"
 
     def _setup(self) -> None:
         import daqp
+        from scipy.linalg.blas import dtrsm
+        from scipy.linalg.lapack import dpotrf, dtrtrs
 
+        self._potrf, self._trtrs, self._trsm = dpotrf, dtrtrs, dtrsm
         n, m = self._n, self._m
         nb = n if self._has_bounds else 0
         self._nb = nb
@@ -416,12 +496,45 @@ class DAQPSolver(QPSolver):
         self._blower = np.empty(nb + m)
         self._fill_bounds()
         self._sense0 = np.zeros(nb + m, dtype=np.int32)
+        # Least-distance form computed here (see the class docstring).
+        self._ldp_ok = nb == 0 and m > 0 and not self._settings.get("eps_prox")
+        self._R: FloatArray | None = None  # Cholesky factor while in that form
+        self._eye = np.eye(n)
+        self._Ut = np.empty((m, n))  # U R⁻¹ (C order; its transpose is Fortran order)
+        self._vt = np.empty(n)  # R⁻ᵀ v
         self._model = daqp.Model()
         if self._settings:
             self._model.settings = dict(self._settings)
-        flag, _ = self._model.setup(self._W, self._v, self._U, self._bupper, self._blower)
+        if self._ldp_ok and self._factor():
+            flag, _ = self._model.setup(self._eye, self._vt, self._Ut, self._bupper,
+                                        self._blower)
+        else:
+            self._R = None
+            flag, _ = self._model.setup(self._W, self._v, self._U, self._bupper,
+                                        self._blower)
         if flag < 0:
             raise ValueError(f"daqp setup failed with exit flag {flag}")
+
+    def _factor(self) -> bool:
+        """``R`` (upper, ``R'R = W``) and ``U R⁻¹``, ``R⁻ᵀv``; False if W is not PD."""
+        R, info = self._potrf(self._W, lower=0, clean=1)
+        if info != 0:
+            self._R = None
+            return False
+        self._R = R
+        self._transform_U()
+        self._transform_v()
+        return True
+
+    def _transform_U(self) -> None:
+        # X = U R⁻¹  ⇔  Xᵀ = R⁻ᵀ Uᵀ: an in-place left solve on the Fortran view Xᵀ.
+        np.copyto(self._Ut, self._U)
+        out = self._trsm(1.0, self._R, self._Ut.T, side=0, lower=0, trans_a=1, overwrite_b=1)
+        if not np.shares_memory(out, self._Ut):  # pragma: no cover - f2py contract
+            np.copyto(self._Ut, out.T)
+
+    def _transform_v(self) -> None:
+        self._vt[:] = self._trtrs(self._R, self._v, lower=0, trans=1)[0]
 
     def _fill_bounds(self) -> None:
         nb = self._nb
@@ -433,12 +546,35 @@ class DAQPSolver(QPSolver):
 
     def _update(self, changed: set[str]) -> None:
         kwargs: dict[str, Any] = {}
-        if "W" in changed:
-            kwargs["H"] = self._W
-        if "v" in changed:
-            kwargs["f"] = self._v
-        if "U" in changed:
-            kwargs["A"] = self._U
+        if self._ldp_ok:
+            was_ldp = self._R is not None
+            if "W" in changed:
+                if self._factor():
+                    if not was_ldp:
+                        kwargs["H"] = self._eye
+                    kwargs["A"] = self._Ut
+                    kwargs["f"] = self._vt
+                else:  # not positive definite: DAQP gets (and judges) the QP itself
+                    kwargs.update(H=self._W, A=self._U, f=self._v)
+            elif self._R is not None:
+                if "U" in changed:
+                    self._transform_U()
+                    kwargs["A"] = self._Ut
+                if "v" in changed:
+                    self._transform_v()
+                    kwargs["f"] = self._vt
+            else:
+                if "U" in changed:
+                    kwargs["A"] = self._U
+                if "v" in changed:
+                    kwargs["f"] = self._v
+        else:
+            if "W" in changed:
+                kwargs["H"] = self._W
+            if "v" in changed:
+                kwargs["f"] = self._v
+            if "U" in changed:
+                kwargs["A"] = self._U
         if changed & {"b_L", "b_U", "lb", "ub"}:
             self._fill_bounds()
             kwargs["bupper"] = self._bupper
@@ -475,8 +611,10 @@ class DAQPSolver(QPSolver):
         lam = np.asarray(info["lam"], dtype=np.float64)
         nb = self._nb
         z = lam[:nb] if nb else None
-        return status, np.asarray(x, dtype=np.float64), int(info["iterations"]), elapsed, \
-            lam[nb:], z
+        xv = np.asarray(x, dtype=np.float64)
+        if self._R is not None:  # back from ν = Rμ
+            xv = self._trtrs(self._R, xv, lower=0)[0]
+        return status, xv, int(info["iterations"]), elapsed, lam[nb:], z
 
 
 # ------------------------------------------------------------------------ quadprog
