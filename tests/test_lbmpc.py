@@ -49,7 +49,7 @@ def _random_case(rng: np.random.Generator, oracle) -> tuple[np.ndarray, np.ndarr
 
 def _cvxpy_reference(ctrl: LBMPCController, x_hat, beta, sp):
     """eq. (12)–(15) with ALL of x̄, x̃, ǔ, c, θ as variables, written independently."""
-    cp = pytest.importorskip("cvxpy")
+    import cvxpy as cp  # a dev dependency: the reference must run, never be skipped
     p = ctrl.params
     md, st = p.model, p.steady
     n, m, N, nt = 10, 3, p.horizon, st.n_theta
@@ -462,3 +462,21 @@ def test_horizon_option_and_quadrotor_make_controller() -> None:
     assert info.status is StepStatus.OPTIMAL and info.c.shape == (8, 3)
     lin = quad.make_controller("linear")
     assert not lin.estimator.learning  # type: ignore[attr-defined]
+
+
+def test_learning_switch_mid_run_freezes_and_releases_beta():
+    ctrl = quad.make_controller("linear")
+    assert ctrl.learning is False
+    y0 = quad.nominal_model().C @ np.r_[0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0]
+    ctrl.reset(y0)
+    for _ in range(5):
+        ctrl.step(y0 + 0.05, [0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(ctrl.beta, 0.0)
+    ctrl.learning = True
+    for _ in range(20):
+        ctrl.step(y0 + 0.05, [0.0, 0.0, 1.0])
+    assert np.any(ctrl.beta != 0.0)
+    frozen = ctrl.beta
+    ctrl.learning = False
+    ctrl.step(y0, [0.0, 0.0, 1.0])
+    np.testing.assert_array_equal(ctrl.beta, frozen)

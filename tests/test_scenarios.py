@@ -68,13 +68,9 @@ def test_close_variant_keeps_the_steps():
     assert close.close_variant() is None
 
 
-class _FakeEstimator:
-    learning = True
-
-
 class _FakeController:
     def __init__(self):
-        self.estimator = _FakeEstimator()
+        self.learning = True
         self.log = []
         self.last = None
 
@@ -82,7 +78,7 @@ class _FakeController:
         self.log.clear()
 
     def step(self, y, sp):
-        self.log.append(self.estimator.learning)
+        self.log.append(self.learning)
         return np.zeros(3)
 
 

@@ -681,6 +681,22 @@ class LBMPCController:
         """Current estimate x̂ (the one the next step will use)."""
         return np.array(self.estimator.x_hat, dtype=np.float64)
 
+    @property
+    def learning(self) -> bool:
+        """Whether the estimator updates β (switchable mid-run, e.g. for mis-learning).
+
+        Turning learning off freezes β where it is; linear MPC is learning off from β = 0.
+        """
+        return bool(getattr(self.estimator, "learning", False))
+
+    @learning.setter
+    def learning(self, on: bool) -> None:
+        if not hasattr(self.estimator, "learning"):
+            raise AttributeError(
+                f"the estimator {type(self.estimator).__name__} has no learning switch"
+            )
+        self.estimator.learning = bool(on)
+
     # ------------------------------------------------------------------ lifecycle
     def reset(self, y0: ArrayLike, beta0: ArrayLike | None = None) -> None:
         """Start a run: x̂ from ``y0`` (measured states, zeros elsewhere), β = ``beta0`` or 0."""

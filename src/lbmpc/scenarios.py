@@ -403,14 +403,13 @@ class LearningSwitch:
     """Wrap an LBMPC controller and switch its learning on at a given time.
 
     The controller starts with learning off (β frozen at 0, i.e. linear MPC) and
-    at ``t_on`` sets ``estimator.learning = True`` — the attribute
-    :class:`lbmpc.dual_ekf.DualEKF` offers for it — as in the paper's Fig. 2
-    (hover under linear MPC, then learning on).
+    at ``t_on`` sets :attr:`LBMPCController.learning <lbmpc.lbmpc.LBMPCController.learning>`
+    to True, as in the paper's Fig. 2 (hover under linear MPC, then learning on).
 
     Parameters
     ----------
     controller : LBMPCController
-        Any controller with ``reset``, ``step``, ``last`` and ``estimator.learning``.
+        Any controller with ``reset``, ``step``, ``last`` and a ``learning`` switch.
     t_on : float
         Time the learning goes on [s].
     dt : float
@@ -418,8 +417,8 @@ class LearningSwitch:
     """
 
     def __init__(self, controller: Any, t_on: float, dt: float = quad.DT) -> None:
-        if not hasattr(getattr(controller, "estimator", None), "learning"):
-            raise TypeError("the controller's estimator has no 'learning' switch")
+        if not hasattr(controller, "learning"):
+            raise TypeError("the controller has no 'learning' switch")
         self.controller = controller
         self.n_on = round(t_on / dt)
         self._i = 0
@@ -432,18 +431,18 @@ class LearningSwitch:
     @property
     def learning(self) -> bool:
         """Whether learning is on now."""
-        return bool(self.controller.estimator.learning)
+        return bool(self.controller.learning)
 
     def reset(self, y0: Any) -> None:
         """Reset the controller with learning off."""
         self.controller.reset(y0)
-        self.controller.estimator.learning = False
+        self.controller.learning = False
         self._i = 0
 
     def step(self, y: Any, setpoint: Any) -> np.ndarray:
         """One control step; learning goes on at step ``round(t_on / dt)``."""
         if self._i == self.n_on:
-            self.controller.estimator.learning = True
+            self.controller.learning = True
         self._i += 1
         return np.asarray(self.controller.step(y, setpoint))
 
