@@ -75,7 +75,7 @@ from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
 from lbmpc.model import LinearAffineModel, SteadyState, dlqr
 from lbmpc.sets import Box, ConvexSet, Polytope, support
-from lbmpc.solvers import DEFAULT_SOLVER, QPResult, QPSolver, available_solvers, make_lsq_solver, make_solver
+from lbmpc.solvers import DEFAULT_SOLVER, QPResult, available_solvers, make_lsq_solver, make_solver
 
 __all__ = [
     "Estimator",
@@ -634,10 +634,16 @@ class LBMPCController:
                               and estimator.oracle.n_params == oracle.n_params)
         self._target = _Target(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
-        self.qp = CondensedLBMPC(
+        self._qp = CondensedLBMPC(
             nominal, params.Q, params.R, params.P, nt, params.theta_weight,
             _build_constraints(params),
         )
+        settings = dict(solver_settings or {})
+        # Exact split into independent QPs (lbmpc.decoupled) when the problem allows it.
+        self._dq: Any = None
+        self._qp_stale = False
+        if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
+            self._dq = _decoupled_qp(self._qp, params, oracle)
         # Clip box for the applied command (guards round-off of the solver).
         box = params.U.bounding_box()
         self._u_lo, self._u_hi = np.asarray(box.lower), np.asarray(box.upper)
@@ -646,17 +652,21 @@ class LBMPCController:
         self._oracle_zero = True
         self._beta_used: FloatArray | None = None
         self._set_model(*self._zeros)
-        W1 = self.qp.W1
+        W1 = self._qp.W1
         v1 = np.zeros(W1.shape[0])
-        bL, bU = self.qp.bounds(np.zeros(n))
-        settings = dict(solver_settings or {})
-        self._solver: QPSolver
-        if qp_form == "lsq":
-            self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self.qp.U, b_L=bL, b_U=bU,
+        bL, bU = self._qp.bounds(np.zeros(n))
+        self._solver: Any
+        if self._dq is not None:
+            from lbmpc.decoupled import DecoupledDAQP
+
+            self._solver = DecoupledDAQP(self._dq, settings)
+            self._solver.update(bL, bU, False)
+        elif qp_form == "lsq":
+            self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self._qp.U, b_L=bL, b_U=bU,
                                            **settings)
         else:
-            self._solver = make_solver(solver, W=self.qp.hessian, v=np.zeros(self.qp.n_var),
-                                       U=self.qp.U, b_L=bL, b_U=bU, **settings)
+            self._solver = make_solver(solver, W=self._qp.hessian, v=np.zeros(self._qp.n_var),
+                                       U=self._qp.U, b_L=bL, b_U=bU, **settings)
         self._model_dirty = False
         self._prev_mu: FloatArray | None = None
         self._last_result: QPResult | None = None
@@ -664,6 +674,22 @@ class LBMPCController:
         self._last: LBMPCStepInfo | None = None
 
     # ------------------------------------------------------------------ properties
+    @property
+    def qp(self) -> CondensedLBMPC:
+        """The condensed QP (eq. 26–30) for the current learned model."""
+        if self._qp_stale:
+            # Decoupled mode refreshes only the per-group QPs; the full one on demand.
+            md = self.params.model
+            F, H, z = self._FHz
+            self._qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+            self._qp_stale = False
+        return self._qp
+
+    @property
+    def decoupled(self) -> bool:
+        """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.decoupled`)."""
+        return self._dq is not None
+
     @property
     def last(self) -> LBMPCStepInfo | None:
         """Info of the last step (None before the first)."""
@@ -697,7 +723,11 @@ class LBMPCController:
 
     def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
         md = self.params.model
-        self.qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+        if self._dq is not None:
+            self._dq.set_learned_model(md.A + F, md.B + H, md.k + z)
+            self._qp_stale = True
+        else:
+            self._qp.set_learned_model(md.A + F, md.B + H, md.k + z)
         self._model_dirty = True
 
     def _oracle_matrices(self, beta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -764,7 +794,9 @@ class LBMPCController:
     ) -> LBMPCStepInfo:
         """The QP, or a fallback, from ``x̂``; never raises."""
         F, H, z = self._FHz
-        qp = self.qp
+        qp = self._qp
+        dq = self._dq
+        v1_sq: float | None = None
         status = StepStatus.OPTIMAL
         qp_status, message, iterations = "not_solved", "", 0
         mu: FloatArray | None = None
@@ -785,23 +817,28 @@ class LBMPCController:
                 self._set_model(F, H, z)
                 self._beta_used = beta.copy()
             x_s, u_s = self._target(F, H, z, sp, self._oracle_zero)
-            v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
             bL, bU = qp.bounds(x_hat)
             # One update call per step: each call makes DAQP refresh its internal (LDP)
             # form. The data were checked when the QP was built (shapes fixed, x̂
             # finite), so the solver's unchecked hot path is used.
-            if self.qp_form == "lsq":
-                # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
-                dirty = self._model_dirty
-                self._solver._update_lsq_fast(
-                    W1=qp.W1 if dirty else None, v1=v1, b_L=bL, b_U=bU,
-                    W=qp.hessian if dirty else None)
+            dirty = self._model_dirty
+            if dq is not None:
+                # Independent per-axis QPs (lbmpc.decoupled): costs written in place.
+                v1_sq = dq.cost(x_hat, x_s, u_s, sp, self._solver.v)
+                self._solver.update(bL, bU, dirty)
             else:
-                v = -2.0 * (qp.W1.T @ v1)
-                if self._model_dirty:
-                    self._solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
+                if self.qp_form == "lsq":
+                    # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
+                    self._solver._update_lsq_fast(
+                        W1=qp.W1 if dirty else None, v1=v1, b_L=bL, b_U=bU,
+                        W=qp.hessian if dirty else None)
                 else:
-                    self._solver._update_fast(v=v, b_L=bL, b_U=bU)
+                    v = -2.0 * (qp.W1.T @ v1)
+                    if dirty:
+                        self._solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                    else:
+                        self._solver._update_fast(v=v, b_L=bL, b_U=bU)
             self._model_dirty = False
             t_built = time.perf_counter()
             t_build = t_built - t_start
@@ -831,9 +868,17 @@ class LBMPCController:
             mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
         objective = float("nan")
         if mu is not None:
-            c, theta, u_plan, x_bar, x_tilde = qp.plan(mu, x_hat)
+            c, theta, u_plan, x_bar, x_tilde = (dq or qp).plan(mu, x_hat)
             u = np.minimum(np.maximum(u_plan[0], self._u_lo), self._u_hi)  # = np.clip
-            if v1 is not None and x_s is not None:
+            if dq is not None:
+                res_ = self._last_result
+                if (x_s is not None and v1_sq is not None and res_ is not None
+                        and status is StepStatus.OPTIMAL):
+                    # ‖W₁μ − v₁‖² = ½μ'Wμ + v'μ + ‖v₁‖² (the QP's objective, summed).
+                    objective = res_.objective + v1_sq + qp.stage0_cost(x_hat, x_s)
+                elif x_s is not None and v1_sq is not None:
+                    objective = self._dq_objective(mu, x_hat, x_s, u_s, sp)
+            elif v1 is not None and x_s is not None:
                 objective = qp.lsq_objective(mu, v1) + qp.stage0_cost(x_hat, x_s)
             self._prev_mu = mu
             self._theta_last = theta.copy()
@@ -871,6 +916,13 @@ class LBMPCController:
             t_total=0.0,
         )
 
+    def _dq_objective(self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray,
+                      u_s: FloatArray | None, sp: FloatArray) -> float:
+        """Value of (12) plus the θ regulariser at μ (decoupled mode, off the hot path)."""
+        if u_s is None:
+            return float("nan")
+        return self.qp.cost(mu, x_hat, x_s, u_s, sp)
+
     def _shifted_plan(self, x_hat: FloatArray) -> FloatArray | None:
         """The previous plan one step on, if it satisfies (15) from ``x̂``, else None.
 
@@ -891,7 +943,7 @@ class LBMPCController:
             st.Lambda @ theta + st.x0)
         mu[N * m :] = theta
         try:
-            if self.qp.violation(mu, x_hat) <= self.feasibility_tol:
+            if self._qp.violation(mu, x_hat) <= self.feasibility_tol:
                 return mu
         except Exception:
             return None
@@ -906,6 +958,24 @@ class LBMPCController:
         else:
             u = u_s
         return np.asarray(np.clip(u, self._u_lo, self._u_hi))
+
+
+def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
+    """A :class:`lbmpc.decoupled.DecoupledQP` of ``qp`` if the QP separates, else None."""
+    from lbmpc.decoupled import DecoupledQP, find_groups
+
+    md = params.model
+    if not qp._toeplitz or qp.U.shape[0] == 0:
+        return None
+    groups = find_groups(md.A, md.B, params.K, params.Q, params.R, params.P, qp.U,
+                         params.horizon, params.steady.n_theta, oracle)
+    if groups is None:
+        return None
+    try:
+        return DecoupledQP(qp, md.A, md.B, md.k, params.K, params.Q, params.R, params.P,
+                           groups)
+    except ValueError:
+        return None
 
 
 # --------------------------------------------------------------------------- quadrotor
