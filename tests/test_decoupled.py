@@ -1,0 +1,148 @@
+"""Exact per-axis splitting of the condensed QP (lbmpc.decoupled)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import lbmpc.lbmpc as lb
+from lbmpc import quadrotor as quad
+from lbmpc.closed_loop import step_manoeuvre
+from lbmpc.decoupled import find_groups
+from lbmpc.lbmpc import LBMPCController, StepStatus, make_quadrotor_controller
+from lbmpc.oracle import quadrotor_oracle
+from lbmpc.scenarios import hover_state
+from lbmpc.simulator import QuadrotorSimulator
+
+
+def _coupled(kind: str = "lbmpc", **kw: object) -> LBMPCController:
+    """The same controller with the split switched off (the full QP, one solver)."""
+    mp = pytest.MonkeyPatch()
+    mp.setattr(lb, "_decoupled_qp", lambda *a, **k: None)
+    try:
+        ctrl = make_quadrotor_controller(kind, **kw)  # type: ignore[arg-type]
+    finally:
+        mp.undo()
+    assert not ctrl.decoupled
+    return ctrl
+
+
+def _random_case(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    o = quadrotor_oracle()
+    x = np.zeros(10)
+    x[0], x[4], x[8] = rng.uniform(-1.5, 1.5), rng.uniform(-1.5, 1.5), rng.uniform(0.5, 2.0)
+    x[[1, 5, 9]] += rng.uniform(-0.5, 0.5, 3)
+    x[[2, 6]] += rng.uniform(-0.1, 0.1, 2)
+    beta = rng.uniform(o.beta_min, o.beta_max)
+    sp = np.clip(np.array([x[0], x[4], x[8]]) + rng.uniform(-1.0, 1.0, 3),
+                 [-1.8, -2.8, 0.3], [1.8, 2.8, 2.8])
+    return x, beta, sp
+
+
+def test_quadrotor_is_detected_as_three_axes() -> None:
+    ctrl = make_quadrotor_controller("lbmpc")
+    assert ctrl.decoupled
+    groups = ctrl._dq.groups
+    assert [tuple(g[0]) for g in groups] == [tuple(a) for a in quad.AXES]
+    assert [tuple(g[1]) for g in groups] == [(i,) for i in quad.AXIS_INPUTS]
+    assert [tuple(g[2]) for g in groups] == [(0,), (1,), (2,)]
+    assert ctrl._dq.n_var_a == quad.HORIZON + 1
+
+
+def test_omega_rows_touch_one_axis_and_its_theta() -> None:
+    T = make_quadrotor_controller("lbmpc").params.terminal
+    axis_of = np.empty(10, dtype=int)
+    for a, states in enumerate(quad.AXES):
+        axis_of[list(states)] = a
+    for row in T.F:
+        axes = set(axis_of[np.flatnonzero(row[:10])]) | set(np.flatnonzero(row[10:]).tolist())
+        assert len(axes) == 1, row
+
+
+def test_only_daqp_qp_form_is_split() -> None:
+    assert not make_quadrotor_controller("lbmpc", qp_form="lsq").decoupled
+    assert not make_quadrotor_controller("lbmpc", solver="quadprog").decoupled
+    assert not make_quadrotor_controller("lbmpc", solver_settings={"eps_prox": 1e-6}).decoupled
+
+
+def test_a_coupling_row_merges_the_groups() -> None:
+    ctrl = make_quadrotor_controller("lbmpc")
+    p, qp = ctrl.params, ctrl.qp
+    args = (p.model.A, p.model.B, p.K, p.Q, p.R, p.P)
+    assert find_groups(*args, qp.U, p.horizon, 3, quadrotor_oracle()) is not None
+    U = np.vstack([qp.U, np.zeros(qp.n_var)])
+    U[-1, 0] = U[-1, 1] = 1.0  # c_0 of axes 1 and 2 in one row
+    groups = find_groups(*args, U, p.horizon, 3, quadrotor_oracle())
+    assert groups is None  # two groups of different sizes are left coupled
+    U[-1, 2] = 1.0
+    assert find_groups(*args, U, p.horizon, 3, quadrotor_oracle()) is None  # one group
+    # An oracle without a known pattern is not split.
+    assert find_groups(*args, qp.U, p.horizon, 3, object()) is None
+
+
+@pytest.mark.parametrize("kind", ["lbmpc", "linear"])
+def test_split_solution_equals_the_full_qp(kind: str) -> None:
+    a = make_quadrotor_controller(kind)
+    b = _coupled(kind)
+    rng = np.random.default_rng(7)
+    n_active = 0
+    for _ in range(25):
+        x, beta, sp = _random_case(rng)
+        if kind == "linear":
+            beta = np.zeros(12)
+        ia, ib = a.solve_at(x, sp, beta), b.solve_at(x, sp, beta)
+        assert ia.status is ib.status is StepStatus.OPTIMAL
+        for f in ("c", "theta", "u", "u_plan", "x_bar", "x_tilde", "x_s", "u_s"):
+            np.testing.assert_allclose(getattr(ia, f), getattr(ib, f), atol=1e-8, rtol=0,
+                                       err_msg=f)
+        assert ia.objective == pytest.approx(ib.objective, rel=1e-9, abs=1e-8)
+        ra, rb = a.last_qp_result, b.last_qp_result
+        assert ra is not None and rb is not None and ra.y is not None and rb.y is not None
+        np.testing.assert_allclose(ra.x, rb.x, atol=1e-8, rtol=0)
+        np.testing.assert_allclose(ra.y, rb.y, atol=1e-6 * max(1.0, np.abs(rb.y).max()))
+        assert ra.objective == pytest.approx(rb.objective, rel=1e-9, abs=1e-8)
+        n_active += int(np.count_nonzero(np.abs(rb.y) > 1e-9) > 0)
+        # The full QP of the decoupled controller is kept up to date on demand.
+        np.testing.assert_allclose(a.qp.hessian, b.qp.hessian, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(a._solver._W, b.qp.hessian, rtol=1e-12, atol=1e-9)
+    assert n_active >= 5
+
+
+def test_closed_loop_commands_equal_the_full_qp() -> None:
+    a = make_quadrotor_controller("lbmpc")
+    b = _coupled("lbmpc")
+    sims = [QuadrotorSimulator(seed=3), QuadrotorSimulator(seed=3)]
+    sched = step_manoeuvre(low=-1.0, high=1.0, height=1.0, hold=1.0, repeats=1, settle=0.5)
+    ys = [s.reset(hover_state(-1.0, 0.0, 1.0), seed=3) for s in sims]
+    a.reset(ys[0])
+    b.reset(ys[1])
+    worst = 0.0
+    for i in range(150):
+        sp = sched.at(i * sims[0].dt)
+        ua, ub = a.step(ys[0], sp), b.step(ys[1], sp)
+        worst = max(worst, float(np.max(np.abs(ua - ub))))
+        ys = [sims[0].step(ua), sims[1].step(ub)]
+    assert worst < 1e-8
+
+
+def test_failures_of_one_axis_fall_back_as_before() -> None:
+    ctrl = make_quadrotor_controller("lbmpc")
+    x = np.zeros(10)
+    x[0], x[8] = -1.0, 1.0
+    sp = np.array([0.0, 0.0, 1.0])
+    first = ctrl.solve_at(x, sp, np.zeros(12))
+    assert first.status is StepStatus.OPTIMAL
+    # An infeasible axis (crossed bounds of one group) makes the whole QP infeasible.
+    class Infeasible:
+        def update(self, **kw: object) -> None:
+            return None
+
+        def solve(self) -> tuple[np.ndarray, float, int, dict[str, object]]:
+            return np.zeros(16), 0.0, -1, {"iterations": 1}
+
+    ctrl._solver._models[2] = Infeasible()
+    second = ctrl.solve_at(first.x_bar[1], sp, np.zeros(12))
+    assert second.status is StepStatus.FALLBACK_SHIFTED
+    assert second.qp_status == "infeasible"
+    np.testing.assert_allclose(second.u, first.u_plan[1], atol=1e-9)
+    assert np.isfinite(second.objective)
