@@ -292,8 +292,12 @@ class DecoupledQP:
     # ------------------------------------------------------------------ β-dependent
     def set_learned_model(self, A_l: FloatArray, B_l: FloatArray, k_l: FloatArray) -> None:
         """The batched :meth:`CondensedLBMPC.set_learned_model` of every group."""
+        self.set_learned_block(np.concatenate((A_l, B_l, k_l[:, None]), axis=1))
+
+    def set_learned_block(self, ABk: FloatArray) -> None:
+        """:meth:`set_learned_model` from ``[A_l B_l k_l]`` as one (n, n + m + 1) array."""
         # (G, n_p, n_p + m_a + 1), padded with an entry of A_l that is exactly zero.
-        blocks = np.concatenate((A_l, B_l, k_l[:, None]), axis=1).take(self._model_idx)
+        blocks = ABk.take(self._model_idx)
         npd = self.n_p
         self._set_blocks(blocks[:, :, :npd], blocks[:, :, npd:])
 
@@ -411,13 +415,10 @@ class DecoupledDAQP:
                 raise ValueError(f"daqp setup failed with exit flag {flag}")
             self._models.append(mdl)
         self._sense0 = [np.zeros(r_.size, dtype=np.int32) for r_ in dq.rows]
-        self._mu_b = np.zeros((G, nv))
-        self._y_b = np.zeros((G, rm))
-        self._n_rows_g = [int(r_.size) for r_ in dq.rows]
         self._mu_inv = dq._mu_inv
+        # Row multipliers: the groups' rows concatenated ↔ the rows of the full QP.
         y_inv = np.empty(dq.qp.U.shape[0], dtype=np.intp)
-        for a, r_ in enumerate(dq.rows):
-            y_inv[r_] = a * rm + np.arange(r_.size)
+        y_inv[np.concatenate(dq.rows)] = np.arange(dq.qp.U.shape[0])
         self._y_inv = y_inv
         self._last_bounds = (np.full(dq.qp.U.shape[0], -np.inf), np.full(dq.qp.U.shape[0], np.inf))
 
@@ -448,31 +449,25 @@ class DecoupledDAQP:
         if self._crossed:
             return QPResult(QPStatus.INFEASIBLE, None, float("nan"), 0, 0.0, self.name)
         t0 = time.perf_counter()
-        mu_b, y_b = self._mu_b, self._y_b
-        iters = 0
-        objective = 0.0
-        for a, (mdl, ra) in enumerate(zip(self._models, self._n_rows_g, strict=True)):
-            x, fval, flag, info = mdl.solve()
-            iters += int(info["iterations"])
-            if flag != 1:
-                status = _STATUS.get(int(flag), QPStatus.NUMERICAL_ERROR)
+        out = [mdl.solve() for mdl in self._models]
+        elapsed = time.perf_counter() - t0
+        iters = sum(int(r[3]["iterations"]) for r in out)
+        for r in out:
+            if r[2] != 1:
+                status = _STATUS.get(int(r[2]), QPStatus.NUMERICAL_ERROR)
                 if status not in _SUCCESS:
                     self.reset_warm_start()
-                    return QPResult(status, None, float("nan"), iters,
-                                    time.perf_counter() - t0, self.name)
-            mu_b[a] = x
-            y_b[a, :ra] = info["lam"]
-            objective += fval
-        elapsed = time.perf_counter() - t0
-        mu = mu_b.take(self._mu_inv)
+                    return QPResult(status, None, float("nan"), iters, elapsed, self.name)
+        # Groups in order, then back to the layout of the full QP (one gather each).
+        mu = np.concatenate([r[0] for r in out]).take(self._mu_inv)
         if not _all_finite(mu):
             self.reset_warm_start()
             return QPResult(QPStatus.NUMERICAL_ERROR, None, float("nan"), iters, elapsed,
                             self.name)
-        y = y_b.take(self._y_inv)
+        y = np.concatenate([r[3]["lam"] for r in out]).take(self._y_inv)
         mu.setflags(write=False)
         y.setflags(write=False)
-        return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(objective),
+        return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(sum(r[1] for r in out)),
                         iterations=iters, solve_time=elapsed, solver=self.name, y=y, z=None)
 
     def reset_warm_start(self) -> None:

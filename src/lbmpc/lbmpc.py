@@ -458,12 +458,14 @@ class _Target:
         self.M[:n, n:] = model.B
         self.M[n:, :n] = S
         self.rhs = np.zeros(n + nt)
-        self._M_buf = np.empty_like(self.M)
+        self._M_buf = self.M.copy()
+        self._minus_k = -np.asarray(model.k, dtype=np.float64)
 
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
-        oracle_zero: bool | None = None,
+        oracle_zero: bool | None = None, block: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
+        """The target; ``block`` (optional) is ``[F H z]`` as one array (fewer calls)."""
         st, md, n = self.steady, self.model, self.n
         if oracle_zero is None:
             oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
@@ -475,13 +477,17 @@ class _Target:
             r = x_s - (md.A + F) @ x_s - md.k - z
             u_s = np.asarray(np.linalg.lstsq(md.B + H, r, rcond=None)[0], dtype=np.float64)
             return x_s, u_s
-        M = self._M_buf
-        np.copyto(M, self.M)
-        M[:n, :n] += F
-        M[:n, n:] += H
+        M = self._M_buf  # its last n_θ rows (S, 0) never change
         rhs = self.rhs
-        np.add(md.k, z, out=rhs[:n])
-        np.negative(rhs[:n], out=rhs[:n])
+        if block is not None:
+            np.add(self.M[:n], block[:, : M.shape[1]], out=M[:n])
+            np.subtract(self._minus_k, z, out=rhs[:n])
+        else:
+            np.copyto(M, self.M)
+            M[:n, :n] += F
+            M[:n, n:] += H
+            np.add(md.k, z, out=rhs[:n])
+            np.negative(rhs[:n], out=rhs[:n])
         np.add(theta_sp, self.s0, out=rhs[n:])
         sol = None
         if M.shape[0] == M.shape[1]:
@@ -651,6 +657,8 @@ class LBMPCController:
         self._FHz = self._zeros
         self._oracle_zero = True
         self._beta_used: FloatArray | None = None
+        self._block: FloatArray | None = None
+        self._ABk0 = np.hstack([md.A, md.B, md.k[:, None]])
         self._set_model(*self._zeros)
         W1 = self._qp.W1
         v1 = np.zeros(W1.shape[0])
@@ -811,12 +819,27 @@ class LBMPCController:
             used = self._beta_used
             if used is None or used.shape != beta.shape or not bool((beta == used).all()):
                 # Only the β-dependent parts are recomputed, and only when β moved.
-                F, H, z = self._oracle_matrices(beta)
-                self._FHz = (F, H, z)
-                self._oracle_zero = not (F.any() or H.any() or z.any())
-                self._set_model(F, H, z)
+                if self._dq is not None and self._trusted_beta:
+                    # [F H z] as one block (the oracle's unchecked path, as below): the
+                    # decoupled QP and the target take it whole.
+                    block = self.oracle._block(beta)  # type: ignore[union-attr]
+                    block.setflags(write=False)
+                    n, m = self.n, self.m
+                    F, H, z = block[:, :n], block[:, n : n + m], block[:, n + m]
+                    self._FHz = (F, H, z)
+                    self._oracle_zero = not block.any()
+                    self._block = block
+                    self._dq.set_learned_block(self._ABk0 + block)
+                    self._qp_stale = True
+                    self._model_dirty = True
+                else:
+                    F, H, z = self._oracle_matrices(beta)
+                    self._FHz = (F, H, z)
+                    self._oracle_zero = not (F.any() or H.any() or z.any())
+                    self._block = None
+                    self._set_model(F, H, z)
                 self._beta_used = beta.copy()
-            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero)
+            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero, self._block)
             bL, bU = qp.bounds(x_hat)
             # One update call per step: each call makes DAQP refresh its internal (LDP)
             # form. The data were checked when the QP was built (shapes fixed, x̂
