@@ -603,6 +603,15 @@ class LBMPCController:
         A solver point violating a row of (15) by more than this is rejected.
     solver_settings : dict, optional
         Passed to the backend.
+
+    Notes
+    -----
+    With DAQP in the QP form, when the model, weights, gains, oracle pattern and every
+    QP row are block diagonal over groups of states/inputs/θ (the quadrotor's three
+    axes), the QP is solved as independent per-group QPs (:mod:`lbmpc.decoupled`,
+    ``decoupled`` is then True): the same solution up to round-off, with μ, the row
+    multipliers and the objective reported as for the full QP (``iterations`` summed
+    over the groups). ``qp`` is the full condensed QP, brought up to date on access.
     """
 
     def __init__(
