@@ -146,3 +146,76 @@ def test_failures_of_one_axis_fall_back_as_before() -> None:
     assert second.qp_status == "infeasible"
     np.testing.assert_allclose(second.u, first.u_plan[1], atol=1e-9)
     assert np.isfinite(second.objective)
+
+
+def _two_axis_controller() -> LBMPCController:
+    """Two double integrators (different weights), an affine oracle per axis, the dual EKF."""
+    from scipy.linalg import block_diag
+
+    from lbmpc.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.lbmpc import lbmpc_parameters
+    from lbmpc.model import LinearAffineModel, dlqr, steady_state_parametrization
+    from lbmpc.observer import observer_gain
+    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+    from lbmpc.sets import Box, Polytope
+
+    dt = 0.1
+    A1 = np.array([[1.0, dt], [0.0, 1.0]])
+    B1 = np.array([[dt**2 / 2], [dt]])
+    A, B = block_diag(A1, A1), block_diag(B1, B1)
+    C = np.array([[1.0, 0, 0, 0], [0, 0, 1.0, 0]])
+    model = LinearAffineModel(A, B, C, np.array([0.0, 0.01, 0.0, -0.02]), dt)
+    steady = steady_state_parametrization(model, theta_outputs=(0, 1))
+    Qs, Rs = [np.diag([1.0, 0.1]), np.diag([2.0, 0.3])], [np.eye(1), 3.0 * np.eye(1)]
+    gains = [dlqr(A1, B1, q, r) for q, r in zip(Qs, Rs, strict=True)]
+    K = block_diag(*[g[0] for g in gains])
+    P = block_diag(*[g[1] for g in gains])
+    params = lbmpc_parameters(
+        model, steady, Q=block_diag(*Qs), R=block_diag(*Rs), K=K, P=P, K_bar=K,
+        X=Polytope.from_bounds([-5.0, -2.0, -5.0, -2.0], [5.0, 2.0, 5.0, 2.0]),
+        U=Polytope.from_bounds([-1.0, -1.0], [1.0, 1.0]),
+        D=Box.symmetric([0.001, 0.002, 0.001, 0.002]), horizon=10)
+    oracle = AffineOracle(4, 2, (
+        OracleParameter("a", (OracleEntry("F", 1, 1), OracleEntry("z", 1, 0)), -0.05, 0.05),
+        OracleParameter("b", (OracleEntry("H", 3, 1),), -0.02, 0.02),
+    ))
+    L = block_diag(*[observer_gain(A1, np.array([[1.0, 0.0]]), [0.5, 0.6])] * 2)
+    ekf = DualEKF(model, oracle, L, EKFTuning(np.eye(2) * 1e-4, np.zeros((4, 2)),
+                                              np.eye(2) * 1e-4, np.eye(2) * 1e-6))
+    return LBMPCController(params, ekf, oracle)
+
+
+def test_a_general_block_diagonal_system_is_split_exactly() -> None:
+    a = _two_axis_controller()
+    assert a.decoupled
+    assert [tuple(g[0]) for g in a._dq.groups] == [(0, 1), (2, 3)]
+    mp = pytest.MonkeyPatch()
+    mp.setattr(lb, "_decoupled_qp", lambda *args, **kw: None)
+    try:
+        b = _two_axis_controller()
+    finally:
+        mp.undo()
+    assert not b.decoupled
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        x = rng.uniform([-4, -1.5, -4, -1.5], [4, 1.5, 4, 1.5])
+        beta = rng.uniform([-0.05, -0.02], [0.05, 0.02])
+        sp = rng.uniform(-4.0, 4.0, 2)
+        ia, ib = a.solve_at(x, sp, beta), b.solve_at(x, sp, beta)
+        assert ia.status is ib.status
+        if ia.status is StepStatus.OPTIMAL:
+            np.testing.assert_allclose(ia.c, ib.c, atol=1e-8, rtol=0)
+            np.testing.assert_allclose(ia.theta, ib.theta, atol=1e-8, rtol=0)
+            np.testing.assert_allclose(ia.x_tilde, ib.x_tilde, atol=1e-8, rtol=0)
+            assert ia.objective == pytest.approx(ib.objective, rel=1e-9, abs=1e-8)
+    # Closed loop with learning on: the same commands.
+    from lbmpc.plants import LinearAffinePlant
+
+    plants = [LinearAffinePlant(a.params.model), LinearAffinePlant(b.params.model)]
+    ys = [p.reset(np.array([-3.0, 0.0, 2.0, 0.0])) for p in plants]
+    a.reset(ys[0])
+    b.reset(ys[1])
+    for _ in range(100):
+        ua, ub = a.step(ys[0], [2.0, -1.0]), b.step(ys[1], [2.0, -1.0])
+        np.testing.assert_allclose(ua, ub, atol=1e-8, rtol=0)
+        ys = [plants[0].step(ua), plants[1].step(ub)]

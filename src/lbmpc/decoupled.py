@@ -253,17 +253,7 @@ class DecoupledQP:
         self._nx = (N + 1) * n
         self._nominal_maps = qp._plan_maps[: self._nx + N * m]
         # --- constraint rows of the full QP per group ------------------------------
-        col_group = np.empty(qp.n_var, dtype=np.intp)
-        for a in range(G):
-            col_group[mu_idx[a]] = a
-        rows: list[list[int]] = [[] for _ in range(G)]
-        for r, row in enumerate(qp.U):
-            nz = np.flatnonzero(row)
-            gs = set(col_group[nz].tolist())
-            if len(gs) != 1:
-                raise ValueError(f"QP row {r} couples groups {sorted(gs)}")
-            rows[gs.pop()].append(r)
-        self.rows = [np.array(r_, dtype=np.intp) for r_ in rows]
+        self.rows = self.row_groups(qp, groups)
         self.r_max = max(max(r_.size for r_ in self.rows), 1)
         U_b = np.zeros((G, self.r_max, nv))
         row_idx = np.zeros((G, self.r_max), dtype=np.intp)
@@ -288,6 +278,22 @@ class DecoupledQP:
             midx[a, :na, -1] = S * wm + n + m
         self._model_idx = midx
         self.have_model = False
+
+    @staticmethod
+    def row_groups(qp: CondensedLBMPC, groups: list[Group]) -> list[np.ndarray]:
+        """The rows of ``qp.U`` of each group (ValueError if a row touches two)."""
+        N, m = qp.N, qp.m
+        col_group = np.empty(qp.n_var, dtype=np.intp)
+        for a, (_S, I_, T_) in enumerate(groups):
+            col_group[(np.arange(N)[:, None] * m + I_[None, :]).ravel()] = a
+            col_group[N * m + T_] = a
+        rows: list[list[int]] = [[] for _ in groups]
+        for r, row in enumerate(qp.U):
+            gs = set(col_group[np.flatnonzero(row)].tolist())
+            if len(gs) != 1:
+                raise ValueError(f"QP row {r} couples groups {sorted(gs)}")
+            rows[gs.pop()].append(r)
+        return [np.array(r_, dtype=np.intp) for r_ in rows]
 
     # ------------------------------------------------------------------ β-dependent
     def set_learned_model(self, A_l: FloatArray, B_l: FloatArray, k_l: FloatArray) -> None:

@@ -676,8 +676,15 @@ class LBMPCController:
         if self._dq is not None:
             from lbmpc.decoupled import DecoupledDAQP
 
-            self._solver = DecoupledDAQP(self._dq, settings)
-            self._solver.update(bL, bU, False)
+            try:
+                self._solver = DecoupledDAQP(self._dq, settings)
+                self._solver.update(bL, bU, False)
+            except ValueError:  # a group DAQP does not take: solve the full QP
+                self._dq = None
+                self._qp_stale = False
+                self._set_model(*self._zeros)
+        if self._dq is not None:
+            pass
         elif qp_form == "lsq":
             self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self._qp.U, b_L=bL, b_U=bU,
                                            **settings)
@@ -1004,6 +1011,8 @@ def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | 
     if groups is None:
         return None
     try:
+        if any(r.size == 0 for r in DecoupledQP.row_groups(qp, groups)):
+            return None  # a group without constraint rows: nothing to gain, keep it whole
         return DecoupledQP(qp, md.A, md.B, md.k, params.K, params.Q, params.R, params.P,
                            groups)
     except ValueError:
