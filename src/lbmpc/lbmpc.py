@@ -75,7 +75,7 @@ from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
 from lbmpc.model import LinearAffineModel, SteadyState, dlqr
 from lbmpc.sets import Box, ConvexSet, Polytope, support
-from lbmpc.solvers import DEFAULT_SOLVER, QPResult, QPSolver, available_solvers, make_lsq_solver, make_solver
+from lbmpc.solvers import DEFAULT_SOLVER, QPResult, available_solvers, make_lsq_solver, make_solver
 
 __all__ = [
     "Estimator",
@@ -458,12 +458,14 @@ class _Target:
         self.M[:n, n:] = model.B
         self.M[n:, :n] = S
         self.rhs = np.zeros(n + nt)
-        self._M_buf = np.empty_like(self.M)
+        self._M_buf = self.M.copy()
+        self._minus_k = -np.asarray(model.k, dtype=np.float64)
 
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
-        oracle_zero: bool | None = None,
+        oracle_zero: bool | None = None, block: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
+        """The target; ``block`` (optional) is ``[F H z]`` as one array (fewer calls)."""
         st, md, n = self.steady, self.model, self.n
         if oracle_zero is None:
             oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
@@ -475,13 +477,17 @@ class _Target:
             r = x_s - (md.A + F) @ x_s - md.k - z
             u_s = np.asarray(np.linalg.lstsq(md.B + H, r, rcond=None)[0], dtype=np.float64)
             return x_s, u_s
-        M = self._M_buf
-        np.copyto(M, self.M)
-        M[:n, :n] += F
-        M[:n, n:] += H
+        M = self._M_buf  # its last n_θ rows (S, 0) never change
         rhs = self.rhs
-        np.add(md.k, z, out=rhs[:n])
-        np.negative(rhs[:n], out=rhs[:n])
+        if block is not None:
+            np.add(self.M[:n], block[:, : M.shape[1]], out=M[:n])
+            np.subtract(self._minus_k, z, out=rhs[:n])
+        else:
+            np.copyto(M, self.M)
+            M[:n, :n] += F
+            M[:n, n:] += H
+            np.add(md.k, z, out=rhs[:n])
+            np.negative(rhs[:n], out=rhs[:n])
         np.add(theta_sp, self.s0, out=rhs[n:])
         sol = None
         if M.shape[0] == M.shape[1]:
@@ -597,6 +603,15 @@ class LBMPCController:
         A solver point violating a row of (15) by more than this is rejected.
     solver_settings : dict, optional
         Passed to the backend.
+
+    Notes
+    -----
+    With DAQP in the QP form, when the model, weights, gains, oracle pattern and every
+    QP row are block diagonal over groups of states/inputs/θ (the quadrotor's three
+    axes), the QP is solved as independent per-group QPs (:mod:`lbmpc.decoupled`,
+    ``decoupled`` is then True): the same solution up to round-off, with μ, the row
+    multipliers and the objective reported as for the full QP (``iterations`` summed
+    over the groups). ``qp`` is the full condensed QP, brought up to date on access.
     """
 
     def __init__(
@@ -634,10 +649,16 @@ class LBMPCController:
                               and estimator.oracle.n_params == oracle.n_params)
         self._target = _Target(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
-        self.qp = CondensedLBMPC(
+        self._qp = CondensedLBMPC(
             nominal, params.Q, params.R, params.P, nt, params.theta_weight,
             _build_constraints(params),
         )
+        settings = dict(solver_settings or {})
+        # Exact split into independent QPs (lbmpc.decoupled) when the problem allows it.
+        self._dq: Any = None
+        self._qp_stale = False
+        if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
+            self._dq = _decoupled_qp(self._qp, params, oracle)
         # Clip box for the applied command (guards round-off of the solver).
         box = params.U.bounding_box()
         self._u_lo, self._u_hi = np.asarray(box.lower), np.asarray(box.upper)
@@ -645,18 +666,31 @@ class LBMPCController:
         self._FHz = self._zeros
         self._oracle_zero = True
         self._beta_used: FloatArray | None = None
+        self._block: FloatArray | None = None
+        self._ABk0 = np.hstack([md.A, md.B, md.k[:, None]])
         self._set_model(*self._zeros)
-        W1 = self.qp.W1
+        W1 = self._qp.W1
         v1 = np.zeros(W1.shape[0])
-        bL, bU = self.qp.bounds(np.zeros(n))
-        settings = dict(solver_settings or {})
-        self._solver: QPSolver
-        if qp_form == "lsq":
-            self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self.qp.U, b_L=bL, b_U=bU,
+        bL, bU = self._qp.bounds(np.zeros(n))
+        self._solver: Any
+        if self._dq is not None:
+            from lbmpc.decoupled import DecoupledDAQP
+
+            try:
+                self._solver = DecoupledDAQP(self._dq, settings)
+                self._solver.update(bL, bU, False)
+            except ValueError:  # a group DAQP does not take: solve the full QP
+                self._dq = None
+                self._qp_stale = False
+                self._set_model(*self._zeros)
+        if self._dq is not None:
+            pass
+        elif qp_form == "lsq":
+            self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self._qp.U, b_L=bL, b_U=bU,
                                            **settings)
         else:
-            self._solver = make_solver(solver, W=self.qp.hessian, v=np.zeros(self.qp.n_var),
-                                       U=self.qp.U, b_L=bL, b_U=bU, **settings)
+            self._solver = make_solver(solver, W=self._qp.hessian, v=np.zeros(self._qp.n_var),
+                                       U=self._qp.U, b_L=bL, b_U=bU, **settings)
         self._model_dirty = False
         self._prev_mu: FloatArray | None = None
         self._last_result: QPResult | None = None
@@ -664,6 +698,22 @@ class LBMPCController:
         self._last: LBMPCStepInfo | None = None
 
     # ------------------------------------------------------------------ properties
+    @property
+    def qp(self) -> CondensedLBMPC:
+        """The condensed QP (eq. 26–30) for the current learned model."""
+        if self._qp_stale:
+            # Decoupled mode refreshes only the per-group QPs; the full one on demand.
+            md = self.params.model
+            F, H, z = self._FHz
+            self._qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+            self._qp_stale = False
+        return self._qp
+
+    @property
+    def decoupled(self) -> bool:
+        """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.decoupled`)."""
+        return self._dq is not None
+
     @property
     def last(self) -> LBMPCStepInfo | None:
         """Info of the last step (None before the first)."""
@@ -713,7 +763,11 @@ class LBMPCController:
 
     def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
         md = self.params.model
-        self.qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+        if self._dq is not None:
+            self._dq.set_learned_model(md.A + F, md.B + H, md.k + z)
+            self._qp_stale = True
+        else:
+            self._qp.set_learned_model(md.A + F, md.B + H, md.k + z)
         self._model_dirty = True
 
     def _oracle_matrices(self, beta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -780,7 +834,9 @@ class LBMPCController:
     ) -> LBMPCStepInfo:
         """The QP, or a fallback, from ``x̂``; never raises."""
         F, H, z = self._FHz
-        qp = self.qp
+        qp = self._qp
+        dq = self._dq
+        v1_sq: float | None = None
         status = StepStatus.OPTIMAL
         qp_status, message, iterations = "not_solved", "", 0
         mu: FloatArray | None = None
@@ -795,29 +851,49 @@ class LBMPCController:
             used = self._beta_used
             if used is None or used.shape != beta.shape or not bool((beta == used).all()):
                 # Only the β-dependent parts are recomputed, and only when β moved.
-                F, H, z = self._oracle_matrices(beta)
-                self._FHz = (F, H, z)
-                self._oracle_zero = not (F.any() or H.any() or z.any())
-                self._set_model(F, H, z)
+                if self._dq is not None and self._trusted_beta:
+                    # [F H z] as one block (the oracle's unchecked path, as below): the
+                    # decoupled QP and the target take it whole.
+                    block = self.oracle._block(beta)  # type: ignore[union-attr]
+                    block.setflags(write=False)
+                    n, m = self.n, self.m
+                    F, H, z = block[:, :n], block[:, n : n + m], block[:, n + m]
+                    self._FHz = (F, H, z)
+                    self._oracle_zero = not block.any()
+                    self._block = block
+                    self._dq.set_learned_block(self._ABk0 + block)
+                    self._qp_stale = True
+                    self._model_dirty = True
+                else:
+                    F, H, z = self._oracle_matrices(beta)
+                    self._FHz = (F, H, z)
+                    self._oracle_zero = not (F.any() or H.any() or z.any())
+                    self._block = None
+                    self._set_model(F, H, z)
                 self._beta_used = beta.copy()
-            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero)
-            v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
+            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero, self._block)
             bL, bU = qp.bounds(x_hat)
             # One update call per step: each call makes DAQP refresh its internal (LDP)
             # form. The data were checked when the QP was built (shapes fixed, x̂
             # finite), so the solver's unchecked hot path is used.
-            if self.qp_form == "lsq":
-                # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
-                dirty = self._model_dirty
-                self._solver._update_lsq_fast(
-                    W1=qp.W1 if dirty else None, v1=v1, b_L=bL, b_U=bU,
-                    W=qp.hessian if dirty else None)
+            dirty = self._model_dirty
+            if dq is not None:
+                # Independent per-axis QPs (lbmpc.decoupled): costs written in place.
+                v1_sq = dq.cost(x_hat, x_s, u_s, sp, self._solver.v)
+                self._solver.update(bL, bU, dirty)
             else:
-                v = -2.0 * (qp.W1.T @ v1)
-                if self._model_dirty:
-                    self._solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
+                if self.qp_form == "lsq":
+                    # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
+                    self._solver._update_lsq_fast(
+                        W1=qp.W1 if dirty else None, v1=v1, b_L=bL, b_U=bU,
+                        W=qp.hessian if dirty else None)
                 else:
-                    self._solver._update_fast(v=v, b_L=bL, b_U=bU)
+                    v = -2.0 * (qp.W1.T @ v1)
+                    if dirty:
+                        self._solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                    else:
+                        self._solver._update_fast(v=v, b_L=bL, b_U=bU)
             self._model_dirty = False
             t_built = time.perf_counter()
             t_build = t_built - t_start
@@ -847,9 +923,17 @@ class LBMPCController:
             mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
         objective = float("nan")
         if mu is not None:
-            c, theta, u_plan, x_bar, x_tilde = qp.plan(mu, x_hat)
+            c, theta, u_plan, x_bar, x_tilde = (dq or qp).plan(mu, x_hat)
             u = np.minimum(np.maximum(u_plan[0], self._u_lo), self._u_hi)  # = np.clip
-            if v1 is not None and x_s is not None:
+            if dq is not None:
+                res_ = self._last_result
+                if (x_s is not None and v1_sq is not None and res_ is not None
+                        and status is StepStatus.OPTIMAL):
+                    # ‖W₁μ − v₁‖² = ½μ'Wμ + v'μ + ‖v₁‖² (the QP's objective, summed).
+                    objective = res_.objective + v1_sq + qp.stage0_cost(x_hat, x_s)
+                elif x_s is not None and v1_sq is not None:
+                    objective = self._dq_objective(mu, x_hat, x_s, u_s, sp)
+            elif v1 is not None and x_s is not None:
                 objective = qp.lsq_objective(mu, v1) + qp.stage0_cost(x_hat, x_s)
             self._prev_mu = mu
             self._theta_last = theta.copy()
@@ -887,6 +971,13 @@ class LBMPCController:
             t_total=0.0,
         )
 
+    def _dq_objective(self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray,
+                      u_s: FloatArray | None, sp: FloatArray) -> float:
+        """Value of (12) plus the θ regulariser at μ (decoupled mode, off the hot path)."""
+        if u_s is None:
+            return float("nan")
+        return self.qp.cost(mu, x_hat, x_s, u_s, sp)
+
     def _shifted_plan(self, x_hat: FloatArray) -> FloatArray | None:
         """The previous plan one step on, if it satisfies (15) from ``x̂``, else None.
 
@@ -907,7 +998,7 @@ class LBMPCController:
             st.Lambda @ theta + st.x0)
         mu[N * m :] = theta
         try:
-            if self.qp.violation(mu, x_hat) <= self.feasibility_tol:
+            if self._qp.violation(mu, x_hat) <= self.feasibility_tol:
                 return mu
         except Exception:
             return None
@@ -922,6 +1013,26 @@ class LBMPCController:
         else:
             u = u_s
         return np.asarray(np.clip(u, self._u_lo, self._u_hi))
+
+
+def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
+    """A :class:`lbmpc.decoupled.DecoupledQP` of ``qp`` if the QP separates, else None."""
+    from lbmpc.decoupled import DecoupledQP, find_groups
+
+    md = params.model
+    if not qp._toeplitz or qp.U.shape[0] == 0:
+        return None
+    groups = find_groups(md.A, md.B, params.K, params.Q, params.R, params.P, qp.U,
+                         params.horizon, params.steady.n_theta, oracle)
+    if groups is None:
+        return None
+    try:
+        if any(r.size == 0 for r in DecoupledQP.row_groups(qp, groups)):
+            return None  # a group without constraint rows: nothing to gain, keep it whole
+        return DecoupledQP(qp, md.A, md.B, md.k, params.K, params.Q, params.R, params.P,
+                           groups)
+    except ValueError:
+        return None
 
 
 # --------------------------------------------------------------------------- quadrotor
