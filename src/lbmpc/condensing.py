@@ -40,7 +40,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
+from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 
 __all__ = [
     "CondensedLBMPC",
@@ -51,12 +51,6 @@ __all__ = [
     "nominal_prediction",
     "psd_sqrt",
 ]
-
-
-def _frozen(arr: ArrayLike) -> FloatArray:
-    out = np.array(arr, dtype=np.float64, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 def psd_sqrt(M: ArrayLike, name: str = "M") -> FloatArray:
@@ -166,12 +160,12 @@ def nominal_prediction(
         ua[rows] = Km @ s[xs]
     return NominalPrediction(
         horizon=N,
-        Sx=_frozen(Sx),
-        Sc=_frozen(Sc),
-        s=_frozen(s),
-        Ux=_frozen(Ux),
-        Uc=_frozen(Uc),
-        ua=_frozen(ua),
+        Sx=frozen_array(Sx),
+        Sc=frozen_array(Sc),
+        s=frozen_array(s),
+        Ux=frozen_array(Ux),
+        Uc=frozen_array(Uc),
+        ua=frozen_array(ua),
     )
 
 
@@ -240,7 +234,7 @@ def learned_prediction(
     _learned_recursion(Al, Bl, kl, G, out)
     flat = out.reshape((N + 1) * n, w)
     return LearnedPrediction(
-        Tx=_frozen(flat[:, :n]), Tc=_frozen(flat[:, n : n + N * m]), t=_frozen(flat[:, -1])
+        Tx=frozen_array(flat[:, :n]), Tc=frozen_array(flat[:, n : n + N * m]), t=frozen_array(flat[:, -1])
     )
 
 
@@ -269,9 +263,9 @@ class ConstraintRows:
             raise ValueError("constraint bounds must not be NaN")
         if len(self.labels) != r:
             raise ValueError(f"labels must have {r} entries, got {len(self.labels)}")
-        object.__setattr__(self, "G", _frozen(G))
-        object.__setattr__(self, "lo", _frozen(lo))
-        object.__setattr__(self, "hi", _frozen(hi))
+        object.__setattr__(self, "G", frozen_array(G))
+        object.__setattr__(self, "lo", frozen_array(lo))
+        object.__setattr__(self, "hi", frozen_array(hi))
         object.__setattr__(self, "labels", tuple(self.labels))
 
 
@@ -383,7 +377,7 @@ class CondensedLBMPC:
         if np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
             raise ValueError("R must be symmetric positive definite")
         SR = psd_sqrt(Rm, "R")
-        self.Q, self.R, self.P = _frozen(Q), _frozen(Rm), _frozen(P)
+        self.Q, self.R, self.P = frozen_array(Q), frozen_array(Rm), frozen_array(P)
         # Block-diagonal state weight roots for x̃_1..x̃_N (P on the last stage).
         self._SQ_blocks = np.stack([SQ] * (N - 1) + [SP])  # (N, n, n)
         SRbar = np.kron(np.eye(N), SR)
@@ -464,7 +458,7 @@ class CondensedLBMPC:
         )
         self._rows_qp = np.flatnonzero(moving)
         self._rows_fixed = np.flatnonzero(~moving)
-        self.U = _frozen(A_all[self._rows_qp])
+        self.U = frozen_array(A_all[self._rows_qp])
         self._E = np.ascontiguousarray(E_all[self._rows_qp])
         self._lo = np.asarray(constraints.lo[self._rows_qp] - e_all[self._rows_qp])
         self._hi = np.asarray(constraints.hi[self._rows_qp] - e_all[self._rows_qp])

@@ -31,7 +31,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.sparse.csgraph import connected_components
 
-from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
+from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.model import LinearAffineModel
 from lbmpc.observer import observer_gain
 from lbmpc.oracle import AffineOracle
@@ -56,12 +56,6 @@ __all__ = [
 #: and δ·λ_max(P3) ≪ 1/2 keeps P ↦ P − δP² monotone, i.e. it never flips a variance
 #: negative by itself.
 DEFAULT_DELTA: float = 5.0
-
-
-def _frozen(arr: ArrayLike) -> FloatArray:
-    out = np.array(arr, dtype=np.float64, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 # --------------------------------------------------------------------------- tuning
@@ -99,7 +93,7 @@ class EKFTuning:
         _check_spd(P3, "P3_0", strict=False)
         _check_spd(Ups, "Upsilon", strict=False)
         for name, value in (("Xi", Xi), ("P2_0", P2), ("P3_0", P3), ("Upsilon", Ups)):
-            object.__setattr__(self, name, _frozen(value))
+            object.__setattr__(self, name, frozen_array(value))
         object.__setattr__(self, "delta", check_positive(self.delta, "delta"))
 
 
@@ -210,7 +204,7 @@ class DualEKF:
         self._model = model
         self._oracle = oracle
         self._tuning = tuning
-        self._K = _frozen(as_matrix(K_hat, "K_hat", n, ny))
+        self._K = frozen_array(as_matrix(K_hat, "K_hat", n, ny))
         if tuning.Xi.shape != (ny, ny):
             raise ValueError(f"Xi must have shape ({ny}, {ny}), got {tuning.Xi.shape}")
         if tuning.P2_0.shape != (n, p):
@@ -221,8 +215,8 @@ class DualEKF:
         # Constant pieces of (21)–(23): L = P2'(C'Ξ⁻¹), and ΞL' = C P2 so that
         # K̂ΞL' = K̂ C P2 and LΞL' = L (C P2) need no Ξ products at run time.
         self._A, self._B, self._C, self._k = model.A, model.B, model.C, model.k
-        self._CtXi = _frozen(np.linalg.solve(tuning.Xi, model.C).T)
-        self._negC = _frozen(-model.C)
+        self._CtXi = frozen_array(np.linalg.solve(tuning.Xi, model.C).T)
+        self._negC = frozen_array(-model.C)
         self._delta = tuning.delta
         self._Ups = tuning.Upsilon
         self._eig_floor = 1e-12 * max(float(np.max(np.diag(tuning.P3_0))), 1e-300)
@@ -532,7 +526,7 @@ def check_observer_stability(
     return ObserverStability(
         nominal_radius=nominal,
         max_vertex_radius=float(rad_vert[i_worst]),
-        worst_vertex=_frozen(vertices[i_worst]),
+        worst_vertex=frozen_array(vertices[i_worst]),
         max_sampled_radius=float(np.max(rad_samp)),
         max_F_norm=max_F,
         block_states=tuple(blocks),
@@ -678,6 +672,6 @@ def joint_observability(
         state_identifiable=ident[:n].copy(),
         parameter_identifiable=ident[n:].copy(),
         unidentifiable_parameters=names,
-        singular_values=_frozen(sv),
-        null_space=_frozen(null),
+        singular_values=frozen_array(sv),
+        null_space=frozen_array(null),
     )

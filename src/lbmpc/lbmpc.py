@@ -71,7 +71,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg.lapack import dgesv as _gesv
 
-from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive
+from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
 from lbmpc.model import LinearAffineModel, SteadyState, dlqr
 from lbmpc.sets import Box, ConvexSet, Polytope, support
@@ -93,12 +93,6 @@ TERMINAL_SETS = ("omega", "Omega")
 TIGHTENINGS = ("first_step", "tube")
 QP_FORMS = ("qp", "lsq")
 TARGETS = ("learned", "paper", "nominal")
-
-
-def _frozen(arr: ArrayLike) -> FloatArray:
-    out = np.array(arr, dtype=np.float64, copy=True)
-    out.setflags(write=False)
-    return out
 
 
 def _all_finite(a: FloatArray) -> bool:
@@ -223,11 +217,11 @@ class LBMPCParameters:
         n, m = self.model.n_states, self.model.n_inputs
         nt = self.steady.n_theta
         set_ = object.__setattr__
-        set_(self, "Q", _frozen(as_square(self.Q, "Q", n)))
-        set_(self, "R", _frozen(as_square(self.R, "R", m)))
-        set_(self, "P", _frozen(as_square(self.P, "P", n)))
-        set_(self, "K", _frozen(as_matrix(self.K, "K", m, n)))
-        set_(self, "K_bar", _frozen(as_matrix(self.K_bar, "K_bar", m, n)))
+        set_(self, "Q", frozen_array(as_square(self.Q, "Q", n)))
+        set_(self, "R", frozen_array(as_square(self.R, "R", m)))
+        set_(self, "P", frozen_array(as_square(self.P, "P", n)))
+        set_(self, "K", frozen_array(as_matrix(self.K, "K", m, n)))
+        set_(self, "K_bar", frozen_array(as_matrix(self.K_bar, "K_bar", m, n)))
         for name, S, dim in (("X", self.X, n), ("U", self.U, m), ("D", self.D, n),
                              ("terminal", self.terminal, n + nt)):
             if S.dim != dim:
@@ -662,7 +656,8 @@ class LBMPCController:
         # Clip box for the applied command (guards round-off of the solver).
         box = params.U.bounding_box()
         self._u_lo, self._u_hi = np.asarray(box.lower), np.asarray(box.upper)
-        self._zeros = (_frozen(np.zeros((n, n))), _frozen(np.zeros((n, m))), _frozen(np.zeros(n)))
+        self._zeros = (frozen_array(np.zeros((n, n))), frozen_array(np.zeros((n, m))),
+                       frozen_array(np.zeros(n)))
         self._FHz = self._zeros
         self._oracle_zero = True
         self._beta_used: FloatArray | None = None
@@ -781,7 +776,7 @@ class LBMPCController:
             for a in out:
                 a.setflags(write=False)
             return out[0], out[1], out[2]
-        out = tuple(_frozen(a) for a in self.oracle.matrices(beta))  # shared by infos
+        out = tuple(frozen_array(a) for a in self.oracle.matrices(beta))  # shared by infos
         return out[0], out[1], out[2]
 
     # ------------------------------------------------------------------ the step
