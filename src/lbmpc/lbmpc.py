@@ -51,8 +51,9 @@ Estimator ordering (eq. 19).
 Failures at run time never raise out of :meth:`LBMPCController.step`.
     If the QP is infeasible, the solver fails or its point violates (15) by more than
     ``feasibility_tol``, the controller falls back to (1) the previous plan shifted by
-    one step, ``(c_1, …, c_{N−1}, 0, θ_prev)``, if it satisfies every constraint of (15)
-    from the current x̂, else (2) ``u = u_s(θ_last) + K̄(x̂ − x_s(θ_last))`` (the
+    one step, ``(c_1, …, c_{N−1}, c_tail, θ_prev)`` with ``c_tail = u_s(θ) − K x_s(θ)``
+    (zero in deviation coordinates), if it satisfies every constraint of (15) from the
+    current x̂, else (2) ``u = u_s(θ_last) + K̄(x̂ − x_s(θ_last))`` (the
     terminal-set law of (7) toward the last feasible θ) clipped to U. The info says
     which (``status``) and why (``qp_status``, ``message``). Non-finite
     measurements are passed to the estimator, which rejects them (prediction-only
