@@ -183,7 +183,7 @@ def test_omega_blocks_layout_and_hover_sign():
 
 
 def test_scalar_example_hand_derived():
-    """e⁺ = 0.5 e + d, |d| ≤ 0.1: Ω = {|x| ≤ 1, |θ| ≤ λ − h_{F_s}(1)} with h_{F_∞}(1) = 0.2."""
+    """e⁺ = 0.5 e + d, |d| ≤ 0.1: Ω = {|x| ≤ 1, |θ| ≤ λ(1 − h_{F_∞}(1))} with h_{F_∞}(1) = 0.2."""
     model, Kb, X, U, D, steady = scalar_example()
     lam = 0.9
     res = maximal_invariant_set(model, Kb, X, U, D, steady, lam=lam)
@@ -191,8 +191,10 @@ def test_scalar_example_hand_derived():
     b = minimal_rpi_bounds(np.array([[0.5]]), D, np.array([[1.0]]))
     assert b.inner[0] <= 0.2 <= b.outer[0] and b.outer[0] - b.inner[0] < 1e-3
     assert b.inner[0] == pytest.approx(0.2 * (1 - 0.5**b.terms))
-    # θ ≤ λ − h_{F_∞}(1) = 0.9 − 0.2 = 0.7 (the tightening uses F_∞ to 1e-9).
-    expect = Polytope.from_bounds([-1.0, -0.7], [1.0, 0.7])
+    # θ ≤ λ(1 − h_{F_∞}(1)) = 0.9 · 0.8 = 0.72: λ scales the tightened set X ⊖ F_∞
+    # (the tightening uses F_∞ to 1e-9). The exact λ-scaled Ω would allow
+    # min(λ, 1 − 0.2) = 0.8; the computed set is inside it, empty at the same α.
+    expect = Polytope.from_bounds([-1.0, -0.72], [1.0, 0.72])
     assert res.polytope.equals(expect, tol=1e-7)
 
 
@@ -287,14 +289,14 @@ def test_quadrotor_omega_is_empty_at_alpha_one_and_why():
 
 
 def test_bisection_scalar():
-    """|d| ≤ α: Ω(αD) ≠ ∅ iff λ − h_{F_s} ≥ 0, i.e. α ≤ 0.9 / (2 (1 − 0.5^s)) ≈ 0.45."""
+    """|d| ≤ α: Ω(αD) ≠ ∅ iff 1 − h_{F_∞}(1) = 1 − 2α ≥ 0, i.e. α* = 0.5 (any λ > 0)."""
     model, Kb, X, U, D, steady = scalar_example(w=1.0)
 
     def compute(a):
         return maximal_invariant_set(model, Kb, X, U, scale_set(D, a), steady, lam=0.9)
 
     out = largest_disturbance_scaling(compute, tol=1e-3)
-    assert out.alpha == pytest.approx(0.45, abs=2e-3)
+    assert out.alpha == pytest.approx(0.5, abs=2e-3)
     assert out.result is not None and out.result.status is InvariantSetStatus.CONVERGED
     assert any(st is InvariantSetStatus.EMPTY for _, st in out.history)
 

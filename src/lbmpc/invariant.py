@@ -399,17 +399,21 @@ def state_constraints(
     the bounding-box midpoints (``X`` need not contain the origin: the quadrotor's
     height is ≥ 0.13 m).
 
-    If ``D`` is given (it must contain the origin), the steady-state parts are further
-    tightened to ``x_s(θ) ∈ X_λ ⊖ F_s`` and ``u_s(θ) ∈ U_λ ⊖ K̄F_s``, where
-    ``F_s = ⊕_{j<s} (A+BK̄)^j D ⊆ F_∞`` is the inner truncation of
-    :func:`minimal_rpi_bounds` (``rpi_eps`` small, so ``F_s`` is ``F_∞`` to that relative
-    accuracy whatever the dimension, which keeps per-axis and joint results equal).
-    This removes nothing from Ω: a trajectory started in Ω at parameter θ can reach
-    every point of ``x_s(θ) ⊕ F_∞`` in the limit, so Ω already implies
-    ``x_s(θ) ⊕ F_∞ ⊆ X`` (and likewise for U). What it buys is finite
-    determination with a disturbance: without it the recursion only approaches this
-    limit constraint asymptotically (Kolmanovsky and Gilbert need the steady-state
-    constraints to hold with margin *after* the disturbance is accounted for).
+    If ``D`` is given (it must contain the origin), the steady-state parts become
+    ``x_s(θ) ∈ (X ⊖ F_s)_λ`` and ``u_s(θ) ∈ (U ⊖ K̄F_s)_λ``: first tightened by
+    ``F_s = ⊕_{j<s} (A+BK̄)^j D ⊆ F_∞`` (the inner truncation of
+    :func:`minimal_rpi_bounds`; ``rpi_eps`` small, so ``F_s`` is ``F_∞`` to that relative
+    accuracy whatever the dimension, which keeps per-axis and joint results equal),
+    then scaled by λ about the centres. Why: a trajectory started in Ω at parameter θ
+    can reach every point of ``x_s(θ) ⊕ F_∞`` in the limit, so Ω already implies
+    ``x_s(θ) ∈ X ⊖ F_∞`` (and likewise for U), but only as a limit: without a margin
+    *after* the disturbance is accounted for, the recursion approaches that constraint
+    asymptotically and is not finitely determined (Kolmanovsky and Gilbert). Scaling
+    the tightened set by λ gives that margin. The price: the result is the maximal
+    invariant set for these slightly smaller steady-state constraints, an inner
+    approximation of the λ-scaled Ω of (8) (``(X ⊖ F)_λ ⊆ X_λ ∩ (X ⊖ F)``), which is
+    empty exactly when ``X ⊖ F_∞`` or ``U ⊖ K̄F_∞`` leaves no steady state, i.e. at
+    the same disturbance scaling as Ω itself.
     """
     lam = check_range(lam, "lam", 0.0, 1.0)
     if lam == 0.0:
@@ -422,16 +426,18 @@ def state_constraints(
     _require_nonempty(U, "U")
     cx = _default_center(X, x_center, "x")
     cu = _default_center(U, u_center, "u")
-    Xs = X.scale(lam, cx)
-    Us = U.scale(lam, cu)
+    Xt, Ut = X, U
     if D is not None:
         _check_set(D, n, "D")
         AK = A + B @ Kb
-        bx = minimal_rpi_bounds(AK, D, Xs.F, eps=rpi_eps)
-        bu = minimal_rpi_bounds(AK, D, Us.F @ Kb, eps=rpi_eps) if Us.n_rows else None
-        Xs = Polytope(Xs.F, Xs.h - bx.inner)
-        if bu is not None:
-            Us = Polytope(Us.F, Us.h - bu.inner)
+        bx = minimal_rpi_bounds(AK, D, X.F, eps=rpi_eps)
+        Xt = Polytope(X.F, X.h - bx.inner)
+        if U.n_rows:
+            bu = minimal_rpi_bounds(AK, D, U.F @ Kb, eps=rpi_eps)
+            Ut = Polytope(U.F, U.h - bu.inner)
+    # λ applies to the tightened sets, so the margin holds after the disturbance.
+    Xs = Xt.scale(lam, cx)
+    Us = Ut.scale(lam, cu)
     c = u0 - Kb @ x0
     F = np.vstack(
         [
@@ -487,8 +493,9 @@ def maximal_invariant_set(
         Wall-clock cap, checked between iterations.
     tighten_steady_state : bool
         Also tighten the steady-state constraints by the disturbance's minimal invariant
-        set (see :func:`state_constraints`); needed for finite determination when D is
-        not ``{0}``. It does not shrink Ω beyond the λ-scaling.
+        set and scale the tightened set by λ (see :func:`state_constraints`); needed for
+        finite determination when D is not ``{0}``. The result is then an inner
+        approximation of the λ-scaled Ω that is empty at the same disturbance scaling.
     tol : float
         Tolerance of the redundancy and convergence LPs.
 
@@ -1064,8 +1071,8 @@ def steady_state_feasible(
 ) -> bool:
     """Whether the constraint set of (8), tightened as in :func:`state_constraints`, is non-empty.
 
-    Necessary for Ω ≠ ∅ (Ω lies inside it). It is also sufficient up to the ``rpi_eps``
-    truncation: if θ satisfies the tightened steady-state constraints then
+    Necessary for the computed Ω ≠ ∅ (it lies inside this set). It is also sufficient up
+    to the ``rpi_eps`` truncation: if θ satisfies the tightened steady-state constraints then
     ``(x_s(θ), θ) ∈ Ω``, because every trajectory from there stays in
     ``x_s(θ) ⊕ F_∞ ⊆ X`` with inputs in ``u_s(θ) ⊕ K̄F_∞ ⊆ U``. One LP.
     """
