@@ -176,8 +176,9 @@ class QuadrotorTruth:
         order 0.1–0.3 1/s per unit mass for 1–1.5 kg quadrotors in the rotor-drag
         literature. Not identified on the Pelican; an order-of-magnitude value. The
         nominal model has no drag, so velocity decays by ``c_l dt / m ≈ 0.5 %`` per step
-        in truth but not in the model (0.05 m/s per step at 10 m/s, inside D's
-        0.1 m/s).
+        in truth but not in the model (0.05 m/s per step at 10 m/s from this term;
+        with the quadratic term 0.106 m/s per step at 10 m/s, just over D's 0.1 m/s,
+        and inside D below about 9.6 m/s).
     drag_quadratic : float
         Quadratic drag coefficient ``c_q`` [N·s²/m²], force ``c_q |v_r| v_r``. Default
         0.03 = ½ ρ C_d A with ρ = 1.2 kg/m³, C_d ≈ 1 and A ≈ 0.05 m² (the Pelican's
