@@ -311,3 +311,54 @@ def test_update_is_fast() -> None:
         ekf.update(y, u)
     per_step = (time.perf_counter() - t0) / 500
     assert per_step < 2e-3  # generous: ~0.1 ms measured; the period is 25 ms
+
+
+@pytest.mark.parametrize("outlier", [1e3, 1e100, 1e200, 1e308])
+def test_huge_finite_measurement_is_rejected_and_never_poisons_the_loop(outlier):
+    """A finite outlier is gated out (normalised innovation), so x̂, β stay finite."""
+    from lbmpc import quadrotor as quad
+
+    ctrl = quad.make_controller("lbmpc", upsilon_scale=50.0)
+    x = np.zeros(10)
+    x[8] = 1.0
+    y0 = quad.nominal_model().C @ x
+    ctrl.reset(y0)
+    for _ in range(5):
+        ctrl.step(y0, [0.0, 0.0, 1.0])
+    rejected = ctrl.estimator.n_rejected
+    bad = y0.copy()
+    bad[4] = outlier
+    u = ctrl.step(bad, [0.0, 0.0, 1.0])
+    assert ctrl.estimator.n_rejected == rejected + 1
+    assert np.all(np.isfinite(u))
+    for _ in range(20):
+        u = ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert np.all(np.isfinite(ctrl.x_hat)) and np.all(np.isfinite(ctrl.beta))
+    assert ctrl.last.status.value == "optimal"
+    assert np.all(u >= quad.U_LOWER) and np.all(u <= quad.U_UPPER)
+
+
+def test_innovation_gate_must_be_positive():
+    from lbmpc import quadrotor as quad
+    from lbmpc.dual_ekf import DualEKF, quadrotor_ekf_tuning
+    from lbmpc.oracle import quadrotor_oracle
+
+    with pytest.raises(ValueError, match="innovation_gate must be finite and > 0"):
+        DualEKF(quad.nominal_model(), quadrotor_oracle(), quad.observer_gain_quadrotor(),
+                quadrotor_ekf_tuning(), innovation_gate=0.0)
+
+
+def test_failing_custom_estimator_does_not_raise_out_of_step():
+    from lbmpc import quadrotor as quad
+
+    ctrl = quad.make_controller("linear")
+    y0 = quad.nominal_model().C @ np.r_[0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0]
+    ctrl.reset(y0)
+
+    def broken(y, u):
+        raise np.linalg.LinAlgError("boom")
+
+    ctrl.estimator.update = broken  # type: ignore[method-assign]
+    u = ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert np.all(np.isfinite(u))
+    assert "estimator update failed (LinAlgError: boom)" in ctrl.last.message

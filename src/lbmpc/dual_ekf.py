@@ -56,6 +56,8 @@ __all__ = [
 #: and δ·λ_max(P3) ≪ 1/2 keeps P ↦ P − δP² monotone, i.e. it never flips a variance
 #: negative by itself.
 DEFAULT_DELTA: float = 5.0
+#: Largest accepted normalised innovation ζ'Ξ⁻¹ζ (100 standard deviations of Ξ).
+DEFAULT_INNOVATION_GATE: float = 1e4
 
 
 # --------------------------------------------------------------------------- tuning
@@ -165,6 +167,11 @@ class DualEKF:
         Initial parameters (default 0), clipped into the box.
     learning : bool, default True
         Learning switch, see :attr:`learning`.
+    innovation_gate : float, default 1e4
+        Largest accepted normalised innovation ``ζ'Ξ⁻¹ζ`` (eq. 20); a measurement
+        beyond it is an outlier and rejected like a non-finite one. The default is
+        100 standard deviations of Ξ (10 m for the quadrotor's Ξ = 0.01 m²), far above
+        any prediction error of a working filter.
 
     Notes
     -----
@@ -174,10 +181,12 @@ class DualEKF:
     eigenvalues are clipped at ``1e-12·max diag P3[0]`` and the step is flagged
     (:attr:`n_p3_repairs`). P3 therefore stays symmetric positive (semi-)definite.
 
-    *Measurements.* A measurement with a non-finite entry is rejected: that step is a
-    prediction only (ζ = 0, L = 0: no K̂ζ term, no β change, P3 gets only −δP3² + Υ),
-    and it is counted in :attr:`n_rejected`. NaN never enters the estimates. A wrong
-    shape, or a non-finite input ``u``, raises ValueError.
+    *Measurements.* A measurement with a non-finite entry, or whose normalised
+    innovation exceeds ``innovation_gate``, is rejected: that step is a prediction only
+    (ζ = 0, L = 0: no K̂ζ term, no β change, P3 gets only −δP3² + Υ), and it is counted
+    in :attr:`n_rejected`. If an update would still produce a non-finite x̂, P2, P3 or
+    β (overflow), it is discarded the same way. NaN never enters the estimates. A
+    wrong shape, or a non-finite input ``u``, raises ValueError.
 
     *Learning off.* β, P2 and P3 are frozen and the state observer runs on the model
     with F, H, z of the frozen β (LBMPC's learned model without adaptation).
@@ -193,6 +202,7 @@ class DualEKF:
         x_hat0: ArrayLike | None = None,
         beta0: ArrayLike | None = None,
         learning: bool = True,
+        innovation_gate: float = DEFAULT_INNOVATION_GATE,
     ) -> None:
         n, m, ny = model.n_states, model.n_inputs, model.n_outputs
         if oracle.n_states != n or oracle.n_inputs != m:
@@ -216,6 +226,8 @@ class DualEKF:
         # K̂ΞL' = K̂ C P2 and LΞL' = L (C P2) need no Ξ products at run time.
         self._A, self._B, self._C, self._k = model.A, model.B, model.C, model.k
         self._CtXi = frozen_array(np.linalg.solve(tuning.Xi, model.C).T)
+        self._Xi_inv = frozen_array(np.linalg.inv(tuning.Xi))
+        self._gate = check_positive(innovation_gate, "innovation_gate")
         self._negC = frozen_array(-model.C)
         self._delta = tuning.delta
         self._Ups = tuning.Upsilon
@@ -343,14 +355,18 @@ class DualEKF:
         n, m = self._n, self._m
         Z = self._Z
         Z[n : n + m, 0] = uv
-        accept = math.isfinite(float(yv @ yv)) or bool(np.isfinite(yv).all())
+        zeta = yv - self._C @ self._x  # (20)
+        with np.errstate(over="ignore", invalid="ignore"):  # an outlier may overflow: rejected
+            nis = float(zeta @ self._Xi_inv @ zeta)
+        # Non-finite or outlying measurements are rejected (class notes).
+        accept = math.isfinite(nis) and nis <= self._gate
         self._last_rejected = not accept
         if not accept:
             self._n_rejected += 1
         if not self._learning:
             x_pred = self._ABk @ Z[:, 0]  # (A+F)x̂ + (B+H)u + (k+z)
             if accept:
-                x_pred += self._K @ (yv - self._C @ self._x)
+                x_pred += self._K @ zeta
             Z[:n, 0] = x_pred
             self._last_clipped = False
             return x_pred.copy(), self._beta.copy()
@@ -383,6 +399,9 @@ class DualEKF:
         P3_new *= 0.5
         # LAPACK potrf directly: info > 0 means not positive definite (numpy's wrapper
         # costs ~10x more at this size).
+        # One sum is finite iff every entry is (an overflowing sum also rejects).
+        if not math.isfinite(float(XP.sum()) + float(P3_new.sum()) + float(beta_new.sum())):
+            return self._discard_update()
         if _potrf(P3_new, lower=True, clean=False, overwrite_a=False)[1] != 0:
             lam, V = np.linalg.eigh(P3_new)
             P3_new = (V * np.maximum(lam, self._eig_floor)) @ V.T
@@ -394,6 +413,19 @@ class DualEKF:
             self._beta = beta_new
             self._refresh_model()
         return XP[:, 0].copy(), self._beta.copy()
+
+    def _discard_update(self) -> tuple[FloatArray, FloatArray]:
+        """Replace an update that overflowed by a prediction-only step (class notes)."""
+        if not self._last_rejected:
+            self._last_rejected = True
+            self._n_rejected += 1
+        self._last_clipped = False
+        n = self._n
+        Z = self._Z
+        x_pred = self._ABk @ Z[:, 0]
+        if math.isfinite(float(x_pred.sum())):
+            Z[:n, 0] = x_pred
+        return Z[:n, 0].copy(), self._beta.copy()
 
 
 # ------------------------------------------------------------- stability (V-B)

@@ -796,7 +796,11 @@ class LBMPCController:
         x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
         info = self._control(x_hat, self.beta, sp, t_start)
         t_est0 = time.perf_counter()
-        self.estimator.update(yv, info.u)
+        try:
+            self.estimator.update(yv, info.u)
+        except Exception as exc:  # run time: a failing estimator must not stop the loop
+            note = f"estimator update failed ({type(exc).__name__}: {exc}); estimate held"
+            info.message = f"{info.message}; {note}" if info.message else note
         t_end = time.perf_counter()
         # The info is created by this step and not shared: fill in the timings in place.
         info.t_estimate = t_end - t_est0
