@@ -362,3 +362,22 @@ def test_failing_custom_estimator_does_not_raise_out_of_step():
     u = ctrl.step(y0, [0.0, 0.0, 1.0])
     assert np.all(np.isfinite(u))
     assert "estimator update failed (LinAlgError: boom)" in ctrl.last.message
+
+
+def test_outlier_gate_with_a_full_measurement_covariance():
+    from lbmpc.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.model import LinearAffineModel
+    from lbmpc.observer import observer_gain
+    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+
+    model = LinearAffineModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]]),
+                              np.eye(2), np.zeros(2), 0.1)
+    oracle = AffineOracle(2, 1, [OracleParameter("dz", (OracleEntry("z", 1),), -0.1, 0.1)])
+    tuning = EKFTuning(Xi=[[1e-2, 5e-3], [5e-3, 1e-2]], P2_0=np.zeros((2, 1)),
+                       P3_0=[[1e-4]], Upsilon=[[1e-6]])
+    ekf = DualEKF(model, oracle, observer_gain(model.A, model.C, [0.5, 0.6]), tuning)
+    ekf.update([0.01, 0.0], [0.0])
+    assert ekf.n_rejected == 0
+    ekf.update([1e250, 0.0], [0.0])  # overflows the quadratic form: rejected, no NaN
+    assert ekf.n_rejected == 1 and ekf.last_rejected
+    assert np.all(np.isfinite(ekf.x_hat)) and np.all(np.isfinite(ekf.beta))

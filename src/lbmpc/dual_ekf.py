@@ -227,6 +227,10 @@ class DualEKF:
         self._A, self._B, self._C, self._k = model.A, model.B, model.C, model.k
         self._CtXi = frozen_array(np.linalg.solve(tuning.Xi, model.C).T)
         self._Xi_inv = frozen_array(np.linalg.inv(tuning.Xi))
+        diag = np.diag(self._Xi_inv)
+        self._xi_inv_diag: list[float] | None = (
+            diag.tolist() if np.array_equal(self._Xi_inv, np.diag(diag)) else None
+        )
         self._gate = check_positive(innovation_gate, "innovation_gate")
         self._negC = frozen_array(-model.C)
         self._delta = tuning.delta
@@ -356,10 +360,14 @@ class DualEKF:
         Z = self._Z
         Z[n : n + m, 0] = uv
         zeta = yv - self._C @ self._x  # (20)
-        with np.errstate(over="ignore", invalid="ignore"):  # an outlier may overflow: rejected
-            nis = float(zeta @ self._Xi_inv @ zeta)
-        # Non-finite or outlying measurements are rejected (class notes).
-        accept = math.isfinite(nis) and nis <= self._gate
+        # Non-finite or outlying measurements are rejected (class notes). NaN fails the
+        # comparison; Python floats overflow to inf quietly, so no errstate per step.
+        if self._xi_inv_diag is not None:
+            nis = sum(w * z * z for w, z in zip(self._xi_inv_diag, zeta.tolist(), strict=True))
+        else:
+            with np.errstate(over="ignore", invalid="ignore"):
+                nis = float(zeta @ self._Xi_inv @ zeta)
+        accept = nis <= self._gate
         self._last_rejected = not accept
         if not accept:
             self._n_rejected += 1
