@@ -480,3 +480,32 @@ def test_learning_switch_mid_run_freezes_and_releases_beta():
     ctrl.learning = False
     ctrl.step(y0, [0.0, 0.0, 1.0])
     np.testing.assert_array_equal(ctrl.beta, frozen)
+
+
+def test_setpoint_outside_the_admissible_steady_states_is_projected():
+    ctrl = quad.make_controller("lbmpc")
+    inside = np.array([0.5, -1.0, 1.2])
+    assert ctrl.admissible_setpoint(inside) is inside
+    # X ⊖ D ⊖ D: |x1| ≤ 2 − 0.02, height ≥ 0.13 + 0.02.
+    np.testing.assert_allclose(ctrl.admissible_setpoint(np.array([5.0, 0.0, 1.0])), [1.98, 0, 1],
+                               atol=1e-9)
+    np.testing.assert_allclose(ctrl.admissible_setpoint(np.array([0.0, -9.0, 0.0])),
+                               [0, -2.98, 0.15], atol=1e-9)
+
+
+@pytest.mark.parametrize("kind", ["lbmpc", "linear"])
+def test_unreachable_setpoint_keeps_the_true_state_inside_X(kind):
+    from lbmpc.simulator import QuadrotorSimulator
+
+    ctrl = quad.make_controller(kind)
+    sim = QuadrotorSimulator(seed=0)
+    y = sim.reset()
+    ctrl.reset(y)
+    worst = 0.0
+    for _ in range(300):
+        y = sim.step(ctrl.step(y, [5.0, 0.0, 1.0]))
+        x = sim.state
+        worst = max(worst, float(np.max(np.maximum(x - quad.X_UPPER, quad.X_LOWER - x))))
+    assert worst <= 0.0 and not sim.done
+    assert "tracking its projection [1.98, 0.0, 1.0]" in ctrl.last.message
+    assert abs(sim.state[0] - 1.98) < 0.03

@@ -654,6 +654,15 @@ class LBMPCController:
         self._qp_stale = False
         if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
             self._dq = _decoupled_qp(self._qp, params, oracle)
+        # Admissible set points: θ whose nominal steady state satisfies x_s ∈ X ⊖ D ⊖ D
+        # and u_s ∈ U: sitting at x_s, the first predicted state x̄_1 deviates from x_s by
+        # about one step of model error (D) and must still lie in X ⊖ D (15). A set point
+        # outside is replaced by its projection (see :meth:`admissible_setpoint`).
+        st = params.steady
+        XmD = params.X.pontryagin_difference(params.D).pontryagin_difference(params.D)
+        self._theta_F = np.vstack([XmD.F @ st.Lambda, params.U.F @ st.Psi])
+        self._theta_h = np.concatenate([XmD.h - XmD.F @ st.x0, params.U.h - params.U.F @ st.u0])
+        self._sp_cache: tuple[FloatArray, FloatArray] | None = None
         # Clip box for the applied command (guards round-off of the solver).
         box = params.U.bounding_box()
         self._u_lo, self._u_hi = np.asarray(box.lower), np.asarray(box.upper)
@@ -794,7 +803,12 @@ class LBMPCController:
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
         x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
-        info = self._control(x_hat, self.beta, sp, t_start)
+        sp_used = self.admissible_setpoint(sp)
+        info = self._control(x_hat, self.beta, sp_used, t_start)
+        if sp_used is not sp:
+            note = (f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
+                    f"tracking its projection {np.round(sp_used, 4).tolist()}")
+            info.message = f"{info.message}; {note}" if info.message else note
         t_est0 = time.perf_counter()
         try:
             self.estimator.update(yv, info.u)
@@ -807,6 +821,34 @@ class LBMPCController:
         info.t_total = t_end - t_start
         self._last = info
         return info.u.copy()
+
+    def admissible_setpoint(self, setpoint: ArrayLike) -> FloatArray:
+        """``setpoint`` if its steady state is admissible, else its Euclidean projection.
+
+        Admissible: ``x_s(θ) ∈ X ⊖ D ⊖ D`` and ``u_s(θ) ∈ U`` (nominal model, eq. 6): at
+        the steady state, x̄_1 is about one step of model error away from x_s and must
+        satisfy x̄_1 ∈ X ⊖ D. A target
+        outside (e.g. beyond the state bounds) would make the cost pull the vehicle at
+        full authority toward a point the constraints of (15) cannot hold, ending in
+        infeasible QPs at the boundary; the projection is the nearest target they can
+        hold. Returns the same object when no projection is needed. The projection is
+        a small QP, cached for a repeated set point.
+        """
+        sp = np.asarray(setpoint, dtype=np.float64)
+        if np.all(self._theta_F @ sp <= self._theta_h + 1e-9):
+            return sp
+        cache = self._sp_cache
+        if cache is not None and np.array_equal(cache[0], sp):
+            return cache[1]
+        nt = sp.shape[0]
+        from lbmpc.solvers import solve_qp
+
+        res = solve_qp(np.eye(nt), -sp, self._theta_F, None, self._theta_h, solver="daqp")
+        if not res.success or res.x is None:  # no admissible steady state at all
+            return sp
+        proj = np.asarray(res.x, dtype=np.float64)
+        self._sp_cache = (sp.copy(), proj)
+        return proj
 
     def solve_at(
         self, x_hat: ArrayLike, setpoint: ArrayLike, beta: ArrayLike | None = None
@@ -1005,8 +1047,14 @@ class LBMPCController:
         return None
 
     def _feedback(self, x_hat: FloatArray, theta: FloatArray) -> FloatArray:
-        """``u_s(θ) + K̄(x̂ − x_s(θ))`` clipped to U (the law of eq. 7); hover if x̂ is bad."""
+        """``u_s(θ) + K̄(x̂ − x_s(θ))`` clipped to U (the law of eq. 7); hover if x̂ is bad.
+
+        θ (the last feasible one) is first made admissible (:meth:`admissible_setpoint`):
+        ω lets x_s(θ) reach the edge of X, where x̄_1 ∈ X ⊖ D cannot hold, and steering
+        there would keep the QP infeasible.
+        """
         st = self.params.steady
+        theta = self.admissible_setpoint(theta)
         u_s = st.Psi @ theta + st.u0
         if np.all(np.isfinite(x_hat)):
             u = u_s + self.params.K_bar @ (x_hat - (st.Lambda @ theta + st.x0))
