@@ -74,9 +74,17 @@ from scipy.linalg.lapack import dgesv as _gesv
 
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
+from lbmpc.control import initial_estimate
 from lbmpc.model import LinearAffineModel, SteadyState, dlqr
 from lbmpc.sets import Box, ConvexSet, Polytope, support
-from lbmpc.solvers import DEFAULT_SOLVER, QPResult, available_solvers, make_lsq_solver, make_solver
+from lbmpc.solvers import (
+    DEFAULT_SOLVER,
+    QPResult,
+    available_solvers,
+    make_lsq_solver,
+    make_solver,
+    solve_qp,
+)
 
 __all__ = [
     "Estimator",
@@ -757,7 +765,7 @@ class LBMPCController:
         """Start a run: x̂ from ``y0`` (measured states, zeros elsewhere), β = ``beta0`` or 0."""
         md = self.params.model
         y = as_vector(y0, "y0", md.n_outputs)
-        x0 = np.asarray(np.linalg.pinv(md.C) @ y)
+        x0 = initial_estimate(md, y)
         b0 = None if beta0 is None else as_vector(beta0, "beta0", self._n_beta)
         self.estimator.reset(x0, b0)
         self._prev_mu = None
@@ -840,10 +848,7 @@ class LBMPCController:
         cache = self._sp_cache
         if cache is not None and np.array_equal(cache[0], sp):
             return cache[1]
-        nt = sp.shape[0]
-        from lbmpc.solvers import solve_qp
-
-        res = solve_qp(np.eye(nt), -sp, self._theta_F, None, self._theta_h, solver="daqp")
+        res = solve_qp(np.eye(sp.shape[0]), -sp, self._theta_F, None, self._theta_h, solver="daqp")
         if not res.success or res.x is None:  # no admissible steady state at all
             return sp
         proj = np.asarray(res.x, dtype=np.float64)
