@@ -8,15 +8,12 @@ diagonal after a permutation of μ, every constraint row touches one block, and 
 vector of a block depends only on that block's states). The quadrotor decouples into
 its two lateral axes and the vertical axis (:data:`lbmpc.quadrotor.AXES`).
 
-:class:`DecoupledQP` keeps the per-group QPs of a :class:`~lbmpc.condensing.CondensedLBMPC`
-and refreshes them *batched*: the groups are padded to the same number of states
-(padding states have no dynamics, weight or constraint, so they are exactly zero in
-every map) and every product of the learned-model refresh, of the cost vectors and of
-DAQP's least-distance form is one stacked ``np.matmul`` over the groups. What is
-returned (μ, row multipliers, objective) is laid out as for the full QP.
-
-Only the parts that change with β or x̂ are per group; bounds, feasibility checks and
-the nominal plan use the full QP as before.
+:class:`DecoupledQP` keeps the per-group QPs of a :class:`~lbmpc.condensing.CondensedLBMPC`:
+the groups are padded to the same number of states (padding states have no dynamics,
+weight or constraint, so they are exactly zero in every map), and the learned-model
+refresh, the per-step cost vectors and bounds, the feasibility checks and the plan are
+compiled kernels over the stacked groups (:mod:`lbmpc._kernels`). What is returned
+(μ, row multipliers, objective) is laid out as for the full QP.
 """
 
 from __future__ import annotations
@@ -27,8 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from lbmpc import _kernels as _k
 from lbmpc._validation import FloatArray
-from lbmpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction
+from lbmpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction, psd_sqrt
 from lbmpc.solvers import _SUCCESS, DAQPSolver, QPResult, QPStatus
 
 __all__ = ["DecoupledDAQP", "DecoupledQP", "find_groups"]
@@ -109,16 +107,27 @@ def find_groups(
 
 
 class DecoupledQP:
-    """The per-group QPs of ``qp`` (a :class:`CondensedLBMPC`), refreshed batched.
+    """The per-group QPs of ``qp`` (a :class:`CondensedLBMPC`), refreshed by compiled kernels.
 
     Parameters
     ----------
     qp : CondensedLBMPC
-        The full condensed QP (bounds, fixed rows and the nominal plan stay with it).
+        The full condensed QP (constraint rows, fixed rows and the nominal maps).
     A, B, k, K, Q, R, P : ndarray
         Nominal model, prediction gain and weights of ``qp``.
     groups : list of (states, inputs, thetas)
         From :func:`find_groups`.
+
+    Notes
+    -----
+    Per group (states padded to the largest group with states that have no dynamics,
+    weight or constraint), μ_g = (c_0..c_{N−1} of the group's inputs, θ_g) and the cost
+    vector is ``v_g = Cvt_gᵀ e_g`` with ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``. The
+    rows of W₁ that do not depend on β (the ǔ and θ rows) are summed into constant
+    parts of the Hessian and of Cvt once; :meth:`set_learned_block` adds the state rows
+    (:func:`lbmpc._kernels.refresh_groups`) and :meth:`stage` writes the per-step
+    vectors and bounds (:func:`lbmpc._kernels.stage_vectors`). The plan is the
+    recursion of (13)–(14) with the full learned model.
     """
 
     def __init__(
@@ -127,14 +136,18 @@ class DecoupledQP:
     ) -> None:
         self.qp = qp
         self.groups = groups
-        n, m, N, nt = qp.n, qp.m, qp.N, qp.n_theta
+        n, m, N = qp.n, qp.m, qp.N
         G = len(groups)
         self.G = G
         ma, nta = groups[0][1].size, groups[0][2].size
         npd = max(max(g[0].size for g in groups), 1)
         self.n_p, self.m_a, self.nt_a = npd, ma, nta
+        self._A, self._B, self._k, self._K = (np.ascontiguousarray(a, dtype=np.float64)
+                                              for a in (A, B, k, K))
         subs: list[CondensedLBMPC] = []
-        for S, I_, _T in groups:
+        SQ = np.zeros((G, npd, npd))
+        SP = np.zeros((G, npd, npd))
+        for a, (S, I_, _T) in enumerate(groups):
             na = S.size
             Ap = np.zeros((npd, npd))
             Ap[:na, :na] = A[np.ix_(S, S)]
@@ -155,77 +168,45 @@ class DecoupledQP:
             if not sub._toeplitz:
                 raise ValueError("the per-group nominal maps are not block Toeplitz")
             subs.append(sub)
-        self.subs = subs
+            # √2 S_Q, √2 S_P: W₁ and V are kept scaled by √2, so that products of
+            # two of them are 2W₁'W₁ (the Hessian) and −2V'W₁ (the cost map) directly.
+            SQ[a] = _SQRT2 * psd_sqrt(Qp, "Q")
+            SP[a] = _SQRT2 * psd_sqrt(Pp, "P")
+        self._SQ, self._SP = SQ, SP
         s0 = subs[0]
-        wr = s0._T.shape[1]
         nv = s0.n_var
         self.n_var_a = nv
         Nn, Nm = N * npd, N * ma
-        self._wr = wr
-        # --- learned-model refresh, stacked over the groups -------------------------
-        # ǔ map on (x̂, c_0, 1) plus a column that adds k_l on the constant rows:
-        # T_j (j ≥ 1) starts as [ǔ_{j−1} 1_const] [B_l k_l]ᵀ, one product.
-        const = (np.arange(N * wr) % wr == wr - 1).astype(np.float64)[:, None]
-        self._Gr = np.stack([np.hstack([s_._Gr, const]) for s_ in subs])  # (G, N wr, m_a+1)
-        size = (N + 1) * wr * npd
-        self._T_flat = np.zeros(G * size + 1)
-        self._T = self._T_flat[: G * size].reshape(G, N + 1, wr, npd)
-        self._T[:, 0] = s0._T0  # x̃_0 = x̂; never overwritten
-        self._shifts = [(sh, np.empty((G, (N + 1 - sh) * wr, npd))) for sh, _ in s0._shifts]
-        self._P_bufs = (np.empty((G, npd, npd)), np.empty((G, npd, npd)))
-        # √2 S_Q, √2 S_P: W₁ and V below are stored scaled by √2 (module notes).
-        self._SQPt = np.stack([s_._SQPt for s_ in subs]) * _SQRT2  # (G, n_p, 2 n_p)
-        size2 = (N + 1) * wr * 2 * npd
-        self._src_flat = np.zeros(G * size2 + 1)
-        self._src = self._src_flat[: G * size2].reshape(G, (N + 1) * wr, 2 * npd)
-
-        def batch(idx: np.ndarray, per: int) -> np.ndarray:
-            out = np.stack([np.where(idx >= per, G * per, idx + a * per) for a in range(G)])
-            return np.ascontiguousarray(out)
-
-        self._idx_M = batch(s0._idx_M, size)  # (G, N+1, n_p, w)
-        self._idx_W = batch(s0._idx_W, size2)  # (G, N n_p, N m_a)
-        self._idx_V = batch(s0._idx_V, size2)  # (G, N n_p, n_p + 1)
-        w = npd + Nm + 1
-        self._M = np.empty((G, N + 1, npd, w))
-        self._Nn, self._Nm = Nn, Nm
-        # WV = √2 [W₁ | −V] per group, rows (x̃_1..x̃_N | ǔ_0..ǔ_{N−1} | θ), with
-        # v₁ = V e_g, e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g); the state rows of W₁ and the
-        # (x̂, 1) columns of their V are refreshed with β. Then one product
-        # WVᵀ (√2 W₁) = [2 W₁'W₁ ; −2 V'W₁] gives the Hessian W and the map of the cost
-        # vector, v = −2 W₁'v₁ = (−2 V'W₁)ᵀ e_g, both contiguous per group.
+        # ǔ_j of each group on (x̂_g, c_0, 1): input of the learned recursion.
+        cols = np.r_[np.arange(npd + ma), npd + Nm]
+        self._Gr = np.ascontiguousarray(np.stack([s_._G[:, :, cols] for s_ in subs]))
+        # Constant rows of √2 [W₁ | −V] (ǔ rows, θ rows) on (μ_g | e_g), e_g =
+        # (x̂_g, 1, x_s,g, u_s,g, θ_sp,g): their part of the Hessian and of Cvt.
         ne = 2 * npd + 1 + ma + nta
-        nr = Nn + Nm + nta
+        self.n_e = ne
+        nr = Nm + nta
         WV = np.zeros((G, nr, nv + ne))
         for a, s_ in enumerate(subs):
-            WV[a, :, :nv] = s_._W1
+            WV[a, :, :nv] = s_._W1[Nn:]
             V = WV[a, :, nv:]  # −V
-            V[:Nn, npd + 1 : 2 * npd + 1] = -s_._Vxs
-            V[Nn : Nn + Nm, :npd] = -s_._Vx[Nn:]
-            V[Nn : Nn + Nm, npd] = -s_._v0[Nn:]
-            V[Nn : Nn + Nm, 2 * npd + 1 : 2 * npd + 1 + ma] = -s_._Vus
-            V[Nn + Nm :, 2 * npd + 1 + ma :] = -s_._sqrt_eps * np.eye(nta)
+            V[:Nm, :npd] = -s_._Vx[Nn:]
+            V[:Nm, npd] = -s_._v0[Nn:]
+            V[:Nm, 2 * npd + 1 : 2 * npd + 1 + ma] = -s_._Vus
+            V[Nm:, 2 * npd + 1 + ma :] = -s_._sqrt_eps * np.eye(nta)
         WV *= _SQRT2
-        self._WV = WV
-        self._nv = nv
-        self._X = np.empty((G, nv + ne, nv))
-        self._H = self._X[:, :nv]  # (G, nv, nv), each group's block contiguous
-        self._Cvt = self._X[:, nv:]  # (G, ne, nv): v_g = e_gᵀ Cvt_g
-        self._refresh_products()
-        # Gathers of the per-group vectors from e = (x̂ (n), 1, x_s (n), u_s (m), θ_sp, 0).
-        self._e = np.zeros(2 * n + m + nt + 2)
-        self._e[n] = 1.0
-        self._e_slices = (slice(0, n), slice(n + 1, 2 * n + 1),
-                          slice(2 * n + 1, 2 * n + 1 + m), slice(2 * n + 1 + m, 2 * n + 1 + m + nt))
-        zero_e = 2 * n + m + nt + 1
-        eidx = np.full((G, ne), zero_e)
+        X = np.matmul(WV.transpose(0, 2, 1), WV[:, :, :nv])
+        self._H_const = np.ascontiguousarray(X[:, :nv])
+        self._C_const = np.ascontiguousarray(X[:, nv:])
+        self._H = self._H_const.copy()  # (G, nv, nv): DAQP reads each block in place
+        self._Cvt = self._C_const.copy()  # (G, ne, nv)
+        S_idx = np.full((G, npd), -1, dtype=np.int64)
+        I_idx = np.empty((G, ma), dtype=np.int64)
+        T_idx = np.empty((G, nta), dtype=np.int64)
         for a, (S, I_, T_) in enumerate(groups):
-            eidx[a, : S.size] = S
-            eidx[a, npd] = n
-            eidx[a, npd + 1 : npd + 1 + S.size] = n + 1 + S
-            eidx[a, 2 * npd + 1 : 2 * npd + 1 + ma] = 2 * n + 1 + I_
-            eidx[a, 2 * npd + 1 + ma :] = 2 * n + 1 + m + T_
-        self._eidx = eidx
+            S_idx[a, : S.size] = S
+            I_idx[a] = I_
+            T_idx[a] = T_
+        self._S_idx, self._I_idx, self._T_idx = S_idx, I_idx, T_idx
         # μ of the full QP ↔ the stacked (G, nv) per-group μ.
         mu_idx = np.empty((G, nv), dtype=np.intp)
         for a, (_S, I_, T_) in enumerate(groups):
@@ -235,48 +216,28 @@ class DecoupledQP:
         inv = np.empty(qp.n_var, dtype=np.intp)
         inv[mu_idx.ravel()] = np.arange(G * nv)
         self._mu_inv = inv  # μ = (stacked μ_g).ravel()[inv]
-        # --- plan: x̃ of the full state from the stacked maps ------------------------
-        # z_g = (x̂_g, c_g, 1) gathered from (x̂, c, 1, 0).
-        zidx = np.full((G, w), n + N * m + 1)
-        for a, (S, _I, _T) in enumerate(groups):
-            zidx[a, : S.size] = S
-            zidx[a, npd : npd + Nm] = n + mu_idx[a, :Nm]
-            zidx[a, -1] = n + N * m
-        self._zidx = zidx
-        self._zfull = np.zeros(n + N * m + 2)
-        self._zfull[n + N * m] = 1.0
-        xt_idx = np.empty((N + 1, n), dtype=np.intp)
-        for a, (S, _I, _T) in enumerate(groups):
-            for loc, i in enumerate(S):
-                xt_idx[:, i] = a * (N + 1) * npd + np.arange(N + 1) * npd + loc
-        self._xt_idx = xt_idx
-        self._nx = (N + 1) * n
-        self._nominal_maps = qp._plan_maps[: self._nx + N * m]
         # --- constraint rows of the full QP per group ------------------------------
         self.rows = self.row_groups(qp, groups)
         self.r_max = max(max(r_.size for r_ in self.rows), 1)
         U_b = np.zeros((G, self.r_max, nv))
+        E_b = np.zeros((G, self.r_max, n))
+        lo_b = np.zeros((G, self.r_max))
+        hi_b = np.zeros((G, self.r_max))
         row_idx = np.zeros((G, self.r_max), dtype=np.intp)
         for a, r_ in enumerate(self.rows):
             U_b[a, : r_.size] = qp.U[np.ix_(r_, mu_idx[a])]
+            E_b[a, : r_.size] = qp._E[r_]
+            lo_b[a, : r_.size] = qp._lo[r_]
+            hi_b[a, : r_.size] = qp._hi[r_]
             row_idx[a, : r_.size] = r_
         self.U_b = U_b
+        self._E_b, self._lo_b, self._hi_b = E_b, lo_b, hi_b
+        self._n_rows = np.array([r_.size for r_ in self.rows], dtype=np.int64)
         self._row_idx = row_idx
-        # One gather of the padded (A_l, B_l, k_l) blocks of every group from
-        # [A_l B_l k_l] (n × (n + m + 1)); padding reads A_l[i, j] for i, j in
-        # different groups, which is exactly zero for every learned model (the
-        # groups were found from the patterns of A and of the oracle's F).
-        wm = n + m + 1
-        zero_m = int(groups[0][0][0]) * wm + int(groups[1][0][0]) if groups[1][0].size else 0
-        if not (groups[0][0].size and groups[1][0].size):
-            raise ValueError("the first two groups need states")
-        midx = np.full((G, npd, npd + ma + 1), zero_m, dtype=np.intp)
-        for a, (S, I_, _T) in enumerate(groups):
-            na = S.size
-            midx[a, :na, :na] = S[:, None] * wm + S[None, :]
-            midx[a, :na, npd : npd + ma] = S[:, None] * wm + n + I_[None, :]
-            midx[a, :na, -1] = S * wm + n + m
-        self._model_idx = midx
+        self._fixed = (np.ascontiguousarray(qp._E_fixed), np.ascontiguousarray(qp._lo_fixed),
+                       np.ascontiguousarray(qp._hi_fixed))
+        self._ABk = np.ascontiguousarray(np.concatenate([A, B, k[:, None]], axis=1),
+                                         dtype=np.float64)
         self.have_model = False
 
     @staticmethod
@@ -297,44 +258,19 @@ class DecoupledQP:
 
     # ------------------------------------------------------------------ β-dependent
     def set_learned_model(self, A_l: FloatArray, B_l: FloatArray, k_l: FloatArray) -> None:
-        """The batched :meth:`CondensedLBMPC.set_learned_model` of every group."""
+        """The per-group :meth:`CondensedLBMPC.set_learned_model` of every group."""
         self.set_learned_block(np.concatenate((A_l, B_l, k_l[:, None]), axis=1))
 
     def set_learned_block(self, ABk: FloatArray) -> None:
-        """:meth:`set_learned_model` from ``[A_l B_l k_l]`` as one (n, n + m + 1) array."""
-        # (G, n_p, n_p + m_a + 1), padded with an entry of A_l that is exactly zero.
-        blocks = ABk.take(self._model_idx)
-        npd = self.n_p
-        self._set_blocks(blocks[:, :, :npd], blocks[:, :, npd:])
+        """:meth:`set_learned_model` from ``[A_l B_l k_l]`` as one (n, n + m + 1) array.
 
-    def _set_blocks(self, Al: FloatArray, Bk: FloatArray) -> None:
-        N, G = self.qp.N, self.G
-        npd, wr = self.n_p, self._wr
-        T = self._T
-        np.matmul(self._Gr, Bk.transpose(0, 2, 1), out=T[:, 1:].reshape(G, N * wr, npd))
-        Pt = Al.transpose(0, 2, 1)
-        last = len(self._shifts) - 1
-        for i, (shift, buf) in enumerate(self._shifts):
-            L = N + 1 - shift
-            np.matmul(T[:, :L].reshape(G, L * wr, npd), Pt, out=buf)
-            T[:, shift:] += buf.reshape(G, L, wr, npd)
-            if i < last:
-                nxt = self._P_bufs[i % 2]
-                np.matmul(Pt, Pt, out=nxt)
-                Pt = nxt
-        self._T_flat.take(self._idx_M, out=self._M, mode="clip")
-        np.matmul(T.reshape(G, -1, npd), self._SQPt, out=self._src)
-        Nn, Nm, nv = self._Nn, self._Nm, self._nv
-        WV = self._WV
-        self._src_flat.take(self._idx_W, out=WV[:, :Nn, :Nm], mode="clip")
-        # −V of the state rows is +S_j (Tx_j, t_j): gathered as is.
-        self._src_flat.take(self._idx_V, out=WV[:, :Nn, nv : nv + npd + 1], mode="clip")
-        self._refresh_products()
+        Entries of A_l and B_l that link two groups are ignored (they are zero for every
+        learned model: the groups were found from the patterns of A, B and the oracle).
+        """
+        self._ABk = np.ascontiguousarray(ABk, dtype=np.float64)
+        _k.refresh_groups(self._ABk, self._S_idx, self._I_idx, self._Gr, self._SQ, self._SP,
+                          self._H_const, self._C_const, self._H, self._Cvt)
         self.have_model = True
-
-    def _refresh_products(self) -> None:
-        WV = self._WV
-        np.matmul(WV.transpose(0, 2, 1), WV[:, :, : self._nv], out=self._X)
 
     @property
     def hessians(self) -> FloatArray:
@@ -342,43 +278,34 @@ class DecoupledQP:
         return self._H
 
     # ------------------------------------------------------------------ per step
-    def cost(
+    def stage(
         self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray,
-        out: FloatArray,
-    ) -> float:
-        """Per-group linear costs ``v_g`` into ``out`` (G, nv); returns ``‖v₁‖²``."""
-        e = self._e
-        sx, ss, su, st = self._e_slices
-        e[sx] = x_hat
-        e[ss] = x_s
-        e[su] = u_s
-        e[st] = theta_sp
-        eb = e.take(self._eidx)[:, None, :]  # (G, 1, ne)
-        np.matmul(eb, self._Cvt, out=out[:, None, :])
-        v1 = np.matmul(eb, self._WV[:, :, self._nv :].transpose(0, 2, 1))  # −√2 v₁
-        return 0.5 * float(np.vdot(v1, v1))
+        v_out: FloatArray, blower: FloatArray, bupper: FloatArray, tol: float,
+    ) -> int:
+        """Per-group costs ``v_g`` and row bounds at ``x̂`` into the outputs (G, ·).
+
+        Returns the :data:`lbmpc._kernels.STAGE_CROSSED` /
+        :data:`~lbmpc._kernels.STAGE_FIXED_VIOLATED` flags (fixed rows checked to ``tol``).
+        """
+        E_f, lo_f, hi_f = self._fixed
+        return int(_k.stage_vectors(
+            x_hat, x_s, u_s, theta_sp, self._S_idx, self._I_idx, self._T_idx, self._Cvt, v_out,
+            self._E_b, self._lo_b, self._hi_b, self._n_rows, blower, bupper, E_f, lo_f, hi_f,
+            tol))
 
     def plan(
         self, mu: FloatArray, x_hat: FloatArray
     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """:meth:`CondensedLBMPC.plan` with x̃ from the per-group learned maps."""
+        """``(c, θ, ǔ, x̄, x̃)`` of μ (full layout) from ``x̂``, as :meth:`CondensedLBMPC.plan`."""
         qp = self.qp
         n, m, N = qp.n, qp.m, qp.N
-        c = mu[: N * m]
-        z = qp._z
-        z[:n] = x_hat
-        z[n:-1] = c
-        nx = self._nx
-        traj = self._nominal_maps @ z
-        x_bar = traj[:nx].reshape(N + 1, n)
-        u_plan = traj[nx:].reshape(N, m)
-        zf = self._zfull
-        zf[:n] = x_hat
-        zf[n : n + N * m] = c
-        zb = zf[self._zidx]  # (G, w)
-        xt = np.matmul(self._M.reshape(self.G, -1, zb.shape[1]), zb[:, :, None])
-        x_tilde = xt.ravel()[self._xt_idx]
-        return c.reshape(N, m).copy(), mu[N * m :].copy(), u_plan, x_bar, x_tilde
+        c = mu[: N * m].reshape(N, m).copy()
+        x_bar = np.empty((N + 1, n))
+        u_plan = np.empty((N, m))
+        x_tilde = np.empty((N + 1, n))
+        _k.learned_plan(c, np.ascontiguousarray(x_hat, dtype=np.float64), self._A, self._B,
+                        self._k, self._K, self._ABk, x_bar, u_plan, x_tilde)
+        return c, mu[N * m :].copy(), u_plan, x_bar, x_tilde
 
 
 class DecoupledDAQP:
@@ -387,10 +314,12 @@ class DecoupledDAQP:
     Each group is its own ``daqp.Model`` (16 variables for the quadrotor at N = 15),
     given the group's Hessian, which DAQP factors itself: at this size that is cheaper
     than the least-distance form computed outside (:class:`lbmpc.solvers.DAQPSolver`
-    does that for the full QP). Each model keeps its working set (hot start).
-    :meth:`solve` returns a :class:`~lbmpc.solvers.QPResult` for the full QP: μ and the
-    row multipliers in the full layout, the objective ``½μ'Wμ + v'μ`` summed over the
-    groups (DAQP's values), the iterations summed.
+    does that for the full QP). Each model keeps its working set (hot start) and reads
+    the cost :attr:`v` and the bounds :attr:`blower`, :attr:`bupper` (written by
+    :meth:`DecoupledQP.stage`) in place. :meth:`solve` returns a
+    :class:`~lbmpc.solvers.QPResult` for the full QP: μ and the row multipliers in the
+    full layout, the objective ``½μ'Wμ + v'μ`` summed over the groups (DAQP's values),
+    the iterations summed.
     """
 
     name = "daqp"
@@ -401,16 +330,17 @@ class DecoupledDAQP:
         self.dq = dq
         G, nv, rm = dq.G, dq.n_var_a, dq.r_max
         self._settings = dict(settings or {})
-        self._vg = np.zeros((G, nv))
-        self._bupper = np.zeros((G, rm))
-        self._blower = np.zeros((G, rm))
-        self._crossed = False
+        self.v = np.zeros((G, nv))
+        self.bupper = np.zeros((G, rm))
+        self.blower = np.zeros((G, rm))
+        self.crossed = False
+        self._mu_g = np.zeros((G, nv))
         # The models read these arrays (kept alive and updated in place).
         self._views: list[tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]] = []
         for a, r_ in enumerate(dq.rows):
             ra = r_.size
-            self._views.append((dq.hessians[a], self._vg[a], np.ascontiguousarray(dq.U_b[a, :ra]),
-                                self._bupper[a, :ra], self._blower[a, :ra]))
+            self._views.append((dq.hessians[a], self.v[a], np.ascontiguousarray(dq.U_b[a, :ra]),
+                                self.bupper[a, :ra], self.blower[a, :ra]))
         self._models: list[Any] = []
         for H, v, U, bu, bl in self._views:
             mdl = daqp.Model()
@@ -426,22 +356,9 @@ class DecoupledDAQP:
         y_inv = np.empty(dq.qp.U.shape[0], dtype=np.intp)
         y_inv[np.concatenate(dq.rows)] = np.arange(dq.qp.U.shape[0])
         self._y_inv = y_inv
-        self._last_bounds = (np.full(dq.qp.U.shape[0], -np.inf), np.full(dq.qp.U.shape[0], np.inf))
 
-    @property
-    def v(self) -> FloatArray:
-        """The per-group linear costs (G, nv), written by :meth:`DecoupledQP.cost`."""
-        return self._vg
-
-    def update(self, b_L: FloatArray, b_U: FloatArray, hessian: bool) -> None:
-        """Push :attr:`v`, the full-QP bounds and (if ``hessian``) the Hessians to DAQP."""
-        self._crossed = bool(np.greater(b_L, b_U).any())
-        if self._crossed:  # as QPSolver._sanitise_bounds: hidden from DAQP, never solved
-            b_L = np.minimum(b_L, b_U)
-        self._last_bounds = (b_L, b_U)
-        idx = self.dq._row_idx
-        b_U.take(idx, out=self._bupper)
-        b_L.take(idx, out=self._blower)
+    def update(self, hessian: bool) -> None:
+        """Push :attr:`v`, the bounds and (if ``hessian``) the Hessians to DAQP."""
         for mdl, (H, vg, _U, bu, bl) in zip(self._models, self._views, strict=True):
             if hessian:
                 flag = mdl.update(H=H, f=vg, bupper=bu, blower=bl)
@@ -451,21 +368,26 @@ class DecoupledDAQP:
                 raise ValueError(f"daqp update failed with exit flag {flag}")
 
     def solve(self) -> QPResult:
-        """Solve every group; the result of the full QP."""
-        if self._crossed:
+        """Solve every group; the result of the full QP (infeasible if bounds crossed)."""
+        if self.crossed:  # as QPSolver._sanitise_bounds: never handed to DAQP
             return QPResult(QPStatus.INFEASIBLE, None, float("nan"), 0, 0.0, self.name)
         t0 = time.perf_counter()
         out = [mdl.solve() for mdl in self._models]
         elapsed = time.perf_counter() - t0
-        iters = sum(int(r[3]["iterations"]) for r in out)
-        for r in out:
+        iters = 0
+        fval = 0.0
+        mu_g = self._mu_g
+        for a, r in enumerate(out):
+            iters += int(r[3]["iterations"])
             if r[2] != 1:
                 status = _STATUS.get(int(r[2]), QPStatus.NUMERICAL_ERROR)
                 if status not in _SUCCESS:
                     self.reset_warm_start()
                     return QPResult(status, None, float("nan"), iters, elapsed, self.name)
-        # Groups in order, then back to the layout of the full QP (one gather each).
-        mu = np.concatenate([r[0] for r in out]).take(self._mu_inv)
+            mu_g[a] = r[0]
+            fval += r[1]
+        # Groups in order, then back to the layout of the full QP (one gather).
+        mu = mu_g.take(self._mu_inv)
         if not _all_finite(mu):
             self.reset_warm_start()
             return QPResult(QPStatus.NUMERICAL_ERROR, None, float("nan"), iters, elapsed,
@@ -473,8 +395,14 @@ class DecoupledDAQP:
         y = np.concatenate([r[3]["lam"] for r in out]).take(self._y_inv)
         mu.setflags(write=False)
         y.setflags(write=False)
-        return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(sum(r[1] for r in out)),
+        return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(fval),
                         iterations=iters, solve_time=elapsed, solver=self.name, y=y, z=None)
+
+    def violation(self) -> float:
+        """Largest violation of the group rows by the last solution (:meth:`solve`)."""
+        dq = self.dq
+        return float(_k.stacked_violation(dq.U_b, dq._n_rows, self._mu_g, self.blower,
+                                          self.bupper))
 
     def reset_warm_start(self) -> None:
         """Clear every group's working set."""
@@ -493,13 +421,20 @@ class DecoupledDAQP:
     @property
     def _v(self) -> FloatArray:
         out = np.zeros(self.dq.qp.n_var)
-        out[self.dq._mu_idx] = self._vg
+        out[self.dq._mu_idx] = self.v
+        return out
+
+    def _full_bounds(self, per_group: FloatArray) -> FloatArray:
+        dq = self.dq
+        out = np.empty(dq.qp.U.shape[0])
+        for a, r_ in enumerate(dq.rows):
+            out[r_] = per_group[a, : r_.size]
         return out
 
     @property
     def _bL(self) -> FloatArray:
-        return np.array(self._last_bounds[0])
+        return self._full_bounds(self.blower)
 
     @property
     def _bU(self) -> FloatArray:
-        return np.array(self._last_bounds[1])
+        return self._full_bounds(self.bupper)

@@ -23,14 +23,13 @@ and :func:`quadrotor_ekf_tuning` (the tuning of ``quadrotor-facts.md``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg.lapack import dpotrf as _potrf
 from scipy.sparse.csgraph import connected_components
 
+from lbmpc import _kernels
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.model import LinearAffineModel
 from lbmpc.observer import observer_gain
@@ -227,14 +226,9 @@ class DualEKF:
         self._A, self._B, self._C, self._k = model.A, model.B, model.C, model.k
         self._CtXi = frozen_array(np.linalg.solve(tuning.Xi, model.C).T)
         self._Xi_inv = frozen_array(np.linalg.inv(tuning.Xi))
-        diag = np.diag(self._Xi_inv)
-        self._xi_inv_diag: list[float] | None = (
-            diag.tolist() if np.array_equal(self._Xi_inv, np.diag(diag)) else None
-        )
         self._gate = check_positive(innovation_gate, "innovation_gate")
-        self._negC = frozen_array(-model.C)
-        self._delta = tuning.delta
-        self._Ups = tuning.Upsilon
+        self._delta = float(tuning.delta)
+        self._Ups = frozen_array(tuning.Upsilon)
         self._eig_floor = 1e-12 * max(float(np.max(np.diag(tuning.P3_0))), 1e-300)
         self._learning = bool(learning)
         # Work buffer Z = [x̂ P2; u 0; 1 0] ((n+m+1) × (1+p)): with [A+F | B+H | k+z]
@@ -242,6 +236,17 @@ class DualEKF:
         self._Z = np.zeros((n + m + 1, 1 + p))
         self._ABk0 = np.concatenate([self._A, self._B, self._k[:, None]], axis=1)
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the update kernel on scratch copies, so the first update
+        of a control loop does not pay for it."""
+        o = self._oracle
+        _kernels.dual_ekf_update(
+            self._Z.copy(), self._ABk.copy(), self._ABk0, self._P3.copy(), self._beta.copy(),
+            np.zeros(self._ny), np.zeros(self._m), self._C, self._K, self._CtXi, self._Xi_inv,
+            self._gate, self._delta, self._Ups, o.beta_min, o.beta_max, o._param, o._row,
+            o._col, o._scale, self._learning)
 
     # ---------------------------------------------------------------- state access
     @property
@@ -349,92 +354,30 @@ class DualEKF:
             β[n+1] (a copy).
         """
         # Fast path for the 40 Hz loop; the validation helpers only word the errors.
-        yv = np.asarray(y, dtype=np.float64)
+        # Fresh contiguous copies: one compiled specialisation of the kernel.
+        yv = np.array(y, dtype=np.float64)
         if yv.shape != (self._ny,):
             as_vector(y, "y", self._ny, finite=False)
-        uv = np.asarray(u, dtype=np.float64)
-        # u'u is finite iff every entry is (barring overflow, which takes the exact path).
-        if uv.shape != (self._m,) or not math.isfinite(float(uv @ uv)):
+        uv = np.array(u, dtype=np.float64)
+        if uv.shape != (self._m,):
             as_vector(u, "u", self._m)
-        n, m = self._n, self._m
-        Z = self._Z
-        Z[n : n + m, 0] = uv
-        zeta = yv - self._C @ self._x  # (20)
-        # Non-finite or outlying measurements are rejected (class notes). NaN fails the
-        # comparison; Python floats overflow to inf quietly, so no errstate per step.
-        if self._xi_inv_diag is not None:
-            nis = sum(w * z * z for w, z in zip(self._xi_inv_diag, zeta.tolist(), strict=True))
-        else:
-            with np.errstate(over="ignore", invalid="ignore"):
-                nis = float(zeta @ self._Xi_inv @ zeta)
-        accept = nis <= self._gate
-        self._last_rejected = not accept
-        if not accept:
-            self._n_rejected += 1
-        if not self._learning:
-            x_pred = self._ABk @ Z[:, 0]  # (A+F)x̂ + (B+H)u + (k+z)
-            if accept:
-                x_pred += self._K @ zeta
-            Z[:n, 0] = x_pred
-            self._last_clipped = False
-            return x_pred.copy(), self._beta.copy()
-        P3 = self._P3
-        M = self._oracle._jacobian_w(Z[:, 0])  # (24), at x̂[n], u[n]
-        # New [x̂ P2] = [(A+F)x̂ + (B+H)u + k + z, (A+F)P2] + [0, M P3] (+ K̂ζ, −K̂ C P2).
-        XP = self._ABk @ Z
-        XP[:, 1:] += M @ P3
-        P3P3 = P3 @ P3.T
-        if accept:
-            # ZC = [ζ, −C P2] = [y, 0] − C [x̂ P2]: ζ of (20) and ΞL' = C P2 at once.
-            ZC = self._negC @ Z[:n]
-            ZC[:, 0] += yv
-            L = self._P2.T @ self._CtXi  # (21)
-            XP += self._K @ ZC  # (19), (22)
-            LZ = L @ ZC  # [Lζ, −L C P2] = [Lζ, −LΞL']
-            P3_new = P3 + LZ[:, 1:]  # (23)
-            P3_new -= self._delta * P3P3
-            P3_new += self._Ups
-            raw = self._beta + LZ[:, 0]
-            beta_new = np.minimum(np.maximum(raw, self._oracle.beta_min),
-                                  self._oracle.beta_max)  # (25)
-            self._last_clipped = bool((beta_new != raw).any())
-        else:
-            P3_new = P3 - self._delta * P3P3
-            P3_new += self._Ups
-            beta_new = self._beta
-            self._last_clipped = False
-        P3_new += P3_new.T
-        P3_new *= 0.5
-        # LAPACK potrf directly: info > 0 means not positive definite (numpy's wrapper
-        # costs ~10x more at this size).
-        # One sum is finite iff every entry is (an overflowing sum also rejects).
-        if not math.isfinite(float(XP.sum()) + float(P3_new.sum()) + float(beta_new.sum())):
-            return self._discard_update()
-        if _potrf(P3_new, lower=True, clean=False, overwrite_a=False)[1] != 0:
-            lam, V = np.linalg.eigh(P3_new)
-            P3_new = (V * np.maximum(lam, self._eig_floor)) @ V.T
-            P3_new = 0.5 * (P3_new + P3_new.T)
+        o = self._oracle
+        flags = _kernels.dual_ekf_update(
+            self._Z, self._ABk, self._ABk0, self._P3, self._beta, yv, uv, self._C, self._K,
+            self._CtXi, self._Xi_inv, self._gate, self._delta, self._Ups, o.beta_min,
+            o.beta_max, o._param, o._row, o._col, o._scale, self._learning)
+        if flags & _kernels.EKF_BAD_INPUT:
+            as_vector(u, "u", self._m)  # raises with the usual wording
+        self._last_rejected = bool(flags & _kernels.EKF_REJECTED)
+        self._n_rejected += self._last_rejected
+        self._last_clipped = bool(flags & _kernels.EKF_CLIPPED)
+        if flags & _kernels.EKF_REPAIR:
+            # Not positive definite after (23): clip the eigenvalues (class notes).
+            lam, V = np.linalg.eigh(self._P3)
+            P3 = (V * np.maximum(lam, self._eig_floor)) @ V.T
+            self._P3[...] = 0.5 * (P3 + P3.T)
             self._n_repairs += 1
-        Z[:n] = XP
-        self._P3 = P3_new
-        if beta_new is not self._beta:
-            self._beta = beta_new
-            self._refresh_model()
-        return XP[:, 0].copy(), self._beta.copy()
-
-    def _discard_update(self) -> tuple[FloatArray, FloatArray]:
-        """Replace an update that overflowed by a prediction-only step (class notes)."""
-        if not self._last_rejected:
-            self._last_rejected = True
-            self._n_rejected += 1
-        self._last_clipped = False
-        n = self._n
-        Z = self._Z
-        x_pred = self._ABk @ Z[:, 0]
-        if math.isfinite(float(x_pred.sum())):
-            Z[:n, 0] = x_pred
-        return Z[:n, 0].copy(), self._beta.copy()
-
+        return self._x.copy(), self._beta.copy()
 
 # ------------------------------------------------------------- stability (V-B)
 @dataclass(frozen=True, eq=False)

@@ -70,8 +70,9 @@ from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.linalg.lapack import dgesv as _gesv
 
+from lbmpc import _kernels as _kern
+from lbmpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
 from lbmpc.control import initial_estimate
@@ -455,20 +456,18 @@ class _Target:
         if not np.allclose(S @ steady.Lambda, np.eye(nt), atol=1e-8):
             S = np.asarray(np.linalg.pinv(steady.Lambda), dtype=np.float64)
             s0 = S @ steady.x0
-        self.S, self.s0 = S, s0
+        self.S, self.s0 = np.ascontiguousarray(S), np.ascontiguousarray(s0, dtype=np.float64)
         self.M = np.zeros((n + nt, n + m))
         self.M[:n, :n] = model.A - np.eye(n)
         self.M[:n, n:] = model.B
         self.M[n:, :n] = S
-        self.rhs = np.zeros(n + nt)
-        self._M_buf = self.M.copy()
-        self._minus_k = -np.asarray(model.k, dtype=np.float64)
+        self._ABk0 = np.concatenate([model.A, model.B, model.k[:, None]], axis=1)
 
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
-        oracle_zero: bool | None = None, block: FloatArray | None = None,
+        oracle_zero: bool | None = None, ABk: FloatArray | None = None,
     ) -> tuple[FloatArray, FloatArray]:
-        """The target; ``block`` (optional) is ``[F H z]`` as one array (fewer calls)."""
+        """The target (fresh arrays); ``ABk`` (optional) is ``[A+F | B+H | k+z]``."""
         st, md, n = self.steady, self.model, self.n
         if oracle_zero is None:
             oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
@@ -480,29 +479,18 @@ class _Target:
             r = x_s - (md.A + F) @ x_s - md.k - z
             u_s = np.asarray(np.linalg.lstsq(md.B + H, r, rcond=None)[0], dtype=np.float64)
             return x_s, u_s
-        M = self._M_buf  # its last n_θ rows (S, 0) never change
-        rhs = self.rhs
-        if block is not None:
-            np.add(self.M[:n], block[:, : M.shape[1]], out=M[:n])
-            np.subtract(self._minus_k, z, out=rhs[:n])
-        else:
-            np.copyto(M, self.M)
-            M[:n, :n] += F
-            M[:n, n:] += H
-            np.add(md.k, z, out=rhs[:n])
-            np.negative(rhs[:n], out=rhs[:n])
-        np.add(theta_sp, self.s0, out=rhs[n:])
-        sol = None
-        if M.shape[0] == M.shape[1]:
-            # LAPACK gesv directly (np.linalg.solve's wrapper costs more than the LU);
-            # info > 0: singular, as LinAlgError in np.linalg.solve.
-            _lu, _piv, x, info = _gesv(M, rhs, overwrite_a=False, overwrite_b=False)
-            if info == 0:
-                sol = x
-        if sol is None:
-            sol = np.linalg.lstsq(M, rhs, rcond=None)[0]
-        out: FloatArray = np.asarray(sol, dtype=np.float64)
-        return out[:n], out[n:]
+        if ABk is None:
+            ABk = np.concatenate([md.A + F, md.B + H, (md.k + z)[:, None]], axis=1)
+        x_s, u_s = np.empty(n), np.empty(self.m)
+        # Square system: LU with partial pivoting (compiled); singular or not square:
+        # the least-squares (pseudo-inverse) solution.
+        if _kern.learned_target(ABk, self.S, self.s0, theta_sp, x_s, u_s):
+            return x_s, u_s
+        M = self.M.copy()  # its last n_θ rows (S, 0) never change
+        M[:n] += ABk[:, : M.shape[1]] - self._ABk0[:, : M.shape[1]]
+        rhs = np.concatenate([-ABk[:, -1], theta_sp + self.s0])
+        sol = np.asarray(np.linalg.lstsq(M, rhs, rcond=None)[0], dtype=np.float64)
+        return sol[:n], sol[n:]
 
 
 # --------------------------------------------------------------------------- info
@@ -679,8 +667,8 @@ class LBMPCController:
         self._FHz = self._zeros
         self._oracle_zero = True
         self._beta_used: FloatArray | None = None
-        self._block: FloatArray | None = None
         self._ABk0 = np.hstack([md.A, md.B, md.k[:, None]])
+        self._ABk_l = self._ABk0.copy()  # learned [A+F | B+H | k+z] of the current β
         self._set_model(*self._zeros)
         W1 = self._qp.W1
         v1 = np.zeros(W1.shape[0])
@@ -691,7 +679,6 @@ class LBMPCController:
 
             try:
                 self._solver = DecoupledDAQP(self._dq, settings)
-                self._solver.update(bL, bU, False)
             except ValueError:  # a group DAQP does not take: solve the full QP
                 self._dq = None
                 self._qp_stale = False
@@ -709,6 +696,18 @@ class LBMPCController:
         self._last_result: QPResult | None = None
         self._theta_last: FloatArray | None = None
         self._last: LBMPCStepInfo | None = None
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """One optimisation at a steady state, then forgotten: compiles (or loads) the
+        kernels of the step (:mod:`lbmpc._kernels`) so that the first period does not."""
+        st = self.params.steady
+        theta = self.admissible_setpoint(np.zeros(self.n_theta))
+        self.solve_at(st.Lambda @ theta + st.x0, theta)
+        self._prev_mu = None
+        self._theta_last = None
+        self._last_result = None
+        self._solver.reset_warm_start()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -776,26 +775,17 @@ class LBMPCController:
 
     def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
         md = self.params.model
+        n, m = self.n, self.m
+        ABk = self._ABk_l
+        np.add(self._ABk0[:, :n], F, out=ABk[:, :n])
+        np.add(self._ABk0[:, n : n + m], H, out=ABk[:, n : n + m])
+        np.add(md.k, z, out=ABk[:, n + m])
         if self._dq is not None:
-            self._dq.set_learned_model(md.A + F, md.B + H, md.k + z)
+            self._dq.set_learned_block(ABk)
             self._qp_stale = True
         else:
-            self._qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+            self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
         self._model_dirty = True
-
-    def _oracle_matrices(self, beta: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-        if self.oracle is None:
-            return self._zeros
-        if self._trusted_beta:
-            # β from the dual EKF (checked and clipped there) or from solve_at (checked):
-            # the oracle's unchecked path. Its arrays are views of a fresh block that
-            # nothing else references; read-only, they are as safe as copies.
-            out = self.oracle._matrices(beta)  # type: ignore[attr-defined]
-            for a in out:
-                a.setflags(write=False)
-            return out[0], out[1], out[2]
-        out = tuple(frozen_array(a) for a in self.oracle.matrices(beta))  # shared by infos
-        return out[0], out[1], out[2]
 
     # ------------------------------------------------------------------ the step
     def step(self, y: ArrayLike, setpoint: ArrayLike) -> FloatArray:
@@ -880,82 +870,62 @@ class LBMPCController:
         self, x_hat: FloatArray, beta: FloatArray, sp: FloatArray, t_start: float
     ) -> LBMPCStepInfo:
         """The QP, or a fallback, from ``x̂``; never raises."""
-        F, H, z = self._FHz
         qp = self._qp
         dq = self._dq
-        v1_sq: float | None = None
+        solver = self._solver
         status = StepStatus.OPTIMAL
         qp_status, message, iterations = "not_solved", "", 0
         mu: FloatArray | None = None
         t_build = t_solve = 0.0
         x_s: FloatArray | None = None
         u_s: FloatArray | None = None
-        v1: FloatArray | None = None
         self._last_result = None
         try:
             if not _all_finite(x_hat):
                 raise FloatingPointError("the state estimate is not finite")
-            used = self._beta_used
-            if used is None or used.shape != beta.shape or not bool((beta == used).all()):
-                # Only the β-dependent parts are recomputed, and only when β moved.
-                if self._dq is not None and self._trusted_beta:
-                    # [F H z] as one block (the oracle's unchecked path, as below): the
-                    # decoupled QP and the target take it whole.
-                    block = self.oracle._block(beta)  # type: ignore[union-attr]
-                    block.setflags(write=False)
-                    n, m = self.n, self.m
-                    F, H, z = block[:, :n], block[:, n : n + m], block[:, n + m]
-                    self._FHz = (F, H, z)
-                    self._oracle_zero = not block.any()
-                    self._block = block
-                    self._dq.set_learned_block(self._ABk0 + block)
-                    self._qp_stale = True
-                    self._model_dirty = True
-                else:
-                    F, H, z = self._oracle_matrices(beta)
-                    self._FHz = (F, H, z)
-                    self._oracle_zero = not (F.any() or H.any() or z.any())
-                    self._block = None
-                    self._set_model(F, H, z)
-                self._beta_used = beta.copy()
-            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero, self._block)
-            bL, bU = qp.bounds(x_hat)
+            self._use_beta(beta)
+            F, H, z = self._FHz
+            x_s, u_s = self._target(F, H, z, sp, self._oracle_zero, self._ABk_l)
             # One update call per step: each call makes DAQP refresh its internal (LDP)
             # form. The data were checked when the QP was built (shapes fixed, x̂
-            # finite), so the solver's unchecked hot path is used.
+            # finite), so the solvers' unchecked hot paths are used.
             dirty = self._model_dirty
             if dq is not None:
-                # Independent per-axis QPs (lbmpc.decoupled): costs written in place.
-                v1_sq = dq.cost(x_hat, x_s, u_s, sp, self._solver.v)
-                self._solver.update(bL, bU, dirty)
+                # Independent per-axis QPs (lbmpc.decoupled): costs and bounds in place.
+                flags = dq.stage(x_hat, x_s, u_s, sp, solver.v, solver.blower, solver.bupper,
+                                 self.feasibility_tol)
+                solver.crossed = bool(flags & STAGE_CROSSED)
+                solver.update(dirty)
+                fixed_ok = not flags & STAGE_FIXED_VIOLATED
             else:
-                v1 = qp.lsq_target(x_hat, x_s, u_s, sp).copy()
+                bL, bU = qp.bounds(x_hat)
+                v1 = qp.lsq_target(x_hat, x_s, u_s, sp)
                 if self.qp_form == "lsq":
                     # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
-                    self._solver._update_lsq_fast(
-                        W1=qp.W1 if dirty else None, v1=v1, b_L=bL, b_U=bU,
-                        W=qp.hessian if dirty else None)
+                    solver._update_lsq_fast(W1=qp.W1 if dirty else None, v1=v1.copy(),
+                                            b_L=bL, b_U=bU, W=qp.hessian if dirty else None)
                 else:
                     v = -2.0 * (qp.W1.T @ v1)
                     if dirty:
-                        self._solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+                        solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
                     else:
-                        self._solver._update_fast(v=v, b_L=bL, b_U=bU)
+                        solver._update_fast(v=v, b_L=bL, b_U=bU)
+                fixed_ok = qp.fixed_rows_ok(x_hat, self.feasibility_tol)
             self._model_dirty = False
             t_built = time.perf_counter()
             t_build = t_built - t_start
-            if not qp.fixed_rows_ok(x_hat, self.feasibility_tol):
+            if not fixed_ok:
                 message = "x̄_1 violates a constraint that no input can change: QP infeasible"
                 qp_status = "infeasible"
             else:
-                res = self._solver.solve()
+                res = solver.solve()
                 t_solve = time.perf_counter() - t_built
                 self._last_result = res
                 qp_status = res.status.value
                 iterations = res.iterations
                 if res.success and res.x is not None:
                     # Fixed rows hold (checked above): only the QP rows can be violated.
-                    viol = qp._qp_rows_violation(res.x)
+                    viol = solver.violation() if dq is not None else qp._qp_rows_violation(res.x)
                     if viol <= self.feasibility_tol:
                         mu = np.array(res.x)
                     else:
@@ -966,22 +936,17 @@ class LBMPCController:
             qp_status = "error" if qp_status == "not_solved" else qp_status
             message = f"{type(exc).__name__}: {exc}"
             mu = None
+        F, H, z = self._FHz
         if mu is None:
             mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
         objective = float("nan")
         if mu is not None:
             c, theta, u_plan, x_bar, x_tilde = (dq or qp).plan(mu, x_hat)
             u = np.minimum(np.maximum(u_plan[0], self._u_lo), self._u_hi)  # = np.clip
-            if dq is not None:
-                res_ = self._last_result
-                if (x_s is not None and v1_sq is not None and res_ is not None
-                        and status is StepStatus.OPTIMAL):
-                    # ‖W₁μ − v₁‖² = ½μ'Wμ + v'μ + ‖v₁‖² (the QP's objective, summed).
-                    objective = res_.objective + v1_sq + qp.stage0_cost(x_hat, x_s)
-                elif x_s is not None and v1_sq is not None:
-                    objective = self._dq_objective(mu, x_hat, x_s, u_s, sp)
-            elif v1 is not None and x_s is not None:
-                objective = qp.lsq_objective(mu, v1) + qp.stage0_cost(x_hat, x_s)
+            if x_s is not None and u_s is not None:
+                p = self.params
+                objective = float(_kern.plan_objective(
+                    x_tilde, u_plan, theta, x_s, u_s, sp, p.Q, p.R, p.P, p.theta_weight))
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:
@@ -1018,12 +983,28 @@ class LBMPCController:
             t_total=0.0,
         )
 
-    def _dq_objective(self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray,
-                      u_s: FloatArray | None, sp: FloatArray) -> float:
-        """Value of (12) plus the θ regulariser at μ (decoupled mode, off the hot path)."""
-        if u_s is None:
-            return float("nan")
-        return self.qp.cost(mu, x_hat, x_s, u_s, sp)
+    def _use_beta(self, beta: FloatArray) -> None:
+        """Bring the learned model (QP, target) to β; only when β moved."""
+        used = self._beta_used
+        if used is not None and used.shape == beta.shape and bool((beta == used).all()):
+            return
+        if self.oracle is None:
+            F, H, z = self._zeros
+        elif self._trusted_beta:
+            # β from the dual EKF (checked and clipped there) or from solve_at (checked):
+            # the oracle's unchecked path, [F H z] as one block. Its arrays are views of
+            # a fresh block that nothing else references; read-only, they are as safe
+            # as copies (the infos share them).
+            block = self.oracle._block(beta)  # type: ignore[attr-defined]
+            block.setflags(write=False)
+            n, m = self.n, self.m
+            F, H, z = block[:, :n], block[:, n : n + m], block[:, n + m]
+        else:
+            F, H, z = (frozen_array(a) for a in self.oracle.matrices(beta))
+        self._oracle_zero = not (F.any() or H.any() or z.any())
+        self._FHz = (F, H, z)
+        self._set_model(F, H, z)
+        self._beta_used = beta.copy()
 
     def _shifted_plan(self, x_hat: FloatArray) -> FloatArray | None:
         """The previous plan one step on, if it satisfies (15) from ``x̂``, else None.

@@ -1,0 +1,578 @@
+"""Compiled kernels of the controller's real-time path (numba).
+
+The 40 Hz step works on matrices of a few dozen entries, where a numpy call costs more
+than its arithmetic: the dual EKF update, the learned-model refresh of the per-axis QPs,
+the learned steady-state target and the per-step vectors, bounds and checks are
+therefore each one compiled function over preallocated arrays. They are pure functions
+of their arguments (outputs are written into arrays the caller owns), with no Python
+objects, and are tested against the numpy reference code they replace.
+
+Compilation is lazy (first call) and cached on disk (``cache=True``), so importing this
+module compiles nothing; the classes that use the kernels call them once when they are
+built, so the first control period does not pay for compilation. All float arrays are
+C-contiguous float64 and all index arrays int64, which keeps one compiled
+specialisation per kernel. ``error_model="numpy"``: a division by zero gives inf/NaN
+(caught by the finiteness checks) instead of raising inside the loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from lbmpc._validation import FloatArray
+
+__all__ = [
+    "EKF_BAD_INPUT",
+    "EKF_CLIPPED",
+    "EKF_DISCARDED",
+    "EKF_REJECTED",
+    "EKF_REPAIR",
+    "STAGE_CROSSED",
+    "STAGE_FIXED_VIOLATED",
+    "dual_ekf_update",
+    "learned_plan",
+    "learned_target",
+    "plan_objective",
+    "refresh_groups",
+    "stacked_violation",
+    "stage_vectors",
+]
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+#: Flags returned by :func:`dual_ekf_update` (bits).
+EKF_REJECTED = 1  # measurement rejected (non-finite or outlier): prediction-only step
+EKF_CLIPPED = 2  # bound() of eq. (25) was active
+EKF_REPAIR = 4  # the new P3 is not positive definite (Cholesky failed): caller repairs it
+EKF_DISCARDED = 8  # the update overflowed and was replaced by a prediction-only step
+EKF_BAD_INPUT = 16  # u has a non-finite entry: nothing was changed
+
+#: Flags returned by :func:`stage_vectors` (bits).
+STAGE_CROSSED = 1  # some row has b_L > b_U (written as b_L = b_U)
+STAGE_FIXED_VIOLATED = 2  # a row that μ cannot move is violated at x̂
+
+
+# ----------------------------------------------------------------------------- helpers
+@_jit
+def _is_positive_definite(S: FloatArray) -> bool:
+    """Whether the Cholesky factorisation of symmetric ``S`` succeeds (as LAPACK potrf)."""
+    p = S.shape[0]
+    L = np.zeros((p, p))
+    for j in range(p):
+        d = S[j, j]
+        for k in range(j):
+            d -= L[j, k] * L[j, k]
+        if not d > 0.0:  # also catches NaN
+            return False
+        ljj = math.sqrt(d)
+        L[j, j] = ljj
+        for i in range(j + 1, p):
+            s = S[i, j]
+            for k in range(j):
+                s -= L[i, k] * L[j, k]
+            L[i, j] = s / ljj
+    return True
+
+
+@_jit
+def _all_finite(a: FloatArray) -> bool:
+    for v in a.flat:  # noqa: SIM110 (a loop compiles to a tight loop in numba)
+        if not math.isfinite(v):
+            return False
+    return True
+
+
+# ----------------------------------------------------------------------------- dual EKF
+@_jit
+def dual_ekf_update(
+    Z: FloatArray, ABk: FloatArray, ABk0: FloatArray, P3: FloatArray, beta: FloatArray,
+    y: FloatArray, u: FloatArray, C: FloatArray, K_hat: FloatArray, CtXi: FloatArray,
+    Xi_inv: FloatArray, gate: float, delta: float, Ups: FloatArray, beta_min: FloatArray,
+    beta_max: FloatArray, o_param: np.ndarray, o_row: np.ndarray, o_col: np.ndarray,
+    o_scale: FloatArray, learning: bool,
+) -> int:
+    """One step of eq. (19)–(25) in place; returns the ``EKF_*`` flags.
+
+    ``Z`` ((n+m+1) × (1+p)) holds ``[x̂ P2; u 0; 1 0]``, ``ABk`` the learned model
+    ``[A+F | B+H | k+z]`` at β (refreshed here when β changes, from ``ABk0`` and the
+    oracle's coordinate arrays: entry e adds ``o_scale[e]·β[o_param[e]]`` at
+    ``(o_row[e], o_col[e])``), ``CtXi = C'Ξ⁻¹``. A rejected measurement makes the step a
+    prediction only (ζ = 0, L = 0); an update with a non-finite result is replaced by
+    the prediction (or, if that overflows too, leaves x̂ as it was). Every right-hand
+    side uses step-n quantities.
+    """
+    n, ny = K_hat.shape
+    m = u.shape[0]
+    p = beta.shape[0]
+    w = ABk.shape[1]
+    for i in range(m):
+        if not math.isfinite(u[i]):
+            return EKF_BAD_INPUT
+    for i in range(m):
+        Z[n + i, 0] = u[i]
+    # (20) ζ = y − C x̂ and the normalised innovation ζ'Ξ⁻¹ζ (the outlier gate).
+    zeta = np.empty(ny)
+    for r in range(ny):
+        s = y[r]
+        for c in range(n):
+            s -= C[r, c] * Z[c, 0]
+        zeta[r] = s
+    nis = 0.0
+    for r in range(ny):
+        for c in range(ny):
+            nis += zeta[r] * Xi_inv[r, c] * zeta[c]
+    accept = nis <= gate  # False for NaN
+    flags = 0 if accept else EKF_REJECTED
+    cols = 1 + p if learning else 1
+    # [(A+F)x̂ + (B+H)u + k + z, (A+F)P2] = [A+F | B+H | k+z] Z (eq. 19, 22).
+    XP = np.zeros((n, cols))
+    for i in range(n):
+        for c in range(w):
+            a = ABk[i, c]
+            for j in range(cols):
+                XP[i, j] += a * Z[c, j]
+    if accept:
+        # ZC = [ζ, −C P2]: ζ of (20) and ΞL' = C P2 in one product.
+        ZC = np.empty((ny, cols))
+        for r in range(ny):
+            ZC[r, 0] = zeta[r]
+            for j in range(1, cols):
+                s = 0.0
+                for c in range(n):
+                    s -= C[r, c] * Z[c, j]
+                ZC[r, j] = s
+        for i in range(n):  # + K̂ζ (19), − K̂ C P2 = − K̂ΞL' (22)
+            for r in range(ny):
+                g = K_hat[i, r]
+                for j in range(cols):
+                    XP[i, j] += g * ZC[r, j]
+    if not learning:
+        if not _all_finite(XP):
+            return flags | EKF_DISCARDED | EKF_REJECTED
+        for i in range(n):
+            Z[i, 0] = XP[i, 0]
+        return flags
+    # (24) M = ∂(F x̂ + H u + z)/∂β at (x̂, u); (22) adds M P3.
+    M = np.zeros((n, p))
+    for e in range(o_param.shape[0]):
+        M[o_row[e], o_param[e]] += o_scale[e] * Z[o_col[e], 0]
+    for i in range(n):
+        for k in range(p):
+            a = M[i, k]
+            for j in range(p):
+                XP[i, 1 + j] += a * P3[k, j]
+    # (23) P3 − LΞL' − δ P3 P3' + Υ, and (25) β + Lζ, with L = P2'C'Ξ⁻¹ (21).
+    P3n = np.empty((p, p))
+    for i in range(p):
+        for j in range(p):
+            s = 0.0
+            for k in range(p):
+                s += P3[i, k] * P3[j, k]
+            P3n[i, j] = P3[i, j] - delta * s + Ups[i, j]
+    beta_new = beta.copy()
+    if accept:
+        L = np.zeros((p, ny))
+        for i in range(p):
+            for c in range(n):
+                a = Z[c, 1 + i]
+                for r in range(ny):
+                    L[i, r] += a * CtXi[c, r]
+        for i in range(p):
+            s = beta[i]
+            for r in range(ny):
+                s += L[i, r] * ZC[r, 0]
+            lo, hi = beta_min[i], beta_max[i]
+            b = min(max(s, lo), hi)
+            if b != s:
+                flags |= EKF_CLIPPED
+            beta_new[i] = b
+            for j in range(p):
+                t = 0.0
+                for r in range(ny):
+                    t += L[i, r] * ZC[r, 1 + j]  # −(LΞL')_ij
+                P3n[i, j] += t
+    for i in range(p):  # symmetrise
+        for j in range(i + 1, p):
+            s = 0.5 * (P3n[i, j] + P3n[j, i])
+            P3n[i, j] = s
+            P3n[j, i] = s
+    if not (_all_finite(XP) and _all_finite(P3n) and _all_finite(beta_new)):
+        # Overflow: a prediction-only step instead (kept only if it is finite itself).
+        pred = np.zeros(n)
+        for i in range(n):
+            for c in range(w):
+                pred[i] += ABk[i, c] * Z[c, 0]
+        if _all_finite(pred):
+            for i in range(n):
+                Z[i, 0] = pred[i]
+        return (flags & ~EKF_CLIPPED) | EKF_DISCARDED | EKF_REJECTED
+    if not _is_positive_definite(P3n):
+        flags |= EKF_REPAIR
+    for i in range(n):
+        for j in range(1 + p):
+            Z[i, j] = XP[i, j]
+    for i in range(p):
+        for j in range(p):
+            P3[i, j] = P3n[i, j]
+    if accept:
+        for i in range(p):
+            beta[i] = beta_new[i]
+        for i in range(n):
+            for c in range(w):
+                ABk[i, c] = ABk0[i, c]
+        for e in range(o_param.shape[0]):
+            ABk[o_row[e], o_col[e]] += o_scale[e] * beta[o_param[e]]
+    return flags
+
+
+# ----------------------------------------------------------------------------- per-axis QPs
+@_jit
+def refresh_groups(
+    ABk: FloatArray, S_idx: np.ndarray, I_idx: np.ndarray, Gr: FloatArray, SQ: FloatArray,
+    SP: FloatArray, H_const: FloatArray, C_const: FloatArray, H_out: FloatArray,
+    C_out: FloatArray,
+) -> None:
+    """Hessians and cost maps of the per-group condensed QPs for the learned model.
+
+    Parameters
+    ----------
+    ABk : (n, n+m+1)
+        Learned model ``[A+F | B+H | k+z]`` of the full system.
+    S_idx : (G, n_p) int
+        States of each group, padded with −1 (padding states have no dynamics).
+    I_idx : (G, m_a) int
+        Inputs of each group.
+    Gr : (G, N, m_a, w_r)
+        Nominal ǔ_j of each group on ``(x̂_g, c_0, 1)``, ``w_r = n_p + m_a + 1``.
+    SQ, SP : (G, n_p, n_p)
+        √2 S_Q and √2 S_P (square roots of the stage and terminal weights).
+    H_const, C_const : (G, n_v, n_v), (G, n_e, n_v)
+        Contributions of the β-independent rows of W₁ (ǔ and θ rows).
+    H_out, C_out
+        Written: the Hessian ``W_g = 2W₁'W₁`` and ``Cvt_g = −2V'W₁`` with
+        ``v_g = Cvt_gᵀ e_g``, ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``.
+
+    Notes
+    -----
+    The learned prediction (14) is time invariant and ǔ is block lower Toeplitz in c,
+    so x̃_j depends on c_i only through ``g_{j−i} = ∂x̃_{j−i}/∂c_0``: the recursion
+    runs on the columns ``(x̂, c_0, 1)`` only. The state rows of W₁ are
+    ``S_j g_{j−i}`` (block lower triangular, S_j = S_Q, or S_P on the last stage), so
+    the Hessian is summed over the non-zero blocks only.
+    """
+    G, N, ma, wr = Gr.shape
+    npd = S_idx.shape[1]
+    n = ABk.shape[0]
+    m = ABk.shape[1] - n - 1
+    Nm = N * ma
+    for a in range(G):
+        Al = np.zeros((npd, npd))
+        Bl = np.zeros((npd, ma))
+        kl = np.zeros(npd)
+        for r in range(npd):
+            i = S_idx[a, r]
+            if i < 0:
+                continue
+            for c in range(npd):
+                j = S_idx[a, c]
+                if j >= 0:
+                    Al[r, c] = ABk[i, j]
+            for c in range(ma):
+                Bl[r, c] = ABk[i, n + I_idx[a, c]]
+            kl[r] = ABk[i, n + m]
+        # T_j: map of x̃_j on (x̂_g, c_0, 1); T_0 = [I 0 0].
+        T = np.zeros((N + 1, npd, wr))
+        for r in range(npd):
+            T[0, r, r] = 1.0
+        for j in range(N):
+            for r in range(npd):
+                for c in range(wr):
+                    s = 0.0
+                    for q in range(npd):
+                        s += Al[r, q] * T[j, q, c]
+                    for q in range(ma):
+                        s += Bl[r, q] * Gr[a, j, q, c]
+                    T[j + 1, r, c] = s
+                T[j + 1, r, wr - 1] += kl[r]
+        # SG[j, k]: S_j g_k for the row block of stage j (k = 1..j); SX[j]: S_j T_j.
+        SGq = np.zeros((N + 1, npd, ma))  # S_Q g_k
+        SGp = np.zeros((N + 1, npd, ma))  # S_P g_k
+        SX = np.zeros((N + 1, npd, wr))
+        for j in range(1, N + 1):
+            for r in range(npd):
+                for c in range(ma):
+                    sq = 0.0
+                    sp = 0.0
+                    for q in range(npd):
+                        gq = T[j, q, npd + c]
+                        sq += SQ[a, r, q] * gq
+                        sp += SP[a, r, q] * gq
+                    SGq[j, r, c] = sq
+                    SGp[j, r, c] = sp
+                for c in range(wr):
+                    s = 0.0
+                    if j < N:
+                        for q in range(npd):
+                            s += SQ[a, r, q] * T[j, q, c]
+                    else:
+                        for q in range(npd):
+                            s += SP[a, r, q] * T[j, q, c]
+                    SX[j, r, c] = s
+        # Hessian W = H_const + Σ_j (S_j g_{j−i})'(S_j g_{j−i2}) over j > max(i, i2).
+        for i in range(N):
+            for i2 in range(i, N):
+                for c in range(ma):
+                    for c2 in range(ma):
+                        s = 0.0
+                        for j in range(i2 + 1, N + 1):
+                            if j < N:
+                                for r in range(npd):
+                                    s += SGq[j - i, r, c] * SGq[j - i2, r, c2]
+                            else:
+                                for r in range(npd):
+                                    s += SGp[j - i, r, c] * SGp[j - i2, r, c2]
+                        row, col = i * ma + c, i2 * ma + c2
+                        H_out[a, row, col] = H_const[a, row, col] + s
+                        H_out[a, col, row] = H_const[a, col, row] + s
+        for row in range(Nm, H_out.shape[1]):  # θ block: constant
+            for col in range(H_out.shape[2]):
+                H_out[a, row, col] = H_const[a, row, col]
+                H_out[a, col, row] = H_const[a, col, row]
+        # Cvt = C_const + (−V)'W₁ over the state rows; −V of stage j is
+        # [S_j Tx_j | S_j t_j | −S_j | 0 | 0] on e = (x̂, 1, x_s, u_s, θ_sp).
+        ne = C_out.shape[1]
+        for e in range(ne):
+            for col in range(C_out.shape[2]):
+                C_out[a, e, col] = C_const[a, e, col]
+        for i in range(N):
+            for c in range(ma):
+                col = i * ma + c
+                for j in range(i + 1, N + 1):
+                    for r in range(npd):
+                        wv = SGq[j - i, r, c] if j < N else SGp[j - i, r, c]
+                        if wv == 0.0:
+                            continue
+                        for e in range(npd):
+                            C_out[a, e, col] += SX[j, r, e] * wv
+                        C_out[a, npd, col] += SX[j, r, wr - 1] * wv
+                        for e in range(npd):
+                            sv = SQ[a, r, e] if j < N else SP[a, r, e]
+                            C_out[a, npd + 1 + e, col] -= sv * wv
+
+
+@_jit
+def learned_target(
+    ABk: FloatArray, S: FloatArray, s0: FloatArray, theta_sp: FloatArray, x_s: FloatArray,
+    u_s: FloatArray,
+) -> bool:
+    """The learned steady state: solve ``[(A+F) − I, B+H; S, 0](x_s, u_s) = (−(k+z), θ_sp + s0)``.
+
+    ``ABk = [A+F | B+H | k+z]``; ``S`` (n_θ × n) selects the tracked outputs. Gaussian
+    elimination with partial pivoting (as LAPACK gesv); returns False, leaving the
+    outputs untouched, if the matrix is not square or a pivot is exactly zero
+    (singular), for the caller's least-squares fallback.
+    """
+    n = ABk.shape[0]
+    m = ABk.shape[1] - n - 1
+    nt = S.shape[0]
+    size = n + nt
+    if n + m != size:
+        return False
+    M = np.zeros((size, size))
+    rhs = np.empty(size)
+    for i in range(n):
+        for j in range(n + m):
+            M[i, j] = ABk[i, j]
+        M[i, i] -= 1.0
+        rhs[i] = -ABk[i, n + m]
+    for i in range(nt):
+        for j in range(n):
+            M[n + i, j] = S[i, j]
+        rhs[n + i] = theta_sp[i] + s0[i]
+    for col in range(size):
+        piv = col
+        best = abs(M[col, col])
+        for r in range(col + 1, size):
+            v = abs(M[r, col])
+            if v > best:
+                best, piv = v, r
+        if best == 0.0 or not math.isfinite(best):
+            return False
+        if piv != col:
+            for j in range(size):
+                t = M[col, j]
+                M[col, j] = M[piv, j]
+                M[piv, j] = t
+            t = rhs[col]
+            rhs[col] = rhs[piv]
+            rhs[piv] = t
+        d = M[col, col]
+        for r in range(col + 1, size):
+            f = M[r, col] / d
+            if f != 0.0:
+                for j in range(col, size):
+                    M[r, j] -= f * M[col, j]
+                rhs[r] -= f * rhs[col]
+    sol = np.empty(size)
+    for i in range(size - 1, -1, -1):
+        s = rhs[i]
+        for j in range(i + 1, size):
+            s -= M[i, j] * sol[j]
+        sol[i] = s / M[i, i]
+    if not _all_finite(sol):
+        return False
+    for i in range(n):
+        x_s[i] = sol[i]
+    for i in range(m):
+        u_s[i] = sol[n + i]
+    return True
+
+
+@_jit
+def stage_vectors(
+    x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray,
+    S_idx: np.ndarray, I_idx: np.ndarray, T_idx: np.ndarray, Cvt: FloatArray, v_out: FloatArray,
+    E_b: FloatArray, lo_b: FloatArray, hi_b: FloatArray, n_rows: np.ndarray,
+    blower: FloatArray, bupper: FloatArray, E_fixed: FloatArray, lo_fixed: FloatArray,
+    hi_fixed: FloatArray, tol: float,
+) -> int:
+    """The per-step data of the per-group QPs at ``x̂``; returns the ``STAGE_*`` flags.
+
+    ``v_g = Cvt_gᵀ e_g`` with ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``; row bounds
+    ``b = (lo, hi) − E x̂`` of each group's rows (30), a crossed pair written as
+    ``b_L = b_U``; and the check of the rows that μ cannot move
+    (``lo_fixed − tol ≤ E_fixed x̂ ≤ hi_fixed + tol``).
+    """
+    G, ne, nv = Cvt.shape
+    npd = S_idx.shape[1]
+    ma = I_idx.shape[1]
+    n = x_hat.shape[0]
+    flags = 0
+    e = np.zeros(ne)
+    for a in range(G):
+        for r in range(npd):
+            i = S_idx[a, r]
+            e[r] = x_hat[i] if i >= 0 else 0.0
+            e[npd + 1 + r] = x_s[i] if i >= 0 else 0.0
+        e[npd] = 1.0
+        for c in range(ma):
+            e[2 * npd + 1 + c] = u_s[I_idx[a, c]]
+        for c in range(T_idx.shape[1]):
+            e[2 * npd + 1 + ma + c] = theta_sp[T_idx[a, c]]
+        for j in range(nv):
+            s = 0.0
+            for k in range(ne):
+                s += Cvt[a, k, j] * e[k]
+            v_out[a, j] = s
+        for r in range(n_rows[a]):
+            s = 0.0
+            for c in range(n):
+                s += E_b[a, r, c] * x_hat[c]
+            lo, hi = lo_b[a, r] - s, hi_b[a, r] - s
+            if lo > hi:
+                flags |= STAGE_CROSSED
+                lo = hi
+            blower[a, r] = lo
+            bupper[a, r] = hi
+    for r in range(E_fixed.shape[0]):
+        s = 0.0
+        for c in range(n):
+            s += E_fixed[r, c] * x_hat[c]
+        if not (lo_fixed[r] - tol <= s <= hi_fixed[r] + tol):
+            flags |= STAGE_FIXED_VIOLATED
+    return flags
+
+
+@_jit
+def stacked_violation(
+    U_b: FloatArray, n_rows: np.ndarray, mu_g: FloatArray, blower: FloatArray,
+    bupper: FloatArray,
+) -> float:
+    """Largest violation of the group rows ``b_L ≤ U_g μ_g ≤ b_U`` (0 if none)."""
+    worst = 0.0
+    nv = U_b.shape[2]
+    for a in range(U_b.shape[0]):
+        for r in range(n_rows[a]):
+            s = 0.0
+            for j in range(nv):
+                s += U_b[a, r, j] * mu_g[a, j]
+            d = max(blower[a, r] - s, s - bupper[a, r])
+            if not d <= worst:  # NaN propagates as a violation
+                worst = d if math.isfinite(d) else math.inf
+    return worst
+
+
+@_jit
+def learned_plan(
+    c: FloatArray, x_hat: FloatArray, A: FloatArray, B: FloatArray, k: FloatArray,
+    K: FloatArray, ABk: FloatArray, x_bar: FloatArray, u_plan: FloatArray,
+    x_tilde: FloatArray,
+) -> None:
+    """The plan of (13)–(14) for inputs ``c`` (N × m) from ``x̂``, into the outputs.
+
+    ``ǔ_j = K x̄_j + c_j``, ``x̄_{j+1} = A x̄_j + B ǔ_j + k`` (nominal) and
+    ``x̃_{j+1} = (A+F) x̃_j + (B+H) ǔ_j + k + z`` with ``ABk = [A+F | B+H | k+z]``.
+    """
+    N, m = c.shape
+    n = x_hat.shape[0]
+    for i in range(n):
+        x_bar[0, i] = x_hat[i]
+        x_tilde[0, i] = x_hat[i]
+    for j in range(N):
+        for q in range(m):
+            s = c[j, q]
+            for i in range(n):
+                s += K[q, i] * x_bar[j, i]
+            u_plan[j, q] = s
+        for i in range(n):
+            s = k[i]
+            t = ABk[i, n + m]
+            for q in range(n):
+                s += A[i, q] * x_bar[j, q]
+                t += ABk[i, q] * x_tilde[j, q]
+            for q in range(m):
+                s += B[i, q] * u_plan[j, q]
+                t += ABk[i, n + q] * u_plan[j, q]
+            x_bar[j + 1, i] = s
+            x_tilde[j + 1, i] = t
+
+
+@_jit
+def plan_objective(
+    x_tilde: FloatArray, u_plan: FloatArray, theta: FloatArray, x_s: FloatArray,
+    u_s: FloatArray, theta_sp: FloatArray, Q: FloatArray, R: FloatArray, P: FloatArray,
+    theta_weight: float,
+) -> float:
+    """Value of (12) at a plan plus the θ regulariser ``ε‖θ − θ_sp‖²``.
+
+    ``Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R + ‖x̃_N − x_s‖²_P`` (stage 0 included).
+    """
+    N, m = u_plan.shape
+    n = x_tilde.shape[1]
+    dx = np.empty(n)
+    du = np.empty(m)
+    total = 0.0
+    for j in range(N + 1):
+        for i in range(n):
+            dx[i] = x_tilde[j, i] - x_s[i]
+        W = Q if j < N else P
+        for i in range(n):
+            s = 0.0
+            for q in range(n):
+                s += W[i, q] * dx[q]
+            total += dx[i] * s
+        if j < N:
+            for i in range(m):
+                du[i] = u_plan[j, i] - u_s[i]
+            for i in range(m):
+                s = 0.0
+                for q in range(m):
+                    s += R[i, q] * du[q]
+                total += du[i] * s
+    for i in range(theta.shape[0]):
+        d = theta[i] - theta_sp[i]
+        total += theta_weight * d * d
+    return total
