@@ -33,10 +33,11 @@ __all__ = [
     "STAGE_CROSSED",
     "STAGE_FIXED_VIOLATED",
     "dual_ekf_update",
-    "learned_plan",
+    "learned_block",
     "learned_target",
-    "plan_objective",
+    "plan_and_objective",
     "refresh_groups",
+    "rows_hold",
     "stacked_violation",
     "stage_vectors",
 ]
@@ -232,10 +233,9 @@ def dual_ekf_update(
 @_jit
 def refresh_groups(
     ABk: FloatArray, S_idx: np.ndarray, I_idx: np.ndarray, Gr: FloatArray, SQ: FloatArray,
-    SP: FloatArray, H_const: FloatArray, C_const: FloatArray, H_out: FloatArray,
-    C_out: FloatArray,
+    SP: FloatArray, H_const: FloatArray, H_out: FloatArray, SG: FloatArray, NV: FloatArray,
 ) -> None:
-    """Hessians and cost maps of the per-group condensed QPs for the learned model.
+    """The β-dependent part of the per-group condensed QPs for a learned model.
 
     Parameters
     ----------
@@ -249,29 +249,41 @@ def refresh_groups(
         Nominal ǔ_j of each group on ``(x̂_g, c_0, 1)``, ``w_r = n_p + m_a + 1``.
     SQ, SP : (G, n_p, n_p)
         √2 S_Q and √2 S_P (square roots of the stage and terminal weights).
-    H_const, C_const : (G, n_v, n_v), (G, n_e, n_v)
-        Contributions of the β-independent rows of W₁ (ǔ and θ rows).
-    H_out, C_out
-        Written: the Hessian ``W_g = 2W₁'W₁`` and ``Cvt_g = −2V'W₁`` with
-        ``v_g = Cvt_gᵀ e_g``, ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``.
+    H_const : (G, n_v, n_v)
+        The Hessian's part from the β-independent rows of W₁ (ǔ and θ rows).
+    H_out : (G, n_v, n_v)
+        Written: the Hessian ``W_g = 2W₁'W₁``.
+    SG : (G, 2, N + 1, m_a, n_p)
+        Written: ``SG[g, 0, k] = (√2 S_Q g_k)ᵀ`` and ``SG[g, 1, k] = (√2 S_P g_k)ᵀ``,
+        ``g_k = ∂x̃_k/∂c_0``: the state rows of W₁ are ``S_j g_{j−i}`` for i < j
+        (S_j = S_Q, or S_P on the last stage j = N), 0 otherwise.
+    NV : (G, N, n_p, 2 n_p + 1)
+        Written: the same rows of −√2 V on ``(x̂_g, 1, x_s,g)``,
+        ``[S_j Tx_j | S_j t_j | −S_j]``, so that the residual of stage j is
+        ``(Σ_i S_j g_{j−i} c_i + NV_j e)/√2``.
 
     Notes
     -----
     The learned prediction (14) is time invariant and ǔ is block lower Toeplitz in c,
-    so x̃_j depends on c_i only through ``g_{j−i} = ∂x̃_{j−i}/∂c_0``: the recursion
-    runs on the columns ``(x̂, c_0, 1)`` only. The state rows of W₁ are
-    ``S_j g_{j−i}`` (block lower triangular, S_j = S_Q, or S_P on the last stage), so
-    the Hessian is summed over the non-zero blocks only.
+    so x̃_j depends on c_i only through ``g_{j−i}``: the recursion runs on the columns
+    ``(x̂, c_0, 1)`` only, and the Hessian's blocks are sums of products of the g's:
+    with d = i2 − i ≥ 0,
+    ``W[i, i2] = Σ_{k=1}^{N−1−i2} (S_Q g_{k+d})'(S_Q g_k) + (S_P g_{N−i})'(S_P g_{N−i2})``
+    (+ the constant part), a running sum over k for each d.
     """
     G, N, ma, wr = Gr.shape
     npd = S_idx.shape[1]
     n = ABk.shape[0]
     m = ABk.shape[1] - n - 1
-    Nm = N * ma
+    Al = np.zeros((npd, npd))
+    Bl = np.zeros((npd, ma))
+    kl = np.zeros(npd)
+    T = np.zeros((N + 1, npd, wr))
+    SX = np.zeros((npd, wr))
     for a in range(G):
-        Al = np.zeros((npd, npd))
-        Bl = np.zeros((npd, ma))
-        kl = np.zeros(npd)
+        Al[:, :] = 0.0
+        Bl[:, :] = 0.0
+        kl[:] = 0.0
         for r in range(npd):
             i = S_idx[a, r]
             if i < 0:
@@ -283,8 +295,8 @@ def refresh_groups(
             for c in range(ma):
                 Bl[r, c] = ABk[i, n + I_idx[a, c]]
             kl[r] = ABk[i, n + m]
-        # T_j: map of x̃_j on (x̂_g, c_0, 1); T_0 = [I 0 0].
-        T = np.zeros((N + 1, npd, wr))
+        # T_j: map of x̃_j on (x̂_g, c_0, 1); T_0 = [I 0 0] (eq. 13, 14).
+        T[0, :, :] = 0.0
         for r in range(npd):
             T[0, r, r] = 1.0
         for j in range(N):
@@ -297,70 +309,51 @@ def refresh_groups(
                         s += Bl[r, q] * Gr[a, j, q, c]
                     T[j + 1, r, c] = s
                 T[j + 1, r, wr - 1] += kl[r]
-        # SG[j, k]: S_j g_k for the row block of stage j (k = 1..j); SX[j]: S_j T_j.
-        SGq = np.zeros((N + 1, npd, ma))  # S_Q g_k
-        SGp = np.zeros((N + 1, npd, ma))  # S_P g_k
-        SX = np.zeros((N + 1, npd, wr))
-        for j in range(1, N + 1):
+        # S_Q g_k, S_P g_k (k = 1..N) and the rows −√2 V_j = [S_j Tx_j | S_j t_j | −S_j].
+        for k in range(1, N + 1):
             for r in range(npd):
                 for c in range(ma):
                     sq = 0.0
                     sp = 0.0
                     for q in range(npd):
-                        gq = T[j, q, npd + c]
-                        sq += SQ[a, r, q] * gq
-                        sp += SP[a, r, q] * gq
-                    SGq[j, r, c] = sq
-                    SGp[j, r, c] = sp
+                        t = T[k, q, npd + c]
+                        sq += SQ[a, r, q] * t
+                        sp += SP[a, r, q] * t
+                    SG[a, 0, k, c, r] = sq
+                    SG[a, 1, k, c, r] = sp
+            last = k == N
+            for r in range(npd):
                 for c in range(wr):
                     s = 0.0
-                    if j < N:
-                        for q in range(npd):
-                            s += SQ[a, r, q] * T[j, q, c]
-                    else:
-                        for q in range(npd):
-                            s += SP[a, r, q] * T[j, q, c]
-                    SX[j, r, c] = s
-        # Hessian W = H_const + Σ_j (S_j g_{j−i})'(S_j g_{j−i2}) over j > max(i, i2).
-        for i in range(N):
-            for i2 in range(i, N):
-                for c in range(ma):
-                    for c2 in range(ma):
-                        s = 0.0
-                        for j in range(i2 + 1, N + 1):
-                            if j < N:
-                                for r in range(npd):
-                                    s += SGq[j - i, r, c] * SGq[j - i2, r, c2]
-                            else:
-                                for r in range(npd):
-                                    s += SGp[j - i, r, c] * SGp[j - i2, r, c2]
+                    for q in range(npd):
+                        s += (SP[a, r, q] if last else SQ[a, r, q]) * T[k, q, c]
+                    SX[r, c] = s
+                for c in range(npd):
+                    NV[a, k - 1, r, c] = SX[r, c]
+                    NV[a, k - 1, r, npd + 1 + c] = -(SP[a, r, c] if last else SQ[a, r, c])
+                NV[a, k - 1, r, npd] = SX[r, wr - 1]
+        # Hessian: H_const + the running sums of the Notes (i ≤ i2), mirrored.
+        Hs = H_out[a]
+        for r in range(Hs.shape[0]):
+            for c in range(Hs.shape[1]):
+                Hs[r, c] = H_const[a, r, c]
+        for c in range(ma):
+            for c2 in range(ma):
+                for d in range(N):
+                    run = 0.0  # Σ_{k=1}^{K} (S_Q g_{k+d})'(S_Q g_k), K = N − 1 − i2
+                    for i2 in range(N - 1, d - 1, -1):
+                        K = N - 1 - i2
+                        if K >= 1:
+                            for r in range(npd):
+                                run += SG[a, 0, K + d, c, r] * SG[a, 0, K, c2, r]
+                        i = i2 - d
+                        term = 0.0
+                        for r in range(npd):
+                            term += SG[a, 1, N - i, c, r] * SG[a, 1, N - i2, c2, r]
                         row, col = i * ma + c, i2 * ma + c2
-                        H_out[a, row, col] = H_const[a, row, col] + s
-                        H_out[a, col, row] = H_const[a, col, row] + s
-        for row in range(Nm, H_out.shape[1]):  # θ block: constant
-            for col in range(H_out.shape[2]):
-                H_out[a, row, col] = H_const[a, row, col]
-                H_out[a, col, row] = H_const[a, col, row]
-        # Cvt = C_const + (−V)'W₁ over the state rows; −V of stage j is
-        # [S_j Tx_j | S_j t_j | −S_j | 0 | 0] on e = (x̂, 1, x_s, u_s, θ_sp).
-        ne = C_out.shape[1]
-        for e in range(ne):
-            for col in range(C_out.shape[2]):
-                C_out[a, e, col] = C_const[a, e, col]
-        for i in range(N):
-            for c in range(ma):
-                col = i * ma + c
-                for j in range(i + 1, N + 1):
-                    for r in range(npd):
-                        wv = SGq[j - i, r, c] if j < N else SGp[j - i, r, c]
-                        if wv == 0.0:
-                            continue
-                        for e in range(npd):
-                            C_out[a, e, col] += SX[j, r, e] * wv
-                        C_out[a, npd, col] += SX[j, r, wr - 1] * wv
-                        for e in range(npd):
-                            sv = SQ[a, r, e] if j < N else SP[a, r, e]
-                            C_out[a, npd + 1 + e, col] -= sv * wv
+                        Hs[row, col] += run + term
+                        if d > 0:  # the transpose (for d = 0 the loops over c, c2 give it)
+                            Hs[col, row] += run + term
 
 
 @_jit
@@ -434,21 +427,25 @@ def learned_target(
 @_jit
 def stage_vectors(
     x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray,
-    S_idx: np.ndarray, I_idx: np.ndarray, T_idx: np.ndarray, Cvt: FloatArray, v_out: FloatArray,
-    E_b: FloatArray, lo_b: FloatArray, hi_b: FloatArray, n_rows: np.ndarray,
-    blower: FloatArray, bupper: FloatArray, E_fixed: FloatArray, lo_fixed: FloatArray,
-    hi_fixed: FloatArray, tol: float,
+    S_idx: np.ndarray, I_idx: np.ndarray, T_idx: np.ndarray, C_const: FloatArray,
+    SG: FloatArray, NV: FloatArray, v_out: FloatArray, E_b: FloatArray, lo_b: FloatArray,
+    hi_b: FloatArray, n_rows: np.ndarray, blower: FloatArray, bupper: FloatArray,
+    E_fixed: FloatArray, lo_fixed: FloatArray, hi_fixed: FloatArray, tol: float,
 ) -> int:
     """The per-step data of the per-group QPs at ``x̂``; returns the ``STAGE_*`` flags.
 
-    ``v_g = Cvt_gᵀ e_g`` with ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``; row bounds
+    Cost vectors ``v_g = −2W₁'v₁``: the part of the β-independent rows from
+    ``C_const`` (``v = C_constᵀ e_g``, ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``), plus
+    the state rows' part from ``SG`` and ``NV`` (:func:`refresh_groups`). Row bounds
     ``b = (lo, hi) − E x̂`` of each group's rows (30), a crossed pair written as
     ``b_L = b_U``; and the check of the rows that μ cannot move
     (``lo_fixed − tol ≤ E_fixed x̂ ≤ hi_fixed + tol``).
     """
-    G, ne, nv = Cvt.shape
+    G, ne, nv = C_const.shape
     npd = S_idx.shape[1]
     ma = I_idx.shape[1]
+    N = NV.shape[1]
+    ns = NV.shape[3]
     n = x_hat.shape[0]
     flags = 0
     e = np.zeros(ne)
@@ -462,11 +459,24 @@ def stage_vectors(
             e[2 * npd + 1 + c] = u_s[I_idx[a, c]]
         for c in range(T_idx.shape[1]):
             e[2 * npd + 1 + ma + c] = theta_sp[T_idx[a, c]]
+        v = v_out[a]
         for j in range(nv):
-            s = 0.0
-            for k in range(ne):
-                s += Cvt[a, k, j] * e[k]
-            v_out[a, j] = s
+            v[j] = 0.0
+        for k in range(ne):
+            w = e[k]
+            for j in range(nv):
+                v[j] += C_const[a, k, j] * w
+        # State rows: residual of stage j (row r) is NV_j e + Σ_{i<j} S_j g_{j−i} c_i, so
+        # v[(i, c)] += Σ_{j>i} Σ_r (S_j g_{j−i})[r, c] (NV_j e)[r].
+        for j in range(N):
+            which = 1 if j == N - 1 else 0
+            for r in range(npd):
+                res = 0.0
+                for k in range(ns):
+                    res += NV[a, j, r, k] * e[k]
+                for i in range(j + 1):
+                    for c in range(ma):
+                        v[i * ma + c] += SG[a, which, j + 1 - i, c, r] * res
         for r in range(n_rows[a]):
             s = 0.0
             for c in range(n):
@@ -506,18 +516,76 @@ def stacked_violation(
 
 
 @_jit
-def learned_plan(
-    c: FloatArray, x_hat: FloatArray, A: FloatArray, B: FloatArray, k: FloatArray,
-    K: FloatArray, ABk: FloatArray, x_bar: FloatArray, u_plan: FloatArray,
-    x_tilde: FloatArray,
-) -> None:
-    """The plan of (13)–(14) for inputs ``c`` (N × m) from ``x̂``, into the outputs.
+def learned_block(
+    beta: FloatArray, beta_used: FloatArray, ABk0: FloatArray, o_param: np.ndarray,
+    o_row: np.ndarray, o_col: np.ndarray, o_scale: FloatArray, block: FloatArray,
+    ABk: FloatArray,
+) -> int:
+    """The oracle (eq. 5) and learned model at β, if β differs from ``beta_used``.
+
+    Returns 0 (β equals ``beta_used``: nothing written), else writes
+    ``block = [F | H | z]`` (entry e adds ``o_scale[e]·β[o_param[e]]`` at
+    ``(o_row[e], o_col[e])``), ``ABk = ABk0 + block`` and ``beta_used = β``, and returns
+    1 if the block is all zero (oracle off), 2 otherwise.
+    """
+    p = beta.shape[0]
+    same = True
+    for i in range(p):
+        if beta[i] != beta_used[i]:  # NaN never equals: treated as moved
+            same = False
+            break
+    if same:
+        return 0
+    for i in range(p):
+        beta_used[i] = beta[i]
+    block[:, :] = 0.0
+    for e in range(o_param.shape[0]):
+        block[o_row[e], o_col[e]] += o_scale[e] * beta[o_param[e]]
+    nonzero = False
+    for i in range(ABk.shape[0]):
+        for j in range(ABk.shape[1]):
+            b = block[i, j]
+            if b != 0.0:
+                nonzero = True
+            ABk[i, j] = ABk0[i, j] + b
+    return 2 if nonzero else 1
+
+
+@_jit
+def rows_hold(F: FloatArray, h: FloatArray, x: FloatArray, tol: float) -> bool:
+    """Whether ``F x ≤ h + tol`` row by row (False for NaN)."""
+    for r in range(F.shape[0]):
+        s = 0.0
+        for c in range(F.shape[1]):
+            s += F[r, c] * x[c]
+        if not s <= h[r] + tol:
+            return False
+    return True
+
+
+@_jit
+def plan_and_objective(
+    mu: FloatArray, x_hat: FloatArray, A: FloatArray, B: FloatArray, k: FloatArray,
+    K: FloatArray, ABk: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray,
+    Q: FloatArray, R: FloatArray, P: FloatArray, theta_weight: float, u_lo: FloatArray,
+    u_hi: FloatArray, c: FloatArray, theta: FloatArray, x_bar: FloatArray,
+    u_plan: FloatArray, x_tilde: FloatArray, u: FloatArray,
+) -> float:
+    """The plan of μ = (c, θ) from ``x̂`` (eq. 13–14) and its value of (12); into the outputs.
 
     ``ǔ_j = K x̄_j + c_j``, ``x̄_{j+1} = A x̄_j + B ǔ_j + k`` (nominal) and
-    ``x̃_{j+1} = (A+F) x̃_j + (B+H) ǔ_j + k + z`` with ``ABk = [A+F | B+H | k+z]``.
+    ``x̃_{j+1} = (A+F) x̃_j + (B+H) ǔ_j + k + z`` with ``ABk = [A+F | B+H | k+z]``;
+    ``u`` is ǔ_0 clipped to ``[u_lo, u_hi]`` (round-off of the solver). Returns
+    ``Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R + ‖x̃_N − x_s‖²_P + ε‖θ − θ_sp‖²``
+    (NaN if the target is NaN).
     """
     N, m = c.shape
     n = x_hat.shape[0]
+    for j in range(N):
+        for q in range(m):
+            c[j, q] = mu[j * m + q]
+    for i in range(theta.shape[0]):
+        theta[i] = mu[N * m + i]
     for i in range(n):
         x_bar[0, i] = x_hat[i]
         x_tilde[0, i] = x_hat[i]
@@ -538,20 +606,8 @@ def learned_plan(
                 t += ABk[i, n + q] * u_plan[j, q]
             x_bar[j + 1, i] = s
             x_tilde[j + 1, i] = t
-
-
-@_jit
-def plan_objective(
-    x_tilde: FloatArray, u_plan: FloatArray, theta: FloatArray, x_s: FloatArray,
-    u_s: FloatArray, theta_sp: FloatArray, Q: FloatArray, R: FloatArray, P: FloatArray,
-    theta_weight: float,
-) -> float:
-    """Value of (12) at a plan plus the θ regulariser ``ε‖θ − θ_sp‖²``.
-
-    ``Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R + ‖x̃_N − x_s‖²_P`` (stage 0 included).
-    """
-    N, m = u_plan.shape
-    n = x_tilde.shape[1]
+    for q in range(m):
+        u[q] = min(max(u_plan[0, q], u_lo[q]), u_hi[q])
     dx = np.empty(n)
     du = np.empty(m)
     total = 0.0

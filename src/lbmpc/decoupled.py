@@ -122,12 +122,11 @@ class DecoupledQP:
     -----
     Per group (states padded to the largest group with states that have no dynamics,
     weight or constraint), μ_g = (c_0..c_{N−1} of the group's inputs, θ_g) and the cost
-    vector is ``v_g = Cvt_gᵀ e_g`` with ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``. The
-    rows of W₁ that do not depend on β (the ǔ and θ rows) are summed into constant
-    parts of the Hessian and of Cvt once; :meth:`set_learned_block` adds the state rows
+    vector is affine in ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``. The rows of W₁ that
+    do not depend on β (the ǔ and θ rows) are summed into constant parts of the
+    Hessian and of the cost map once; :meth:`set_learned_block` adds the state rows
     (:func:`lbmpc._kernels.refresh_groups`) and :meth:`stage` writes the per-step
-    vectors and bounds (:func:`lbmpc._kernels.stage_vectors`). The plan is the
-    recursion of (13)–(14) with the full learned model.
+    vectors and bounds (:func:`lbmpc._kernels.stage_vectors`).
     """
 
     def __init__(
@@ -142,8 +141,6 @@ class DecoupledQP:
         ma, nta = groups[0][1].size, groups[0][2].size
         npd = max(max(g[0].size for g in groups), 1)
         self.n_p, self.m_a, self.nt_a = npd, ma, nta
-        self._A, self._B, self._k, self._K = (np.ascontiguousarray(a, dtype=np.float64)
-                                              for a in (A, B, k, K))
         subs: list[CondensedLBMPC] = []
         SQ = np.zeros((G, npd, npd))
         SP = np.zeros((G, npd, npd))
@@ -198,7 +195,9 @@ class DecoupledQP:
         self._H_const = np.ascontiguousarray(X[:, :nv])
         self._C_const = np.ascontiguousarray(X[:, nv:])
         self._H = self._H_const.copy()  # (G, nv, nv): DAQP reads each block in place
-        self._Cvt = self._C_const.copy()  # (G, ne, nv)
+        # State rows of √2 W₁ and of −√2 V on (x̂_g, 1, x_s,g), per stage (refreshed).
+        self._SG = np.zeros((G, 2, N + 1, ma, npd))
+        self._NV = np.zeros((G, N, npd, 2 * npd + 1))
         S_idx = np.full((G, npd), -1, dtype=np.int64)
         I_idx = np.empty((G, ma), dtype=np.int64)
         T_idx = np.empty((G, nta), dtype=np.int64)
@@ -269,7 +268,7 @@ class DecoupledQP:
         """
         self._ABk = np.ascontiguousarray(ABk, dtype=np.float64)
         _k.refresh_groups(self._ABk, self._S_idx, self._I_idx, self._Gr, self._SQ, self._SP,
-                          self._H_const, self._C_const, self._H, self._Cvt)
+                          self._H_const, self._H, self._SG, self._NV)
         self.have_model = True
 
     @property
@@ -289,23 +288,9 @@ class DecoupledQP:
         """
         E_f, lo_f, hi_f = self._fixed
         return int(_k.stage_vectors(
-            x_hat, x_s, u_s, theta_sp, self._S_idx, self._I_idx, self._T_idx, self._Cvt, v_out,
-            self._E_b, self._lo_b, self._hi_b, self._n_rows, blower, bupper, E_f, lo_f, hi_f,
-            tol))
-
-    def plan(
-        self, mu: FloatArray, x_hat: FloatArray
-    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """``(c, θ, ǔ, x̄, x̃)`` of μ (full layout) from ``x̂``, as :meth:`CondensedLBMPC.plan`."""
-        qp = self.qp
-        n, m, N = qp.n, qp.m, qp.N
-        c = mu[: N * m].reshape(N, m).copy()
-        x_bar = np.empty((N + 1, n))
-        u_plan = np.empty((N, m))
-        x_tilde = np.empty((N + 1, n))
-        _k.learned_plan(c, np.ascontiguousarray(x_hat, dtype=np.float64), self._A, self._B,
-                        self._k, self._K, self._ABk, x_bar, u_plan, x_tilde)
-        return c, mu[N * m :].copy(), u_plan, x_bar, x_tilde
+            x_hat, x_s, u_s, theta_sp, self._S_idx, self._I_idx, self._T_idx, self._C_const,
+            self._SG, self._NV, v_out, self._E_b, self._lo_b, self._hi_b, self._n_rows, blower,
+            bupper, E_f, lo_f, hi_f, tol))
 
 
 class DecoupledDAQP:

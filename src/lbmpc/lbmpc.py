@@ -666,9 +666,11 @@ class LBMPCController:
                        frozen_array(np.zeros(n)))
         self._FHz = self._zeros
         self._oracle_zero = True
-        self._beta_used: FloatArray | None = None
+        # β of the current learned model (NaN: none yet, the next β always "moves").
+        self._beta_used = np.full(self._n_beta, np.nan)
         self._ABk0 = np.hstack([md.A, md.B, md.k[:, None]])
         self._ABk_l = self._ABk0.copy()  # learned [A+F | B+H | k+z] of the current β
+        self._nan_target = (np.full(n, np.nan), np.full(m, np.nan))
         self._set_model(*self._zeros)
         W1 = self._qp.W1
         v1 = np.zeros(W1.shape[0])
@@ -715,9 +717,8 @@ class LBMPCController:
         """The condensed QP (eq. 26–30) for the current learned model."""
         if self._qp_stale:
             # Decoupled mode refreshes only the per-group QPs; the full one on demand.
-            md = self.params.model
-            F, H, z = self._FHz
-            self._qp.set_learned_model(md.A + F, md.B + H, md.k + z)
+            n, m, ABk = self.n, self.m, self._ABk_l
+            self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
             self._qp_stale = False
         return self._qp
 
@@ -769,21 +770,27 @@ class LBMPCController:
         self.estimator.reset(x0, b0)
         self._prev_mu = None
         self._theta_last = None
-        self._beta_used = None
+        self._beta_used.fill(np.nan)
         self._last = None
         self._solver.reset_warm_start()
 
     def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
-        md = self.params.model
+        """The learned model ``[A+F | B+H | k+z]`` from the oracle's matrices; refresh."""
         n, m = self.n, self.m
         ABk = self._ABk_l
         np.add(self._ABk0[:, :n], F, out=ABk[:, :n])
         np.add(self._ABk0[:, n : n + m], H, out=ABk[:, n : n + m])
-        np.add(md.k, z, out=ABk[:, n + m])
+        np.add(self._ABk0[:, n + m], z, out=ABk[:, n + m])
+        self._refresh_learned()
+
+    def _refresh_learned(self) -> None:
+        """Bring the QP (per-group or full) to the learned model in ``_ABk_l``."""
+        ABk = self._ABk_l
         if self._dq is not None:
             self._dq.set_learned_block(ABk)
             self._qp_stale = True
         else:
+            n, m = self.n, self.m
             self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
         self._model_dirty = True
 
@@ -833,7 +840,7 @@ class LBMPCController:
         a small QP, cached for a repeated set point.
         """
         sp = np.asarray(setpoint, dtype=np.float64)
-        if np.all(self._theta_F @ sp <= self._theta_h + 1e-9):
+        if _kern.rows_hold(self._theta_F, self._theta_h, np.ascontiguousarray(sp), 1e-9):
             return sp
         cache = self._sp_cache
         if cache is not None and np.array_equal(cache[0], sp):
@@ -939,17 +946,22 @@ class LBMPCController:
         F, H, z = self._FHz
         if mu is None:
             mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
-        objective = float("nan")
         if mu is not None:
-            c, theta, u_plan, x_bar, x_tilde = (dq or qp).plan(mu, x_hat)
-            u = np.minimum(np.maximum(u_plan[0], self._u_lo), self._u_hi)  # = np.clip
-            if x_s is not None and u_s is not None:
-                p = self.params
-                objective = float(_kern.plan_objective(
-                    x_tilde, u_plan, theta, x_s, u_s, sp, p.Q, p.R, p.P, p.theta_weight))
+            N, m, n, p = self.N, self.m, self.n, self.params
+            md = p.model
+            c, theta = np.empty((N, m)), np.empty(self.n_theta)
+            u_plan, u = np.empty((N, m)), np.empty(m)
+            x_bar, x_tilde = np.empty((N + 1, n)), np.empty((N + 1, n))
+            nan_n = self._nan_target
+            objective = float(_kern.plan_and_objective(
+                mu, x_hat, md.A, md.B, md.k, p.K, self._ABk_l,
+                nan_n[0] if x_s is None else x_s, nan_n[1] if u_s is None else u_s, sp,
+                p.Q, p.R, p.P, p.theta_weight, self._u_lo, self._u_hi,
+                c, theta, x_bar, u_plan, x_tilde, u))
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:
+            objective = float("nan")
             status = StepStatus.FALLBACK_FEEDBACK
             theta = sp.copy() if self._theta_last is None else self._theta_last.copy()
             u = self._feedback(x_hat, theta)
@@ -985,20 +997,27 @@ class LBMPCController:
 
     def _use_beta(self, beta: FloatArray) -> None:
         """Bring the learned model (QP, target) to β; only when β moved."""
-        used = self._beta_used
-        if used is not None and used.shape == beta.shape and bool((beta == used).all()):
+        if self._trusted_beta:
+            # β from the dual EKF (checked and clipped there) or from solve_at (checked):
+            # the oracle's coordinate arrays in one kernel. F, H, z are views of a
+            # fresh block that nothing else references; read-only, they are as safe as
+            # copies (the infos share them).
+            o: Any = self.oracle  # an AffineOracle (checked in the constructor)
+            block = np.empty_like(self._ABk0)
+            moved = _kern.learned_block(beta, self._beta_used, self._ABk0, o._param, o._row,
+                                        o._col, o._scale, block, self._ABk_l)
+            if not moved:
+                return
+            block.setflags(write=False)
+            n, m = self.n, self.m
+            self._FHz = (block[:, :n], block[:, n : n + m], block[:, n + m])
+            self._oracle_zero = moved == 1
+            self._refresh_learned()
+            return
+        if np.array_equal(beta, self._beta_used):
             return
         if self.oracle is None:
             F, H, z = self._zeros
-        elif self._trusted_beta:
-            # β from the dual EKF (checked and clipped there) or from solve_at (checked):
-            # the oracle's unchecked path, [F H z] as one block. Its arrays are views of
-            # a fresh block that nothing else references; read-only, they are as safe
-            # as copies (the infos share them).
-            block = self.oracle._block(beta)  # type: ignore[attr-defined]
-            block.setflags(write=False)
-            n, m = self.n, self.m
-            F, H, z = block[:, :n], block[:, n : n + m], block[:, n + m]
         else:
             F, H, z = (frozen_array(a) for a in self.oracle.matrices(beta))
         self._oracle_zero = not (F.any() or H.any() or z.any())
