@@ -848,7 +848,7 @@ class LBMPCController:
         res = solve_qp(np.eye(sp.shape[0]), -sp, self._theta_F, None, self._theta_h, solver="daqp")
         if not res.success or res.x is None:  # no admissible steady state at all
             return sp
-        proj = np.asarray(res.x, dtype=np.float64)
+        proj = np.array(res.x, dtype=np.float64)  # writable, as every set point the step uses
         self._sp_cache = (sp.copy(), proj)
         return proj
 

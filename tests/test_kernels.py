@@ -1,0 +1,195 @@
+"""The compiled kernels of the step (lbmpc._kernels) against the numpy reference code."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from scipy.linalg import block_diag
+
+from lbmpc import _kernels as K
+from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
+from lbmpc.decoupled import DecoupledQP
+from lbmpc.model import dlqr
+from lbmpc.oracle import quadrotor_oracle
+
+
+def _two_group_qp(N: int, seed: int = 0):
+    """Two independent groups: 3 states / 2 inputs and 2 states / 2 inputs (padded)."""
+    rng = np.random.default_rng(seed)
+    blocks = []
+    for n_a in (3, 2):
+        A = np.eye(n_a) + 0.1 * rng.standard_normal((n_a, n_a))
+        B = 0.1 * rng.standard_normal((n_a, 2))
+        B[0] = 0.0  # an unactuated state: its x̄_1 rows are fixed (μ cannot move them)
+        Q = np.diag(rng.uniform(0.5, 2.0, n_a))
+        R = np.diag(rng.uniform(0.5, 2.0, 2))
+        Kg, Pg = dlqr(A, B, Q, R)
+        blocks.append((A, B, Q, R, Kg, Pg))
+    A, B, Q, R, Kf, P = (block_diag(*[b[i] for b in blocks]) for i in range(6))
+    k = 0.01 * rng.standard_normal(5)
+    nom = nominal_prediction(A, B, k, Kf, N)
+    cb = ConstraintBuilder(5, 4, 2, N)
+    for i in range(1, N + 1):
+        cb.state(i, np.eye(5), -np.full(5, 3.0), np.full(5, 3.0), "X")
+    for j in range(N):
+        cb.input(j, np.eye(4), -np.ones(4), np.ones(4), "U")
+    qp = CondensedLBMPC(nom, Q, R, P, 2, 1e-3, cb.build())
+    groups = [(np.array([0, 1, 2]), np.array([0, 1]), np.array([0])),
+              (np.array([3, 4]), np.array([2, 3]), np.array([1]))]
+    dq = DecoupledQP(qp, A, B, k, Kf, Q, R, P, groups)
+    return qp, dq, (A, B, k, Kf, Q, R, P), rng
+
+
+def _learned(A: np.ndarray, B: np.ndarray, k: np.ndarray, rng: np.random.Generator):
+    """A learned model with the block pattern of the groups (cross-group entries zero)."""
+    mask_A = block_diag(np.ones((3, 3)), np.ones((2, 2)))
+    mask_B = block_diag(np.ones((3, 2)), np.ones((2, 2)))
+    A_l = A + 0.02 * rng.standard_normal(A.shape) * mask_A
+    B_l = B + 0.02 * rng.standard_normal(B.shape) * mask_B
+    return A_l, B_l, k + 0.01 * rng.standard_normal(k.shape)
+
+
+@pytest.mark.parametrize("N", [1, 2, 7])
+def test_per_group_hessian_cost_and_bounds_equal_the_full_qp(N: int) -> None:
+    qp, dq, (A, B, k, *_), rng = _two_group_qp(N)
+    for _ in range(3):
+        A_l, B_l, k_l = _learned(A, B, k, rng)
+        qp.set_learned_model(A_l, B_l, k_l)
+        dq.set_learned_model(A_l, B_l, k_l)
+        for a in range(dq.G):
+            idx = dq._mu_idx[a]
+            np.testing.assert_allclose(dq.hessians[a], qp.hessian[np.ix_(idx, idx)],
+                                       rtol=1e-11, atol=1e-11)
+        x_hat, x_s = rng.standard_normal(5), rng.standard_normal(5)
+        u_s, sp = rng.standard_normal(4), rng.standard_normal(2)
+        v_full = -2.0 * qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, sp)
+        v = np.zeros((dq.G, dq.n_var_a))
+        lo, hi = np.zeros((dq.G, dq.r_max)), np.zeros((dq.G, dq.r_max))
+        flags = dq.stage(x_hat, x_s, u_s, sp, v, lo, hi, 1e-9)
+        assert not flags & K.STAGE_CROSSED
+        assert bool(flags & K.STAGE_FIXED_VIOLATED) == (not qp.fixed_rows_ok(x_hat, 1e-9))
+        bL, bU = qp.bounds(x_hat)
+        for a, rows in enumerate(dq.rows):
+            np.testing.assert_allclose(v[a], v_full[dq._mu_idx[a]], rtol=1e-11, atol=1e-11)
+            np.testing.assert_allclose(lo[a, : rows.size], bL[rows], rtol=0, atol=1e-14)
+            np.testing.assert_allclose(hi[a, : rows.size], bU[rows], rtol=0, atol=1e-14)
+
+
+def test_stage_flags_crossed_bounds_and_violated_fixed_rows() -> None:
+    qp, dq, *_ = _two_group_qp(3)
+    dq._lo_b[0, 0] = dq._hi_b[0, 0] + 1.0  # a crossed pair
+    v = np.zeros((dq.G, dq.n_var_a))
+    lo, hi = np.zeros((dq.G, dq.r_max)), np.zeros((dq.G, dq.r_max))
+    x = np.zeros(5)
+    flags = dq.stage(x, x, np.zeros(4), np.zeros(2), v, lo, hi, 1e-9)
+    assert flags & K.STAGE_CROSSED and lo[0, 0] == hi[0, 0]
+    # x̄_1 = A x̂ + B K x̂ + ... beyond X for a huge x̂: the rows μ cannot move are violated.
+    far = np.full(5, 50.0)
+    assert qp._rows_fixed.size > 0
+    assert dq.stage(far, x, np.zeros(4), np.zeros(2), v, lo, hi, 1e-9) & K.STAGE_FIXED_VIOLATED
+    assert not qp.fixed_rows_ok(far, 1e-9)
+
+
+@pytest.mark.parametrize("N", [1, 5])
+def test_plan_and_objective_equal_the_condensed_maps_and_cost(N: int) -> None:
+    qp, _dq, (A, B, k, Kf, Q, R, P), rng = _two_group_qp(N, seed=3)
+    A_l, B_l, k_l = _learned(A, B, k, rng)
+    qp.set_learned_model(A_l, B_l, k_l)
+    ABk = np.ascontiguousarray(np.concatenate([A_l, B_l, k_l[:, None]], axis=1))
+    mu, x_hat = rng.standard_normal(qp.n_var), rng.standard_normal(5)
+    x_s, u_s, sp = rng.standard_normal(5), rng.standard_normal(4), rng.standard_normal(2)
+    lo, hi = -0.5 * np.ones(4), 0.5 * np.ones(4)
+    c, th = np.empty((N, 4)), np.empty(2)
+    xb, up, xt, u = np.empty((N + 1, 5)), np.empty((N, 4)), np.empty((N + 1, 5)), np.empty(4)
+    J = K.plan_and_objective(mu, x_hat, A, B, k, Kf, ABk, x_s, u_s, sp, Q, R, P, 1e-3, lo, hi,
+                             c, th, xb, up, xt, u)
+    c_r, th_r, up_r, xb_r, xt_r = qp.plan(mu, x_hat)
+    for got, ref in ((c, c_r), (th, th_r), (up, up_r), (xb, xb_r), (xt, xt_r)):
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(u, np.clip(up_r[0], lo, hi), rtol=0, atol=1e-12)
+    assert pytest.approx(qp.cost(mu, x_hat, x_s, u_s, sp), rel=1e-12) == J
+    nan = np.full(5, np.nan)
+    assert np.isnan(K.plan_and_objective(mu, x_hat, A, B, k, Kf, ABk, nan, u_s, sp, Q, R, P,
+                                         1e-3, lo, hi, c, th, xb, up, xt, u))
+
+
+def test_learned_target_solves_the_square_system_and_reports_singular() -> None:
+    rng = np.random.default_rng(4)
+    n, m, nt = 4, 2, 2
+    ABk = np.ascontiguousarray(np.concatenate(
+        [np.eye(n) + 0.2 * rng.standard_normal((n, n)), rng.standard_normal((n, m)),
+         rng.standard_normal((n, 1))], axis=1))
+    S, s0, sp = rng.standard_normal((nt, n)), rng.standard_normal(nt), rng.standard_normal(nt)
+    x_s, u_s = np.empty(n), np.empty(m)
+    assert K.learned_target(ABk, S, s0, sp, x_s, u_s)
+    M = np.block([[ABk[:, :n] - np.eye(n), ABk[:, n : n + m]], [S, np.zeros((nt, m))]])
+    ref = np.linalg.solve(M, np.r_[-ABk[:, -1], sp + s0])
+    np.testing.assert_allclose(np.r_[x_s, u_s], ref, rtol=1e-12, atol=1e-12)
+    singular = ABk.copy()
+    singular[:, n:-1] = 0.0  # no input acts: [A − I, 0; S, 0] has zero columns
+    x_s[:] = 7.0
+    assert not K.learned_target(singular, S, s0, sp, x_s, u_s)
+    assert np.all(x_s == 7.0)  # outputs untouched
+    assert not K.learned_target(ABk[:, 1:].copy(), S[:, 1:].copy(), s0, sp, x_s[1:].copy(),
+                                u_s)  # not square
+
+
+def test_learned_block_equals_the_oracle_and_detects_no_change() -> None:
+    o = quadrotor_oracle()
+    rng = np.random.default_rng(5)
+    beta = rng.uniform(o.beta_min, o.beta_max)
+    ABk0 = rng.standard_normal((10, 14))
+    used, block, ABk = np.full(12, np.nan), np.empty((10, 14)), np.empty((10, 14))
+    assert K.learned_block(beta, used, ABk0, o._param, o._row, o._col, o._scale, block, ABk) == 2
+    F, H, z = o.matrices(beta)
+    np.testing.assert_allclose(block, np.concatenate([F, H, z[:, None]], axis=1), atol=1e-15)
+    np.testing.assert_allclose(ABk, ABk0 + block, atol=0)
+    np.testing.assert_array_equal(used, beta)
+    block[:] = -1.0
+    assert K.learned_block(beta, used, ABk0, o._param, o._row, o._col, o._scale, block, ABk) == 0
+    assert np.all(block == -1.0)  # unchanged β: nothing written
+    assert K.learned_block(np.zeros(12), used, ABk0, o._param, o._row, o._col, o._scale, block,
+                           ABk) == 1
+    np.testing.assert_array_equal(ABk, ABk0)
+
+
+def test_rows_hold() -> None:
+    F, h = np.array([[1.0, 0.0], [0.0, -1.0]]), np.array([1.0, 2.0])
+    assert K.rows_hold(F, h, np.array([1.0, -2.0]), 0.0)
+    assert not K.rows_hold(F, h, np.array([1.0 + 1e-6, 0.0]), 1e-9)
+    assert not K.rows_hold(F, h, np.array([np.nan, 0.0]), 1e-9)
+
+
+def test_one_compiled_specialisation_per_kernel_in_a_closed_loop() -> None:
+    """Every call of the step passes the same array types: no recompilation at run time
+    (a second specialisation would cost a compile, i.e. a latency spike, mid-flight)."""
+    code = textwrap.dedent("""
+        import numpy as np
+        from lbmpc import _kernels as K
+        from lbmpc.closed_loop import step_manoeuvre
+        from lbmpc.lbmpc import make_quadrotor_controller
+        from lbmpc.scenarios import hover_state
+        from lbmpc.simulator import QuadrotorSimulator
+        for kind in ("lbmpc", "linear"):
+            ctrl = make_quadrotor_controller(kind)
+            sim = QuadrotorSimulator(seed=1)
+            sched = step_manoeuvre(low=-1.0, high=1.0, height=1.0, hold=0.5, repeats=1,
+                                   settle=0.2)
+            y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=1)
+            ctrl.reset(y)
+            for i in range(60):
+                y = sim.step(ctrl.step(y, sched.at(i * sim.dt)))
+            ctrl.step([np.nan] * 5, [0.0, 0.0, 1.0])  # a rejected measurement
+            ctrl.step(y, [5.0, 0.0, 1.0])  # a projected set point
+        counts = {name: len(getattr(K, name).signatures) for name in K.__all__
+                  if hasattr(getattr(K, name), "signatures")}
+        print(counts)
+        assert all(c <= 1 for c in counts.values()), counts
+    """)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300)
+    assert out.returncode == 0, out.stdout + out.stderr
