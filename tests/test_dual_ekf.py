@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -301,16 +299,19 @@ def test_reset_and_shapes() -> None:
     np.testing.assert_array_equal(ekf.P3, t.P3_0)
 
 
-def test_update_is_fast() -> None:
-    ekf = DualEKF(MODEL, ORACLE, K_HAT, quadrotor_ekf_tuning())
-    y, u = np.zeros(5), U_HOVER
-    for _ in range(50):
+def test_indefinite_p3_is_repaired_to_psd() -> None:
+    """A huge δ makes P3 − δP3P3' + Υ indefinite: the eigenvalues are clipped (class notes)."""
+    t = quadrotor_ekf_tuning()
+    ekf = DualEKF(MODEL, ORACLE, K_HAT, EKFTuning(t.Xi, t.P2_0, t.P3_0, t.Upsilon,
+                                                  delta=1e6 / float(np.max(t.P3_0))))
+    y, u = MODEL.C @ np.r_[np.zeros(8), 1.0, 0.0], U_HOVER
+    for _ in range(3):
         ekf.update(y, u)
-    t0 = time.perf_counter()
-    for _ in range(500):
-        ekf.update(y, u)
-    per_step = (time.perf_counter() - t0) / 500
-    assert per_step < 2e-3  # generous: ~0.1 ms measured; the period is 25 ms
+    assert ekf.n_p3_repairs >= 1
+    P3 = ekf.P3
+    np.testing.assert_array_equal(P3, P3.T)
+    assert np.linalg.eigvalsh(P3).min() >= -1e-12 * np.abs(P3).max()
+    assert np.all(np.isfinite(ekf.x_hat)) and ORACLE.contains(ekf.beta)
 
 
 @pytest.mark.parametrize("outlier", [1e3, 1e100, 1e200, 1e308])

@@ -164,9 +164,10 @@ def test_rows_hold() -> None:
     assert not K.rows_hold(F, h, np.array([np.nan, 0.0]), 1e-9)
 
 
-def test_one_compiled_specialisation_per_kernel_in_a_closed_loop() -> None:
-    """Every call of the step passes the same array types: no recompilation at run time
-    (a second specialisation would cost a compile, i.e. a latency spike, mid-flight)."""
+def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
+    """The constructor loads every kernel, and every call of the step passes the same
+    array types: nothing is compiled or loaded at run time (a compile, or a first load
+    from the disk cache, would be a latency spike of milliseconds mid-flight)."""
     code = textwrap.dedent("""
         import numpy as np
         from lbmpc import _kernels as K
@@ -174,6 +175,12 @@ def test_one_compiled_specialisation_per_kernel_in_a_closed_loop() -> None:
         from lbmpc.lbmpc import make_quadrotor_controller
         from lbmpc.scenarios import hover_state
         from lbmpc.simulator import QuadrotorSimulator
+        def counts():
+            return {name: len(getattr(K, name).signatures) for name in K.__all__
+                    if hasattr(getattr(K, name), "signatures")}
+        ctrl = make_quadrotor_controller("lbmpc")
+        # The constructor has loaded every kernel: the first period compiles nothing.
+        assert all(c == 1 for c in counts().values()), counts()
         for kind in ("lbmpc", "linear"):
             ctrl = make_quadrotor_controller(kind)
             sim = QuadrotorSimulator(seed=1)
@@ -185,10 +192,7 @@ def test_one_compiled_specialisation_per_kernel_in_a_closed_loop() -> None:
                 y = sim.step(ctrl.step(y, sched.at(i * sim.dt)))
             ctrl.step([np.nan] * 5, [0.0, 0.0, 1.0])  # a rejected measurement
             ctrl.step(y, [5.0, 0.0, 1.0])  # a projected set point
-        counts = {name: len(getattr(K, name).signatures) for name in K.__all__
-                  if hasattr(getattr(K, name), "signatures")}
-        print(counts)
-        assert all(c <= 1 for c in counts.values()), counts
+        assert all(c == 1 for c in counts().values()), counts()
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)

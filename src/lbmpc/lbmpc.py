@@ -463,6 +463,10 @@ class _Target:
         self.M[n:, :n] = S
         self._ABk0 = np.concatenate([model.A, model.B, model.k[:, None]], axis=1)
 
+    def warm_up(self, ABk: FloatArray, theta_sp: FloatArray) -> None:
+        """Load the compiled solve of the learned target (see ``LBMPCController._warm_up``)."""
+        _kern.learned_target(ABk, self.S, self.s0, theta_sp, np.empty(self.n), np.empty(self.m))
+
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
         oracle_zero: bool | None = None, ABk: FloatArray | None = None,
@@ -701,11 +705,16 @@ class LBMPCController:
         self._warm_up()
 
     def _warm_up(self) -> None:
-        """One optimisation at a steady state, then forgotten: compiles (or loads) the
-        kernels of the step (:mod:`lbmpc._kernels`) so that the first period does not."""
+        """Compile (or load from the disk cache, ~10 ms each) every kernel of the step
+        (:mod:`lbmpc._kernels`) now, so that no control period pays for it: one
+        optimisation at a steady state, then forgotten, and the kernels of the paths it
+        may not take (learned target, plan)."""
         st = self.params.steady
         theta = self.admissible_setpoint(np.zeros(self.n_theta))
-        self.solve_at(st.Lambda @ theta + st.x0, theta)
+        x_s = st.Lambda @ theta + st.x0
+        self.solve_at(x_s, theta)
+        self._target.warm_up(self._ABk_l, theta)
+        self._plan(np.zeros(self._qp.n_var), x_s, x_s, st.Psi @ theta + st.u0, theta)
         self._prev_mu = None
         self._theta_last = None
         self._last_result = None
@@ -947,17 +956,7 @@ class LBMPCController:
         if mu is None:
             mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
         if mu is not None:
-            N, m, n, p = self.N, self.m, self.n, self.params
-            md = p.model
-            c, theta = np.empty((N, m)), np.empty(self.n_theta)
-            u_plan, u = np.empty((N, m)), np.empty(m)
-            x_bar, x_tilde = np.empty((N + 1, n)), np.empty((N + 1, n))
-            nan_n = self._nan_target
-            objective = float(_kern.plan_and_objective(
-                mu, x_hat, md.A, md.B, md.k, p.K, self._ABk_l,
-                nan_n[0] if x_s is None else x_s, nan_n[1] if u_s is None else u_s, sp,
-                p.Q, p.R, p.P, p.theta_weight, self._u_lo, self._u_hi,
-                c, theta, x_bar, u_plan, x_tilde, u))
+            objective, c, theta, u_plan, x_bar, x_tilde, u = self._plan(mu, x_hat, x_s, u_s, sp)
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:
@@ -994,6 +993,25 @@ class LBMPCController:
             t_solve=t_solve,
             t_total=0.0,
         )
+
+    def _plan(
+        self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray | None,
+        u_s: FloatArray | None, sp: FloatArray,
+    ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+        """``(objective, c, θ, ǔ, x̄, x̃, u)`` of μ from x̂ (fresh arrays; NaN objective
+        without a target). ``u`` is ǔ_0 clipped to U's box (solver round-off)."""
+        N, m, n, p = self.N, self.m, self.n, self.params
+        md = p.model
+        c, theta = np.empty((N, m)), np.empty(self.n_theta)
+        u_plan, u = np.empty((N, m)), np.empty(m)
+        x_bar, x_tilde = np.empty((N + 1, n)), np.empty((N + 1, n))
+        nan_n = self._nan_target
+        objective = float(_kern.plan_and_objective(
+            mu, x_hat, md.A, md.B, md.k, p.K, self._ABk_l,
+            nan_n[0] if x_s is None else x_s, nan_n[1] if u_s is None else u_s, sp,
+            p.Q, p.R, p.P, p.theta_weight, self._u_lo, self._u_hi,
+            c, theta, x_bar, u_plan, x_tilde, u))
+        return objective, c, theta, u_plan, x_bar, x_tilde, u
 
     def _use_beta(self, beta: FloatArray) -> None:
         """Bring the learned model (QP, target) to β; only when β moved."""
