@@ -93,7 +93,7 @@ def machine_info() -> dict[str, Any]:
                 cpu = line.split(":", 1)[1].strip()
                 break
     versions: dict[str, str] = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("scipy", "daqp", "quadprog", "osqp", "clarabel", "cvxpy"):
+    for mod in ("scipy", "numba", "daqp", "quadprog", "osqp", "clarabel", "cvxpy"):
         try:
             from importlib.metadata import version
 

@@ -16,10 +16,10 @@ def test_structured_learned_maps_match_the_generic_recursion(N: int) -> None:
     rng = np.random.default_rng(N)
     F, H, z = c.oracle.matrices(rng.uniform(c.oracle.beta_min, c.oracle.beta_max))
     qp.set_learned_model(md.A + F, md.B + H, md.k + z)
-    fast = [a.copy() for a in (qp._M, qp.W1, qp.hessian, qp._Vx, qp._v0)]
+    fast = [np.array(a) for a in (*qp.learned_maps(), qp.W1, qp.hessian, qp._Vx, qp._v0)]
     qp._toeplitz = False
     qp.set_learned_model(md.A + F, md.B + H, md.k + z)
-    for a, b in zip(fast, (qp._M, qp.W1, qp.hessian, qp._Vx, qp._v0), strict=True):
+    for a, b in zip(fast, (*qp.learned_maps(), qp.W1, qp.hessian, qp._Vx, qp._v0), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(b).max()))
 
 

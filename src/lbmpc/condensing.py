@@ -35,11 +35,13 @@ not passed to the solver; they are checked directly (:meth:`CondensedLBMPC.fixed
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lbmpc import _kernels
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 
 __all__ = [
@@ -51,6 +53,8 @@ __all__ = [
     "nominal_prediction",
     "psd_sqrt",
 ]
+
+_SQRT2 = math.sqrt(2.0)
 
 
 def psd_sqrt(M: ArrayLike, name: str = "M") -> FloatArray:
@@ -405,6 +409,9 @@ class CondensedLBMPC:
         self._M = self._M_flat.reshape(N + 1, n, w)  # x̃ maps, refreshed by set_learned_model
         # --- per-step workspace of set_learned_model (allocated once) -----------------
         self._toeplitz = _is_block_toeplitz(nominal.Uc, N, m)
+        # Learned model of the last refresh; the x̃ maps are recomputed from it on demand.
+        self._learned: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self._M_stale = False
         if self._toeplitz:
             self._init_fast_learned(SQ, SP)
         self._Hs_buf = np.empty((N * m, N * m))
@@ -475,78 +482,45 @@ class CondensedLBMPC:
 
         The ǔ map is block lower Toeplitz in c (ǔ_j depends on c_i through
         ``K Φ^{j−1−i} B``) and the learned model is time invariant, so x̃_j depends on
-        c_i only through ``g_{j−i}``, ``g_k = ∂x̃_k/∂c_0`` (``g_0 = 0``). The learned
-        recursion is therefore run on the columns of ``(x̂, c_0, 1)`` only (width
-        ``n + m + 1`` instead of ``n + N m + 1``), as a doubling scan (``⌈log₂(N+1)⌉``
-        products instead of N), and the maps of x̃, W₁ and v₁ are gathered from it with
-        precomputed indices. Stored transposed, ``T[j, col, r]`` = entry r of the map
-        of x̃_j, so that every product is one contiguous matrix product.
+        c_i only through ``g_{j−i}``, ``g_k = ∂x̃_k/∂c_0``. The compiled
+        :func:`lbmpc._kernels.refresh_groups` (one group: the whole system) runs the
+        learned recursion on the columns ``(x̂, c_0, 1)`` only and sums the Hessian
+        from products of the ``S g_k``; the state rows of W₁ (``S_j g_{j−i}``) and of
+        V are then gathered from its outputs with precomputed indices.
         """
         n, m, N = self.n, self.m, self.N
         w = n + N * m + 1
-        wr = n + m + 1
         cols = np.r_[np.arange(n + m), w - 1]
-        # ǔ map on (x̂, c_0, 1), laid out (N, wr, m): T[1:] = G B_lᵀ is one product.
-        self._Gr = np.ascontiguousarray(self._G[:, :, cols].transpose(0, 2, 1)).reshape(
-            N * wr, m)
-        size = (N + 1) * wr * n
-        self._T_flat = np.zeros(size + 1)  # trailing 0: gather source of zero blocks
-        self._T = self._T_flat[:size].reshape(N + 1, wr, n)
-        self._T0 = np.zeros((wr, n))
-        self._T0[:n] = np.eye(n)
-        self._shifts: list[tuple[int, FloatArray]] = []
-        shift = 1
-        while shift <= N:
-            self._shifts.append((shift, np.empty(((N + 1 - shift) * wr, n))))
-            shift *= 2
-        self._P_bufs = (np.empty((n, n)), np.empty((n, n)))
-        # S_Q and S_P applied to all of T in one product (entries n.. are S_P's).
-        self._SQPt = np.ascontiguousarray(np.vstack([SQ, SP]).T)  # (n, 2n)
-        size2 = (N + 1) * wr * 2 * n
-        self._src_flat = np.zeros(size2 + 1)
-        self._src = self._src_flat[:size2].reshape((N + 1) * wr, 2 * n)
-        zero_t, zero_src = size, size2
-
-        def t_at(j: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
-            return (j * wr + c) * n + r
-
-        def src_at(j: np.ndarray, c: np.ndarray, r: np.ndarray) -> np.ndarray:
-            return (j * wr + c) * (2 * n) + r
-
-        jr = np.arange(1, N + 1)
-        rows = np.arange(n)
-        # W₁ state block: [(j−1) n + r, i m + k] = (S_j g_{j−i})[r, k], 0 if i ≥ j;
-        # S_j = S_Q, and S_P on the last stage.
-        J = jr[:, None, None, None]
-        R = rows[None, :, None, None]
+        self._k_S = np.arange(n, dtype=np.int64)[None, :]
+        self._k_I = np.arange(m, dtype=np.int64)[None, :]
+        self._k_Gr = np.ascontiguousarray(self._G[:, :, cols][None])  # (1, N, m, n+m+1)
+        # √2 S: the kernel's products are then 2 S'S, the Hessian's scale.
+        self._k_SQ = np.ascontiguousarray(_SQRT2 * SQ)[None]
+        self._k_SP = np.ascontiguousarray(_SQRT2 * SP)[None]
+        self._k_Hc = np.ascontiguousarray(self._H_const)[None]
+        size = 2 * (N + 1) * m * n
+        self._k_SG_flat = np.zeros(size + 1)  # trailing 0: gather source of zero blocks
+        self._k_SG = self._k_SG_flat[:size].reshape(1, 2, N + 1, m, n)
+        self._k_NV = np.zeros((1, N, n, 2 * n + 1))
+        self._k_H = np.zeros((1, self.n_var, self.n_var))
+        # W₁ state block [(j−1) n + r, i m + c] = (S_j g_{j−i})[r, c] for i < j, else 0,
+        # with S_j = S_Q, and S_P on the last stage: SG[0, which, j − i, c, r].
+        J = np.arange(1, N + 1)[:, None, None, None]
+        R = np.arange(n)[None, :, None, None]
         Ii = np.arange(N)[None, None, :, None]
-        K = np.arange(m)[None, None, None, :]
-        idx = src_at(J - Ii, n + K, R + n * (J == N))
-        self._idx_W = np.where(Ii < J, idx, zero_src).reshape(N * n, N * m)
-        # v₁ maps of the state rows: S_j (Tx_j, t_j), negated after the gather.
-        C = np.r_[np.arange(n), wr - 1][None, None, :]
-        J3 = jr[:, None, None]
-        R3 = rows[None, :, None]
-        self._idx_V = src_at(J3, C, R3 + n * (J3 == N)).reshape(N * n, n + 1)
-        self._V_buf = np.empty((N * n, n + 1))
+        C = np.arange(m)[None, None, None, :]
+        which = (J == N).astype(np.intp)
+        idx = (((which * (N + 1) + np.maximum(J - Ii, 0)) * m + C) * n + R)
+        self._idx_W = np.where(Ii < J, idx, size).reshape(N * n, N * m)
         self._Wx_buf = np.empty((N * n, N * m))
-        # The x̃ maps (N+1, n, w): x̂ and constant columns of stage j, Toeplitz c blocks.
-        jm = np.arange(N + 1)[:, None, None]
-        col = np.arange(w)[None, None, :]
-        blk = np.clip((col - n) // m, 0, N - 1)
-        k = (col - n) % m
-        is_c = (col >= n) & (col < n + N * m)
-        idx_x = t_at(jm, np.where(col == w - 1, wr - 1, np.minimum(col, wr - 1)), R3)
-        idx_c = np.where(jm > blk, t_at(np.maximum(jm - blk, 0), n + k, R3), zero_t)
-        self._idx_M = np.where(is_c, idx_c, idx_x)
 
     # ------------------------------------------------------------------ β-dependent part
     def set_learned_model(self, A_l: FloatArray, B_l: FloatArray, k_l: FloatArray) -> None:
         """Recompute the learned prediction (14) and the state part of W₁ and the Hessian.
 
-        For the usual (block Toeplitz) nominal maps nothing of the size of the QP is
-        allocated: the products write into buffers made by the constructor
-        (:meth:`_init_fast_learned`).
+        For the usual (block Toeplitz) nominal maps this is the compiled kernel plus two
+        gathers into buffers made by the constructor (:meth:`_init_fast_learned`); the
+        maps of x̃ (:meth:`learned_maps`, :meth:`plan`) are then computed on demand.
         """
         A_l = np.asarray(A_l, dtype=np.float64)
         B_l = np.asarray(B_l, dtype=np.float64)
@@ -555,46 +529,39 @@ class CondensedLBMPC:
         Nn, Nm = N * n, N * m
         W1 = self._W1
         if self._toeplitz:
-            T = self._T
-            wr = T.shape[1]
-            # T_j for j ≥ 1 starts as the input term B_l ǔ_{j−1} + k_l; T_0 = [I 0 0]ᵀ.
-            np.matmul(self._Gr, B_l.T, out=T[1:].reshape(N * wr, n))
-            T[1:, -1, :] += k_l
-            T[0] = self._T0
-            # Doubling scan of x̃_j = A_l x̃_{j−1} + (input term): after the pass with
-            # shift s, T_j holds the terms of the last 2s stages (Pt = (A_l^s)ᵀ).
-            Pt = A_l.T
-            last = len(self._shifts) - 1
-            for i, (shift, buf) in enumerate(self._shifts):
-                L = N + 1 - shift
-                np.matmul(T[:L].reshape(L * wr, n), Pt, out=buf)
-                T[shift:] += buf.reshape(L, wr, n)
-                if i < last:
-                    nxt = self._P_bufs[i % 2]
-                    np.matmul(Pt, Pt, out=nxt)
-                    Pt = nxt
-            np.take(self._T_flat, self._idx_M, out=self._M, mode="clip")
-            np.matmul(T.reshape(-1, n), self._SQPt, out=self._src)
-            Wx = self._Wx_buf  # contiguous: a faster gather and product than the W₁ view
-            np.take(self._src_flat, self._idx_W, out=Wx, mode="clip")
-            W1[:Nn, :Nm] = Wx
-            V = self._V_buf
-            np.take(self._src_flat, self._idx_V, out=V, mode="clip")
-            np.negative(V[:, :n], out=self._Vx[:Nn])
-            np.negative(V[:, n], out=self._v0[:Nn])
+            ABk = np.concatenate((A_l, B_l, k_l[:, None]), axis=1)
+            _kernels.refresh_groups(ABk, self._k_S, self._k_I, self._k_Gr, self._k_SQ,
+                                    self._k_SP, self._k_Hc, self._k_H, self._k_SG, self._k_NV)
+            np.copyto(self._H, self._k_H[0])
+            Wx = self._Wx_buf
+            np.take(self._k_SG_flat, self._idx_W, out=Wx, mode="clip")
+            np.multiply(Wx, 1.0 / _SQRT2, out=W1[:Nn, :Nm])
+            NV = self._k_NV.reshape(Nn, 2 * n + 1)  # −√2 V of the state rows
+            np.multiply(NV[:, :n], -1.0 / _SQRT2, out=self._Vx[:Nn])
+            np.multiply(NV[:, n], -1.0 / _SQRT2, out=self._v0[:Nn])
+            self._learned = (A_l.copy(), B_l.copy(), k_l.copy())
+            self._M_stale = True
         else:  # a hand-made NominalPrediction that is not block Toeplitz
             M = self._M
             _learned_recursion(A_l, B_l, k_l, self._G, M)
+            self._M_stale = False
             Tc = M[1:, :, n : n + Nm]
             W1[:Nn, :Nm] = np.matmul(self._SQ_blocks, Tc).reshape(Nn, Nm)
             self._Vx[:Nn] = -np.matmul(self._SQ_blocks, M[1:, :, :n]).reshape(Nn, n)
             self._v0[:Nn] = -np.matmul(self._SQ_blocks, M[1:, :, -1:]).reshape(Nn)
             Wx = W1[:Nn, :Nm]
-        Hs = self._Hs_buf
-        np.matmul(Wx.T, Wx, out=Hs)
-        Hs *= 2.0
-        np.add(Hs, self._H_const[:Nm, :Nm], out=self._H[:Nm, :Nm])
+            Hs = self._Hs_buf
+            np.matmul(Wx.T, Wx, out=Hs)
+            Hs *= 2.0
+            np.add(Hs, self._H_const[:Nm, :Nm], out=self._H[:Nm, :Nm])
         self._have_model = True
+
+    def _x_tilde_maps(self) -> FloatArray:
+        """The maps of x̃ (N+1, n, w), brought up to date if the kernel path left them."""
+        if self._M_stale and self._learned is not None:
+            _learned_recursion(*self._learned, self._G, self._M)
+            self._M_stale = False
+        return self._M
 
     @property
     def hessian(self) -> FloatArray:
@@ -609,7 +576,7 @@ class CondensedLBMPC:
     def learned_maps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Current ``(Tx, Tc, t)`` of ``x̃ = Tx x̂ + Tc c + t`` (views, (N+1) n rows)."""
         n, N, m = self.n, self.N, self.m
-        flat = self._M.reshape((N + 1) * n, -1)
+        flat = self._x_tilde_maps().reshape((N + 1) * n, -1)
         return flat[:, :n], flat[:, n : n + N * m], flat[:, -1]
 
     # ------------------------------------------------------------------ per-step vectors
@@ -698,6 +665,7 @@ class CondensedLBMPC:
         z[:n] = x_hat
         z[n:-1] = c
         nx = (N + 1) * n
+        self._x_tilde_maps()  # x̃ rows of the plan maps up to date
         traj = self._plan_maps @ z  # x̄, ǔ, x̃ in one product (fresh array)
         x_bar = traj[:nx].reshape(N + 1, n)
         u_plan = traj[nx : nx + N * m].reshape(N, m)
