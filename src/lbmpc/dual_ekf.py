@@ -189,6 +189,10 @@ class DualEKF:
 
     *Learning off.* β, P2 and P3 are frozen and the state observer runs on the model
     with F, H, z of the frozen β (LBMPC's learned model without adaptation).
+
+    *Speed.* An update is one compiled call (:func:`lbmpc._kernels.dual_ekf_update`,
+    ~15–20 µs for the quadrotor's 10 states and 12 parameters), loaded by the
+    constructor.
     """
 
     def __init__(
