@@ -169,6 +169,7 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
     array types: nothing is compiled or loaded at run time (a compile, or a first load
     from the disk cache, would be a latency spike of milliseconds mid-flight)."""
     code = textwrap.dedent("""
+        import copy
         import numpy as np
         from lbmpc import _kernels as K
         from lbmpc.closed_loop import step_manoeuvre
@@ -192,6 +193,12 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
                 y = sim.step(ctrl.step(y, sched.at(i * sim.dt)))
             ctrl.step([np.nan] * 5, [0.0, 0.0, 1.0])  # a rejected measurement
             ctrl.step(y, [5.0, 0.0, 1.0])  # a projected set point
+            twin = copy.deepcopy(ctrl.estimator)  # a copy drops read-only flags: same types
+            for _ in range(3):
+                twin.update(y, [0.0, 0.0, 14.0])
+            ro = np.array(y)
+            ro.setflags(write=False)
+            ctrl.step(ro, np.array([0, 0, 1]))  # read-only and integer inputs are copied
         assert all(c == 1 for c in counts().values()), counts()
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,

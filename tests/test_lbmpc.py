@@ -485,12 +485,18 @@ def test_learning_switch_mid_run_freezes_and_releases_beta():
 def test_setpoint_outside_the_admissible_steady_states_is_projected():
     ctrl = quad.make_controller("lbmpc")
     inside = np.array([0.5, -1.0, 1.2])
-    assert ctrl.admissible_setpoint(inside) is inside
+    got = ctrl.admissible_setpoint(inside)
+    np.testing.assert_array_equal(got, inside)
+    assert got is not inside  # a new array, also when nothing is projected
     # X ⊖ D ⊖ D: |x1| ≤ 2 − 0.02, height ≥ 0.13 + 0.02.
-    np.testing.assert_allclose(ctrl.admissible_setpoint(np.array([5.0, 0.0, 1.0])), [1.98, 0, 1],
-                               atol=1e-9)
+    for _ in range(2):  # the second call hits the cache
+        proj = ctrl.admissible_setpoint([5.0, 0.0, 1.0])
+        np.testing.assert_allclose(proj, [1.98, 0, 1], atol=1e-9)
+        proj[2] = -3.0  # the caller's copy: the cached projection is not changed
     np.testing.assert_allclose(ctrl.admissible_setpoint(np.array([0.0, -9.0, 0.0])),
                                [0, -2.98, 0.15], atol=1e-9)
+    with pytest.raises(ValueError, match="setpoint"):
+        ctrl.admissible_setpoint([0.0, 0.0, 1.0, 99.0])
 
 
 @pytest.mark.parametrize("kind", ["lbmpc", "linear"])
@@ -509,3 +515,58 @@ def test_unreachable_setpoint_keeps_the_true_state_inside_X(kind):
     assert worst <= 0.0 and not sim.done
     assert "tracking its projection [1.98, 0.0, 1.0]" in ctrl.last.message
     assert abs(sim.state[0] - 1.98) < 0.03
+
+
+class _LazyEstimator:
+    """A valid Estimator whose state exists only after reset(); its x̂ has a settable shape."""
+
+    def __init__(self, inner: object, n_extra: int = 0) -> None:
+        self.inner, self.n_extra, self.ready = inner, n_extra, False
+
+    @property
+    def x_hat(self) -> np.ndarray:
+        if not self.ready:
+            raise RuntimeError("call reset() first")
+        return np.r_[self.inner.x_hat, np.zeros(self.n_extra)]  # type: ignore[attr-defined]
+
+    @property
+    def beta(self) -> np.ndarray:
+        if not self.ready:
+            raise RuntimeError("call reset() first")
+        return self.inner.beta  # type: ignore[attr-defined]
+
+    def reset(self, x_hat0: np.ndarray, beta0: np.ndarray | None = None) -> None:
+        self.inner.reset(x_hat0, beta0)  # type: ignore[attr-defined]
+        self.ready = True
+
+    def update(self, y: np.ndarray, u: np.ndarray) -> object:
+        return self.inner.update(y, u)  # type: ignore[attr-defined]
+
+
+def test_constructor_does_not_touch_the_estimator_and_a_bad_estimate_falls_back():
+    base = quad.make_controller("lbmpc")
+    lazy = _LazyEstimator(base.estimator)
+    ctrl = LBMPCController(base.params, lazy, base.oracle)  # must not read x̂ or β
+    y0 = quad.nominal_model().C @ np.r_[0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0]
+    ctrl.reset(y0)
+    assert ctrl.step(y0, [0.0, 0.0, 1.0]) is not None
+    assert ctrl.last.status is StepStatus.OPTIMAL
+    # An estimate of the wrong length is a bad estimate: fallback, never out-of-bounds work.
+    lazy.n_extra = 1
+    u = ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert ctrl.last.status is not StepStatus.OPTIMAL
+    assert np.all(np.isfinite(u)) and np.all(np.isnan(ctrl.last.x_hat))
+
+
+def test_learned_steady_state_checks_its_arguments():
+    md, st = quad.nominal_model(), quad.steady_state()
+    zero = (np.zeros((10, 10)), np.zeros((10, 3)), np.zeros(10))
+    with pytest.raises(ValueError, match="theta_sp"):
+        learned_steady_state(md, st, *zero, [0.0, 1.0])
+    with pytest.raises(ValueError, match="H"):
+        learned_steady_state(md, st, zero[0], np.zeros((10, 2)), zero[2], [0.0, 0.0, 1.0])
+    F = np.zeros((10, 10))
+    F[1, 1] = 0.01
+    F.setflags(write=False)  # read-only and list inputs work (converted)
+    x_s, _ = learned_steady_state(md, st, F, zero[1], zero[2], [0.5, 0.0, 1.0])
+    np.testing.assert_allclose(x_s[[0, 4, 8]], [0.5, 0.0, 1.0], atol=1e-12)

@@ -35,6 +35,7 @@ __all__ = [
     "dual_ekf_update",
     "learned_block",
     "learned_target",
+    "owned",
     "plan_and_objective",
     "refresh_groups",
     "rows_hold",
@@ -43,6 +44,16 @@ __all__ = [
 ]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+def owned(a: object, dtype: type = np.float64) -> np.ndarray:
+    """A private, writable, C-contiguous copy of ``a`` for a kernel argument.
+
+    Kernels are compiled per argument type (dtype, layout, read-only flag): passing
+    only such copies keeps one specialisation per kernel, also for a copied or unpickled
+    object (``copy.deepcopy`` drops the read-only flag of the arrays it copies).
+    """
+    return np.array(a, dtype=dtype, order="C", copy=True)
 
 #: Flags returned by :func:`dual_ekf_update` (bits).
 EKF_REJECTED = 1  # measurement rejected (non-finite or outlier): prediction-only step
@@ -88,6 +99,19 @@ def _all_finite(a: FloatArray) -> bool:
 
 # ----------------------------------------------------------------------------- dual EKF
 @_jit
+def _predict_only(Z: FloatArray, ABk: FloatArray) -> None:
+    """Replace an overflowing update by the prediction ``ABk [x̂; u; 1]`` (if finite)."""
+    n, w = ABk.shape
+    pred = np.zeros(n)
+    for i in range(n):
+        for c in range(w):
+            pred[i] += ABk[i, c] * Z[c, 0]
+    if _all_finite(pred):
+        for i in range(n):
+            Z[i, 0] = pred[i]
+
+
+@_jit
 def dual_ekf_update(
     Z: FloatArray, ABk: FloatArray, ABk0: FloatArray, P3: FloatArray, beta: FloatArray,
     y: FloatArray, u: FloatArray, C: FloatArray, K_hat: FloatArray, CtXi: FloatArray,
@@ -102,7 +126,7 @@ def dual_ekf_update(
     oracle's coordinate arrays: entry e adds ``o_scale[e]·β[o_param[e]]`` at
     ``(o_row[e], o_col[e])``), ``CtXi = C'Ξ⁻¹``. A rejected measurement makes the step a
     prediction only (ζ = 0, L = 0); an update with a non-finite result is replaced by
-    the prediction (or, if that overflows too, leaves x̂ as it was). Every right-hand
+    the prediction (or, if that overflows too, leaves x̂ as it was), learning on or off. Every right-hand
     side uses step-n quantities.
     """
     n, ny = K_hat.shape
@@ -152,6 +176,7 @@ def dual_ekf_update(
                     XP[i, j] += g * ZC[r, j]
     if not learning:
         if not _all_finite(XP):
+            _predict_only(Z, ABk)
             return flags | EKF_DISCARDED | EKF_REJECTED
         for i in range(n):
             Z[i, 0] = XP[i, 0]
@@ -201,14 +226,7 @@ def dual_ekf_update(
             P3n[i, j] = s
             P3n[j, i] = s
     if not (_all_finite(XP) and _all_finite(P3n) and _all_finite(beta_new)):
-        # Overflow: a prediction-only step instead (kept only if it is finite itself).
-        pred = np.zeros(n)
-        for i in range(n):
-            for c in range(w):
-                pred[i] += ABk[i, c] * Z[c, 0]
-        if _all_finite(pred):
-            for i in range(n):
-                Z[i, 0] = pred[i]
+        _predict_only(Z, ABk)
         return (flags & ~EKF_CLIPPED) | EKF_DISCARDED | EKF_REJECTED
     if not _is_positive_definite(P3n):
         flags |= EKF_REPAIR

@@ -574,10 +574,10 @@ class CondensedLBMPC:
         return self._W1
 
     def learned_maps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """Current ``(Tx, Tc, t)`` of ``x̃ = Tx x̂ + Tc c + t`` (views, (N+1) n rows)."""
+        """Current ``(Tx, Tc, t)`` of ``x̃ = Tx x̂ + Tc c + t`` (copies, (N+1) n rows)."""
         n, N, m = self.n, self.N, self.m
         flat = self._x_tilde_maps().reshape((N + 1) * n, -1)
-        return flat[:, :n], flat[:, n : n + N * m], flat[:, -1]
+        return flat[:, :n].copy(), flat[:, n : n + N * m].copy(), flat[:, -1].copy()
 
     # ------------------------------------------------------------------ per-step vectors
     def lsq_target(

@@ -239,18 +239,23 @@ class DualEKF:
         # one product gives both the prediction (A+F)x̂ + (B+H)u + k + z and (A+F)P2.
         self._Z = np.zeros((n + m + 1, 1 + p))
         self._ABk0 = np.concatenate([self._A, self._B, self._k[:, None]], axis=1)
+        # The constant arguments of the update kernel, as private C-ordered copies.
+        own = _kernels.owned
+        o = oracle
+        self._kernel_args = (
+            own(model.C), own(self._K), own(self._CtXi), own(self._Xi_inv), self._gate,
+            self._delta, own(self._Ups), own(o.beta_min), own(o.beta_max),
+            own(o._param, np.int64), own(o._row, np.int64), own(o._col, np.int64),
+            own(o._scale))
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
         self._warm_up()
 
     def _warm_up(self) -> None:
         """Compile (or load) the update kernel on scratch copies, so the first update
         of a control loop does not pay for it."""
-        o = self._oracle
         _kernels.dual_ekf_update(
             self._Z.copy(), self._ABk.copy(), self._ABk0, self._P3.copy(), self._beta.copy(),
-            np.zeros(self._ny), np.zeros(self._m), self._C, self._K, self._CtXi, self._Xi_inv,
-            self._gate, self._delta, self._Ups, o.beta_min, o.beta_max, o._param, o._row,
-            o._col, o._scale, self._learning)
+            np.zeros(self._ny), np.zeros(self._m), *self._kernel_args, self._learning)
 
     # ---------------------------------------------------------------- state access
     @property
@@ -365,11 +370,8 @@ class DualEKF:
         uv = np.array(u, dtype=np.float64)
         if uv.shape != (self._m,):
             as_vector(u, "u", self._m)
-        o = self._oracle
-        flags = _kernels.dual_ekf_update(
-            self._Z, self._ABk, self._ABk0, self._P3, self._beta, yv, uv, self._C, self._K,
-            self._CtXi, self._Xi_inv, self._gate, self._delta, self._Ups, o.beta_min,
-            o.beta_max, o._param, o._row, o._col, o._scale, self._learning)
+        flags = _kernels.dual_ekf_update(self._Z, self._ABk, self._ABk0, self._P3, self._beta,
+                                         yv, uv, *self._kernel_args, self._learning)
         if flags & _kernels.EKF_BAD_INPUT:
             as_vector(u, "u", self._m)  # raises with the usual wording
         self._last_rejected = bool(flags & _kernels.EKF_REJECTED)

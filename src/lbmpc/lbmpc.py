@@ -436,7 +436,10 @@ def learned_steady_state(
         ``"paper"``: ``x_s = Λθ_sp + x0`` and the pseudo-inverse ``u_s`` of IV-C;
         ``"nominal"``: ``x_s(θ_sp), u_s(θ_sp)`` ignoring the oracle.
     """
-    return _Target(model, steady, target)(F, H, z, theta_sp)
+    n, m = model.n_states, model.n_inputs
+    return _Target(model, steady, target)(
+        as_matrix(F, "F", n, n, copy=True), as_matrix(H, "H", n, m, copy=True),
+        as_vector(z, "z", n, copy=True), as_vector(theta_sp, "theta_sp", steady.n_theta, copy=True))
 
 
 class _Target:
@@ -674,6 +677,16 @@ class LBMPCController:
         self._beta_used = np.full(self._n_beta, np.nan)
         self._ABk0 = np.hstack([md.A, md.B, md.k[:, None]])
         self._ABk_l = self._ABk0.copy()  # learned [A+F | B+H | k+z] of the current β
+        # Constant kernel arguments as private C-ordered copies (see _kernels.owned).
+        own = _kern.owned
+        self._plan_args = (own(md.A), own(md.B), own(md.k), own(params.K))
+        self._cost_args = (own(params.Q), own(params.R), own(params.P),
+                           float(params.theta_weight), own(self._u_lo), own(self._u_hi))
+        self._oracle_args: tuple[np.ndarray, ...] | None = None
+        if self._trusted_beta:
+            o: Any = oracle
+            self._oracle_args = (own(o._param, np.int64), own(o._row, np.int64),
+                                 own(o._col, np.int64), own(o._scale))
         self._nan_target = (np.full(n, np.nan), np.full(m, np.nan))
         self._set_model(*self._zeros)
         W1 = self._qp.W1
@@ -710,9 +723,9 @@ class LBMPCController:
         optimisation at a steady state, then forgotten, and the kernels of the paths it
         may not take (learned target, plan)."""
         st = self.params.steady
-        theta = self.admissible_setpoint(np.zeros(self.n_theta))
+        theta = self._admissible(np.zeros(self.n_theta))
         x_s = st.Lambda @ theta + st.x0
-        self.solve_at(x_s, theta)
+        self.solve_at(x_s, theta, np.zeros(self._n_beta))  # the estimator is not touched
         self._target.warm_up(self._ABk_l, theta)
         self._plan(np.zeros(self._qp.n_var), x_s, x_s, st.Psi @ theta + st.u0, theta)
         self._prev_mu = None
@@ -816,8 +829,8 @@ class LBMPCController:
         t_start = time.perf_counter()
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
-        x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
-        sp_used = self.admissible_setpoint(sp)
+        x_hat = self._estimate()
+        sp_used = self._admissible(sp)
         info = self._control(x_hat, self.beta, sp_used, t_start)
         if sp_used is not sp:
             note = (f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
@@ -836,6 +849,14 @@ class LBMPCController:
         self._last = info
         return info.u.copy()
 
+    def _estimate(self) -> FloatArray:
+        """The estimator's x̂ as a fresh float vector (NaN if it is not numeric: a bad
+        estimate, which the step treats as such, as one of the wrong shape)."""
+        try:
+            return np.array(self.estimator.x_hat, dtype=np.float64)
+        except (TypeError, ValueError):
+            return np.full(self.n, np.nan)
+
     def admissible_setpoint(self, setpoint: ArrayLike) -> FloatArray:
         """``setpoint`` if its steady state is admissible, else its Euclidean projection.
 
@@ -845,21 +866,25 @@ class LBMPCController:
         outside (e.g. beyond the state bounds) would make the cost pull the vehicle at
         full authority toward a point the constraints of (15) cannot hold, ending in
         infeasible QPs at the boundary; the projection is the nearest target they can
-        hold. Returns the same object when no projection is needed. The projection is
-        a small QP, cached for a repeated set point.
+        hold. Returns a new array. The projection is a small QP, cached for a repeated
+        set point.
         """
-        sp = np.asarray(setpoint, dtype=np.float64)
-        if _kern.rows_hold(self._theta_F, self._theta_h, np.ascontiguousarray(sp), 1e-9):
+        return self._admissible(as_vector(setpoint, "setpoint", self.n_theta, copy=True)).copy()
+
+    def _admissible(self, sp: FloatArray) -> FloatArray:
+        """:meth:`admissible_setpoint` of a checked, fresh float vector: ``sp`` itself if
+        admissible, else a fresh copy of the (cached, read-only) projection."""
+        if _kern.rows_hold(self._theta_F, self._theta_h, sp, 1e-9):
             return sp
         cache = self._sp_cache
         if cache is not None and np.array_equal(cache[0], sp):
-            return cache[1]
+            return cache[1].copy()
         res = solve_qp(np.eye(sp.shape[0]), -sp, self._theta_F, None, self._theta_h, solver="daqp")
         if not res.success or res.x is None:  # no admissible steady state at all
             return sp
-        proj = np.array(res.x, dtype=np.float64)  # writable, as every set point the step uses
+        proj = frozen_array(res.x)
         self._sp_cache = (sp.copy(), proj)
-        return proj
+        return proj.copy()
 
     def solve_at(
         self, x_hat: ArrayLike, setpoint: ArrayLike, beta: ArrayLike | None = None
@@ -896,6 +921,8 @@ class LBMPCController:
         x_s: FloatArray | None = None
         u_s: FloatArray | None = None
         self._last_result = None
+        if x_hat.shape != (self.n,):  # kernels index by n: a bad estimate, as NaN
+            x_hat = np.full(self.n, np.nan)
         try:
             if not _all_finite(x_hat):
                 raise FloatingPointError("the state estimate is not finite")
@@ -1000,17 +1027,17 @@ class LBMPCController:
     ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(objective, c, θ, ǔ, x̄, x̃, u)`` of μ from x̂ (fresh arrays; NaN objective
         without a target). ``u`` is ǔ_0 clipped to U's box (solver round-off)."""
-        N, m, n, p = self.N, self.m, self.n, self.params
-        md = p.model
+        N, m, n = self.N, self.m, self.n
         c, theta = np.empty((N, m)), np.empty(self.n_theta)
         u_plan, u = np.empty((N, m)), np.empty(m)
         x_bar, x_tilde = np.empty((N + 1, n)), np.empty((N + 1, n))
         nan_n = self._nan_target
+        A, B, k, K = self._plan_args
+        Q, R, P, eps, u_lo, u_hi = self._cost_args
         objective = float(_kern.plan_and_objective(
-            mu, x_hat, md.A, md.B, md.k, p.K, self._ABk_l,
+            mu, x_hat, A, B, k, K, self._ABk_l,
             nan_n[0] if x_s is None else x_s, nan_n[1] if u_s is None else u_s, sp,
-            p.Q, p.R, p.P, p.theta_weight, self._u_lo, self._u_hi,
-            c, theta, x_bar, u_plan, x_tilde, u))
+            Q, R, P, eps, u_lo, u_hi, c, theta, x_bar, u_plan, x_tilde, u))
         return objective, c, theta, u_plan, x_bar, x_tilde, u
 
     def _use_beta(self, beta: FloatArray) -> None:
@@ -1020,10 +1047,11 @@ class LBMPCController:
             # the oracle's coordinate arrays in one kernel. F, H, z are views of a
             # fresh block that nothing else references; read-only, they are as safe as
             # copies (the infos share them).
-            o: Any = self.oracle  # an AffineOracle (checked in the constructor)
+            assert self._oracle_args is not None  # set with _trusted_beta
             block = np.empty_like(self._ABk0)
-            moved = _kern.learned_block(beta, self._beta_used, self._ABk0, o._param, o._row,
-                                        o._col, o._scale, block, self._ABk_l)
+            param, row, col, scale = self._oracle_args
+            moved = _kern.learned_block(beta, self._beta_used, self._ABk0, param, row, col,
+                                        scale, block, self._ABk_l)
             if not moved:
                 return
             block.setflags(write=False)
@@ -1077,7 +1105,7 @@ class LBMPCController:
         there would keep the QP infeasible.
         """
         st = self.params.steady
-        theta = self.admissible_setpoint(theta)
+        theta = self._admissible(np.array(theta, dtype=np.float64))
         u_s = st.Psi @ theta + st.u0
         if np.all(np.isfinite(x_hat)):
             u = u_s + self.params.K_bar @ (x_hat - (st.Lambda @ theta + st.x0))
