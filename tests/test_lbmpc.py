@@ -556,6 +556,13 @@ def test_constructor_does_not_touch_the_estimator_and_a_bad_estimate_falls_back(
     u = ctrl.step(y0, [0.0, 0.0, 1.0])
     assert ctrl.last.status is not StepStatus.OPTIMAL
     assert np.all(np.isfinite(u)) and np.all(np.isnan(ctrl.last.x_hat))
+    # An estimator whose x̂ and β cannot be read at run time: a fallback, not an exception.
+    lazy.n_extra, lazy.ready = 0, False
+    u = ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert ctrl.last.status is not StepStatus.OPTIMAL and np.all(np.isfinite(u))
+    lazy.ready = True
+    ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert ctrl.last.status is StepStatus.OPTIMAL
 
 
 def test_learned_steady_state_checks_its_arguments():

@@ -829,9 +829,9 @@ class LBMPCController:
         t_start = time.perf_counter()
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
-        x_hat = self._estimate()
+        x_hat, beta = self._estimate()
         sp_used = self._admissible(sp)
-        info = self._control(x_hat, self.beta, sp_used, t_start)
+        info = self._control(x_hat, beta, sp_used, t_start)
         if sp_used is not sp:
             note = (f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
                     f"tracking its projection {np.round(sp_used, 4).tolist()}")
@@ -849,13 +849,20 @@ class LBMPCController:
         self._last = info
         return info.u.copy()
 
-    def _estimate(self) -> FloatArray:
-        """The estimator's x̂ as a fresh float vector (NaN if it is not numeric: a bad
-        estimate, which the step treats as such, as one of the wrong shape)."""
+    def _estimate(self) -> tuple[FloatArray, FloatArray]:
+        """The estimator's x̂ and β as fresh float vectors. A failing estimator must not
+        stop the loop: an x̂ that cannot be read is NaN (a bad estimate: fallback, as one
+        of the wrong shape), a β that cannot be read is the one last used (0 if none)."""
         try:
-            return np.array(self.estimator.x_hat, dtype=np.float64)
-        except (TypeError, ValueError):
-            return np.full(self.n, np.nan)
+            x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
+        except Exception:
+            x_hat = np.full(self.n, np.nan)
+        try:
+            beta = self.beta
+        except Exception:
+            used = self._beta_used
+            beta = used.copy() if np.all(np.isfinite(used)) else np.zeros(self._n_beta)
+        return x_hat, beta
 
     def admissible_setpoint(self, setpoint: ArrayLike) -> FloatArray:
         """``setpoint`` if its steady state is admissible, else its Euclidean projection.
