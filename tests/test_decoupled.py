@@ -219,3 +219,64 @@ def test_a_general_block_diagonal_system_is_split_exactly() -> None:
         ua, ub = a.step(ys[0], [2.0, -1.0]), b.step(ys[1], [2.0, -1.0])
         np.testing.assert_allclose(ua, ub, atol=1e-8, rtol=0)
         ys = [plants[0].step(ua), plants[1].step(ub)]
+
+
+def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
+    """The cart of the README (one axis): the compiled path with one group, equal to the
+    full QP solved through numpy and DAQPSolver."""
+    from lbmpc.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.lbmpc import lbmpc_parameters
+    from lbmpc.model import LinearAffineModel, dlqr, steady_state_parametrization
+    from lbmpc.observer import observer_gain
+    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+    from lbmpc.plants import LinearAffinePlant
+    from lbmpc.sets import Box, Polytope
+
+    def build() -> LBMPCController:
+        dt = 0.05
+        model = LinearAffineModel(np.array([[1.0, dt], [0.0, 0.98]]),
+                                  np.array([[0.5 * dt**2], [dt]]), np.array([[1.0, 0.0]]),
+                                  np.zeros(2), dt)
+        steady = steady_state_parametrization(model, theta_outputs=(0,))
+        Q, R = np.diag([10.0, 1.0]), np.array([[0.1]])
+        K, P = dlqr(model.A, model.B, Q, R)
+        params = lbmpc_parameters(
+            model, steady, Q=Q, R=R, K=K, P=P, K_bar=K, horizon=12,
+            X=Polytope.from_bounds([-2.0, -1.5], [2.0, 1.5]),
+            U=Polytope.from_bounds([-3.0], [3.0]), D=Box.symmetric([0.002, 0.01]))
+        oracle = AffineOracle(2, 1, [
+            OracleParameter("dB", (OracleEntry("H", 1, 0),), -0.02, 0.02),
+            OracleParameter("dz", (OracleEntry("z", 1),), -0.02, 0.02)])
+        tuning = EKFTuning(Xi=[[1e-4]], P2_0=np.zeros((2, 2)), P3_0=np.diag([1e-5, 1e-5]),
+                           Upsilon=np.diag([1e-7, 1e-6]))
+        ekf = DualEKF(model, oracle, observer_gain(model.A, model.C, [0.5, 0.6]), tuning)
+        return LBMPCController(params, ekf, oracle)
+
+    a = build()
+    assert a._dq is not None and a._dq.G == 1 and not a.decoupled
+    mp = pytest.MonkeyPatch()
+    mp.setattr(lb, "_decoupled_qp", lambda *args, **kw: None)
+    try:
+        b = build()
+    finally:
+        mp.undo()
+    assert b._dq is None
+    rng = np.random.default_rng(12)
+    for _ in range(20):
+        x = rng.uniform([-1.8, -1.2], [1.8, 1.2])
+        beta, sp = rng.uniform(-0.02, 0.02, 2), rng.uniform(-1.9, 1.9, 1)
+        ia, ib = a.solve_at(x, sp, beta), b.solve_at(x, sp, beta)
+        assert ia.status is ib.status
+        for f in ("c", "theta", "u", "x_bar", "x_tilde"):
+            np.testing.assert_allclose(getattr(ia, f), getattr(ib, f), atol=1e-8, rtol=0)
+        if ia.status is StepStatus.OPTIMAL:
+            assert ia.objective == pytest.approx(ib.objective, rel=1e-9, abs=1e-10)
+    plants = [LinearAffinePlant(a.params.model, h=lambda x, u: np.array([0.0, 0.01]))
+              for _ in range(2)]
+    ys = [p.reset(np.zeros(2)) for p in plants]
+    a.reset(ys[0])
+    b.reset(ys[1])
+    for _ in range(120):
+        ua, ub = a.step(ys[0], [1.0]), b.step(ys[1], [1.0])
+        np.testing.assert_allclose(ua, ub, atol=1e-8, rtol=0)
+        ys = [plants[0].step(ua), plants[1].step(ub)]
