@@ -232,7 +232,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     from lbmpc.plants import LinearAffinePlant
     from lbmpc.sets import Box, Polytope
 
-    def build() -> LBMPCController:
+    def build(horizon: int = 12) -> LBMPCController:
         dt = 0.05
         model = LinearAffineModel(np.array([[1.0, dt], [0.0, 0.98]]),
                                   np.array([[0.5 * dt**2], [dt]]), np.array([[1.0, 0.0]]),
@@ -241,7 +241,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
         Q, R = np.diag([10.0, 1.0]), np.array([[0.1]])
         K, P = dlqr(model.A, model.B, Q, R)
         params = lbmpc_parameters(
-            model, steady, Q=Q, R=R, K=K, P=P, K_bar=K, horizon=12,
+            model, steady, Q=Q, R=R, K=K, P=P, K_bar=K, horizon=horizon,
             X=Polytope.from_bounds([-2.0, -1.5], [2.0, 1.5]),
             U=Polytope.from_bounds([-3.0], [3.0]), D=Box.symmetric([0.002, 0.01]))
         oracle = AffineOracle(2, 1, [
@@ -254,6 +254,8 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
 
     a = build()
     assert a._dq is not None and a._dq.G == 1 and not a.decoupled
+    # A large one-group QP stays with the full QP (faster there, lbmpc.ONE_GROUP_MAX_VARIABLES).
+    assert build(horizon=lb.ONE_GROUP_MAX_VARIABLES)._dq is None
     mp = pytest.MonkeyPatch()
     mp.setattr(lb, "_decoupled_qp", lambda *args, **kw: None)
     try:

@@ -103,6 +103,9 @@ TERMINAL_SETS = ("omega", "Omega")
 TIGHTENINGS = ("first_step", "tube")
 QP_FORMS = ("qp", "lsq")
 TARGETS = ("learned", "paper", "nominal")
+#: Largest QP (number of variables N m + n_θ) that takes the compiled path as one group
+#: when it does not separate (above it the full QP through numpy is faster, measured).
+ONE_GROUP_MAX_VARIABLES = 64
 
 
 def _all_finite(a: FloatArray) -> bool:
@@ -1135,9 +1138,15 @@ def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | 
     groups = find_groups(md.A, md.B, params.K, params.Q, params.R, params.P, qp.U,
                          params.horizon, params.steady.n_theta, oracle)
     if groups is None:
-        # Not separable: the whole system as one group, still the compiled path (1.3–1.9×
-        # faster than the full QP through numpy and DAQPSolver, measured).
+        # Not separable: the whole system as one group, the compiled path, if the QP is
+        # small. Measured (median step, µs, one group vs the full QP through numpy and
+        # DAQPSolver's least-distance form) for (n, m, N) → variables: (2,1,20) → 21:
+        # 150 vs 280; (4,1,15) → 16: 155 vs 290; (20,2,15) → 32: 646 vs 784; (10,3,15)
+        # → 48: 405 vs 500; but (6,2,40) → 82: 929 vs 791; (20,5,15) → 80: 1473 vs
+        # 1308; (10,3,30) → 93: 1386 vs 1072 (DAQP factoring a large Hessian itself).
         n, m, nt = md.n_states, md.n_inputs, params.steady.n_theta
+        if qp.n_var > ONE_GROUP_MAX_VARIABLES:
+            return None
         groups = [(np.arange(n), np.arange(m), np.arange(nt))]
     try:
         if any(r.size == 0 for r in DecoupledQP.row_groups(qp, groups)):
