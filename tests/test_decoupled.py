@@ -23,7 +23,7 @@ def _coupled(kind: str = "lbmpc", **kw: object) -> LBMPCController:
         ctrl = make_quadrotor_controller(kind, **kw)  # type: ignore[arg-type]
     finally:
         mp.undo()
-    assert not ctrl.decoupled
+    assert ctrl._dq is None and ctrl.qp_path == "full"
     return ctrl
 
 
@@ -41,7 +41,7 @@ def _random_case(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.n
 
 def test_quadrotor_is_detected_as_three_axes() -> None:
     ctrl = make_quadrotor_controller("lbmpc")
-    assert ctrl.decoupled
+    assert ctrl.decoupled and ctrl.qp_path == "per_group"
     groups = ctrl._dq.groups
     assert [tuple(g[0]) for g in groups] == [tuple(a) for a in quad.AXES]
     assert [tuple(g[1]) for g in groups] == [(i,) for i in quad.AXIS_INPUTS]
@@ -254,6 +254,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
 
     a = build()
     assert a._dq is not None and a._dq.G == 1 and not a.decoupled
+    assert a.qp_path == "one_group"
     # A large one-group QP stays with the full QP (faster there, lbmpc.ONE_GROUP_MAX_VARIABLES).
     assert build(horizon=lb.ONE_GROUP_MAX_VARIABLES)._dq is None
     mp = pytest.MonkeyPatch()

@@ -7,6 +7,7 @@ import pytest
 
 from lbmpc import quadrotor as quad
 from lbmpc.control import Controller
+from lbmpc.dual_ekf import DualEKF
 from lbmpc.lbmpc import (
     LBMPCController,
     StepStatus,
@@ -560,9 +561,44 @@ def test_constructor_does_not_touch_the_estimator_and_a_bad_estimate_falls_back(
     lazy.n_extra, lazy.ready = 0, False
     u = ctrl.step(y0, [0.0, 0.0, 1.0])
     assert ctrl.last.status is not StepStatus.OPTIMAL and np.all(np.isfinite(u))
+    assert "x̂ could not be read (RuntimeError" in ctrl.last.message
     lazy.ready = True
     ctrl.step(y0, [0.0, 0.0, 1.0])
     assert ctrl.last.status is StepStatus.OPTIMAL
+
+
+class _BadBetaEKF(DualEKF):
+    """A DualEKF (so the controller trusts its β and uses the kernels) that returns a bad
+    β on demand."""
+
+    bad: str | None = None
+
+    @property
+    def beta(self) -> np.ndarray:
+        if self.bad == "raise":
+            raise RuntimeError("no beta")
+        b = super().beta
+        return {None: b, "long": np.r_[b, np.zeros(100_000)], "short": b[:3],
+                "nan": np.full_like(b, np.nan)}[self.bad]
+
+
+@pytest.mark.parametrize("bad", ["long", "short", "nan", "raise"])
+def test_a_bad_beta_keeps_the_last_one_used(bad: str) -> None:
+    base = quad.make_controller("lbmpc")
+    e = base.estimator
+    est = _BadBetaEKF(e._model, e._oracle, e._K, e._tuning)
+    ctrl = LBMPCController(base.params, est, base.oracle)
+    assert ctrl._trusted_beta
+    y0 = quad.nominal_model().C @ np.r_[0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0]
+    ctrl.reset(y0)
+    for _ in range(3):
+        ctrl.step(y0, [0.0, 0.0, 1.0])
+    used = ctrl.last.beta.copy()
+    est.bad = bad
+    u = ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert ctrl.last.status is StepStatus.OPTIMAL and np.all(np.isfinite(u))
+    np.testing.assert_array_equal(ctrl.last.beta, used)
+    assert "the last β used is kept" in ctrl.last.message
 
 
 def test_learned_steady_state_checks_its_arguments():

@@ -613,8 +613,11 @@ class LBMPCController:
     ``decoupled`` is then True): the same solution up to round-off, with μ, the row
     multipliers and the objective reported as for the full QP (``iterations`` summed
     over the groups). A QP that does not separate takes the same compiled path as one
-    group (``decoupled`` False). ``qp`` is the full condensed QP, brought up to date on
-    access.
+    group if it has at most :data:`ONE_GROUP_MAX_VARIABLES` variables (``decoupled``
+    False; :attr:`qp_path` says which path). The paths give the same solution up to
+    round-off on well-conditioned QPs (on very ill-conditioned ones, e.g. Q/R ≳ 1e12,
+    their round-off can differ enough to change a status). ``qp`` is the full condensed
+    QP, brought up to date on access.
     """
 
     def __init__(
@@ -750,6 +753,15 @@ class LBMPCController:
         return self._qp
 
     @property
+    def qp_path(self) -> str:
+        """How the QP is solved: ``"per_group"`` (independent per-axis QPs, compiled),
+        ``"one_group"`` (a QP that does not separate, compiled as one group) or
+        ``"full"`` (the full condensed QP through numpy and the backend's adapter)."""
+        if self._dq is None:
+            return "full"
+        return "per_group" if self._dq.G > 1 else "one_group"
+
+    @property
     def decoupled(self) -> bool:
         """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.decoupled`)."""
         return self._dq is not None and self._dq.G > 1
@@ -834,9 +846,11 @@ class LBMPCController:
         t_start = time.perf_counter()
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
-        x_hat, beta = self._estimate()
+        x_hat, beta, est_note = self._estimate()
         sp_used = self._admissible(sp)
         info = self._control(x_hat, beta, sp_used, t_start)
+        if est_note:
+            info.message = f"{info.message}; {est_note}" if info.message else est_note
         if sp_used is not sp:
             note = (f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
                     f"tracking its projection {np.round(sp_used, 4).tolist()}")
@@ -854,20 +868,34 @@ class LBMPCController:
         self._last = info
         return info.u.copy()
 
-    def _estimate(self) -> tuple[FloatArray, FloatArray]:
-        """The estimator's x̂ and β as fresh float vectors. A failing estimator must not
-        stop the loop: an x̂ that cannot be read is NaN (a bad estimate: fallback, as one
-        of the wrong shape), a β that cannot be read is the one last used (0 if none)."""
+    def _estimate(self) -> tuple[FloatArray, FloatArray, str]:
+        """The estimator's x̂ and β as fresh float vectors, and a note if they were bad.
+
+        A failing estimator must not stop the loop: an x̂ that cannot be read is NaN (a
+        bad estimate: fallback, as one of the wrong shape or non-finite); a β that
+        cannot be read, has the wrong shape or is not finite is replaced by the one last
+        used (0 if none). The note says which, for the step's info.
+        """
+        note = ""
         try:
             x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
-        except Exception:
+        except Exception as exc:
             x_hat = np.full(self.n, np.nan)
+            note = f"the estimator's x̂ could not be read ({type(exc).__name__}: {exc})"
+        if self.oracle is None:
+            return x_hat, np.zeros(0), note
         try:
-            beta = self.beta
-        except Exception:
+            beta = np.array(self.estimator.beta, dtype=np.float64)
+            bad = "" if beta.shape == (self._n_beta,) and _all_finite(beta) else (
+                f"has shape {beta.shape} or is not finite")
+        except Exception as exc:
+            beta, bad = np.zeros(0), f"could not be read ({type(exc).__name__}: {exc})"
+        if bad:
             used = self._beta_used
-            beta = used.copy() if np.all(np.isfinite(used)) else np.zeros(self._n_beta)
-        return x_hat, beta
+            beta = used.copy() if _all_finite(used) else np.zeros(self._n_beta)
+            more = f"the estimator's β {bad}; the last β used is kept"
+            note = f"{note}; {more}" if note else more
+        return x_hat, beta, note
 
     def admissible_setpoint(self, setpoint: ArrayLike) -> FloatArray:
         """``setpoint`` if its steady state is admissible, else its Euclidean projection.
@@ -1128,8 +1156,9 @@ class LBMPCController:
 
 def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
     """A :class:`lbmpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
-    if it does not separate; None if the compiled path does not apply (maps not block
-    Toeplitz, no QP rows, a group without rows)."""
+    if it does not separate and has at most :data:`ONE_GROUP_MAX_VARIABLES` variables;
+    None if the compiled path does not apply (maps not block Toeplitz, no QP rows, a
+    group without rows, a larger QP that does not separate)."""
     from lbmpc.decoupled import DecoupledQP, find_groups
 
     md = params.model
