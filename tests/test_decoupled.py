@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import pytest
 
@@ -15,16 +17,21 @@ from lbmpc.scenarios import hover_state
 from lbmpc.simulator import QuadrotorSimulator
 
 
-def _coupled(kind: str = "lbmpc", **kw: object) -> LBMPCController:
-    """The same controller with the split switched off (the full QP, one solver)."""
+def _full_path(build: Any, *args: object, **kw: object) -> LBMPCController:
+    """``build(*args, **kw)`` with the compiled path switched off (the full QP, one solver)."""
     mp = pytest.MonkeyPatch()
     mp.setattr(lb, "_decoupled_qp", lambda *a, **k: None)
     try:
-        ctrl = make_quadrotor_controller(kind, **kw)  # type: ignore[arg-type]
+        ctrl = build(*args, **kw)
     finally:
         mp.undo()
     assert ctrl._dq is None and ctrl.qp_path == "full"
     return ctrl
+
+
+def _coupled(kind: str = "lbmpc", **kw: object) -> LBMPCController:
+    """The quadrotor controller on the full QP."""
+    return _full_path(make_quadrotor_controller, kind, **kw)
 
 
 def _random_case(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -189,13 +196,7 @@ def test_a_general_block_diagonal_system_is_split_exactly() -> None:
     a = _two_axis_controller()
     assert a.decoupled
     assert [tuple(g[0]) for g in a._dq.groups] == [(0, 1), (2, 3)]
-    mp = pytest.MonkeyPatch()
-    mp.setattr(lb, "_decoupled_qp", lambda *args, **kw: None)
-    try:
-        b = _two_axis_controller()
-    finally:
-        mp.undo()
-    assert not b.decoupled
+    b = _full_path(_two_axis_controller)
     rng = np.random.default_rng(11)
     for _ in range(20):
         x = rng.uniform([-4, -1.5, -4, -1.5], [4, 1.5, 4, 1.5])
@@ -257,13 +258,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     assert a.qp_path == "one_group"
     # A large one-group QP stays with the full QP (faster there, lbmpc.ONE_GROUP_MAX_VARIABLES).
     assert build(horizon=lb.ONE_GROUP_MAX_VARIABLES)._dq is None
-    mp = pytest.MonkeyPatch()
-    mp.setattr(lb, "_decoupled_qp", lambda *args, **kw: None)
-    try:
-        b = build()
-    finally:
-        mp.undo()
-    assert b._dq is None
+    b = _full_path(build)
     rng = np.random.default_rng(12)
     for _ in range(20):
         x = rng.uniform([-1.8, -1.2], [1.8, 1.2])
