@@ -286,34 +286,17 @@ class QPSolver(ABC):
         set up without simple bounds raises.
         """
         n, m = self._n, self._m
-        changed: set[str] = set()
-        if W is not None:
-            np.copyto(self._W, as_matrix(W, "W", n, n))
-            changed.add("W")
-        if v is not None:
-            np.copyto(self._v, as_vector(v, "v", n))
-            changed.add("v")
-        if U is not None:
-            np.copyto(self._U, as_matrix(U, "U", m, n))
-            changed.add("U")
-        if b_L is not None:
-            np.copyto(self._bL, _bound_vector(b_L, "b_L", m, -np.inf))
-            changed.add("b_L")
-        if b_U is not None:
-            np.copyto(self._bU, _bound_vector(b_U, "b_U", m, np.inf))
-            changed.add("b_U")
         if (lb is not None or ub is not None) and not self._has_bounds:
             raise ValueError("lb/ub cannot be updated: the solver was set up without bounds")
-        if lb is not None:
-            np.copyto(self._lb, _bound_vector(lb, "lb", n, -np.inf))
-            changed.add("lb")
-        if ub is not None:
-            np.copyto(self._ub, _bound_vector(ub, "ub", n, np.inf))
-            changed.add("ub")
-        if changed & {"b_L", "b_U", "lb", "ub"}:
-            self._sanitise_bounds()
-        if changed:
-            self._update(changed)
+        self._update_fast(
+            W=None if W is None else as_matrix(W, "W", n, n),
+            v=None if v is None else as_vector(v, "v", n),
+            b_L=None if b_L is None else _bound_vector(b_L, "b_L", m, -np.inf),
+            b_U=None if b_U is None else _bound_vector(b_U, "b_U", m, np.inf),
+            U=None if U is None else as_matrix(U, "U", m, n),
+            lb=None if lb is None else _bound_vector(lb, "lb", n, -np.inf),
+            ub=None if ub is None else _bound_vector(ub, "ub", n, np.inf),
+        )
 
     def _update_fast(
         self,
@@ -321,28 +304,25 @@ class QPSolver(ABC):
         v: FloatArray | None = None,
         b_L: FloatArray | None = None,
         b_U: FloatArray | None = None,
+        U: FloatArray | None = None,
+        lb: FloatArray | None = None,
+        ub: FloatArray | None = None,
     ) -> None:
         """:meth:`update` without argument checks, for callers that validated once.
 
         Internal hot path (the LBMPC controller's per-step update): the arrays must be
-        float64 with the set-up shapes, finite (``W``, ``v``) or NaN-free (bounds);
-        nothing is checked here. Same effect as :meth:`update` otherwise (copied into
-        the buffers, crossed bounds recorded, one backend update).
+        float64 with the set-up shapes, finite (``W``, ``v``, ``U``) or NaN-free
+        (bounds; ``lb``/``ub`` only on a solver set up with them); nothing is checked
+        here. Copied into the buffers, crossed bounds recorded, one backend update.
         """
         changed: set[str] = set()
-        if W is not None:
-            np.copyto(self._W, W)
-            changed.add("W")
-        if v is not None:
-            np.copyto(self._v, v)
-            changed.add("v")
-        if b_L is not None:
-            np.copyto(self._bL, b_L)
-            changed.add("b_L")
-        if b_U is not None:
-            np.copyto(self._bU, b_U)
-            changed.add("b_U")
-        if b_L is not None or b_U is not None:
+        for name, value, buf in (("W", W, self._W), ("v", v, self._v), ("U", U, self._U),
+                                 ("b_L", b_L, self._bL), ("b_U", b_U, self._bU),
+                                 ("lb", lb, self._lb), ("ub", ub, self._ub)):
+            if value is not None:
+                np.copyto(buf, value)
+                changed.add(name)
+        if changed & {"b_L", "b_U", "lb", "ub"}:
             self._sanitise_bounds()
         if changed:
             self._update(changed)
