@@ -160,6 +160,27 @@ def _bound_vector(value: ArrayLike | None, name: str, length: int, fill: float) 
     return arr
 
 
+def _row_multipliers(
+    dual: FloatArray, eq_sign: float, m: int, n: int, has_bounds: bool, eq: np.ndarray,
+    lo: np.ndarray, hi: np.ndarray, blo: np.ndarray, bhi: np.ndarray,
+) -> tuple[FloatArray, FloatArray | None]:
+    """Multipliers ``(y, z)`` in the common convention from a backend's stacked one-sided
+    constraints: equality rows ``eq`` (sign ``eq_sign``), then ``U x ≥ b_L`` on ``lo``,
+    ``U x ≤ b_U`` on ``hi``, ``x ≥ lb`` on ``blo`` and ``x ≤ ub`` on ``bhi``, in that order,
+    with non-negative multipliers of the one-sided blocks."""
+    k = np.cumsum([0, len(eq), len(lo), len(hi), len(blo), len(bhi)])
+    y = np.zeros(m)
+    y[eq] = eq_sign * dual[k[0]:k[1]]
+    y[lo] -= dual[k[1]:k[2]]
+    y[hi] += dual[k[2]:k[3]]
+    z = None
+    if has_bounds:
+        z = np.zeros(n)
+        z[blo] -= dual[k[3]:k[4]]
+        z[bhi] += dual[k[4]:k[5]]
+    return y, z
+
+
 class QPSolver(ABC):
     """Persistent dense QP solver: set up once, then ``update`` and ``solve``.
 
@@ -685,17 +706,8 @@ class QuadprogSolver(QPSolver):
             return status, None, 0, elapsed, None, None
         elapsed = time.perf_counter() - t0
         # Back to the common sign convention W x + v + U'y + z = 0.
-        k = np.cumsum([0, len(self._eq), len(self._lo), len(self._hi), len(self._blo),
-                       len(self._bhi)])
-        y = np.zeros(self._m)
-        y[self._eq] = -lag[k[0]:k[1]]
-        y[self._lo] -= lag[k[1]:k[2]]
-        y[self._hi] += lag[k[2]:k[3]]
-        z = None
-        if self._has_bounds:
-            z = np.zeros(n)
-            z[self._blo] -= lag[k[3]:k[4]]
-            z[self._bhi] += lag[k[4]:k[5]]
+        y, z = _row_multipliers(np.asarray(lag), -1.0, self._m, n, self._has_bounds,
+                                self._eq, self._lo, self._hi, self._blo, self._bhi)
         return QPStatus.OPTIMAL, np.asarray(x), int(iters[0]), elapsed, y, z
 
 
@@ -886,17 +898,8 @@ class ClarabelSolver(QPSolver):
         status = self._status_map.get(sol.status, QPStatus.NUMERICAL_ERROR)
         if status not in _SUCCESS:
             return status, None, int(sol.iterations), elapsed, None, None
-        dual = np.asarray(sol.z, dtype=np.float64)
-        k = np.cumsum([0, len(eqi), len(lo), len(hi), len(blo), len(bhi)])
-        y = np.zeros(m)
-        y[eqi] = dual[k[0]:k[1]]
-        y[lo] -= dual[k[1]:k[2]]
-        y[hi] += dual[k[2]:k[3]]
-        z = None
-        if self._has_bounds:
-            z = np.zeros(n)
-            z[blo] -= dual[k[3]:k[4]]
-            z[bhi] += dual[k[4]:k[5]]
+        y, z = _row_multipliers(np.asarray(sol.z, dtype=np.float64), 1.0, m, n,
+                                self._has_bounds, eqi, lo, hi, blo, bhi)
         return status, np.array(sol.x, dtype=np.float64), int(sol.iterations), elapsed, y, z
 
 
