@@ -57,12 +57,18 @@ def test_quadrotor_is_detected_as_three_axes() -> None:
 
 
 def test_omega_rows_touch_one_axis_and_its_theta() -> None:
-    T = make_quadrotor_controller("lbmpc").params.terminal
+    params = make_quadrotor_controller("lbmpc").params
+    T, S = params.terminal, params.terminal_shift
+    assert S is not None
     axis_of = np.empty(10, dtype=int)
     for a, states in enumerate(quad.AXES):
         axis_of[list(states)] = a
-    for row in T.F:
+    for row, shift in zip(T.F, S, strict=True):
         axes = set(axis_of[np.flatnonzero(row[:10])]) | set(np.flatnonzero(row[10:]).tolist())
+        if not axes:
+            # "u_s(θ) ∈ U_t": no (x, θ) for the quadrotor, but it moves with the input box.
+            assert np.any(shift)
+            continue
         assert len(axes) == 1, row
 
 

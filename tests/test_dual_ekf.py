@@ -9,6 +9,7 @@ from lbmpc.dual_ekf import (
     DEFAULT_DELTA,
     DualEKF,
     EKFTuning,
+    MeasurementScreen,
     check_observer_stability,
     joint_observability,
     observer_gain,
@@ -22,6 +23,8 @@ MODEL = nominal_model()
 ORACLE = quadrotor_oracle()
 K_HAT = observer_gain_quadrotor()
 U_HOVER = np.array([0.0, 0.0, HOVER_THRUST])
+#: No gate: the tests of the equations use innovations far beyond any realistic one.
+NO_GATE = MeasurementScreen(gate_sigma=np.inf, reinit_after=0)
 
 
 def exciting_inputs(n_steps: int, seed: int = 0) -> np.ndarray:
@@ -177,7 +180,7 @@ def test_one_step_matches_equations() -> None:
     P2 = 1e-3 * rng.standard_normal((10, 12))
     t2 = EKFTuning(t.Xi, P2, t.P3_0, t.Upsilon, t.delta)
     x0, b0 = rng.standard_normal(10), 0.3 * ORACLE.beta_max
-    ekf = DualEKF(MODEL, ORACLE, K_HAT, t2, x_hat0=x0, beta0=b0)
+    ekf = DualEKF(MODEL, ORACLE, K_HAT, t2, x_hat0=x0, beta0=b0, screen=NO_GATE)
     y, u = rng.standard_normal(5), U_HOVER + 0.1
     F, H, z = ORACLE.matrices(b0)
     C, Xi = MODEL.C, t.Xi
@@ -240,24 +243,42 @@ def test_inflated_upsilon_never_leaves_bounds() -> None:
     assert np.linalg.eigvalsh(ekf.P3).min() >= 0 and np.allclose(ekf.P3, ekf.P3.T)
 
 
-def test_nan_measurement_is_a_prediction_step() -> None:
+def test_a_missing_channel_is_left_out_and_the_others_are_used() -> None:
+    """A NaN on one channel drops that row of C from (19)–(25); all NaN: prediction only."""
     t = quadrotor_ekf_tuning()
-    ekf = DualEKF(MODEL, ORACLE, K_HAT, t, x_hat0=np.ones(10), beta0=0.5 * ORACLE.beta_max)
+    ekf = DualEKF(MODEL, ORACLE, K_HAT, t, x_hat0=np.ones(10), beta0=0.5 * ORACLE.beta_max,
+                  screen=NO_GATE)
     ekf.update(np.zeros(5), U_HOVER)  # make P2 non-zero
     x, b, P2, P3 = ekf.x_hat, ekf.beta, ekf.P2, ekf.P3
     y = np.zeros(5)
     y[2] = np.nan
     xh, bh = ekf.update(y, U_HOVER)
-    AF, BH, kz = (MODEL.A + ORACLE.matrices(b)[0], MODEL.B + ORACLE.matrices(b)[1],
-                  MODEL.k + ORACLE.matrices(b)[2])
-    np.testing.assert_allclose(xh, AF @ x + BH @ U_HOVER + kz)
+    F, H, z = ORACLE.matrices(b)
+    AF, BH, kz = MODEL.A + F, MODEL.B + H, MODEL.k + z
+    keep = np.array([0, 1, 3, 4])
+    Cs, Xs = MODEL.C[keep], t.Xi[np.ix_(keep, keep)]
+    zeta = y[keep] - Cs @ x
+    L = P2.T @ Cs.T @ np.linalg.inv(Xs)
+    np.testing.assert_allclose(xh, AF @ x + BH @ U_HOVER + kz + K_HAT[:, keep] @ zeta,
+                               atol=1e-12)
+    np.testing.assert_allclose(bh, np.clip(b + L @ zeta, ORACLE.beta_min, ORACLE.beta_max),
+                               atol=1e-15)
+    np.testing.assert_allclose(ekf.P2, AF @ P2 + ORACLE.jacobian(x, U_HOVER) @ P3
+                               - K_HAT[:, keep] @ Xs @ L.T, atol=1e-14)
+    assert ekf.last_rejected and ekf.n_rejected == 1 and ekf.last_n_rejected == 1
+    assert ekf.last_status == ("accepted", "accepted", "missing", "accepted", "accepted")
+    assert "x2" not in ekf.last_message and "y2 missing" in ekf.last_message
+    # Nothing usable: a prediction only.
+    x, b, P2, P3 = ekf.x_hat, ekf.beta, ekf.P2, ekf.P3
+    F, H, z = ORACLE.matrices(b)
+    xh, bh = ekf.update(np.full(5, np.inf), U_HOVER)
+    np.testing.assert_allclose(xh, (MODEL.A + F) @ x + (MODEL.B + H) @ U_HOVER + MODEL.k + z)
     np.testing.assert_array_equal(bh, b)
-    np.testing.assert_allclose(ekf.P2, AF @ P2 + ORACLE.jacobian(x, U_HOVER) @ P3)
-    assert ekf.last_rejected and ekf.n_rejected == 1
-    ekf.update(np.full(5, np.inf), U_HOVER)
-    assert ekf.n_rejected == 2 and np.all(np.isfinite(ekf.x_hat)) and np.all(np.isfinite(ekf.P3))
+    np.testing.assert_allclose(ekf.P2, (MODEL.A + F) @ P2 + ORACLE.jacobian(x, U_HOVER) @ P3)
+    assert ekf.n_rejected == 2 and ekf.channel_counts["missing"] == 6
+    assert np.all(np.isfinite(ekf.x_hat)) and np.all(np.isfinite(ekf.P3))
     ekf.update(np.zeros(5), U_HOVER)
-    assert not ekf.last_rejected
+    assert not ekf.last_rejected and ekf.last_message == ""
 
 
 def test_learning_off_freezes_beta() -> None:
@@ -339,14 +360,16 @@ def test_huge_finite_measurement_is_rejected_and_never_poisons_the_loop(outlier)
     assert np.all(u >= quad.U_LOWER) and np.all(u <= quad.U_UPPER)
 
 
-def test_innovation_gate_must_be_positive():
-    from lbmpc import quadrotor as quad
-    from lbmpc.dual_ekf import DualEKF, quadrotor_ekf_tuning
-    from lbmpc.oracle import quadrotor_oracle
-
-    with pytest.raises(ValueError, match="innovation_gate must be finite and > 0"):
-        DualEKF(quad.nominal_model(), quadrotor_oracle(), quad.observer_gain_quadrotor(),
-                quadrotor_ekf_tuning(), innovation_gate=0.0)
+def test_screen_arguments_are_checked() -> None:
+    with pytest.raises(ValueError, match="gate_sigma must be > 0"):
+        MeasurementScreen(gate_sigma=0.0)
+    with pytest.raises(ValueError, match="reinit_window must be an integer >= 2"):
+        MeasurementScreen(reinit_window=1)
+    with pytest.raises(ValueError, match="noise_std must be >= 0"):
+        MeasurementScreen(noise_std=[-1.0, 0, 0, 0, 0])
+    with pytest.raises(ValueError, match=r"screen.noise_std must have shape \(5,\)"):
+        DualEKF(MODEL, ORACLE, K_HAT, quadrotor_ekf_tuning(),
+                screen=MeasurementScreen(noise_std=np.ones(4)))
 
 
 def test_failing_custom_estimator_does_not_raise_out_of_step():

@@ -180,8 +180,14 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
             return {name: len(getattr(K, name).signatures) for name in K.__all__
                     if hasattr(getattr(K, name), "signatures")}
         ctrl = make_quadrotor_controller("lbmpc")
+        make_quadrotor_controller("lbmpc", preset="paper")
         # The constructor has loaded every kernel: the first period compiles nothing.
-        assert all(c == 1 for c in counts().values()), counts()
+        # (Kernels only ever called from other kernels have no signature of their own.)
+        loaded = counts()
+        # rows_hold is the path of a U that is not a box.
+        unused = {"screen_measurement", "propagate_error_covariance", "rows_hold"}
+        assert all(c == 1 for k, c in loaded.items() if k not in unused), loaded
+        assert all(c <= 1 for c in loaded.values()), loaded
         for kind in ("lbmpc", "linear"):
             ctrl = make_quadrotor_controller(kind)
             sim = QuadrotorSimulator(seed=1)
@@ -199,7 +205,7 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
             ro = np.array(y)
             ro.setflags(write=False)
             ctrl.step(ro, np.array([0, 0, 1]))  # read-only and integer inputs are copied
-        assert all(c == 1 for c in counts().values()), counts()
+        assert counts() == loaded, counts()
     """)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300)

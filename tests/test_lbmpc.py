@@ -322,7 +322,7 @@ def test_bad_arguments_raise_nan_measurement_is_rejected() -> None:
 
 
 def test_infeasible_qp_falls_back_to_feedback_without_raising() -> None:
-    ctrl = _fresh("lbmpc")
+    ctrl = _fresh("lbmpc", recovery=False)
     x = hover(2.5)  # outside X: x̄_1 ∈ X ⊖ D cannot hold (no input moves x̄_1[0])
     info = ctrl.solve_at(x, SP, np.zeros(12))
     assert info.status is StepStatus.FALLBACK_FEEDBACK and info.qp_status == "infeasible"
@@ -382,7 +382,7 @@ def test_same_inputs_same_run() -> None:
 def test_tube_tightening_option() -> None:
     """The original tube tightening: with the facts' D, U ⊖ K R_i is empty (i ≥ 6), so the
     QP is infeasible and the controller falls back; with D/5 it is feasible and tighter."""
-    full = _fresh("linear", tightening="tube")
+    full = _fresh("linear", tightening="tube", recovery=False)
     assert full.solve_at(hover(), SP, np.zeros(12)).status is StepStatus.FALLBACK_FEEDBACK
     ctrl = _fresh("linear", tightening="tube", disturbance_scale=0.2)
     info = ctrl.solve_at(hover(-1.0), SP, np.zeros(12))
@@ -466,7 +466,7 @@ def test_horizon_option_and_quadrotor_make_controller() -> None:
 
 
 def test_learning_switch_mid_run_freezes_and_releases_beta():
-    ctrl = quad.make_controller("linear")
+    ctrl = quad.make_controller("linear", preset="paper")  # β7 learns (not frozen)
     assert ctrl.learning is False
     y0 = quad.nominal_model().C @ np.r_[0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0]
     ctrl.reset(y0)
@@ -584,7 +584,7 @@ class _BadBetaEKF(DualEKF):
 
 @pytest.mark.parametrize("bad", ["long", "short", "nan", "raise"])
 def test_a_bad_beta_keeps_the_last_one_used(bad: str) -> None:
-    base = quad.make_controller("lbmpc")
+    base = quad.make_controller("lbmpc", preset="paper")
     e = base.estimator
     est = _BadBetaEKF(e._model, e._oracle, e._K, e._tuning)
     ctrl = LBMPCController(base.params, est, base.oracle)

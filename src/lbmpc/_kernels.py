@@ -25,20 +25,31 @@ from numba import njit
 from lbmpc._validation import FloatArray
 
 __all__ = [
+    "CH_ACCEPTED",
+    "CH_GATED",
+    "CH_IMPLAUSIBLE",
+    "CH_MISSING",
+    "CH_STALE",
     "EKF_BAD_INPUT",
     "EKF_CLIPPED",
     "EKF_DISCARDED",
+    "EKF_REINIT",
     "EKF_REJECTED",
     "EKF_REPAIR",
+    "EKF_STATE_CLIPPED",
     "STAGE_CROSSED",
     "STAGE_FIXED_VIOLATED",
     "dual_ekf_update",
+    "input_box",
     "learned_block",
     "learned_target",
     "owned",
     "plan_and_objective",
+    "propagate_error_covariance",
     "refresh_groups",
     "rows_hold",
+    "rows_hold_shifted",
+    "screen_measurement",
     "stacked_violation",
     "stage_vectors",
 ]
@@ -56,11 +67,20 @@ def owned(a: object, dtype: type = np.float64) -> np.ndarray:
     return np.array(a, dtype=dtype, order="C", copy=True)
 
 #: Flags returned by :func:`dual_ekf_update` (bits).
-EKF_REJECTED = 1  # measurement rejected (non-finite or outlier): prediction-only step
+EKF_REJECTED = 1  # at least one channel rejected (missing, implausible, stale or gated)
 EKF_CLIPPED = 2  # bound() of eq. (25) was active
 EKF_REPAIR = 4  # the new P3 is not positive definite (Cholesky failed): caller repairs it
 EKF_DISCARDED = 8  # the update overflowed and was replaced by a prediction-only step
 EKF_BAD_INPUT = 16  # u has a non-finite entry: nothing was changed
+EKF_REINIT = 32  # a channel has been gated out ``reinit_after`` times in a row: re-initialise
+EKF_STATE_CLIPPED = 64  # a state estimate (e.g. a disturbance) was clipped into its bounds
+
+#: Per-channel screening codes written by :func:`dual_ekf_update` into ``status``.
+CH_ACCEPTED = 0
+CH_MISSING = 1  # non-finite value (dropout)
+CH_IMPLAUSIBLE = 2  # outside the channel's plausibility bounds
+CH_STALE = 3  # bit-identical to the previous sample ``stale_after`` times in a row
+CH_GATED = 4  # innovation beyond ``gate`` standard deviations of its prediction
 
 #: Flags returned by :func:`stage_vectors` (bits).
 STAGE_CROSSED = 1  # some row has b_L > b_U (written as b_L = b_U)
@@ -70,10 +90,19 @@ STAGE_FIXED_VIOLATED = 2  # a row that μ cannot move is violated at x̂
 # ----------------------------------------------------------------------------- helpers
 @_jit
 def _is_positive_definite(S: FloatArray) -> bool:
-    """Whether the Cholesky factorisation of symmetric ``S`` succeeds (as LAPACK potrf)."""
+    """Whether the Cholesky factorisation of symmetric ``S`` succeeds (as LAPACK potrf),
+    on its support: rows and columns that are exactly zero (frozen parameters, with zero
+    prior variance and random walk) are left out."""
     p = S.shape[0]
     L = np.zeros((p, p))
     for j in range(p):
+        zero = True
+        for k in range(p):
+            if S[j, k] != 0.0:
+                zero = False
+                break
+        if zero:
+            continue
         d = S[j, j]
         for k in range(j):
             d -= L[j, k] * L[j, k]
@@ -97,6 +126,54 @@ def _all_finite(a: FloatArray) -> bool:
     return True
 
 
+@_jit
+def _masked_inverse(Xi: FloatArray, acc: np.ndarray, out: FloatArray) -> bool:
+    """Inverse of the accepted block of Ξ into ``out`` (zeros on rejected rows/columns).
+
+    Gauss–Jordan with partial pivoting on the accepted channels only (a handful of
+    them); False if that block is singular.
+    """
+    ny = Xi.shape[0]
+    idx = np.empty(ny, dtype=np.int64)
+    k = 0
+    for r in range(ny):
+        if acc[r]:
+            idx[k] = r
+            k += 1
+    M = np.zeros((k, 2 * k))
+    for a in range(k):
+        for b in range(k):
+            M[a, b] = Xi[idx[a], idx[b]]
+        M[a, k + a] = 1.0
+    for col in range(k):
+        piv = col
+        best = abs(M[col, col])
+        for r in range(col + 1, k):
+            if abs(M[r, col]) > best:
+                best, piv = abs(M[r, col]), r
+        if not best > 0.0:
+            return False
+        if piv != col:
+            for j in range(2 * k):
+                t = M[col, j]
+                M[col, j] = M[piv, j]
+                M[piv, j] = t
+        d = M[col, col]
+        for j in range(2 * k):
+            M[col, j] /= d
+        for r in range(k):
+            if r != col:
+                f = M[r, col]
+                if f != 0.0:
+                    for j in range(2 * k):
+                        M[r, j] -= f * M[col, j]
+    out[:, :] = 0.0
+    for a in range(k):
+        for b in range(k):
+            out[idx[a], idx[b]] = M[a, k + b]
+    return True
+
+
 # ----------------------------------------------------------------------------- dual EKF
 @_jit
 def _predict_only(Z: FloatArray, ABk: FloatArray) -> None:
@@ -112,22 +189,130 @@ def _predict_only(Z: FloatArray, ABk: FloatArray) -> None:
 
 
 @_jit
+def screen_measurement(
+    y: FloatArray, x_hat: FloatArray, C: FloatArray, Pe: FloatArray, R_meas: FloatArray,
+    gate: float, y_lo: FloatArray, y_hi: FloatArray, y_prev: FloatArray,
+    same_count: np.ndarray, stale_after: int, reject_run: np.ndarray, zeta: FloatArray,
+    status: np.ndarray,
+) -> int:
+    """Per-channel screening of ``y`` against the prediction ``C x̂``; returns the number
+    of accepted channels.
+
+    Writes the innovation ``zeta`` (eq. 20; 0 on rejected channels) and the channel codes
+    ``status`` (``CH_*``). A channel is *missing* if non-finite, *implausible* outside
+    ``[y_lo, y_hi]``, *stale* if bit-identical to the previous sample ``stale_after``
+    times in a row (0 disables), *gated* if ``|ζ_r| > gate·σ_r`` with
+    ``σ_r² = (C Pe C')_rr + R_meas_r`` (the predicted innovation variance of the state
+    observer plus the sensor noise). ``same_count`` and ``reject_run`` (consecutive
+    gated samples) are updated; ``y_prev`` becomes ``y``.
+    """
+    ny, n = C.shape
+    n_acc = 0
+    for r in range(ny):
+        v = y[r]
+        if v == y_prev[r]:
+            same_count[r] += 1
+        else:
+            same_count[r] = 0
+        y_prev[r] = v
+        s = v
+        for c in range(n):
+            s -= C[r, c] * x_hat[c]
+        code = CH_ACCEPTED
+        if not math.isfinite(v):
+            code = CH_MISSING
+        elif v < y_lo[r] or v > y_hi[r]:
+            code = CH_IMPLAUSIBLE
+        elif stale_after > 0 and same_count[r] >= stale_after:
+            code = CH_STALE
+        else:
+            var = R_meas[r]
+            for a in range(n):
+                ca = C[r, a]
+                if ca != 0.0:
+                    for b in range(n):
+                        var += ca * Pe[a, b] * C[r, b]
+            if not abs(s) <= gate * math.sqrt(max(var, 0.0)):  # NaN is gated out too
+                code = CH_GATED
+        status[r] = code
+        if code == CH_ACCEPTED:
+            zeta[r] = s
+            reject_run[r] = 0
+            n_acc += 1
+        else:
+            zeta[r] = 0.0
+            if code == CH_GATED:
+                reject_run[r] += 1
+    return n_acc
+
+
+@_jit
+def propagate_error_covariance(
+    Pe: FloatArray, AF: FloatArray, K_hat: FloatArray, C: FloatArray, status: np.ndarray,
+    W: FloatArray, R_meas: FloatArray,
+) -> None:
+    """``Pe ← Φ Pe Φ' + W + K̂_s diag(R) K̂_s'`` in place, ``Φ = (A+F) − K̂_s C``.
+
+    ``K̂_s`` is K̂ with the columns of rejected channels zeroed: the error covariance of
+    the state observer (19) given which channels were used. Symmetrised.
+    """
+    n, ny = K_hat.shape
+    Phi = np.empty((n, n))
+    for i in range(n):
+        for j in range(n):
+            s = AF[i, j]
+            for r in range(ny):
+                if status[r] == CH_ACCEPTED:
+                    s -= K_hat[i, r] * C[r, j]
+            Phi[i, j] = s
+    T = np.zeros((n, n))
+    for i in range(n):
+        for k in range(n):
+            a = Phi[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    T[i, j] += a * Pe[k, j]
+    for i in range(n):
+        for j in range(i, n):
+            s = W[i, j]
+            for k in range(n):
+                s += T[i, k] * Phi[j, k]
+            for r in range(ny):
+                if status[r] == CH_ACCEPTED:
+                    s += K_hat[i, r] * R_meas[r] * K_hat[j, r]
+            Pe[i, j] = s
+            Pe[j, i] = s
+
+
+@_jit
 def dual_ekf_update(
     Z: FloatArray, ABk: FloatArray, ABk0: FloatArray, P3: FloatArray, beta: FloatArray,
     y: FloatArray, u: FloatArray, C: FloatArray, K_hat: FloatArray, CtXi: FloatArray,
-    Xi_inv: FloatArray, gate: float, delta: float, Ups: FloatArray, beta_min: FloatArray,
+    Xi: FloatArray, Xi_diagonal: bool, delta: float, Ups: FloatArray, beta_min: FloatArray,
     beta_max: FloatArray, o_param: np.ndarray, o_row: np.ndarray, o_col: np.ndarray,
-    o_scale: FloatArray, learning: bool,
+    o_scale: FloatArray, learning: bool, Pe: FloatArray, W: FloatArray, R_meas: FloatArray,
+    gate: float, y_lo: FloatArray, y_hi: FloatArray, y_prev: FloatArray,
+    same_count: np.ndarray, stale_after: int, reject_run: np.ndarray, reinit_after: int,
+    status: np.ndarray, x_lo: FloatArray, x_hi: FloatArray,
 ) -> int:
-    """One step of eq. (19)–(25) in place; returns the ``EKF_*`` flags.
+    """One step of eq. (19)–(25) in place, with per-channel screening; returns ``EKF_*`` flags.
 
     ``Z`` ((n+m+1) × (1+p)) holds ``[x̂ P2; u 0; 1 0]``, ``ABk`` the learned model
     ``[A+F | B+H | k+z]`` at β (refreshed here when β changes, from ``ABk0`` and the
     oracle's coordinate arrays: entry e adds ``o_scale[e]·β[o_param[e]]`` at
-    ``(o_row[e], o_col[e])``), ``CtXi = C'Ξ⁻¹``. A rejected measurement makes the step a
-    prediction only (ζ = 0, L = 0); an update with a non-finite result is replaced by
-    the prediction (or, if that overflows too, leaves x̂ as it was), learning on or off. Every right-hand
-    side uses step-n quantities.
+    ``(o_row[e], o_col[e])``), ``CtXi = C'Ξ⁻¹``.
+
+    Screening (:func:`screen_measurement`): the rejected channels are left out of the
+    update as if they had not been measured (ζ_r = 0, row r of C dropped from (21)–(23),
+    ``L = P2' C_s' Ξ_s⁻¹`` with Ξ_s the accepted block of Ξ). With no channel accepted
+    the step is a prediction only (ζ = 0, L = 0). ``Pe`` (the state observer's error
+    covariance, for the gate) is propagated with the channels used
+    (:func:`propagate_error_covariance`). After the update x̂ is clipped into
+    ``[x_lo, x_hi]`` (±inf for ordinary states; the bounds of disturbance states).
+
+    An update with a non-finite result is replaced by the prediction (or, if that
+    overflows too, leaves x̂ as it was), learning on or off. Every right-hand side uses
+    step-n quantities.
     """
     n, ny = K_hat.shape
     m = u.shape[0]
@@ -138,19 +323,18 @@ def dual_ekf_update(
             return EKF_BAD_INPUT
     for i in range(m):
         Z[n + i, 0] = u[i]
-    # (20) ζ = y − C x̂ and the normalised innovation ζ'Ξ⁻¹ζ (the outlier gate).
     zeta = np.empty(ny)
-    for r in range(ny):
-        s = y[r]
-        for c in range(n):
-            s -= C[r, c] * Z[c, 0]
-        zeta[r] = s
-    nis = 0.0
-    for r in range(ny):
-        for c in range(ny):
-            nis += zeta[r] * Xi_inv[r, c] * zeta[c]
-    accept = nis <= gate  # False for NaN
-    flags = 0 if accept else EKF_REJECTED
+    x_hat = np.empty(n)
+    for i in range(n):
+        x_hat[i] = Z[i, 0]
+    n_acc = screen_measurement(y, x_hat, C, Pe, R_meas, gate, y_lo, y_hi, y_prev,
+                               same_count, stale_after, reject_run, zeta, status)
+    flags = 0 if n_acc == ny else EKF_REJECTED
+    if reinit_after > 0:
+        for r in range(ny):
+            if reject_run[r] >= reinit_after:
+                flags |= EKF_REINIT
+    accept = n_acc > 0
     cols = 1 + p if learning else 1
     # [(A+F)x̂ + (B+H)u + k + z, (A+F)P2] = [A+F | B+H | k+z] Z (eq. 19, 22).
     XP = np.zeros((n, cols))
@@ -159,17 +343,19 @@ def dual_ekf_update(
             a = ABk[i, c]
             for j in range(cols):
                 XP[i, j] += a * Z[c, j]
+    ZC = np.zeros((ny, cols))
     if accept:
-        # ZC = [ζ, −C P2]: ζ of (20) and ΞL' = C P2 in one product.
-        ZC = np.empty((ny, cols))
+        # ZC = [ζ, −C_s P2]: ζ of (20) and Ξ_s L' = C_s P2 in one product (rejected rows 0).
         for r in range(ny):
+            if status[r] != CH_ACCEPTED:
+                continue
             ZC[r, 0] = zeta[r]
             for j in range(1, cols):
                 s = 0.0
                 for c in range(n):
                     s -= C[r, c] * Z[c, j]
                 ZC[r, j] = s
-        for i in range(n):  # + K̂ζ (19), − K̂ C P2 = − K̂ΞL' (22)
+        for i in range(n):  # + K̂ζ (19), − K̂ C_s P2 = − K̂Ξ_s L' (22)
             for r in range(ny):
                 g = K_hat[i, r]
                 for j in range(cols):
@@ -177,10 +363,12 @@ def dual_ekf_update(
     if not learning:
         if not _all_finite(XP):
             _predict_only(Z, ABk)
+            propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
             return flags | EKF_DISCARDED | EKF_REJECTED
         for i in range(n):
             Z[i, 0] = XP[i, 0]
-        return flags
+        propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
+        return flags | _clip_states(Z, x_lo, x_hi)
     # (24) M = ∂(F x̂ + H u + z)/∂β at (x̂, u); (22) adds M P3.
     M = np.zeros((n, p))
     for e in range(o_param.shape[0]):
@@ -190,7 +378,7 @@ def dual_ekf_update(
             a = M[i, k]
             for j in range(p):
                 XP[i, 1 + j] += a * P3[k, j]
-    # (23) P3 − LΞL' − δ P3 P3' + Υ, and (25) β + Lζ, with L = P2'C'Ξ⁻¹ (21).
+    # (23) P3 − LΞL' − δ P3 P3' + Υ, and (25) β + Lζ, with L = P2'C_s'Ξ_s⁻¹ (21).
     P3n = np.empty((p, p))
     for i in range(p):
         for j in range(p):
@@ -200,12 +388,30 @@ def dual_ekf_update(
             P3n[i, j] = P3[i, j] - delta * s + Ups[i, j]
     beta_new = beta.copy()
     if accept:
+        G = CtXi
+        if n_acc < ny:
+            G = np.zeros((n, ny))
+            if Xi_diagonal:
+                for c in range(n):
+                    for r in range(ny):
+                        if status[r] == CH_ACCEPTED:
+                            G[c, r] = CtXi[c, r]
+            else:
+                Xs = np.empty((ny, ny))
+                if _masked_inverse(Xi, status == CH_ACCEPTED, Xs):
+                    for c in range(n):
+                        for r in range(ny):
+                            s = 0.0
+                            for q in range(ny):
+                                s += C[q, c] * Xs[q, r]
+                            G[c, r] = s
         L = np.zeros((p, ny))
         for i in range(p):
             for c in range(n):
                 a = Z[c, 1 + i]
-                for r in range(ny):
-                    L[i, r] += a * CtXi[c, r]
+                if a != 0.0:
+                    for r in range(ny):
+                        L[i, r] += a * G[c, r]
         for i in range(p):
             s = beta[i]
             for r in range(ny):
@@ -227,6 +433,7 @@ def dual_ekf_update(
             P3n[j, i] = s
     if not (_all_finite(XP) and _all_finite(P3n) and _all_finite(beta_new)):
         _predict_only(Z, ABk)
+        propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
         return (flags & ~EKF_CLIPPED) | EKF_DISCARDED | EKF_REJECTED
     if not _is_positive_definite(P3n):
         flags |= EKF_REPAIR
@@ -236,6 +443,8 @@ def dual_ekf_update(
     for i in range(p):
         for j in range(p):
             P3[i, j] = P3n[i, j]
+    # Pe with the model of step n (the one the prediction used), before β moves.
+    propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
     if accept:
         for i in range(p):
             beta[i] = beta_new[i]
@@ -244,6 +453,19 @@ def dual_ekf_update(
                 ABk[i, c] = ABk0[i, c]
         for e in range(o_param.shape[0]):
             ABk[o_row[e], o_col[e]] += o_scale[e] * beta[o_param[e]]
+    return flags | _clip_states(Z, x_lo, x_hi)
+
+
+@_jit
+def _clip_states(Z: FloatArray, x_lo: FloatArray, x_hi: FloatArray) -> int:
+    """Clip x̂ (column 0 of Z) into ``[x_lo, x_hi]``; EKF_STATE_CLIPPED if it moved."""
+    flags = 0
+    for i in range(x_lo.shape[0]):
+        v = Z[i, 0]
+        c = min(max(v, x_lo[i]), x_hi[i])
+        if c != v:
+            Z[i, 0] = c
+            flags = EKF_STATE_CLIPPED
     return flags
 
 
@@ -449,15 +671,18 @@ def stage_vectors(
     SG: FloatArray, NV: FloatArray, v_out: FloatArray, E_b: FloatArray, lo_b: FloatArray,
     hi_b: FloatArray, n_rows: np.ndarray, blower: FloatArray, bupper: FloatArray,
     E_fixed: FloatArray, lo_fixed: FloatArray, hi_fixed: FloatArray, tol: float,
+    delta: FloatArray, Slo_b: FloatArray, Shi_b: FloatArray, Slo_f: FloatArray,
+    Shi_f: FloatArray,
 ) -> int:
     """The per-step data of the per-group QPs at ``x̂``; returns the ``STAGE_*`` flags.
 
     Cost vectors ``v_g = −2W₁'v₁``: the part of the β-independent rows from
     ``C_const`` (``v = C_constᵀ e_g``, ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``), plus
     the state rows' part from ``SG`` and ``NV`` (:func:`refresh_groups`). Row bounds
-    ``b = (lo, hi) − E x̂`` of each group's rows (30), a crossed pair written as
-    ``b_L = b_U``; and the check of the rows that μ cannot move
-    (``lo_fixed − tol ≤ E_fixed x̂ ≤ hi_fixed + tol``).
+    ``b = (lo + S_lo Δ, hi + S_hi Δ) − E x̂`` of each group's rows (30), a crossed pair
+    written as ``b_L = b_U``; and the check of the rows that μ cannot move
+    (``lo_fixed + S Δ − tol ≤ E_fixed x̂ ≤ hi_fixed + S Δ + tol``). Δ (``delta``) is the
+    bound-shift vector of :class:`lbmpc.condensing.ConstraintRows` (may be empty).
     """
     G, ne, nv = C_const.shape
     npd = S_idx.shape[1]
@@ -465,6 +690,7 @@ def stage_vectors(
     N = NV.shape[1]
     ns = NV.shape[3]
     n = x_hat.shape[0]
+    q = delta.shape[0]
     flags = 0
     e = np.zeros(ne)
     for a in range(G):
@@ -500,6 +726,11 @@ def stage_vectors(
             for c in range(n):
                 s += E_b[a, r, c] * x_hat[c]
             lo, hi = lo_b[a, r] - s, hi_b[a, r] - s
+            for c in range(q):
+                dc = delta[c]
+                if dc != 0.0:
+                    lo += Slo_b[a, r, c] * dc
+                    hi += Shi_b[a, r, c] * dc
             if lo > hi:
                 flags |= STAGE_CROSSED
                 lo = hi
@@ -509,7 +740,13 @@ def stage_vectors(
         s = 0.0
         for c in range(n):
             s += E_fixed[r, c] * x_hat[c]
-        if not (lo_fixed[r] - tol <= s <= hi_fixed[r] + tol):
+        lo, hi = lo_fixed[r], hi_fixed[r]
+        for c in range(q):
+            dc = delta[c]
+            if dc != 0.0:
+                lo += Slo_f[r, c] * dc
+                hi += Shi_f[r, c] * dc
+        if not (lo - tol <= s <= hi + tol):
             flags |= STAGE_FIXED_VIOLATED
     return flags
 
@@ -650,3 +887,39 @@ def plan_and_objective(
         d = theta[i] - theta_sp[i]
         total += theta_weight * d * d
     return total
+
+
+@_jit
+def rows_hold_shifted(F: FloatArray, h: FloatArray, S: FloatArray, delta: FloatArray,
+                      x: FloatArray, tol: float) -> bool:
+    """Whether ``F x ≤ h + S Δ + tol`` row by row (False for NaN)."""
+    q = delta.shape[0]
+    for r in range(F.shape[0]):
+        s = 0.0
+        for c in range(F.shape[1]):
+            s += F[r, c] * x[c]
+        b = h[r]
+        for c in range(q):
+            b += S[r, c] * delta[c]
+        if not s <= b + tol:
+            return False
+    return True
+
+
+@_jit
+def input_box(u_lo: FloatArray, u_hi: FloatArray, lim_lo: FloatArray, lim_hi: FloatArray,
+              d: FloatArray, lo_t: FloatArray, hi_t: FloatArray, delta: FloatArray) -> None:
+    """This step's box of the applied command and the bound shift Δ of the QP rows.
+
+    ``lo_t = clip(lim_lo, u_lo, u_hi)``, ``hi_t = clip(lim_hi, lo_t, u_hi)`` (U's box
+    intersected with the limits, never empty), and for the effective input ``u + d``:
+    ``Δ = (lo_t + d − u_lo, hi_t + d − u_hi)``.
+    """
+    m = u_lo.shape[0]
+    for i in range(m):
+        lo = min(max(u_lo[i], lim_lo[i]), u_hi[i])
+        hi = max(min(u_hi[i], lim_hi[i]), lo)
+        lo_t[i] = lo
+        hi_t[i] = hi
+        delta[i] = lo + d[i] - u_lo[i]
+        delta[m + i] = hi + d[i] - u_hi[i]

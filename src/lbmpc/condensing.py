@@ -251,12 +251,19 @@ class ConstraintRows:
 
     ``lo``/``hi`` entries may be ∓inf. ``labels`` names each row's origin (for info
     and tests), e.g. ``"X"``, ``"X-D"``, ``"U"``, ``"terminal"``.
+
+    ``S_lo``, ``S_hi`` (rows × q, optional) make the bounds move with a per-step vector
+    ``Δ ∈ R^q``: ``lo + S_lo Δ ≤ G w ≤ hi + S_hi Δ``. The controller uses them for a
+    time-varying input box (an estimated input disturbance, limits that depend on the
+    state): ``Δ = (Δ lower bounds, Δ upper bounds)`` of the box, ``q = 2m``.
     """
 
     G: FloatArray
     lo: FloatArray
     hi: FloatArray
     labels: tuple[str, ...]
+    S_lo: FloatArray | None = None
+    S_hi: FloatArray | None = None
 
     def __post_init__(self) -> None:
         G = as_matrix(self.G, "G")
@@ -267,10 +274,23 @@ class ConstraintRows:
             raise ValueError("constraint bounds must not be NaN")
         if len(self.labels) != r:
             raise ValueError(f"labels must have {r} entries, got {len(self.labels)}")
+        S_lo = np.zeros((r, 0)) if self.S_lo is None else as_matrix(self.S_lo, "S_lo", r, None)
+        S_hi = np.zeros_like(S_lo) if self.S_hi is None else as_matrix(self.S_hi, "S_hi", r, None)
+        if S_lo.shape != S_hi.shape:
+            raise ValueError(f"S_lo and S_hi must have the same shape, got {S_lo.shape} and "
+                             f"{S_hi.shape}")
         object.__setattr__(self, "G", frozen_array(G))
         object.__setattr__(self, "lo", frozen_array(lo))
         object.__setattr__(self, "hi", frozen_array(hi))
         object.__setattr__(self, "labels", tuple(self.labels))
+        object.__setattr__(self, "S_lo", frozen_array(S_lo))
+        object.__setattr__(self, "S_hi", frozen_array(S_hi))
+
+    @property
+    def n_shift(self) -> int:
+        """q, the length of the bound-shift vector Δ (0: fixed bounds)."""
+        assert self.S_lo is not None
+        return int(self.S_lo.shape[1])
 
 
 class ConstraintBuilder:
@@ -280,51 +300,66 @@ class ConstraintBuilder:
     ----------
     n, m, n_theta, horizon : int
         Dimensions.
+    n_shift : int, default 0
+        Length q of the bound-shift vector Δ (see :class:`ConstraintRows`).
     """
 
-    def __init__(self, n: int, m: int, n_theta: int, horizon: int) -> None:
+    def __init__(self, n: int, m: int, n_theta: int, horizon: int, n_shift: int = 0) -> None:
         self.n, self.m, self.n_theta, self.N = n, m, n_theta, horizon
+        self.n_shift = int(n_shift)
         self.width = horizon * n + horizon * m + n_theta
         self._G: list[FloatArray] = []
         self._lo: list[FloatArray] = []
         self._hi: list[FloatArray] = []
+        self._S_lo: list[FloatArray] = []
+        self._S_hi: list[FloatArray] = []
         self._labels: list[str] = []
 
-    def _append(self, G: FloatArray, lo: FloatArray, hi: FloatArray, label: str) -> None:
+    def _append(self, G: FloatArray, lo: FloatArray, hi: FloatArray, label: str,
+                S_lo: FloatArray | None, S_hi: FloatArray | None) -> None:
+        r, q = G.shape[0], self.n_shift
         self._G.append(G)
         self._lo.append(lo)
         self._hi.append(hi)
-        self._labels.extend([label] * G.shape[0])
+        self._S_lo.append(np.zeros((r, q)) if S_lo is None else as_matrix(S_lo, "S_lo", r, q))
+        self._S_hi.append(np.zeros((r, q)) if S_hi is None else as_matrix(S_hi, "S_hi", r, q))
+        self._labels.extend([label] * r)
 
     def state(
         self, i: int, F: FloatArray, lo: FloatArray, hi: FloatArray, label: str,
-        F_theta: FloatArray | None = None,
+        F_theta: FloatArray | None = None, S_lo: FloatArray | None = None,
+        S_hi: FloatArray | None = None,
     ) -> None:
-        """``lo ≤ F x̄_i (+ F_theta θ) ≤ hi`` for ``1 ≤ i ≤ N``."""
+        """``lo (+ S_lo Δ) ≤ F x̄_i (+ F_theta θ) ≤ hi (+ S_hi Δ)`` for ``1 ≤ i ≤ N``."""
         if not 1 <= i <= self.N:
             raise ValueError(f"state index must be in 1..{self.N}, got {i}")
         G = np.zeros((F.shape[0], self.width))
         G[:, (i - 1) * self.n : i * self.n] = F
         if F_theta is not None:
             G[:, self.width - self.n_theta :] = F_theta
-        self._append(G, lo, hi, label)
+        self._append(G, lo, hi, label, S_lo, S_hi)
 
-    def input(self, j: int, F: FloatArray, lo: FloatArray, hi: FloatArray, label: str) -> None:
-        """``lo ≤ F ǔ_j ≤ hi`` for ``0 ≤ j ≤ N−1``."""
+    def input(
+        self, j: int, F: FloatArray, lo: FloatArray, hi: FloatArray, label: str,
+        S_lo: FloatArray | None = None, S_hi: FloatArray | None = None,
+    ) -> None:
+        """``lo (+ S_lo Δ) ≤ F ǔ_j ≤ hi (+ S_hi Δ)`` for ``0 ≤ j ≤ N−1``."""
         if not 0 <= j < self.N:
             raise ValueError(f"input index must be in 0..{self.N - 1}, got {j}")
         G = np.zeros((F.shape[0], self.width))
         off = self.N * self.n + j * self.m
         G[:, off : off + self.m] = F
-        self._append(G, lo, hi, label)
+        self._append(G, lo, hi, label, S_lo, S_hi)
 
     def build(self) -> ConstraintRows:
         """The collected rows."""
+        q = self.n_shift
         if not self._G:
-            return ConstraintRows(np.zeros((0, self.width)), np.zeros(0), np.zeros(0), ())
+            return ConstraintRows(np.zeros((0, self.width)), np.zeros(0), np.zeros(0), (),
+                                  np.zeros((0, q)), np.zeros((0, q)))
         return ConstraintRows(
             np.vstack(self._G), np.concatenate(self._lo), np.concatenate(self._hi),
-            tuple(self._labels),
+            tuple(self._labels), np.vstack(self._S_lo), np.vstack(self._S_hi),
         )
 
 
@@ -473,6 +508,14 @@ class CondensedLBMPC:
         self._lo_fixed = np.asarray(constraints.lo[self._rows_fixed] - e_all[self._rows_fixed])
         self._hi_fixed = np.asarray(constraints.hi[self._rows_fixed] - e_all[self._rows_fixed])
         self.qp_labels = tuple(constraints.labels[i] for i in self._rows_qp)
+        self.fixed_labels = tuple(constraints.labels[i] for i in self._rows_fixed)
+        # Bound shifts of the per-step vector Δ (ConstraintRows), QP and fixed rows.
+        S_lo, S_hi = np.asarray(constraints.S_lo), np.asarray(constraints.S_hi)
+        self.n_shift = int(S_lo.shape[1])
+        self._S_lo = np.ascontiguousarray(S_lo[self._rows_qp])
+        self._S_hi = np.ascontiguousarray(S_hi[self._rows_qp])
+        self._S_lo_fixed = np.ascontiguousarray(S_lo[self._rows_fixed])
+        self._S_hi_fixed = np.ascontiguousarray(S_hi[self._rows_fixed])
         self._bL = np.empty(self._rows_qp.size)
         self._bU = np.empty(self._rows_qp.size)
         self._have_model = False
@@ -602,21 +645,55 @@ class CondensedLBMPC:
         d = x_hat - x_s
         return float(d @ self.Q @ d)
 
-    def bounds(self, x_hat: FloatArray) -> tuple[FloatArray, FloatArray]:
-        """Row bounds ``(b_L, b_U)`` of (30) at the estimate ``x̂`` (buffers, reused)."""
+    def _delta(self, delta: FloatArray | None) -> FloatArray | None:
+        if delta is None or self.n_shift == 0:
+            return None
+        d = np.asarray(delta, dtype=np.float64)
+        if d.shape != (self.n_shift,):
+            raise ValueError(f"delta must have shape ({self.n_shift},), got {d.shape}")
+        return d
+
+    def shifted_bounds(self, delta: FloatArray | None) -> tuple[FloatArray, FloatArray,
+                                                                  FloatArray, FloatArray]:
+        """``(lo, hi, lo_fixed, hi_fixed)`` of the QP and fixed rows at the shift Δ (fresh)."""
+        d = self._delta(delta)
+        if d is None:
+            return self._lo.copy(), self._hi.copy(), self._lo_fixed.copy(), self._hi_fixed.copy()
+        return (self._lo + self._S_lo @ d, self._hi + self._S_hi @ d,
+                self._lo_fixed + self._S_lo_fixed @ d, self._hi_fixed + self._S_hi_fixed @ d)
+
+    def bounds(self, x_hat: FloatArray,
+               delta: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Row bounds ``(b_L, b_U)`` of (30) at the estimate ``x̂`` (buffers, reused).
+
+        ``delta``: the bound-shift vector Δ of :class:`ConstraintRows` (None: zero).
+        """
         Ex = self._E @ x_hat
         np.subtract(self._lo, Ex, out=self._bL)
         np.subtract(self._hi, Ex, out=self._bU)
+        d = self._delta(delta)
+        if d is not None:
+            self._bL += self._S_lo @ d
+            self._bU += self._S_hi @ d
         return self._bL, self._bU
 
-    def fixed_rows_ok(self, x_hat: FloatArray, tol: float = 1e-9) -> bool:
-        """Whether the rows that μ cannot move (e.g. x̄_1 positions) hold at ``x̂``."""
+    def fixed_rows_ok(self, x_hat: FloatArray, tol: float = 1e-9,
+                      delta: FloatArray | None = None) -> bool:
+        """Whether the rows that μ cannot move (e.g. x̄_1 positions) hold at ``x̂`` (and Δ)."""
+        return self.fixed_violation(x_hat, delta) <= tol
+
+    def fixed_violation(self, x_hat: FloatArray, delta: FloatArray | None = None) -> float:
+        """Largest violation of the fixed rows at ``x̂`` (and Δ); 0 if none."""
         if self._rows_fixed.size == 0:
-            return True
+            return 0.0
         v = self._E_fixed @ x_hat
-        d = self._lo_fixed - v
-        np.maximum(d, v - self._hi_fixed, out=d)
-        return bool(d.max() <= tol)
+        lo, hi = self._lo_fixed, self._hi_fixed
+        d = self._delta(delta)
+        if d is not None:
+            lo = lo + self._S_lo_fixed @ d
+            hi = hi + self._S_hi_fixed @ d
+        viol = np.maximum(lo - v, v - hi)
+        return max(float(viol.max()), 0.0)
 
     def _qp_rows_violation(self, mu: FloatArray) -> float:
         """Largest violation of the QP rows by μ at the x̂ of the last :meth:`bounds` call.
@@ -634,21 +711,23 @@ class CondensedLBMPC:
         np.maximum(d, r, out=d)
         return max(float(d.max()), 0.0)
 
-    def violation(self, mu: FloatArray, x_hat: FloatArray) -> float:
-        """Largest violation of any row of (15) (QP and fixed rows) by μ at ``x̂``."""
+    def violation(self, mu: FloatArray, x_hat: FloatArray,
+                  delta: FloatArray | None = None) -> float:
+        """Largest violation of any row of (15) (QP and fixed rows) by μ at ``x̂`` (and Δ)."""
         worst = 0.0
+        dv = self._delta(delta)
         if self._rows_qp.size:
             Ex = self._E @ x_hat
             r = self.U @ mu
             r += Ex  # compare G w with the original bounds: one pass, no buffers touched
-            d = self._lo - r
-            np.maximum(d, r - self._hi, out=d)
+            lo, hi = self._lo, self._hi
+            if dv is not None:
+                lo = lo + self._S_lo @ dv
+                hi = hi + self._S_hi @ dv
+            d = lo - r
+            np.maximum(d, r - hi, out=d)
             worst = float(d.max())
-        if self._rows_fixed.size:
-            v = self._E_fixed @ x_hat
-            d = self._lo_fixed - v
-            np.maximum(d, v - self._hi_fixed, out=d)
-            worst = max(worst, float(d.max()))
+        worst = max(worst, self.fixed_violation(x_hat, delta))
         return max(worst, 0.0)
 
     # ------------------------------------------------------------------ plans

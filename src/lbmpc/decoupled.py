@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -27,7 +28,7 @@ import numpy as np
 from lbmpc import _kernels as _k
 from lbmpc._validation import FloatArray
 from lbmpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction, psd_sqrt
-from lbmpc.solvers import _SUCCESS, DAQPSolver, QPResult, QPStatus
+from lbmpc.solvers import _SUCCESS, DAQPSolver, QPResult, QPStatus, solve_soft_qp
 
 __all__ = ["DecoupledDAQP", "DecoupledQP", "find_groups"]
 
@@ -222,19 +223,27 @@ class DecoupledQP:
         E_b = np.zeros((G, self.r_max, n))
         lo_b = np.zeros((G, self.r_max))
         hi_b = np.zeros((G, self.r_max))
+        q = qp.n_shift
+        Slo_b = np.zeros((G, self.r_max, q))
+        Shi_b = np.zeros((G, self.r_max, q))
         row_idx = np.zeros((G, self.r_max), dtype=np.intp)
         for a, r_ in enumerate(self.rows):
             U_b[a, : r_.size] = qp.U[np.ix_(r_, mu_idx[a])]
             E_b[a, : r_.size] = qp._E[r_]
             lo_b[a, : r_.size] = qp._lo[r_]
             hi_b[a, : r_.size] = qp._hi[r_]
+            Slo_b[a, : r_.size] = qp._S_lo[r_]
+            Shi_b[a, : r_.size] = qp._S_hi[r_]
             row_idx[a, : r_.size] = r_
         self.U_b = U_b
         self._E_b, self._lo_b, self._hi_b = E_b, lo_b, hi_b
+        self._Slo_b, self._Shi_b = Slo_b, Shi_b
         self._n_rows = np.array([r_.size for r_ in self.rows], dtype=np.int64)
         self._row_idx = row_idx
         self._fixed = (np.ascontiguousarray(qp._E_fixed), np.ascontiguousarray(qp._lo_fixed),
-                       np.ascontiguousarray(qp._hi_fixed))
+                       np.ascontiguousarray(qp._hi_fixed), np.ascontiguousarray(qp._S_lo_fixed),
+                       np.ascontiguousarray(qp._S_hi_fixed))
+        self._zero_delta = np.zeros(q)
         self._ABk = np.ascontiguousarray(np.concatenate([A, B, k[:, None]], axis=1),
                                          dtype=np.float64)
         self.have_model = False
@@ -280,17 +289,20 @@ class DecoupledQP:
     def stage(
         self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray,
         v_out: FloatArray, blower: FloatArray, bupper: FloatArray, tol: float,
+        delta: FloatArray | None = None,
     ) -> int:
         """Per-group costs ``v_g`` and row bounds at ``x̂`` into the outputs (G, ·).
 
-        Returns the :data:`lbmpc._kernels.STAGE_CROSSED` /
-        :data:`~lbmpc._kernels.STAGE_FIXED_VIOLATED` flags (fixed rows checked to ``tol``).
+        ``delta`` is the bound-shift vector Δ of the rows (None: zero). Returns the
+        :data:`lbmpc._kernels.STAGE_CROSSED` / :data:`~lbmpc._kernels.STAGE_FIXED_VIOLATED`
+        flags (fixed rows checked to ``tol``).
         """
-        E_f, lo_f, hi_f = self._fixed
+        E_f, lo_f, hi_f, Slo_f, Shi_f = self._fixed
         return int(_k.stage_vectors(
             x_hat, x_s, u_s, theta_sp, self._S_idx, self._I_idx, self._T_idx, self._C_const,
             self._SG, self._NV, v_out, self._E_b, self._lo_b, self._hi_b, self._n_rows, blower,
-            bupper, E_f, lo_f, hi_f, tol))
+            bupper, E_f, lo_f, hi_f, tol, self._zero_delta if delta is None else delta,
+            self._Slo_b, self._Shi_b, Slo_f, Shi_f))
 
 
 class DecoupledDAQP:
@@ -336,6 +348,10 @@ class DecoupledDAQP:
                 raise ValueError(f"daqp setup failed with exit flag {flag}")
             self._models.append(mdl)
         self._sense0 = [np.zeros(r_.size, dtype=np.int32) for r_ in dq.rows]
+        #: Whether each group's last solve succeeded.
+        self.group_ok = np.zeros(G, dtype=bool)
+        #: Largest row violation of the last :meth:`recover`.
+        self.last_slack = 0.0
         self._mu_inv = dq._mu_inv
         # Row multipliers: the groups' rows concatenated ↔ the rows of the full QP.
         y_inv = np.empty(dq.qp.U.shape[0], dtype=np.intp)
@@ -353,8 +369,13 @@ class DecoupledDAQP:
                 raise ValueError(f"daqp update failed with exit flag {flag}")
 
     def solve(self) -> QPResult:
-        """Solve every group; the result of the full QP (infeasible if bounds crossed)."""
+        """Solve every group; the result of the full QP (infeasible if bounds crossed).
+
+        Every group is solved even if one fails: :attr:`group_ok` says which succeeded
+        and their solutions stay available (:meth:`assembled`, :meth:`recover`).
+        """
         if self.crossed:  # as QPSolver._sanitise_bounds: never handed to DAQP
+            self.group_ok[:] = False
             return QPResult(QPStatus.INFEASIBLE, None, float("nan"), 0, 0.0, self.name)
         t0 = time.perf_counter()
         out = [mdl.solve() for mdl in self._models]
@@ -362,26 +383,56 @@ class DecoupledDAQP:
         iters = 0
         fval = 0.0
         mu_g = self._mu_g
+        failed: QPStatus | None = None
         for a, r in enumerate(out):
             iters += int(r[3]["iterations"])
+            status = QPStatus.OPTIMAL
             if r[2] != 1:
                 status = _STATUS.get(int(r[2]), QPStatus.NUMERICAL_ERROR)
-                if status not in _SUCCESS:
-                    self.reset_warm_start()
-                    return QPResult(status, None, float("nan"), iters, elapsed, self.name)
-            mu_g[a] = r[0]
-            fval += r[1]
+            if status in _SUCCESS and _all_finite(np.asarray(r[0], dtype=np.float64)):
+                mu_g[a] = r[0]
+                fval += r[1]
+                self.group_ok[a] = True
+            else:
+                self.group_ok[a] = False
+                failed = failed or (status if status not in _SUCCESS
+                                    else QPStatus.NUMERICAL_ERROR)
+                self._models[a].update(sense=self._sense0[a])  # forget its working set
+        if failed is not None:
+            return QPResult(failed, None, float("nan"), iters, elapsed, self.name)
         # Groups in order, then back to the layout of the full QP (one gather).
         mu = mu_g.take(self._mu_inv)
-        if not _all_finite(mu):
-            self.reset_warm_start()
-            return QPResult(QPStatus.NUMERICAL_ERROR, None, float("nan"), iters, elapsed,
-                            self.name)
         y = np.concatenate([r[3]["lam"] for r in out]).take(self._y_inv)
         mu.setflags(write=False)
         y.setflags(write=False)
         return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(fval),
                         iterations=iters, solve_time=elapsed, solver=self.name, y=y, z=None)
+
+    def assembled(self) -> FloatArray:
+        """μ of the full QP from the groups' current solutions (after :meth:`solve` and
+        :meth:`recover`), a fresh array."""
+        return np.asarray(self._mu_g.take(self._mu_inv), dtype=np.float64)
+
+    def recover(self, groups: Sequence[int], weights: Sequence[FloatArray]) -> bool:
+        """Solve ``groups`` with their state rows softened (:func:`~lbmpc.solvers.solve_soft_qp`).
+
+        ``weights[a]`` are the recovery weights of group ``a``'s rows (0: a hard row).
+        Uses this step's Hessians, costs and bounds; the other groups keep the solution
+        of :meth:`solve`. Returns False if a soft QP fails. :attr:`last_slack` is the
+        largest violation of the recovered plans.
+        """
+        dq = self.dq
+        worst = 0.0
+        for a in groups:
+            ra = dq.rows[a].size
+            res = solve_soft_qp(dq.hessians[a], self.v[a], dq.U_b[a, :ra], self.blower[a, :ra],
+                                self.bupper[a, :ra], weights[a], solver="daqp")
+            if not res.success or res.x is None or not _all_finite(res.x):
+                return False
+            self._mu_g[a] = res.x
+            worst = max(worst, res.max_violation)
+        self.last_slack = worst
+        return True
 
     def violation(self) -> float:
         """Largest violation of the group rows by the last solution (:meth:`solve`)."""

@@ -23,27 +23,33 @@ and :func:`quadrotor_ekf_tuning` (the tuning of ``quadrotor-facts.md``).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike
+from scipy.linalg import solve_discrete_lyapunov
 from scipy.sparse.csgraph import connected_components
 
 from lbmpc import _kernels
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.model import LinearAffineModel
 from lbmpc.observer import observer_gain
-from lbmpc.oracle import AffineOracle
+from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
 
 __all__ = [
+    "CHANNEL_STATUS",
     "DEFAULT_DELTA",
     "DualEKF",
     "EKFTuning",
+    "InputDisturbance",
+    "MeasurementScreen",
     "ObservabilityReport",
     "ObserverStability",
     "check_observer_stability",
     "joint_observability",
     "observer_gain",
+    "offset_free_observer_gain",
     "quadrotor_ekf_tuning",
 ]
 
@@ -55,8 +61,9 @@ __all__ = [
 #: and δ·λ_max(P3) ≪ 1/2 keeps P ↦ P − δP² monotone, i.e. it never flips a variance
 #: negative by itself.
 DEFAULT_DELTA: float = 5.0
-#: Largest accepted normalised innovation ζ'Ξ⁻¹ζ (100 standard deviations of Ξ).
-DEFAULT_INNOVATION_GATE: float = 1e4
+
+#: Names of the per-channel screening outcomes (:attr:`DualEKF.last_status`), by code.
+CHANNEL_STATUS: tuple[str, ...] = ("accepted", "missing", "implausible", "stale", "gated")
 
 
 # --------------------------------------------------------------------------- tuning
@@ -99,6 +106,8 @@ class EKFTuning:
 
 
 def _check_spd(M: FloatArray, name: str, *, strict: bool) -> None:
+    if M.size == 0:
+        return
     if not np.allclose(M, M.T, rtol=1e-10, atol=1e-14):
         raise ValueError(f"{name} must be symmetric")
     lam_min = float(np.linalg.eigvalsh(M).min())
@@ -145,9 +154,206 @@ def quadrotor_ekf_tuning(oracle: AffineOracle | None = None,
     )
 
 
+# ------------------------------------------------------------------ robust measurements
+@dataclass(frozen=True, eq=False)
+class MeasurementScreen:
+    """How measurements are screened before they enter the estimator (per channel).
+
+    Every channel of every measurement is classified before the update (19)–(25):
+
+    * *missing*: not finite (a dropout);
+    * *implausible*: outside ``[lower, upper]`` (a physically impossible value);
+    * *stale*: bit-identical to the previous sample ``stale_after`` times in a row (a
+      frozen sensor repeats its last frame; a real sensor with noise never does);
+    * *gated*: the innovation ``ζ_r = y_r − (C x̂)_r`` exceeds ``gate_sigma`` standard
+      deviations of its prediction, ``σ_r² = (C P_e C')_rr + noise_std_r²``, where
+      ``P_e`` is the error covariance of the state observer, propagated every step with
+      the channels actually used and the model-error covariance ``diag(process_std²)``;
+    * otherwise *accepted*.
+
+    Rejected channels are left out of the update as if they had not been measured; the
+    others are used (a spike on one channel does not disturb the rest). While a channel
+    is not used, ``P_e`` grows, so the gate widens by itself when measurements return.
+    A channel gated ``reinit_after`` times in a row means the estimate, not the sensor,
+    is wrong (no lock-out): the state is re-initialised by least squares from the last
+    ``reinit_window`` measurements, checked for consistency, with ``P_e`` set to the
+    covariance of that fit times ``reinit_inflation``.
+
+    Parameters
+    ----------
+    noise_std : array_like (p_y,), optional
+        Standard deviation of the *actual* sensor noise per channel (units of y). Default:
+        ``sqrt(diag Ξ)`` of the EKF tuning (a tuning value, usually larger than the
+        sensor's).
+    process_std : array_like (n,), optional
+        Standard deviation of one step of model error per state, for ``P_e`` only
+        (default 0). For the quadrotor a third of the half-widths of D.
+    gate_sigma : float, default 5
+        Gate in standard deviations; ``inf`` disables the gate.
+    lower, upper : array_like (p_y,), optional
+        Plausibility bounds per channel (default ±inf).
+    stale_after : int, default 0
+        Exact repeats after which a channel is stale (0 disables: a noise-free simulated
+        sensor at rest repeats its value legitimately).
+    reinit_after : int, default 8
+        Consecutive gated samples on one channel that trigger a re-initialisation
+        (0 disables).
+    reinit_window : int, default 8
+        Measurements used by the re-initialisation (≥ 2).
+    reinit_inflation : float, default 4
+        Multiplier of the fit's covariance for ``P_e`` after a re-initialisation (≥ 1).
+    """
+
+    noise_std: ArrayLike | None = None
+    process_std: ArrayLike | None = None
+    gate_sigma: float = 5.0
+    lower: ArrayLike | None = None
+    upper: ArrayLike | None = None
+    stale_after: int = 0
+    reinit_after: int = 8
+    reinit_window: int = 8
+    reinit_inflation: float = 4.0
+
+    def __post_init__(self) -> None:
+        set_ = object.__setattr__
+        for name in ("noise_std", "process_std"):
+            v = getattr(self, name)
+            if v is not None:
+                arr = as_vector(v, name, None)
+                if np.any(arr < 0):
+                    raise ValueError(f"{name} must be >= 0")
+                set_(self, name, frozen_array(arr))
+        for name in ("lower", "upper"):
+            v = getattr(self, name)
+            if v is not None:
+                arr = as_vector(v, name, None, finite=False)
+                if np.isnan(arr).any():
+                    raise ValueError(f"{name} must not be NaN")
+                set_(self, name, frozen_array(arr))
+        g = float(self.gate_sigma)
+        if not g > 0:
+            raise ValueError(f"gate_sigma must be > 0 (inf disables the gate), got {self.gate_sigma!r}")
+        set_(self, "gate_sigma", g)
+        for name, low in (("stale_after", 0), ("reinit_after", 0), ("reinit_window", 2)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < low:
+                raise ValueError(f"{name} must be an integer >= {low}, got {v!r}")
+            set_(self, name, int(v))
+        r = float(self.reinit_inflation)
+        if not (np.isfinite(r) and r >= 1.0):
+            raise ValueError(f"reinit_inflation must be finite and >= 1, got {self.reinit_inflation!r}")
+        set_(self, "reinit_inflation", r)
+
+
+@dataclass(frozen=True, eq=False)
+class InputDisturbance:
+    """Offset-free estimation: additive disturbances on some inputs (Pannocchia–Rawlings).
+
+    The plant is modelled as ``x⁺ = A x + B (u + d) + k``, ``d⁺ = d`` with ``d`` nonzero
+    only on the inputs listed: the estimator adds ``d`` to its state and estimates it
+    with the observer gain's extra rows, and a controller that reads
+    :attr:`DualEKF.input_disturbance` plans the *effective* input ``u + d`` (the
+    command it sends is that minus ``d``). A steady error that the oracle's bounds
+    cannot learn (a thrust loss, a mass change) is then removed, with or without
+    learning.
+
+    Parameters
+    ----------
+    inputs : sequence of int
+        Indices of the inputs with a disturbance (e.g. ``(2,)``: the thrust).
+    lower, upper : array_like (len(inputs),)
+        Bounds of the estimate (units of the inputs); it is clipped into them.
+    process_std : float or array_like (len(inputs),), default 0
+        Standard deviation of one step of the disturbance's random walk, for the gate's
+        error covariance only.
+    persistence : float, default 1
+        λ of ``d⁺ = λ d`` in the estimator's model (0 < λ ≤ 1). 1 is the textbook
+        integrating disturbance. Slightly below 1 (e.g. 0.999, a 1000-step memory) gives
+        d a weak pull toward zero: next to an oracle whose parameters explain the same
+        offsets (a thrust gain and a vertical offset at hover cannot be told apart), d
+        then keeps only what the bounded β cannot explain instead of drifting against
+        it along the unobservable direction. The steady offset this leaves is
+        ``(1 − λ) d / K̂_d`` of the measured output (a fraction of a millimetre for the
+        quadrotor).
+    """
+
+    inputs: tuple[int, ...]
+    lower: ArrayLike
+    upper: ArrayLike
+    process_std: ArrayLike = 0.0
+    persistence: float = 1.0
+
+    def __post_init__(self) -> None:
+        idx = tuple(int(i) for i in self.inputs)
+        if not idx or len(set(idx)) != len(idx):
+            raise ValueError(f"inputs must be distinct input indices, got {self.inputs!r}")
+        nd = len(idx)
+        lo = as_vector(self.lower, "lower", nd)
+        hi = as_vector(self.upper, "upper", nd)
+        if np.any(lo > hi):
+            raise ValueError("lower must be <= upper elementwise")
+        std = np.broadcast_to(np.asarray(self.process_std, dtype=np.float64), (nd,))
+        if not np.all(np.isfinite(std)) or np.any(std < 0):
+            raise ValueError("process_std must be finite and >= 0")
+        object.__setattr__(self, "inputs", idx)
+        object.__setattr__(self, "lower", frozen_array(lo))
+        object.__setattr__(self, "upper", frozen_array(hi))
+        object.__setattr__(self, "process_std", frozen_array(std))
+        lam = float(self.persistence)
+        if not 0.0 < lam <= 1.0:
+            raise ValueError(f"persistence must lie in (0, 1], got {self.persistence!r}")
+        object.__setattr__(self, "persistence", lam)
+
+    @property
+    def n_disturbances(self) -> int:
+        """len(d)."""
+        return len(self.inputs)
+
+    def augment(self, model: LinearAffineModel) -> LinearAffineModel:
+        """The model on ``(x, d)``: ``[[A, B_d], [0, λI]]``, ``[B; 0]``, ``[C, 0]``, ``[k; 0]``."""
+        n, m = model.n_states, model.n_inputs
+        if any(not 0 <= i < m for i in self.inputs):
+            raise ValueError(f"inputs must be in [0, {m}), got {self.inputs}")
+        nd = self.n_disturbances
+        A = np.zeros((n + nd, n + nd))
+        A[:n, :n] = model.A
+        A[:n, n:] = model.B[:, list(self.inputs)]
+        A[n:, n:] = self.persistence * np.eye(nd)
+        B = np.vstack([model.B, np.zeros((nd, m))])
+        C = np.hstack([model.C, np.zeros((model.n_outputs, nd))])
+        return LinearAffineModel(A, B, C, np.concatenate([model.k, np.zeros(nd)]), model.dt)
+
+
+def offset_free_observer_gain(model: LinearAffineModel, disturbance: InputDisturbance,
+                              poles: Sequence[complex]) -> FloatArray:
+    """Observer gain ``(n + n_d) × p_y`` for the augmented model by pole placement.
+
+    ``poles`` (n + n_d of them) are placed for ``A_aug − K̂ C_aug``; the augmented pair is
+    detectable iff ``rank [[A − I, B_d], [C, 0]] = n + n_d`` (offset-free condition).
+    """
+    aug = disturbance.augment(model)
+    return observer_gain(aug.A, aug.C, poles)
+
+
+def _augment_oracle(oracle: AffineOracle, disturbance: InputDisturbance | None) -> AffineOracle:
+    """The oracle on the augmented state: an H entry on a disturbed input also multiplies d
+    (the learned input matrix acts on the effective input u + d)."""
+    if disturbance is None:
+        return oracle
+    n, m = oracle.n_states, oracle.n_inputs
+    col = {i: n + a for a, i in enumerate(disturbance.inputs)}
+    params = []
+    for par in oracle.parameters:
+        entries = list(par.entries)
+        entries += [OracleEntry("F", e.row, col[e.col], e.scale) for e in par.entries
+                    if e.target == "H" and e.col in col]
+        params.append(OracleParameter(par.name, tuple(entries), par.lower, par.upper))
+    return AffineOracle(n + disturbance.n_disturbances, m, tuple(params))
+
+
 # ------------------------------------------------------------------------ the filter
 class DualEKF:
-    """Dual EKF of eq. (19)–(25): Luenberger state observer + EKF on β.
+    """Dual EKF of eq. (19)–(25): Luenberger state observer + EKF on β, robust measurements.
 
     Parameters
     ----------
@@ -155,7 +361,7 @@ class DualEKF:
         Nominal A, B, C, k.
     oracle : AffineOracle
         Sparsity pattern and bounds of β.
-    K_hat : array_like, shape (n, p_y)
+    K_hat : array_like, shape (n, p_y), or (n + n_d, p_y) with a ``disturbance``
         Luenberger gain; A + F(β) − K̂C should be stable on the β box
         (see :func:`check_observer_stability`).
     tuning : EKFTuning
@@ -166,11 +372,15 @@ class DualEKF:
         Initial parameters (default 0), clipped into the box.
     learning : bool, default True
         Learning switch, see :attr:`learning`.
-    innovation_gate : float, default 1e4
-        Largest accepted normalised innovation ``ζ'Ξ⁻¹ζ`` (eq. 20); a measurement
-        beyond it is an outlier and rejected like a non-finite one. The default is
-        100 standard deviations of Ξ (10 m for the quadrotor's Ξ = 0.01 m²), far above
-        any prediction error of a working filter.
+    screen : MeasurementScreen, optional
+        Per-channel screening of the measurements (outliers, dropouts, stale sensors,
+        re-initialisation). Default ``MeasurementScreen()``: sensor noise from Ξ, a
+        5σ gate, no stale detection.
+    disturbance : InputDisturbance, optional
+        Offset-free estimation of additive input disturbances (the estimator's state is
+        then ``(x, d)``; ``K_hat`` has the extra rows).
+    channel_names : sequence of str, optional
+        Names of the measured channels for messages (default ``y0``, ``y1``, …).
 
     Notes
     -----
@@ -180,19 +390,22 @@ class DualEKF:
     eigenvalues are clipped at ``1e-12·max diag P3[0]`` and the step is flagged
     (:attr:`n_p3_repairs`). P3 therefore stays symmetric positive (semi-)definite.
 
-    *Measurements.* A measurement with a non-finite entry, or whose normalised
-    innovation exceeds ``innovation_gate``, is rejected: that step is a prediction only
-    (ζ = 0, L = 0: no K̂ζ term, no β change, P3 gets only −δP3² + Υ), and it is counted
-    in :attr:`n_rejected`. If an update would still produce a non-finite x̂, P2, P3 or
-    β (overflow), it is discarded the same way. NaN never enters the estimates. A
-    wrong shape, or a non-finite input ``u``, raises ValueError.
+    *Measurements* (:class:`MeasurementScreen`). Rejected channels are left out of
+    (19)–(25) as if unmeasured (with a non-diagonal Ξ the accepted block of Ξ is
+    inverted); with none accepted the step is a prediction only (ζ = 0, L = 0: no K̂ζ
+    term, no β change, P3 gets only −δP3² + Υ). Every rejection is counted
+    (:attr:`n_rejected`, :attr:`channel_counts`) and described (:attr:`last_message`).
+    If an update would still produce a non-finite x̂, P2, P3 or β (overflow), it is
+    discarded the same way. NaN never enters the estimates. A wrong shape, or a
+    non-finite input ``u``, raises ValueError.
 
     *Learning off.* β, P2 and P3 are frozen and the state observer runs on the model
-    with F, H, z of the frozen β (LBMPC's learned model without adaptation).
+    with F, H, z of the frozen β (LBMPC's learned model without adaptation). A single
+    parameter whose row and column of P3[0] and Υ are zero is never updated (L's row
+    is zero): that is how to freeze part of the oracle.
 
-    *Speed.* An update is one compiled call (:func:`lbmpc._kernels.dual_ekf_update`,
-    ~15–20 µs for the quadrotor's 10 states and 12 parameters), loaded by the
-    constructor.
+    *Speed.* An update is one compiled call (:func:`lbmpc._kernels.dual_ekf_update`),
+    loaded by the constructor.
     """
 
     def __init__(
@@ -205,7 +418,9 @@ class DualEKF:
         x_hat0: ArrayLike | None = None,
         beta0: ArrayLike | None = None,
         learning: bool = True,
-        innovation_gate: float = DEFAULT_INNOVATION_GATE,
+        screen: MeasurementScreen | None = None,
+        disturbance: InputDisturbance | None = None,
+        channel_names: Sequence[str] | None = None,
     ) -> None:
         n, m, ny = model.n_states, model.n_inputs, model.n_outputs
         if oracle.n_states != n or oracle.n_inputs != m:
@@ -214,54 +429,131 @@ class DualEKF:
                 f"model has {n} and {m}"
             )
         p = oracle.n_params
+        nd = 0 if disturbance is None else disturbance.n_disturbances
+        na = n + nd
         self._model = model
         self._oracle = oracle
         self._tuning = tuning
-        self._K = frozen_array(as_matrix(K_hat, "K_hat", n, ny))
+        self._disturbance = disturbance
+        aug = model if disturbance is None else disturbance.augment(model)
+        self._K = frozen_array(as_matrix(K_hat, "K_hat", na, ny))
         if tuning.Xi.shape != (ny, ny):
             raise ValueError(f"Xi must have shape ({ny}, {ny}), got {tuning.Xi.shape}")
         if tuning.P2_0.shape != (n, p):
             raise ValueError(f"P2_0 must have shape ({n}, {p}), got {tuning.P2_0.shape}")
         if tuning.P3_0.shape != (p, p):
             raise ValueError(f"P3_0 must have shape ({p}, {p}), got {tuning.P3_0.shape}")
-        self._n, self._m, self._ny, self._p = n, m, ny, p
+        self._n, self._m, self._ny, self._p, self._nd = n, m, ny, p, nd
+        self._na = na
+        self._screen = screen if screen is not None else MeasurementScreen()
+        sc = self._screen
+        names = tuple(channel_names) if channel_names is not None else tuple(
+            f"y{r}" for r in range(ny))
+        if len(names) != ny:
+            raise ValueError(f"channel_names must have {ny} entries, got {len(names)}")
+        self._names = names
         # Constant pieces of (21)–(23): L = P2'(C'Ξ⁻¹), and ΞL' = C P2 so that
         # K̂ΞL' = K̂ C P2 and LΞL' = L (C P2) need no Ξ products at run time.
-        self._A, self._B, self._C, self._k = model.A, model.B, model.C, model.k
-        self._CtXi = frozen_array(np.linalg.solve(tuning.Xi, model.C).T)
-        self._Xi_inv = frozen_array(np.linalg.inv(tuning.Xi))
-        self._gate = check_positive(innovation_gate, "innovation_gate")
+        self._aug = aug
+        self._A, self._B, self._C, self._k = aug.A, aug.B, aug.C, aug.k
+        Xi = tuning.Xi
+        self._Xi_diagonal = bool(np.count_nonzero(Xi - np.diag(np.diag(Xi))) == 0)
+        self._CtXi = frozen_array(np.linalg.solve(Xi, aug.C).T)
         self._delta = float(tuning.delta)
         self._Ups = frozen_array(tuning.Upsilon)
-        self._eig_floor = 1e-12 * max(float(np.max(np.diag(tuning.P3_0))), 1e-300)
+        self._eig_floor = 1e-12 * max(float(np.max(np.diag(tuning.P3_0), initial=0.0)), 1e-300)
         self._learning = bool(learning)
+        # Screening arrays: sensor noise variances, model-error covariance, bounds.
+        noise = np.sqrt(np.diag(Xi)) if sc.noise_std is None else as_vector(
+            sc.noise_std, "screen.noise_std", ny)
+        self._noise_std = frozen_array(noise)
+        proc = np.zeros(n) if sc.process_std is None else as_vector(
+            sc.process_std, "screen.process_std", n)
+        wd = np.zeros(0) if disturbance is None else np.asarray(disturbance.process_std)
+        self._W = np.diag(np.concatenate([proc, wd]) ** 2)
+        lo = np.full(ny, -np.inf) if sc.lower is None else as_vector(
+            sc.lower, "screen.lower", ny, finite=False)
+        hi = np.full(ny, np.inf) if sc.upper is None else as_vector(
+            sc.upper, "screen.upper", ny, finite=False)
+        self._x_lo = np.full(na, -np.inf)
+        self._x_hi = np.full(na, np.inf)
+        if disturbance is not None:
+            self._x_lo[n:] = disturbance.lower
+            self._x_hi[n:] = disturbance.upper
+        # Steady-state error covariance of the observer with every channel used: the
+        # gate's starting point (after reset it is inflated like a re-initialisation).
+        Phi = aug.A - self._K @ aug.C
+        if float(np.max(np.abs(np.linalg.eigvals(Phi)))) < 1.0:
+            Q = self._W + self._K @ np.diag(noise**2) @ self._K.T
+            Pe_ss = np.asarray(solve_discrete_lyapunov(Phi, Q), dtype=np.float64)
+            Pe_ss = 0.5 * (Pe_ss + Pe_ss.T)
+        else:  # not a stable observer on the nominal model: start wide open
+            Pe_ss = np.diag(np.full(na, 1e6))
+        self._Pe_ss = frozen_array(Pe_ss)
+        self._Pe = np.array(Pe_ss, copy=True)
+        self._R_meas = noise**2
         # Work buffer Z = [x̂ P2; u 0; 1 0] ((n+m+1) × (1+p)): with [A+F | B+H | k+z]
         # one product gives both the prediction (A+F)x̂ + (B+H)u + k + z and (A+F)P2.
-        self._Z = np.zeros((n + m + 1, 1 + p))
+        self._Z = np.zeros((na + m + 1, 1 + p))
         self._ABk0 = np.concatenate([self._A, self._B, self._k[:, None]], axis=1)
+        self._oracle_aug = _augment_oracle(oracle, disturbance)
         # The constant arguments of the update kernel, as private C-ordered copies.
         own = _kernels.owned
-        o = oracle
+        o = self._oracle_aug
         self._kernel_args = (
-            own(model.C), own(self._K), own(self._CtXi), own(self._Xi_inv), self._gate,
+            own(aug.C), own(self._K), own(self._CtXi), own(Xi), self._Xi_diagonal,
             self._delta, own(self._Ups), own(o.beta_min), own(o.beta_max),
             own(o._param, np.int64), own(o._row, np.int64), own(o._col, np.int64),
             own(o._scale))
+        self._screen_args = (own(self._W), own(self._R_meas), float(sc.gate_sigma), own(lo),
+                             own(hi))
+        self._y_prev = np.full(ny, np.nan)
+        self._same = np.zeros(ny, dtype=np.int64)
+        self._run = np.zeros(ny, dtype=np.int64)
+        self._status = np.zeros(ny, dtype=np.int64)
+        self._x_prior = np.zeros(na)
+        w = sc.reinit_window
+        self._hist_y = np.full((w, ny), np.nan)
+        self._hist_u = np.zeros((w, m))
+        self._hist_len = 0
+        self._hist_pos = 0
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
         self._warm_up()
 
     def _warm_up(self) -> None:
         """Compile (or load) the update kernel on scratch copies, so the first update
         of a control loop does not pay for it."""
+        sa = self._screen_args
         _kernels.dual_ekf_update(
             self._Z.copy(), self._ABk.copy(), self._ABk0, self._P3.copy(), self._beta.copy(),
-            np.zeros(self._ny), np.zeros(self._m), *self._kernel_args, self._learning)
+            np.zeros(self._ny), np.zeros(self._m), *self._kernel_args, self._learning,
+            self._Pe.copy(), sa[0], sa[1], sa[2], sa[3], sa[4], self._y_prev.copy(),
+            self._same.copy(), self._screen.stale_after, self._run.copy(),
+            self._screen.reinit_after, self._status.copy(), self._x_lo, self._x_hi)
 
     # ---------------------------------------------------------------- state access
     @property
     def x_hat(self) -> FloatArray:
         """Current state estimate x̂[n] (a copy)."""
-        return self._x.copy()
+        return self._Z[: self._n, 0].copy()
+
+    @property
+    def disturbance(self) -> FloatArray:
+        """Current estimate of the input disturbances d (a copy; empty without one)."""
+        return self._Z[self._n : self._na, 0].copy()
+
+    @property
+    def input_disturbance(self) -> FloatArray:
+        """The disturbance estimate as an input-space vector (m,): ``u_eff = u + this``."""
+        out = np.zeros(self._m)
+        if self._disturbance is not None:
+            out[list(self._disturbance.inputs)] = self._Z[self._n : self._na, 0]
+        return out
+
+    @property
+    def disturbance_model(self) -> InputDisturbance | None:
+        """The offset-free disturbance model, if any."""
+        return self._disturbance
 
     @property
     def beta(self) -> FloatArray:
@@ -270,8 +562,8 @@ class DualEKF:
 
     @property
     def P2(self) -> FloatArray:
-        """Current cross-covariance P2[n] (a copy)."""
-        return self._P2.copy()
+        """Current cross-covariance P2[n] of the model states (a copy)."""
+        return self._Z[: self._n, 1:].copy()
 
     @property
     def P3(self) -> FloatArray:
@@ -279,9 +571,24 @@ class DualEKF:
         return self._P3.copy()
 
     @property
+    def state_covariance(self) -> FloatArray:
+        """Error covariance P_e of the state observer used by the gate ((n + n_d)², a copy)."""
+        return self._Pe.copy()
+
+    @property
     def oracle(self) -> AffineOracle:
         """The oracle whose parameters are estimated."""
         return self._oracle
+
+    @property
+    def screen(self) -> MeasurementScreen:
+        """The measurement screening settings."""
+        return self._screen
+
+    @property
+    def channel_names(self) -> tuple[str, ...]:
+        """Names of the measured channels."""
+        return self._names
 
     @property
     def learning(self) -> bool:
@@ -295,8 +602,19 @@ class DualEKF:
 
     @property
     def n_rejected(self) -> int:
-        """Number of measurements rejected as non-finite since the last reset."""
+        """Number of updates with at least one rejected channel since the last reset."""
         return self._n_rejected
+
+    @property
+    def channel_counts(self) -> dict[str, int]:
+        """Rejected channel-samples since the last reset, by reason (``missing``, …)."""
+        return {name: int(c) for name, c in zip(CHANNEL_STATUS[1:], self._counts[1:],
+                                                strict=True)}
+
+    @property
+    def n_reinitialisations(self) -> int:
+        """Number of re-initialisations from the measurements since the last reset."""
+        return self._n_reinit
 
     @property
     def n_p3_repairs(self) -> int:
@@ -305,8 +623,28 @@ class DualEKF:
 
     @property
     def last_rejected(self) -> bool:
-        """Whether the last update rejected its measurement."""
+        """Whether the last update rejected at least one channel."""
         return self._last_rejected
+
+    @property
+    def last_status(self) -> tuple[str, ...]:
+        """Outcome of each channel in the last update (:data:`CHANNEL_STATUS` names)."""
+        return tuple(CHANNEL_STATUS[int(c)] for c in self._status)
+
+    @property
+    def last_n_rejected(self) -> int:
+        """Channels rejected in the last update."""
+        return int(np.count_nonzero(self._status))
+
+    @property
+    def last_reinitialised(self) -> bool:
+        """Whether the last update re-initialised the state from the measurements."""
+        return self._last_reinit
+
+    @property
+    def last_message(self) -> str:
+        """What the last update rejected or did and why (empty when every channel was used)."""
+        return self._last_message
 
     @property
     def last_clipped(self) -> bool:
@@ -314,36 +652,50 @@ class DualEKF:
         return self._last_clipped
 
     def matrices(self) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """(A + F, B + H, k + z) at the current β: the learned model of eq. (3)."""
-        return self._AF.copy(), self._BH.copy(), self._kz.copy()
+        """(A + F, B + H, k + z) at the current β: the learned model of eq. (3) (model states)."""
+        n, m = self._n, self._m
+        ABk = self._ABk
+        return (ABk[:n, :n].copy(), ABk[:n, self._na : self._na + m].copy(),
+                ABk[:n, -1].copy())
 
     # -------------------------------------------------------------------- updates
     def reset(self, x_hat0: ArrayLike, beta0: ArrayLike | None = None) -> None:
-        """Restart from x̂[0] and β[0] (default 0) with P2[0], P3[0] of the tuning."""
-        n, m, p = self._n, self._m, self._p
+        """Restart from x̂[0] and β[0] (default 0) with P2[0], P3[0] of the tuning.
+
+        The disturbance estimate restarts at 0 (clipped into its bounds) and the gate's
+        error covariance at the observer's steady state times ``reinit_inflation``.
+        """
+        n, m, p, na = self._n, self._m, self._p, self._na
         x0 = as_vector(x_hat0, "x_hat0", n)
         beta = self._oracle.zero() if beta0 is None else beta0
         self._beta = self._oracle.clip(as_vector(beta, "beta0", p))
         Z = self._Z
-        Z[n:] = 0.0
+        Z[na:] = 0.0
+        Z[:na] = 0.0
         Z[:n, 0] = x0
+        Z[n:na, 0] = np.clip(0.0, self._x_lo[n:], self._x_hi[n:])
         Z[:n, 1:] = self._tuning.P2_0
-        Z[n + m, 0] = 1.0
-        self._x = Z[:n, 0]  # views: x̂ and P2 live in Z
-        self._P2 = Z[:n, 1:]
+        Z[na + m, 0] = 1.0
         self._P3 = np.array(self._tuning.P3_0, copy=True)
+        self._Pe[...] = self._screen.reinit_inflation * self._Pe_ss
+        self._y_prev[:] = np.nan
+        self._same[:] = 0
+        self._run[:] = 0
+        self._status[:] = 0
+        self._hist_len = 0
+        self._hist_pos = 0
         self._n_rejected = 0
+        self._counts = np.zeros(len(CHANNEL_STATUS), dtype=np.int64)
+        self._n_reinit = 0
         self._n_repairs = 0
         self._last_rejected = False
+        self._last_reinit = False
         self._last_clipped = False
+        self._last_message = ""
         self._refresh_model()
 
     def _refresh_model(self) -> None:
-        n, m = self._n, self._m
-        self._ABk = self._ABk0 + self._oracle._block(self._beta)
-        self._AF = self._ABk[:, :n]
-        self._BH = self._ABk[:, n : n + m]
-        self._kz = self._ABk[:, n + m]
+        self._ABk = self._ABk0 + self._oracle_aug._block(self._beta)
 
     def update(self, y: ArrayLike, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """One step of eq. (19)–(25) with measurement y[n] and applied input u[n].
@@ -351,9 +703,11 @@ class DualEKF:
         Parameters
         ----------
         y : array_like, shape (p_y,)
-            Measurement y[n]; a non-finite entry rejects it (prediction-only step).
+            Measurement y[n]; non-finite, implausible, stale or gated channels are left
+            out (:class:`MeasurementScreen`).
         u : array_like, shape (m,)
-            Input u[n] applied between n and n+1 (finite).
+            Input u[n] applied between n and n+1 (finite). With an input disturbance
+            model the estimator adds its d̂ itself.
 
         Returns
         -------
@@ -370,20 +724,156 @@ class DualEKF:
         uv = np.array(u, dtype=np.float64)
         if uv.shape != (self._m,):
             as_vector(u, "u", self._m)
-        flags = _kernels.dual_ekf_update(self._Z, self._ABk, self._ABk0, self._P3, self._beta,
-                                         yv, uv, *self._kernel_args, self._learning)
+        np.copyto(self._x_prior, self._Z[: self._na, 0])
+        W, R, gate, lo, hi = self._screen_args
+        sc = self._screen
+        flags = _kernels.dual_ekf_update(
+            self._Z, self._ABk, self._ABk0, self._P3, self._beta, yv, uv, *self._kernel_args,
+            self._learning, self._Pe, W, R, gate, lo, hi, self._y_prev, self._same,
+            sc.stale_after, self._run, sc.reinit_after, self._status, self._x_lo, self._x_hi)
         if flags & _kernels.EKF_BAD_INPUT:
             as_vector(u, "u", self._m)  # raises with the usual wording
-        self._last_rejected = bool(flags & _kernels.EKF_REJECTED)
-        self._n_rejected += self._last_rejected
+        if self._hist_y.shape[0]:
+            i = self._hist_pos
+            self._hist_y[i] = yv
+            self._hist_u[i] = uv
+            self._hist_pos = (i + 1) % self._hist_y.shape[0]
+            self._hist_len = min(self._hist_len + 1, self._hist_y.shape[0])
+        rejected = bool(flags & _kernels.EKF_REJECTED)
+        self._last_rejected = rejected
+        self._last_reinit = False
         self._last_clipped = bool(flags & _kernels.EKF_CLIPPED)
+        if rejected:
+            self._n_rejected += 1
+            np.add.at(self._counts, self._status, 1)
+            self._last_message = self._describe(yv)
+        else:
+            self._last_message = ""
+        if flags & _kernels.EKF_REINIT:
+            note = self._reinitialise()
+            self._last_message = f"{self._last_message}; {note}" if self._last_message else note
         if flags & _kernels.EKF_REPAIR:
-            # Not positive definite after (23): clip the eigenvalues (class notes).
-            lam, V = np.linalg.eigh(self._P3)
+            # Not positive definite after (23): clip the eigenvalues (class notes), on
+            # the support only (frozen parameters keep their zero rows).
+            live = np.flatnonzero(np.any(self._P3 != 0.0, axis=1))
+            blk = self._P3[np.ix_(live, live)]
+            lam, V = np.linalg.eigh(blk)
             P3 = (V * np.maximum(lam, self._eig_floor)) @ V.T
-            self._P3[...] = 0.5 * (P3 + P3.T)
+            self._P3[np.ix_(live, live)] = 0.5 * (P3 + P3.T)
             self._n_repairs += 1
-        return self._x.copy(), self._beta.copy()
+        n = self._n
+        return self._Z[:n, 0].copy(), self._beta.copy()
+
+    def _describe(self, y: FloatArray) -> str:
+        """The rejected channels of this update and why (for the step info)."""
+        parts = []
+        C = self._C
+        for r, code in enumerate(self._status):
+            if code == _kernels.CH_ACCEPTED:
+                continue
+            name = self._names[r]
+            if code == _kernels.CH_GATED:
+                zeta = float(y[r] - C[r] @ self._x_prior)
+                parts.append(f"{name} gated (innovation {zeta:+.3g}, run {int(self._run[r])})")
+            else:
+                parts.append(f"{name} {CHANNEL_STATUS[int(code)]}")
+        return "measurement rejected: " + ", ".join(parts)
+
+    def _reinitialise(self) -> str:
+        """Re-initialise x̂ from the stored measurements by least squares (see
+        :class:`MeasurementScreen`); the note for the step info."""
+        run = {self._names[r]: int(self._run[r]) for r in np.flatnonzero(
+            self._run >= self._screen.reinit_after)}
+        why = ", ".join(f"{k} gated {v} times in a row" for k, v in run.items())
+        fit = self._fit_window()
+        if fit is None:
+            return f"re-initialisation postponed ({why}): the recent measurements are inconsistent"
+        x_next, cov_next = fit
+        n, na = self._n, self._na
+        self._Z[:n, 0] = x_next
+        self._Z[:n, 1:] = self._tuning.P2_0
+        Pe = self._Pe
+        Pe[:n, :] = 0.0
+        Pe[:, :n] = 0.0
+        Pe[:n, :n] = self._screen.reinit_inflation * cov_next + self._W[:n, :n]
+        if na > n:  # the disturbance keeps its estimate; its uncertainty is inflated
+            Pe[n:, n:] *= self._screen.reinit_inflation
+        self._run[:] = 0
+        self._n_reinit += 1
+        self._last_reinit = True
+        return f"state re-initialised from the last {self._hist_len} measurements ({why})"
+
+    def _fit_window(self) -> tuple[FloatArray, FloatArray] | None:
+        """Least-squares x[n] from the stored window, then x̂[n+1] and its covariance.
+
+        Unknown: the model states at the oldest stored sample (the disturbance states are
+        held at their estimate). Each stored channel that is finite, plausible and not
+        identical to its predecessor gives a row, weighted by the sensor noise. A weak
+        prior on the current estimate keeps unobservable directions where they are. The
+        fit must explain every row within ``gate_sigma`` noise standard deviations; one
+        worst row may be dropped (an outlier inside the window). None if it does not.
+        """
+        k = self._hist_len
+        if k < 2:
+            return None
+        w = self._hist_y.shape[0]
+        order = [(self._hist_pos - k + i) % w for i in range(k)]
+        ys, us = self._hist_y[order], self._hist_u[order]
+        n, na, ny = self._n, self._na, self._ny
+        ABk = self._ABk
+        AF, BH, kz = ABk[:, :na], ABk[:, na : na + self._m], ABk[:, -1]
+        C = self._C
+        sc = self._screen
+        lo = np.full(ny, -np.inf) if sc.lower is None else np.asarray(sc.lower)
+        hi = np.full(ny, np.inf) if sc.upper is None else np.asarray(sc.upper)
+        # x_aug,i = Φ^i (S x0 + T d) + c_i with c_{i+1} = AF c_i + BH u_i + kz.
+        S = np.zeros((na, n))
+        S[:n] = np.eye(n)
+        d = self._Z[n:na, 0]
+        Phi_i = np.eye(na)
+        c = np.zeros(na)
+        rows, rhs, wts = [], [], []
+        for i in range(k):
+            base = Phi_i[:, n:] @ d + c if na > n else c
+            M = C @ Phi_i @ S
+            yi = ys[i]
+            for r in range(ny):
+                v = yi[r]
+                prev_same = i > 0 and v == ys[i - 1, r]
+                if np.isfinite(v) and lo[r] <= v <= hi[r] and not prev_same:
+                    rows.append(M[r])
+                    rhs.append(v - C[r] @ base)
+                    wts.append(1.0 / max(float(self._noise_std[r]), 1e-12))
+            if i < k - 1:
+                c = AF @ c + BH @ us[i] + kz
+                Phi_i = AF @ Phi_i
+        if len(rows) < 2:
+            return None
+        J = np.asarray(rows) * np.asarray(wts)[:, None]
+        b = np.asarray(rhs) * np.asarray(wts)
+        # Weak prior (1e-6 of the data's weight) on the current estimate, back at x0 only
+        # approximately: it matters only in directions the window does not observe.
+        lam = 1e-3 * float(np.sqrt(np.mean(np.sum(J * J, axis=1))))
+        prior = self._Z[:n, 0]
+        keep = np.ones(J.shape[0], dtype=bool)
+        for _attempt in range(2):
+            Ja = np.vstack([J[keep], lam * np.eye(n)])
+            ba = np.concatenate([b[keep], lam * prior])
+            sol, *_ = np.linalg.lstsq(Ja, ba, rcond=None)
+            res = np.abs(J @ sol - b)
+            res[~keep] = 0.0
+            worst = int(np.argmax(res))
+            if res[worst] <= sc.gate_sigma:
+                break
+            keep[worst] = False
+        else:
+            return None
+        cov0 = np.linalg.inv(Ja.T @ Ja)
+        # State at the newest sample, then one prediction with its input (x̂[n+1]).
+        x_last_aug = Phi_i @ (S @ sol) + (Phi_i[:, n:] @ d if na > n else 0.0) + c
+        x_next_aug = AF @ x_last_aug + BH @ us[-1] + kz
+        G = (AF @ Phi_i @ S)[:n]
+        return x_next_aug[:n], G @ cov0 @ G.T
 
 # ------------------------------------------------------------- stability (V-B)
 @dataclass(frozen=True, eq=False)

@@ -67,6 +67,7 @@ __all__ = [
     "maximal_invariant_set_decoupled",
     "minimal_rpi_bounds",
     "outer_approximation",
+    "outer_approximation_with_shift",
     "scale_set",
     "state_constraints",
     "steady_state_feasible",
@@ -296,6 +297,52 @@ def outer_approximation(
     blocks = eq11_blocks(model, K_bar, X, U, D, steady)
     P = Polytope(np.vstack([b.F for b in blocks]), np.concatenate([b.h for b in blocks]))
     return P.remove_redundant() if remove_redundant else P
+
+
+def outer_approximation_with_shift(
+    model: AffineModel,
+    K_bar: ArrayLike,
+    X: Polytope,
+    U: Polytope,
+    D: ConvexSet,
+    steady: SteadyStateMap,
+    U_shift: ArrayLike,
+    *,
+    remove_redundant: bool = True,
+) -> tuple[Polytope, FloatArray]:
+    """ω of eq. (11) whose right-hand side moves with the input set: ``F z ≤ h + S Δ``.
+
+    When the input set changes from step to step, ``U_t = {u : F_u u ≤ h_u + S_U Δ}``
+    (an estimated input disturbance shifts it, a state-dependent limit tightens it),
+    the blocks of (11) that come from U (``u ∈ U`` and ``u_s(θ) ∈ U``) move with it
+    and those from X do not. ``S`` is the sensitivity of every row's right-hand side to
+    ``Δ``. With ``remove_redundant`` only the X blocks are reduced, among themselves:
+    a row that is redundant because of a U row at Δ = 0 might not be at another Δ.
+
+    Parameters
+    ----------
+    model, K_bar, X, U, D, steady
+        As :func:`outer_approximation`.
+    U_shift : array_like, shape (U.n_rows, q)
+        ``S_U``: how U's right-hand side moves with Δ.
+
+    Returns
+    -------
+    omega : Polytope
+        The rows (X blocks first, then the U blocks in the order of U's rows; U rows
+        whose (x, θ) part is zero are kept: they say whether u_s ∈ U_t at all).
+    S : ndarray, shape (omega.n_rows, q)
+    """
+    blocks = eq11_blocks(model, K_bar, X, U, D, steady)
+    S_U = as_matrix(U_shift, "U_shift", U.n_rows, None)
+    fixed = Polytope(np.vstack([b.F for b in blocks[:3]]),
+                     np.concatenate([b.h for b in blocks[:3]]))
+    if remove_redundant:
+        fixed = fixed.remove_redundant()
+    F = np.vstack([fixed.F, blocks[3].F, blocks[4].F])
+    h = np.concatenate([fixed.h, blocks[3].h, blocks[4].h])
+    S = np.vstack([np.zeros((fixed.n_rows, S_U.shape[1])), S_U, S_U])
+    return Polytope(F, h), S
 
 
 # --------------------------------------------------------------------------- Ω

@@ -85,15 +85,19 @@ from lbmpc.solvers import (
     make_lsq_solver,
     make_solver,
     solve_qp,
+    solve_soft_qp,
 )
 
 __all__ = [
+    "QUADROTOR_PRESETS",
     "Estimator",
+    "InputLimits",
     "LBMPCController",
     "LBMPCParameters",
     "LBMPCStepInfo",
     "Oracle",
     "StepStatus",
+    "input_box_shift",
     "lbmpc_parameters",
     "learned_steady_state",
     "make_quadrotor_controller",
@@ -208,6 +212,10 @@ class LBMPCParameters:
         ``"first_step"`` (paper, eq. 15) or ``"tube"`` (original LBMPC).
     theta_weight : float
         ε of the θ regulariser.
+    terminal_shift : ndarray (terminal rows, 2m) or None
+        How the terminal set's right-hand side moves with a change ``Δ = (Δ lower, Δ
+        upper)`` of the input box (:func:`input_box_shift`): set for ω when U is a box,
+        None (the terminal set does not move) otherwise.
     """
 
     model: LinearAffineModel
@@ -225,11 +233,15 @@ class LBMPCParameters:
     horizon: int
     tightening: str = "first_step"
     theta_weight: float = 1e-3
+    terminal_shift: FloatArray | None = None
 
     def __post_init__(self) -> None:
         n, m = self.model.n_states, self.model.n_inputs
         nt = self.steady.n_theta
         set_ = object.__setattr__
+        if self.terminal_shift is not None:
+            set_(self, "terminal_shift", frozen_array(as_matrix(
+                self.terminal_shift, "terminal_shift", self.terminal.n_rows, 2 * m)))
         set_(self, "Q", frozen_array(as_square(self.Q, "Q", n)))
         set_(self, "R", frozen_array(as_square(self.R, "R", m)))
         set_(self, "P", frozen_array(as_square(self.P, "P", n)))
@@ -305,10 +317,17 @@ def lbmpc_parameters(
         Pm = as_square(P, "P", model.n_states)
     if K_bar is None:
         K_bar, _ = dlqr(model.A, model.B, Q, R if R_terminal is None else R_terminal)
+    T_shift: FloatArray | None = None
     if isinstance(terminal_set, Polytope):
         T, name = terminal_set, "custom"
     elif terminal_set == "omega":
-        T = invariant.outer_approximation(model, K_bar, X, U, D, steady, remove_redundant=True)
+        S_U = input_box_shift(U)
+        if S_U is None:
+            T = invariant.outer_approximation(model, K_bar, X, U, D, steady,
+                                              remove_redundant=True)
+        else:
+            T, T_shift = invariant.outer_approximation_with_shift(
+                model, K_bar, X, U, D, steady, S_U, remove_redundant=True)
         name = "omega"
     elif terminal_set == "Omega":
         res = invariant.maximal_invariant_set(
@@ -328,87 +347,145 @@ def lbmpc_parameters(
         model=model, steady=steady, Q=np.asarray(Q), R=np.asarray(R), P=np.asarray(Pm),
         K=np.asarray(Km), K_bar=np.asarray(K_bar), X=X, U=U, D=D, terminal=T,
         terminal_name=name, horizon=horizon, tightening=tightening, theta_weight=theta_weight,
+        terminal_shift=T_shift,
     )
 
 
 # --------------------------------------------------------------------------- constraints
 
 
-def _two_sided(F: FloatArray, h: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """Rows ``F x ≤ h`` as double-sided rows ``lo ≤ G x ≤ hi``, merging opposite pairs.
+def input_box_shift(U: Polytope) -> FloatArray | None:
+    """How the rows of a box U move when its bounds move: ``Δh = S (Δlower, Δupper)``.
 
-    A box then gives one row per coordinate (what active-set solvers like best: no
-    pair of parallel rows that could both be active). Rows are normalised; exact
-    duplicates keep the tighter bound. Zero rows are dropped (``0 ≤ h_i`` holds or
-    the set is empty, which the set constructions report).
+    For ``U = {lower ≤ u ≤ upper}`` written with rows ``c·u_k ≤ h`` (c > 0) and
+    ``−c·u_k ≤ h``, ``S`` has ``c`` in the column of ``Δupper_k`` and ``−c`` in that of
+    ``Δlower_k``. Returns None if some row of U is not axis-aligned (not a box): a
+    time-varying input box is then not available.
+    """
+    m = U.dim
+    S = np.zeros((U.n_rows, 2 * m))
+    for i, f in enumerate(np.asarray(U.F)):
+        nz = np.flatnonzero(f)
+        if nz.size != 1:
+            return None
+        k = int(nz[0])
+        c = float(f[k])
+        if c > 0:
+            S[i, m + k] = c
+        else:
+            S[i, k] = c  # −|c|·u_k ≤ h = −|c|·lower: Δh = −|c|·Δlower
+    return S
+
+
+def _two_sided(
+    F: FloatArray, h: FloatArray, S: FloatArray | None = None, q: int = 0,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Rows ``F x ≤ h (+ S Δ)`` as double-sided rows ``lo (+ S_lo Δ) ≤ G x ≤ hi (+ S_hi Δ)``.
+
+    Opposite pairs are merged, so a box gives one row per coordinate (what active-set
+    solvers like best: no pair of parallel rows that could both be active). Rows are
+    normalised; exact duplicates keep the tighter bound when they move alike (else both
+    stay). Zero rows are dropped (``0 ≤ h_i`` holds or the set is empty, which the set
+    constructions report) unless they move with Δ: those stay as rows that no
+    variable can change (e.g. "the steady input lies in U_t").
     """
     F = np.asarray(F, dtype=np.float64)
     h = np.asarray(h, dtype=np.float64)
+    q = q if S is None else int(np.asarray(S).shape[1])
+    Sm = np.zeros((F.shape[0], q)) if S is None else np.asarray(S, dtype=np.float64)
     norms = np.linalg.norm(F, axis=1)
-    keep = norms > 0.0
-    Fn = F[keep] / norms[keep, None]
-    hn = h[keep] / norms[keep]
+    moving = np.any(Sm != 0.0, axis=1)
     rows: dict[bytes, int] = {}
     G: list[FloatArray] = []
     lo: list[float] = []
     hi: list[float] = []
-    for f, b in zip(Fn, hn, strict=True):
-        key = np.round(f, 12) + 0.0  # + 0.0 turns -0.0 into 0.0
+    s_lo: list[FloatArray] = []
+    s_hi: list[FloatArray] = []
+    zero_q = np.zeros(q)
+    for f, b, sv, nrm, mv in zip(F, h, Sm, norms, moving, strict=True):
+        if nrm == 0.0:
+            if mv:
+                G.append(np.zeros(F.shape[1]))
+                lo.append(-np.inf)
+                hi.append(float(b))
+                s_lo.append(zero_q)
+                s_hi.append(sv.copy())
+            continue
+        fn, bn, sn = f / nrm, b / nrm, sv / nrm
+        key = np.round(fn, 12) + 0.0  # + 0.0 turns -0.0 into 0.0
         k_pos, k_neg = key.tobytes(), (-key + 0.0).tobytes()
-        if k_pos in rows:
+        if k_pos in rows and np.array_equal(s_hi[rows[k_pos]], sn):
             i = rows[k_pos]
-            hi[i] = min(hi[i], b)
-        elif k_neg in rows:
+            hi[i] = min(hi[i], bn)
+        elif k_neg in rows and lo[rows[k_neg]] == -np.inf:
             i = rows[k_neg]
-            lo[i] = max(lo[i], -b)
+            lo[i] = -bn
+            s_lo[i] = -sn
+        elif k_neg in rows and np.array_equal(s_lo[rows[k_neg]], -sn):
+            i = rows[k_neg]
+            lo[i] = max(lo[i], -bn)
         else:
-            rows[k_pos] = len(G)
-            G.append(f)
+            if k_pos not in rows:
+                rows[k_pos] = len(G)
+            G.append(fn)
             lo.append(-np.inf)
-            hi.append(b)
+            hi.append(bn)
+            s_lo.append(zero_q)
+            s_hi.append(sn)
     if not G:
-        return np.zeros((0, F.shape[1])), np.zeros(0), np.zeros(0)
-    return np.array(G), np.array(lo), np.array(hi)
+        return (np.zeros((0, F.shape[1])), np.zeros(0), np.zeros(0), np.zeros((0, q)),
+                np.zeros((0, q)))
+    return np.array(G), np.array(lo), np.array(hi), np.array(s_lo), np.array(s_hi)
 
 
 def _build_constraints(params: LBMPCParameters) -> Any:
-    """The rows of (15) (or the tube variant) on ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``."""
+    """The rows of (15) (or the tube variant) on ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``.
+
+    Rows that come from U move with the input box (``S_lo``, ``S_hi`` on
+    ``Δ = (Δlower, Δupper)``, 2m entries) when U is a box; the others do not.
+    """
     from lbmpc import invariant
 
     n, m = params.model.n_states, params.model.n_inputs
     nt, N = params.steady.n_theta, params.horizon
     X, U, D, T = params.X, params.U, params.D, params.terminal
-    b = ConstraintBuilder(n, m, nt, N)
+    S_U = input_box_shift(U)
+    q = 2 * m if S_U is not None else 0
+    b = ConstraintBuilder(n, m, nt, N, n_shift=q)
+    S_T = params.terminal_shift if q else None
     if params.tightening == "first_step":
         XD = invariant.tighten_by_disturbance(X, D)
         # X ⊖ D ⊆ X row by row when h_D(F_i) ≥ 0 (D ∋ 0): then x̄_1 ∈ X is implied.
         skip_x1 = bool(np.all(support(D, X.F) >= 0.0)) if X.n_rows else True
-        Gd, lod, hid = _two_sided(XD.F, XD.h)
+        Gd, lod, hid, _, _ = _two_sided(XD.F, XD.h)
         b.state(1, Gd, lod, hid, "X-D")
-        Gx, lox, hix = _two_sided(X.F, X.h)
+        Gx, lox, hix, _, _ = _two_sided(X.F, X.h)
         for i in range(1 if skip_x1 else 0, N):
             b.state(i + 1, Gx, lox, hix, "X")
-        Gu, lou, hiu = _two_sided(U.F, U.h)
+        Gu, lou, hiu, slu, shu = _two_sided(U.F, U.h, S_U)
         for j in range(N):
-            b.input(j, Gu, lou, hiu, "U")
-        Gt, lot, hit = _two_sided(T.F, T.h)
-        b.state(1, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:])
+            b.input(j, Gu, lou, hiu, "U", S_lo=slu if q else None, S_hi=shu if q else None)
+        Gt, lot, hit, slt, sht = _two_sided(T.F, T.h, S_T, q)
+        b.state(1, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:],
+                S_lo=slt if q else None, S_hi=sht if q else None)
     else:
         # Original LBMPC: x̄_i ∈ X ⊖ R_i, ǔ_i ∈ U ⊖ K R_i, (x̄_N, θ) ∈ T ⊖ (R_N × {0}),
         # with R_i = ⊕_{j<i} (A+BK)^j D (support functions, lbmpc.invariant).
         A, B, K = params.model.A, params.model.B, params.K
         tube = invariant.tube_tightening(A, B, K, X, U, D, N)
         for i in range(1, N + 1):
-            G_, lo_, hi_ = _two_sided(tube.Fx, tube.hx[i])
+            G_, lo_, hi_, _, _ = _two_sided(tube.Fx, tube.hx[i])
             b.state(i, G_, lo_, hi_, "X-R")
         for j in range(N):
-            G_, lo_, hi_ = _two_sided(tube.Fu, tube.hu[j])
-            b.input(j, G_, lo_, hi_, "U-KR")
+            G_, lo_, hi_, sl_, sh_ = _two_sided(
+                tube.Fu, tube.hu[j], S_U if tube.Fu.shape == U.F.shape else None, q)
+            b.input(j, G_, lo_, hi_, "U-KR", S_lo=sl_ if q else None, S_hi=sh_ if q else None)
         # Tighten only the x part of the terminal rows: h_i − h_{R_N}(F_i,x).
         Tx = Polytope(T.F[:, :n], T.h)
         tt = invariant.tube_tightening(A, B, K, Tx, U, D, N)
-        Gt, lot, hit = _two_sided(T.F, tt.hx[N])
-        b.state(N, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:])
+        Gt, lot, hit, slt, sht = _two_sided(T.F, tt.hx[N], S_T, q)
+        b.state(N, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:],
+                S_lo=slt if q else None, S_hi=sht if q else None)
     return b.build()
 
 
@@ -511,7 +588,21 @@ class StepStatus(enum.StrEnum):
 
     OPTIMAL = "optimal"
     FALLBACK_SHIFTED = "fallback_shifted"
+    FALLBACK_RECOVERY = "fallback_recovery"
     FALLBACK_FEEDBACK = "fallback_feedback"
+
+
+class InputLimits(Protocol):
+    """A state-dependent limit on the applied command (e.g. tilt against thrust margin).
+
+    Called every step with the estimate the command is computed from and the input
+    disturbance estimate (zeros without one); returns the bounds ``(lower, upper)`` the
+    applied command must respect this step (each (m,); ±inf where there is no limit).
+    They are intersected with U's box.
+    """
+
+    def __call__(self, x_hat: FloatArray,
+                 input_disturbance: FloatArray) -> tuple[FloatArray, FloatArray]: ...
 
 
 @dataclass(eq=False)
@@ -521,22 +612,36 @@ class LBMPCStepInfo:
     Attributes
     ----------
     status : StepStatus
-        ``optimal``, ``fallback_shifted`` or ``fallback_feedback``.
+        ``optimal``, ``fallback_shifted``, ``fallback_recovery`` or ``fallback_feedback``.
     qp_status : str
         The solver's status (:class:`lbmpc.solvers.QPStatus` value), ``"not_solved"``
-        when the QP was skipped (rows that no μ can move were already violated), or
-        ``"error"`` when the solver raised.
+        when the QP was not solved, or ``"error"`` when the solver raised.
     message : str
-        Why a fallback was taken (empty when optimal).
+        Why a fallback was taken, what the estimator rejected, a projected set point
+        (empty when all is nominal).
+    estimate_status : str
+        What the estimator did with this step's measurement: ``"ok"`` (every channel
+        used), ``"rejected"`` (some channels left out, see ``message``),
+        ``"reinitialised"`` (the state was re-initialised from the measurements),
+        ``"initialised"`` (``step`` before ``reset``: initialised from this
+        measurement) or ``"failed"`` (the update raised; the estimate was held).
+    n_rejected_channels : int
+        Channels of this step's measurement the estimator left out.
     x_hat : ndarray (n,)
         The estimate x̂[n] the command was computed from.
     beta : ndarray (p,)
         β[n] used (zeros without an oracle).
+    disturbance : ndarray (m,)
+        The input disturbance estimate d̂ used (the plan is on ``u + d̂``); zeros
+        without one.
+    u_lower, u_upper : ndarray (m,)
+        The bounds the applied command had to respect this step (U's box, intersected
+        with the state-dependent limits).
     F, H, z : ndarray
         Oracle matrices used.
     setpoint : ndarray (n_θ,)
     x_s, u_s : ndarray
-        Target of the cost (12).
+        Target of the cost (12) (``u_s`` is an effective input, ``u + d̂``).
     u : ndarray (m,)
         The command applied.
     c : ndarray (N, m)
@@ -544,8 +649,8 @@ class LBMPCStepInfo:
     theta : ndarray (n_θ,)
         The optimal θ (the last feasible θ for the feedback fallback).
     u_plan, x_bar, x_tilde : ndarray (N, m), (N+1, n), (N+1, n)
-        Planned ǔ, nominal prediction x̄ and learned prediction x̃ (NaN for the
-        feedback fallback).
+        Planned ǔ (effective inputs), nominal prediction x̄ and learned prediction x̃
+        (NaN for the feedback fallback).
     objective : float
         Value of (12) plus the θ regulariser at the plan (NaN when none).
     iterations : int
@@ -557,8 +662,13 @@ class LBMPCStepInfo:
     status: StepStatus
     qp_status: str
     message: str
+    estimate_status: str
+    n_rejected_channels: int
     x_hat: FloatArray
     beta: FloatArray
+    disturbance: FloatArray
+    u_lower: FloatArray
+    u_upper: FloatArray
     F: FloatArray
     H: FloatArray
     z: FloatArray
@@ -579,6 +689,10 @@ class LBMPCStepInfo:
     t_total: float
 
 
+def _join(a: str, b: str) -> str:
+    return f"{a}; {b}" if a and b else (a or b)
+
+
 # --------------------------------------------------------------------------- controller
 
 
@@ -590,7 +704,11 @@ class LBMPCController:
     params : LBMPCParameters
         The optimisation problem.
     estimator : Estimator
-        Gives x̂[n], β[n]; updated after each command (eq. 19).
+        Gives x̂[n], β[n]; updated after each command (eq. 19). If it has an
+        ``input_disturbance`` (e.g. :class:`lbmpc.dual_ekf.DualEKF` with an
+        :class:`~lbmpc.dual_ekf.InputDisturbance`), the controller is offset-free: it
+        plans the effective input ``u + d̂`` and sends ``u``, within U (the input rows of
+        (15) and of ω move with d̂; U must be a box).
     oracle : Oracle, optional
         Maps β to (F, H, z). ``None`` (or ``learning=False`` with β frozen at 0 in the
         estimator) gives linear MPC: F = H = z = 0.
@@ -604,6 +722,18 @@ class LBMPCController:
         A solver point violating a row of (15) by more than this is rejected.
     solver_settings : dict, optional
         Passed to the backend.
+    input_limits : InputLimits, optional
+        A state-dependent limit on the applied command, every step (U must be a box).
+    recovery : bool, default True
+        When the QP is infeasible and the shifted plan does not hold, solve the QP with
+        the state rows softened (:func:`lbmpc.solvers.solve_soft_qp`, exact L1 penalty
+        weighted by ``recovery_priority``; input rows stay hard): the plan that brings
+        the state back into the constraints fastest within U. Only the groups that are
+        infeasible are recovered when the QP separates. False: the paper's feedback
+        fallback directly.
+    recovery_priority : array_like (n,), optional
+        Weight of each state's rows in the recovery (default ones), e.g. more on the
+        height of a quadrotor.
 
     Notes
     -----
@@ -618,6 +748,17 @@ class LBMPCController:
     round-off on well-conditioned QPs (on very ill-conditioned ones, e.g. Q/R ≳ 1e12,
     their round-off can differ enough to change a status). ``qp`` is the full condensed
     QP, brought up to date on access.
+
+    *Fallbacks*, in order, when the QP is infeasible, the solver fails or x̂ violates a
+    row that no input can change (x̂ outside X): the previous plan shifted by one step if
+    it satisfies every row of (15); the recovery QP (``recovery``); the feedback law
+    ``u_s(θ) + K̄(x̂ − x_s(θ))`` toward an admissible θ, clipped. Every step tries the QP
+    first, so control returns to it as soon as it is feasible again.
+
+    *Before reset.* ``step`` before ``reset`` initialises the estimate from that first
+    measurement, as ``reset(y)`` would, and says so in the info
+    (``estimate_status == "initialised"``); a first measurement that is not finite
+    raises RuntimeError.
     """
 
     def __init__(
@@ -631,6 +772,9 @@ class LBMPCController:
         target: str = "learned",
         feasibility_tol: float = 1e-6,
         solver_settings: dict[str, Any] | None = None,
+        input_limits: InputLimits | None = None,
+        recovery: bool = True,
+        recovery_priority: ArrayLike | None = None,
     ) -> None:
         if solver not in available_solvers():
             raise ValueError(
@@ -655,11 +799,29 @@ class LBMPCController:
                               and estimator.oracle.n_params == oracle.n_params)
         self._target = _Target(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
+        constraints = _build_constraints(params)
         self._qp = CondensedLBMPC(
-            nominal, params.Q, params.R, params.P, nt, params.theta_weight,
-            _build_constraints(params),
+            nominal, params.Q, params.R, params.P, nt, params.theta_weight, constraints,
         )
+        # A moving input box (disturbance estimate, state-dependent limits) needs rows
+        # that know how to move: U must be a box.
+        self._has_disturbance = hasattr(estimator, "input_disturbance") and (
+            getattr(estimator, "disturbance_model", True) is not None)
+        self._input_limits = input_limits
+        self._moving_box = self._has_disturbance or input_limits is not None
+        if self._moving_box and self._qp.n_shift != 2 * m:
+            raise ValueError(
+                "an input disturbance estimate or input_limits needs U to be a box "
+                "(lower <= u <= upper), so that the input rows can move with them")
+        self._delta = np.zeros(self._qp.n_shift)
+        self.recovery = bool(recovery)
+        prio = np.ones(n) if recovery_priority is None else as_vector(
+            recovery_priority, "recovery_priority", n)
+        if np.any(prio <= 0):
+            raise ValueError("recovery_priority must be > 0")
+        self._soft_weights = self._row_weights(constraints, prio)
         settings = dict(solver_settings or {})
+        self._settings = settings
         # Exact split into independent QPs (lbmpc.decoupled) when the problem allows it.
         self._dq: Any = None
         self._qp_stale = False
@@ -673,10 +835,13 @@ class LBMPCController:
         XmD = params.X.pontryagin_difference(params.D).pontryagin_difference(params.D)
         self._theta_F = np.vstack([XmD.F @ st.Lambda, params.U.F @ st.Psi])
         self._theta_h = np.concatenate([XmD.h - XmD.F @ st.x0, params.U.h - params.U.F @ st.u0])
-        self._sp_cache: tuple[FloatArray, FloatArray] | None = None
+        S_U = input_box_shift(params.U)
+        self._theta_S = (np.ascontiguousarray(np.vstack([np.zeros((XmD.n_rows, 2 * m)), S_U]))
+                         if S_U is not None else None)
+        self._sp_cache: tuple[FloatArray, FloatArray, FloatArray] | None = None
         # Clip box for the applied command (guards round-off of the solver).
         box = params.U.bounding_box()
-        self._u_lo, self._u_hi = np.asarray(box.lower), np.asarray(box.upper)
+        self._u_lo, self._u_hi = _kern.owned(box.lower), _kern.owned(box.upper)
         self._zeros = (frozen_array(np.zeros((n, n))), frozen_array(np.zeros((n, m))),
                        frozen_array(np.zeros(n)))
         self._FHz = self._zeros
@@ -688,8 +853,10 @@ class LBMPCController:
         # Constant kernel arguments as private C-ordered copies (see _kernels.owned).
         own = _kern.owned
         self._plan_args = (own(md.A), own(md.B), own(md.k), own(params.K))
+        # The plan's clip box (effective inputs): written every step when it moves.
+        self._eff_lo, self._eff_hi = own(self._u_lo), own(self._u_hi)
         self._cost_args = (own(params.Q), own(params.R), own(params.P),
-                           float(params.theta_weight), own(self._u_lo), own(self._u_hi))
+                           float(params.theta_weight), self._eff_lo, self._eff_hi)
         self._oracle_args: tuple[np.ndarray, ...] | None = None
         if self._trusted_beta:
             o: Any = oracle
@@ -723,15 +890,34 @@ class LBMPCController:
         self._last_result: QPResult | None = None
         self._theta_last: FloatArray | None = None
         self._last: LBMPCStepInfo | None = None
+        self._initialised = False
         self._warm_up()
+
+    def _row_weights(self, rows: Any, priority: FloatArray) -> FloatArray:
+        """Recovery weight of each QP row: 0 for input rows (hard), else the largest
+        priority among the states the row constrains (1 for θ-only rows)."""
+        n, N = self.n, self.N
+        G = np.asarray(rows.G)
+        state_part = np.abs(G[:, : N * n]).reshape(G.shape[0], N, n).max(axis=1)
+        w = np.where(state_part > 0, priority[None, :], 0.0).max(axis=1)
+        w[w == 0] = 1.0
+        hard = np.array([lab in ("U", "U-KR") for lab in rows.labels], dtype=bool)
+        w[hard] = 0.0
+        return np.asarray(w[self._qp._rows_qp], dtype=np.float64)
 
     def _warm_up(self) -> None:
         """Compile (or load from the disk cache, ~10 ms each) every kernel of the step
         (:mod:`lbmpc._kernels`) now, so that no control period pays for it: one
         optimisation at a steady state, then forgotten, and the kernels of the paths it
-        may not take (learned target, plan)."""
+        may not take (learned target, plan, the moving input box)."""
         st = self.params.steady
-        theta = self._admissible(np.zeros(self.n_theta))
+        m = self.m
+        _kern.input_box(self._u_lo, self._u_hi, self._u_lo, self._u_hi, np.zeros(m),
+                        np.empty(m), np.empty(m), np.empty(2 * m))
+        if self._theta_S is not None:
+            _kern.rows_hold_shifted(self._theta_F, self._theta_h, self._theta_S,
+                                    np.zeros(2 * m), np.zeros(self.n_theta), 1e-9)
+        theta = self._admissible(np.zeros(self.n_theta), self._delta)
         x_s = st.Lambda @ theta + st.x0
         self.solve_at(x_s, theta, np.zeros(self._n_beta))  # the estimator is not touched
         self._target.warm_up(self._ABk_l, theta)
@@ -784,6 +970,11 @@ class LBMPCController:
         return np.array(self.estimator.x_hat, dtype=np.float64)
 
     @property
+    def offset_free(self) -> bool:
+        """Whether the controller plans on the effective input ``u + d̂`` (see the class)."""
+        return self._has_disturbance
+
+    @property
     def learning(self) -> bool:
         """Whether the estimator updates β (switchable mid-run, e.g. for mis-learning).
 
@@ -812,6 +1003,7 @@ class LBMPCController:
         self._beta_used.fill(np.nan)
         self._last = None
         self._solver.reset_warm_start()
+        self._initialised = True
 
     def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
         """The learned model ``[A+F | B+H | k+z]`` from the oracle's matrices; refresh."""
@@ -839,28 +1031,46 @@ class LBMPCController:
 
         Uses x̂[n], β[n] predicted by the previous update, solves the QP, then updates
         the estimator with ``(y[n], u[n])`` (eq. 19). Raises only for bad arguments
-        (wrong shapes, non-finite set point); a non-finite ``y`` is passed on to the
-        estimator, which rejects it; solver failures fall back to a safe command
-        (module docstring).
+        (wrong shapes, non-finite set point, ``step`` before ``reset`` with a
+        non-finite first measurement); non-finite or implausible channels of ``y`` are
+        left out by the estimator; solver failures fall back to a safe command (class
+        notes).
         """
         t_start = time.perf_counter()
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
+        init_note = ""
+        if not self._initialised:
+            if not _all_finite(yv):
+                raise RuntimeError("step() was called before reset() and its measurement is "
+                                   "not finite: call reset(y0) with a finite measurement first")
+            self.reset(yv)
+            init_note = "step() before reset(): the estimate was initialised from this measurement"
         x_hat, beta, est_note = self._estimate()
-        sp_used = self._admissible(sp)
-        info = self._control(x_hat, beta, sp_used, t_start)
-        if est_note:
-            info.message = f"{info.message}; {est_note}" if info.message else est_note
+        d = self._disturbance()
+        lo_t, hi_t, delta = self._input_box(x_hat, d)
+        sp_used = self._admissible(sp, delta)
+        info = self._control(x_hat, beta, sp_used, t_start, d, lo_t, hi_t, delta)
+        info.message = _join(info.message, _join(init_note, est_note))
         if sp_used is not sp:
-            note = (f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
-                    f"tracking its projection {np.round(sp_used, 4).tolist()}")
-            info.message = f"{info.message}; {note}" if info.message else note
+            info.message = _join(info.message, (
+                f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
+                f"tracking its projection {np.round(sp_used, 4).tolist()}"))
         t_est0 = time.perf_counter()
+        info.estimate_status = "initialised" if init_note else "ok"
         try:
             self.estimator.update(yv, info.u)
+            est: Any = self.estimator
+            if getattr(est, "last_rejected", False):
+                info.n_rejected_channels = int(getattr(est, "last_n_rejected", 1))
+                info.estimate_status = "rejected"
+                info.message = _join(info.message, str(getattr(est, "last_message", "")))
+            if getattr(est, "last_reinitialised", False):
+                info.estimate_status = "reinitialised"
         except Exception as exc:  # run time: a failing estimator must not stop the loop
-            note = f"estimator update failed ({type(exc).__name__}: {exc}); estimate held"
-            info.message = f"{info.message}; {note}" if info.message else note
+            info.estimate_status = "failed"
+            info.message = _join(info.message, (
+                f"estimator update failed ({type(exc).__name__}: {exc}); estimate held"))
         t_end = time.perf_counter()
         # The info is created by this step and not shared: fill in the timings in place.
         info.t_estimate = t_end - t_est0
@@ -893,9 +1103,45 @@ class LBMPCController:
         if bad:
             used = self._beta_used
             beta = used.copy() if _all_finite(used) else np.zeros(self._n_beta)
-            more = f"the estimator's β {bad}; the last β used is kept"
-            note = f"{note}; {more}" if note else more
+            note = _join(note, f"the estimator's β {bad}; the last β used is kept")
         return x_hat, beta, note
+
+    def _disturbance(self) -> FloatArray:
+        """The estimator's input disturbance d̂ (m,), zeros without one or if unreadable."""
+        if not self._has_disturbance:
+            return np.zeros(self.m)
+        try:
+            d = np.array(self.estimator.input_disturbance, dtype=np.float64)  # type: ignore[attr-defined]
+        except Exception:
+            return np.zeros(self.m)
+        if d.shape != (self.m,) or not _all_finite(d):
+            return np.zeros(self.m)
+        return d
+
+    def _input_box(self, x_hat: FloatArray, d: FloatArray) -> tuple[FloatArray, FloatArray,
+                                                                     FloatArray]:
+        """This step's bounds of the applied command and the bound shift Δ of the QP rows.
+
+        The applied command stays in U's box intersected with ``input_limits``; the plan
+        is on effective inputs ``u + d̂``, whose box is that one shifted by d̂:
+        ``Δ = (lower_t + d̂ − lower, upper_t + d̂ − upper)``.
+        """
+        if not self._moving_box:
+            return self._u_lo, self._u_hi, self._delta
+        llo, lhi = self._u_lo, self._u_hi
+        if self._input_limits is not None and _all_finite(x_hat):
+            try:
+                a, b = self._input_limits(x_hat, d)
+                a = np.array(a, dtype=np.float64)  # fresh C arrays: one kernel specialisation
+                b = np.array(b, dtype=np.float64)
+                if a.shape == (self.m,) and b.shape == (self.m,):
+                    llo, lhi = a, b
+            except Exception:  # a failing limit policy must not stop the loop: U's box
+                pass
+        m = self.m
+        lo, hi, delta = np.empty(m), np.empty(m), np.empty(2 * m)
+        _kern.input_box(self._u_lo, self._u_hi, llo, lhi, d, lo, hi, delta)
+        return lo, hi, delta
 
     def admissible_setpoint(self, setpoint: ArrayLike) -> FloatArray:
         """``setpoint`` if its steady state is admissible, else its Euclidean projection.
@@ -909,36 +1155,57 @@ class LBMPCController:
         hold. Returns a new array. The projection is a small QP, cached for a repeated
         set point.
         """
-        return self._admissible(as_vector(setpoint, "setpoint", self.n_theta, copy=True)).copy()
+        sp = as_vector(setpoint, "setpoint", self.n_theta, copy=True)
+        return self._admissible(sp, self._delta).copy()
 
-    def _admissible(self, sp: FloatArray) -> FloatArray:
-        """:meth:`admissible_setpoint` of a checked, fresh float vector: ``sp`` itself if
-        admissible, else a fresh copy of the (cached, read-only) projection."""
-        if _kern.rows_hold(self._theta_F, self._theta_h, sp, 1e-9):
+    def _admissible(self, sp: FloatArray, delta: FloatArray) -> FloatArray:
+        """:meth:`admissible_setpoint` of a checked, fresh float vector at the input-box
+        shift Δ: ``sp`` itself if admissible, else a fresh copy of the (cached,
+        read-only) projection."""
+        h = self._theta_h
+        if self._theta_S is not None and delta.size:
+            if _kern.rows_hold_shifted(self._theta_F, h, self._theta_S, delta, sp, 1e-9):
+                return sp
+            h = h + self._theta_S @ delta
+        elif _kern.rows_hold(self._theta_F, h, sp, 1e-9):
             return sp
         cache = self._sp_cache
-        if cache is not None and np.array_equal(cache[0], sp):
-            return cache[1].copy()
-        res = solve_qp(np.eye(sp.shape[0]), -sp, self._theta_F, None, self._theta_h, solver="daqp")
+        if cache is not None and np.array_equal(cache[0], sp) and np.array_equal(cache[1], h):
+            return cache[2].copy()
+        try:
+            res = solve_qp(np.eye(sp.shape[0]), -sp, self._theta_F, None, h, solver="daqp")
+        except ValueError:  # DAQP refuses an infeasible problem at setup
+            return sp
         if not res.success or res.x is None:  # no admissible steady state at all
             return sp
         proj = frozen_array(res.x)
-        self._sp_cache = (sp.copy(), proj)
+        self._sp_cache = (sp.copy(), np.array(h, copy=True), proj)
         return proj.copy()
 
     def solve_at(
-        self, x_hat: ArrayLike, setpoint: ArrayLike, beta: ArrayLike | None = None
+        self, x_hat: ArrayLike, setpoint: ArrayLike, beta: ArrayLike | None = None,
+        disturbance: ArrayLike | None = None,
     ) -> LBMPCStepInfo:
         """Run the optimisation (and fallbacks) from a given ``x̂`` and β, estimator untouched.
 
-        For analysis and tests. It does use and update the controller's plan memory
+        For analysis and tests. ``disturbance`` is an input disturbance d̂ (m,) to plan
+        with (default: none). It does use and update the controller's plan memory
         (shifted fallback) and the solver's hot start, like :meth:`step`.
         """
         t_start = time.perf_counter()
         xv = as_vector(x_hat, "x_hat", self.n, copy=True)
         sp = as_vector(setpoint, "setpoint", self.n_theta, copy=True)
         b = self.beta if beta is None else as_vector(beta, "beta", self._n_beta, copy=True)
-        info = self._control(xv, b, sp, t_start)
+        d = (np.zeros(self.m) if disturbance is None
+             else as_vector(disturbance, "disturbance", self.m, copy=True))
+        if np.any(d) and self._qp.n_shift != 2 * self.m:
+            raise ValueError("a disturbance needs U to be a box")
+        moving, self._moving_box = self._moving_box, self._moving_box or bool(np.any(d))
+        try:
+            lo_t, hi_t, delta = self._input_box(xv, d)
+        finally:
+            self._moving_box = moving
+        info = self._control(xv, b, sp, t_start, d, lo_t, hi_t, delta)
         info.t_total = time.perf_counter() - t_start
         return info
 
@@ -948,7 +1215,8 @@ class LBMPCController:
         return self._last_result
 
     def _control(
-        self, x_hat: FloatArray, beta: FloatArray, sp: FloatArray, t_start: float
+        self, x_hat: FloatArray, beta: FloatArray, sp: FloatArray, t_start: float,
+        d: FloatArray, lo_t: FloatArray, hi_t: FloatArray, delta: FloatArray,
     ) -> LBMPCStepInfo:
         """The QP, or a fallback, from ``x̂``; never raises."""
         qp = self._qp
@@ -961,6 +1229,13 @@ class LBMPCController:
         x_s: FloatArray | None = None
         u_s: FloatArray | None = None
         self._last_result = None
+        fixed_ok = True
+        solved = False
+        moving = bool(delta.size) and self._moving_box
+        dl = delta if moving else None
+        if moving:  # the plan's clip box (effective inputs) for this step
+            np.add(lo_t, d, out=self._eff_lo)
+            np.add(hi_t, d, out=self._eff_hi)
         if x_hat.shape != (self.n,):  # kernels index by n: a bad estimate, as NaN
             x_hat = np.full(self.n, np.nan)
         try:
@@ -976,12 +1251,12 @@ class LBMPCController:
             if dq is not None:
                 # Independent per-axis QPs (lbmpc.decoupled): costs and bounds in place.
                 flags = dq.stage(x_hat, x_s, u_s, sp, solver.v, solver.blower, solver.bupper,
-                                 self.feasibility_tol)
+                                 self.feasibility_tol, dl)
                 solver.crossed = bool(flags & STAGE_CROSSED)
                 solver.update(dirty)
                 fixed_ok = not flags & STAGE_FIXED_VIOLATED
             else:
-                bL, bU = qp.bounds(x_hat)
+                bL, bU = qp.bounds(x_hat, dl)
                 v1 = qp.lsq_target(x_hat, x_s, u_s, sp)
                 if self.qp_form == "lsq":
                     # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
@@ -993,35 +1268,45 @@ class LBMPCController:
                         solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
                     else:
                         solver._update_fast(v=v, b_L=bL, b_U=bU)
-                fixed_ok = qp.fixed_rows_ok(x_hat, self.feasibility_tol)
+                fixed_ok = qp.fixed_rows_ok(x_hat, self.feasibility_tol, dl)
             self._model_dirty = False
             t_built = time.perf_counter()
             t_build = t_built - t_start
-            if not fixed_ok:
-                message = "x̄_1 violates a constraint that no input can change: QP infeasible"
-                qp_status = "infeasible"
-            else:
-                res = solver.solve()
-                t_solve = time.perf_counter() - t_built
-                self._last_result = res
-                qp_status = res.status.value
-                iterations = res.iterations
-                if res.success and res.x is not None:
-                    # Fixed rows hold (checked above): only the QP rows can be violated.
-                    viol = solver.violation() if dq is not None else qp._qp_rows_violation(res.x)
-                    if viol <= self.feasibility_tol:
-                        mu = np.array(res.x)
-                    else:
-                        message = f"solver point violates (15) by {viol:.3g}"
+            res = solver.solve()
+            solved = True
+            t_solve = time.perf_counter() - t_built
+            self._last_result = res
+            qp_status = res.status.value
+            iterations = res.iterations
+            if res.success and res.x is not None:
+                # Fixed rows: checked above; only the QP rows can be violated here.
+                viol = solver.violation() if dq is not None else qp._qp_rows_violation(res.x)
+                if viol > self.feasibility_tol:
+                    message = f"solver point violates (15) by {viol:.3g}"
+                elif not fixed_ok:
+                    message = ("x̂ violates rows of (15) that no input can change (outside "
+                               "X): QP infeasible")
+                    qp_status = "infeasible"
                 else:
-                    message = f"QP {qp_status}"
+                    mu = np.array(res.x)
+            else:
+                message = f"QP {qp_status}"
+                if not fixed_ok:
+                    message += "; x̂ violates rows of (15) that no input can change (outside X)"
         except Exception as exc:  # step() must never raise at run time
             qp_status = "error" if qp_status == "not_solved" else qp_status
             message = f"{type(exc).__name__}: {exc}"
             mu = None
+            solved = False
         F, H, z = self._FHz
         if mu is None:
-            mu, status = self._shifted_plan(x_hat), StepStatus.FALLBACK_SHIFTED
+            mu = self._shifted_plan(x_hat, dl)
+            status = StepStatus.FALLBACK_SHIFTED
+            if mu is None and self.recovery and solved and x_s is not None:
+                assert u_s is not None
+                mu, note = self._recover(x_hat, dl, fixed_ok, x_s, u_s, sp)
+                message = _join(message, note)
+                status = StepStatus.FALLBACK_RECOVERY
         if mu is not None:
             objective, c, theta, u_plan, x_bar, x_tilde, u = self._plan(mu, x_hat, x_s, u_s, sp)
             self._prev_mu = mu
@@ -1030,17 +1315,24 @@ class LBMPCController:
             objective = float("nan")
             status = StepStatus.FALLBACK_FEEDBACK
             theta = sp.copy() if self._theta_last is None else self._theta_last.copy()
-            u = self._feedback(x_hat, theta)
+            u = self._feedback(x_hat, theta, d, lo_t, hi_t, delta)
             nan_u = np.full((self.N, self.m), np.nan)
             nan_x = np.full((self.N + 1, self.n), np.nan)
             c, u_plan, x_bar, x_tilde = nan_u, nan_u.copy(), nan_x, nan_x.copy()
             self._prev_mu = None
+        if moving:  # the plan is on u + d̂: send u (kept inside this step's box)
+            u = np.minimum(np.maximum(u - d, lo_t), hi_t)
         return LBMPCStepInfo(
             status=status,
             qp_status=qp_status,
             message=message,
+            estimate_status="ok",
+            n_rejected_channels=0,
             x_hat=x_hat,
             beta=beta,
+            disturbance=d,
+            u_lower=lo_t,
+            u_upper=hi_t,
             F=F,
             H=H,
             z=z,
@@ -1061,12 +1353,52 @@ class LBMPCController:
             t_total=0.0,
         )
 
+    def _recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                 x_s: FloatArray, u_s: FloatArray,
+                 sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The recovery QP (state rows soft, input rows hard) for what is infeasible.
+
+        Per-group path: the groups whose QP failed are solved soft, the others keep
+        their optimal solution; with violated fixed rows (x̂ outside X) and every QP
+        feasible, the QP's plan is kept (it is the best any input can do). Full path:
+        the whole QP soft. Returns μ (or None) and a note for the info.
+        """
+        try:
+            if self._dq is not None:
+                solver = self._solver
+                bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+                if not bad:
+                    if fixed_ok:
+                        return None, ""
+                    mu = solver.assembled()
+                    return mu, "recovery: x̂ outside X; the QP of the other rows is feasible"
+                weights = self._soft_weights
+                ok = solver.recover(bad, [weights[r] for r in self._dq.rows])
+                if not ok:
+                    return None, "recovery QP failed"
+                names = ", ".join(str(a) for a in bad)
+                return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
+                                            f"(largest violation {solver.last_slack:.3g})")
+            qp = self._qp
+            bL, bU = qp.bounds(x_hat, delta)
+            v = -2.0 * (qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, sp))
+            # The soft QP's own backend: DAQP (the default) unless another was chosen.
+            soft = solve_soft_qp(qp.hessian, v, qp.U, bL.copy(), bU.copy(), self._soft_weights,
+                                 solver=self.solver_name)
+            if not soft.success:
+                return None, "recovery QP failed"
+            return np.asarray(soft.x), (f"recovery: state rows softened (largest violation "
+                                        f"{soft.max_violation:.3g})")
+        except Exception as exc:  # the recovery must never raise either
+            return None, f"recovery QP failed ({type(exc).__name__}: {exc})"
+
     def _plan(
         self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray | None,
         u_s: FloatArray | None, sp: FloatArray,
     ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(objective, c, θ, ǔ, x̄, x̃, u)`` of μ from x̂ (fresh arrays; NaN objective
-        without a target). ``u`` is ǔ_0 clipped to U's box (solver round-off)."""
+        without a target). ``u`` is ǔ_0 clipped to this step's box of effective inputs
+        (solver round-off)."""
         N, m, n = self.N, self.m, self.n
         c, theta = np.empty((N, m)), np.empty(self.n_theta)
         u_plan, u = np.empty((N, m)), np.empty(m)
@@ -1111,7 +1443,7 @@ class LBMPCController:
         self._set_model(F, H, z)
         self._beta_used = beta.copy()
 
-    def _shifted_plan(self, x_hat: FloatArray) -> FloatArray | None:
+    def _shifted_plan(self, x_hat: FloatArray, delta: FloatArray | None) -> FloatArray | None:
         """The previous plan one step on, if it satisfies (15) from ``x̂``, else None.
 
         ``(c_1, …, c_{N−1}, c_tail, θ_prev)`` with ``c_tail = u_s(θ) − K x_s(θ)`` at
@@ -1131,27 +1463,30 @@ class LBMPCController:
             st.Lambda @ theta + st.x0)
         mu[N * m :] = theta
         try:
-            if self._qp.violation(mu, x_hat) <= self.feasibility_tol:
+            if self._qp.violation(mu, x_hat, delta) <= self.feasibility_tol:
                 return mu
         except Exception:
             return None
         return None
 
-    def _feedback(self, x_hat: FloatArray, theta: FloatArray) -> FloatArray:
-        """``u_s(θ) + K̄(x̂ − x_s(θ))`` clipped to U (the law of eq. 7); hover if x̂ is bad.
+    def _feedback(self, x_hat: FloatArray, theta: FloatArray, d: FloatArray,
+                  lo_t: FloatArray, hi_t: FloatArray, delta: FloatArray) -> FloatArray:
+        """``u_s(θ) + K̄(x̂ − x_s(θ))`` in effective inputs, clipped (the law of eq. 7);
+        hover if x̂ is bad.
 
         θ (the last feasible one) is first made admissible (:meth:`admissible_setpoint`):
         ω lets x_s(θ) reach the edge of X, where x̄_1 ∈ X ⊖ D cannot hold, and steering
-        there would keep the QP infeasible.
+        there would keep the QP infeasible. The result is an effective input (u + d̂),
+        clipped to this step's box shifted by d̂.
         """
         st = self.params.steady
-        theta = self._admissible(np.array(theta, dtype=np.float64))
+        theta = self._admissible(np.array(theta, dtype=np.float64), delta)
         u_s = st.Psi @ theta + st.u0
         if np.all(np.isfinite(x_hat)):
             u = u_s + self.params.K_bar @ (x_hat - (st.Lambda @ theta + st.x0))
         else:
             u = u_s
-        return np.asarray(np.clip(u, self._u_lo, self._u_hi))
+        return np.asarray(np.clip(u, lo_t + d, hi_t + d))
 
 
 def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
@@ -1189,6 +1524,18 @@ def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | 
 # --------------------------------------------------------------------------- quadrotor
 
 
+#: Presets of :func:`make_quadrotor_controller`: which safety features are on.
+QUADROTOR_PRESETS: dict[str, dict[str, bool]] = {
+    # The project's defaults: robust measurements, offset-free thrust, recovery, tilt limit.
+    "safe": {"robust_estimator": True, "offset_free": True, "recovery": True,
+             "tilt_limit": True},
+    # The paper's formulation: no gate beyond the default one, no disturbance estimate,
+    # the feedback fallback, the full tilt range.
+    "paper": {"robust_estimator": False, "offset_free": False, "recovery": False,
+              "tilt_limit": False},
+}
+
+
 def make_quadrotor_controller(
     kind: str = "lbmpc",
     *,
@@ -1205,6 +1552,11 @@ def make_quadrotor_controller(
     solver_settings: dict[str, Any] | None = None,
     estimator: Estimator | None = None,
     estimator_options: dict[str, Any] | None = None,
+    preset: str = "safe",
+    robust_estimator: bool | None = None,
+    offset_free: bool | None = None,
+    recovery: bool | None = None,
+    tilt_limit: bool | None = None,
 ) -> LBMPCController:
     """A ready LBMPC or linear MPC for the quadrotor of ``quadrotor-facts.md``.
 
@@ -1239,6 +1591,26 @@ def make_quadrotor_controller(
     estimator_options : dict, optional
         Extra keyword arguments for :func:`lbmpc.dual_ekf.quadrotor_ekf_tuning`
         (e.g. ``delta``).
+    preset : {"safe", "paper"}
+        Defaults of the four safety options below: all on (``"safe"``, the default) or
+        all off (``"paper"``: the paper's formulation, as the reproduction runs it).
+    robust_estimator : bool, optional
+        The dual EKF screens the measurements with the motion-capture noise
+        (:func:`lbmpc.quadrotor.measurement_screen`: per-channel 5σ gate, stale frames,
+        implausible values, re-initialisation); off: the default
+        :class:`~lbmpc.dual_ekf.MeasurementScreen` (a 5σ gate on the EKF's Ξ, ~0.5 m).
+    offset_free : bool, optional
+        Estimate an additive thrust disturbance (:func:`lbmpc.quadrotor.thrust_disturbance`)
+        and plan on the effective thrust: a steady vertical error the β bounds cannot
+        learn (a thrust loss, a mass change) is removed, for LBMPC and linear MPC alike.
+        For LBMPC the two vertical parameters β7 and β12 are then not learned (the
+        disturbance estimate takes their place; learned together they drift against it).
+    recovery : bool, optional
+        Recovery QP when the QP is infeasible (see :class:`LBMPCController`), with the
+        height's rows weighted 10× the others.
+    tilt_limit : bool, optional
+        Limit pitch and roll commands when the thrust margin is short
+        (:class:`lbmpc.quadrotor.TiltLimit`).
 
     Returns
     -------
@@ -1252,6 +1624,13 @@ def make_quadrotor_controller(
         raise ValueError(f"kind must be 'lbmpc' or 'linear', got {kind!r}")
     if terminal_set not in TERMINAL_SETS:
         raise ValueError(f"terminal_set must be one of {TERMINAL_SETS}, got {terminal_set!r}")
+    if preset not in QUADROTOR_PRESETS:
+        raise ValueError(f"preset must be one of {tuple(QUADROTOR_PRESETS)}, got {preset!r}")
+    chosen = dict(QUADROTOR_PRESETS[preset])
+    for name, value in (("robust_estimator", robust_estimator), ("offset_free", offset_free),
+                        ("recovery", recovery), ("tilt_limit", tilt_limit)):
+        if value is not None:
+            chosen[name] = bool(value)
     N = quad.HORIZON if horizon is None else int(horizon)
     learn = (kind == "lbmpc") if learning is None else bool(learning)
     check_positive(upsilon_scale, "upsilon_scale")
@@ -1287,13 +1666,31 @@ def make_quadrotor_controller(
         from lbmpc.dual_ekf import DualEKF, EKFTuning, quadrotor_ekf_tuning
 
         base = quadrotor_ekf_tuning(oracle, **(estimator_options or {}))
-        tuning = EKFTuning(Xi=base.Xi, P2_0=base.P2_0, P3_0=base.P3_0,
-                           Upsilon=upsilon_scale * base.Upsilon, delta=base.delta)
-        estimator = DualEKF(model, oracle, quad.observer_gain_quadrotor(), tuning,
-                            learning=learn)
+        P3_0, Ups = np.array(base.P3_0), upsilon_scale * np.array(base.Upsilon)
+        if chosen["offset_free"]:
+            # β7 (thrust gain) and β12 (vertical offset) explain a hover offset exactly
+            # as the thrust disturbance d does; learned together they drift against each
+            # other along the unobservable direction (β7 to its bound, d the opposite).
+            # The disturbance estimate takes over the vertical axis: zero prior variance
+            # and random walk freeze them at 0 (lbmpc.dual_ekf.DualEKF notes).
+            for i in (quad.BETA_THRUST, quad.BETA_VERTICAL_OFFSET):
+                P3_0[i, :] = P3_0[:, i] = 0.0
+                Ups[i, :] = Ups[:, i] = 0.0
+        tuning = EKFTuning(Xi=base.Xi, P2_0=base.P2_0, P3_0=P3_0, Upsilon=Ups,
+                           delta=base.delta)
+        estimator = DualEKF(
+            model, oracle, quad.observer_gain_quadrotor(offset_free=chosen["offset_free"]),
+            tuning, learning=learn,
+            screen=quad.measurement_screen() if chosen["robust_estimator"] else None,
+            disturbance=quad.thrust_disturbance() if chosen["offset_free"] else None,
+            channel_names=quad.OUTPUT_NAMES)
     elif hasattr(estimator, "learning"):
         estimator.learning = learn
+    priority = np.ones(model.n_states)
+    priority[8:10] = 10.0  # height first (the ground, the ceiling)
     return LBMPCController(
         params, estimator, oracle, solver=solver, qp_form=qp_form, target=target,
         solver_settings=solver_settings,
+        input_limits=quad.TiltLimit() if chosen["tilt_limit"] else None,
+        recovery=chosen["recovery"], recovery_priority=priority,
     )

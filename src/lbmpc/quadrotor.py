@@ -13,6 +13,7 @@ Output ``y = (x1, θ1, x2, θ2, x3)``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -26,17 +27,24 @@ __all__ = [
     "AXES",
     "AXIS_INPUTS",
     "A_LATERAL",
+    "BETA_THRUST",
+    "BETA_VERTICAL_OFFSET",
     "B_LATERAL",
+    "DISTURBANCE_PERSISTENCE",
+    "DISTURBANCE_POLE",
     "DT",
     "D_BOUND",
     "GRAVITY",
     "HORIZON",
     "HOVER_THRUST",
     "MASS",
+    "MOCAP_NOISE_STD",
     "MULT_PREDICTION",
     "MULT_TERMINAL",
+    "OUTPUT_NAMES",
     "OUTPUT_STATES",
     "ROTOR_DIAMETER",
+    "THRUST_DISTURBANCE_BOUND",
     "THRUST_RATIO",
     "U_LOWER",
     "U_UPPER",
@@ -45,11 +53,14 @@ __all__ = [
     "Q",
     "QuadrotorGains",
     "R",
+    "TiltLimit",
     "gains",
     "make_controller",
+    "measurement_screen",
     "nominal_model",
     "observer_gain_quadrotor",
     "steady_state",
+    "thrust_disturbance",
 ]
 
 #: Control period [s] (40 Hz).
@@ -205,28 +216,149 @@ def gains() -> QuadrotorGains:
     return QuadrotorGains(K=K, K_bar=K_bar, P=P)
 
 
+#: Index of β7 (the correction to B[10,3], the thrust gain) in the oracle's β.
+BETA_THRUST: int = 6
+#: Index of β12 (the affine term on ẋ3) in the oracle's β.
+BETA_VERTICAL_OFFSET: int = 11
+
 #: Luenberger poles per lateral axis (facts).
 OBSERVER_POLES_LATERAL: tuple[float, ...] = (0.25, 0.25, 0.4, 0.4)
 #: Luenberger poles of the vertical axis (facts), giving K̂_z = (0.3, 7.3).
 OBSERVER_POLES_VERTICAL: tuple[complex, ...] = (0.85 + 0.4j, 0.85 - 0.4j)
+#: Pole of the thrust-disturbance estimate of the offset-free observer (not in the
+#: facts; a time constant of about 10 periods, 0.25 s). Measured at 0.5 m hover, a 15 %
+#: thrust loss: the vehicle sinks by 0.18 m with 0.95, 0.12 m with 0.9, 0.09 m with 0.85;
+#: the thrust command's noise in hover (2 mm mocap noise) is 0.24, 0.34 and 0.45 N std
+#: (0.23 N without the disturbance estimate).
+DISTURBANCE_POLE: float = 0.9
+#: Persistence λ of the thrust disturbance (d⁺ = λ d in the observer's model): a 40 s
+#: memory. With LBMPC, β7 (thrust gain) and d explain the same hover offset; the slow
+#: pull of d toward 0 leaves to β7 what its bounds allow (d alone drifted against β7 to
+#: −1.5 N with β7 at its +15 % bound in a 40 s hover). Steady offset left: ~0.1 mm.
+DISTURBANCE_PERSISTENCE: float = 0.999
+#: Bound of the thrust-disturbance estimate [N of thrust command]: ±6 N is 43 % of the
+#: hover command, beyond any thrust loss or mass change the vehicle could still hover with.
+THRUST_DISTURBANCE_BOUND: float = 6.0
+#: Motion-capture noise standard deviations of (x1, θ1, x2, θ2, x3) [m, rad, m, rad, m]:
+#: 2 mm and 3 mrad (the simulator's default sensor, see lbmpc.simulator).
+MOCAP_NOISE_STD: tuple[float, float, float, float, float] = (0.002, 0.003, 0.002, 0.003, 0.002)
+#: Names of the measured channels.
+OUTPUT_NAMES: tuple[str, ...] = ("x1", "θ1", "x2", "θ2", "x3")
 
 
-@lru_cache(maxsize=1)
-def observer_gain_quadrotor() -> FloatArray:
-    """Luenberger gain K̂ (10 × 5) by per-axis pole placement (facts, "Dual EKF tuning")."""
+@lru_cache(maxsize=4)
+def observer_gain_quadrotor(offset_free: bool = False,
+                            disturbance_pole: float = DISTURBANCE_POLE) -> FloatArray:
+    """Luenberger gain K̂ (10 × 5) by per-axis pole placement (facts, "Dual EKF tuning").
+
+    With ``offset_free`` the vertical axis carries the thrust-disturbance state d
+    (:func:`thrust_disturbance`): the gain is 11 × 5, placed for ``(x3, ẋ3, d)`` at the
+    facts' poles 0.85 ± 0.4i plus ``disturbance_pole``; the lateral rows are unchanged.
+    """
+    from lbmpc.dual_ekf import offset_free_observer_gain
     from lbmpc.observer import observer_gain
 
     model = nominal_model()
-    L = np.zeros((10, 5))
+    na = 11 if offset_free else 10
+    L = np.zeros((na, 5))
     # Output columns of each axis: lateral 1 -> (x1, θ1), lateral 2 -> (x2, θ2), vertical -> x3.
     out_cols = ((0, 1), (2, 3), (4,))
     poles = (OBSERVER_POLES_LATERAL, OBSERVER_POLES_LATERAL, OBSERVER_POLES_VERTICAL)
     for states, cols, p in zip(AXES, out_cols, poles, strict=True):
         s = np.asarray(states)
         c = np.asarray(cols)
-        L[np.ix_(s, c)] = observer_gain(model.A[np.ix_(s, s)], model.C[np.ix_(c, s)], p)
+        A_a, C_a = model.A[np.ix_(s, s)], model.C[np.ix_(c, s)]
+        if offset_free and states == AXES[2]:
+            from lbmpc.dual_ekf import InputDisturbance
+
+            sub = LinearAffineModel(A_a, model.B[s, 2:3], C_a, model.k[s], model.dt)
+            K_v = offset_free_observer_gain(
+                sub, InputDisturbance((0,), [-1.0], [1.0], persistence=DISTURBANCE_PERSISTENCE),
+                (*p, disturbance_pole))
+            L[np.ix_(np.r_[s, 10], c)] = K_v
+        else:
+            L[np.ix_(s, c)] = observer_gain(A_a, C_a, p)
     L.setflags(write=False)
     return L
+
+
+def thrust_disturbance() -> Any:
+    """The offset-free disturbance model of the quadrotor: an additive thrust error d.
+
+    ``u_eff = u + (0, 0, d)``, d ∈ ±:data:`THRUST_DISTURBANCE_BOUND`: a thrust loss, a
+    mass change, battery sag, the vertical part of a steady wind. Its random walk is
+    0.02 N per step for the gate's covariance. Its persistence
+    :data:`DISTURBANCE_PERSISTENCE` lets the learned thrust parameter β7 explain what it
+    can (see :class:`~lbmpc.dual_ekf.InputDisturbance`).
+    """
+    from lbmpc.dual_ekf import InputDisturbance
+
+    return InputDisturbance((2,), [-THRUST_DISTURBANCE_BOUND], [THRUST_DISTURBANCE_BOUND],
+                            process_std=0.02, persistence=DISTURBANCE_PERSISTENCE)
+
+
+def measurement_screen() -> Any:
+    """The quadrotor's :class:`~lbmpc.dual_ekf.MeasurementScreen`.
+
+    Sensor noise :data:`MOCAP_NOISE_STD`; model error a third of D's half-widths per
+    step (D is a bound, the typical error is smaller); a 5σ gate (≈ 3 cm on positions
+    in hover, wider while measurements are missing); implausible beyond 5 m laterally,
+    below −0.5 m or above 5 m in height, or beyond ±90° of tilt; a channel whose value
+    repeats exactly is stale (motion capture repeating its last frame; its noise makes
+    a true repeat impossible); re-initialisation after 8 gated samples in a row
+    (0.2 s) from the last 8 measurements.
+    """
+    from lbmpc.dual_ekf import MeasurementScreen
+
+    half_pi = np.pi / 2
+    return MeasurementScreen(
+        noise_std=MOCAP_NOISE_STD, process_std=D_BOUND / 3.0, gate_sigma=5.0,
+        lower=[-5.0, -half_pi, -5.0, -half_pi, -0.5], upper=[5.0, half_pi, 5.0, half_pi, 5.0],
+        stale_after=1, reinit_after=8, reinit_window=8)
+
+
+@dataclass(frozen=True)
+class TiltLimit:
+    """Limit the pitch and roll commands when the thrust margin is short (an InputLimits).
+
+    Tilting by φ1, φ2 leaves ``T cos φ1 cos φ2`` of the thrust T for the height. The
+    nominal model does not know this, so the command limit is chosen such that at full
+    thrust the vertical component still exceeds the (estimated) hover thrust by
+    ``reserve``: ``18 cos²φ ≥ (1 + reserve)·hover`` with the hover command estimated as
+    ``HOVER_THRUST − d̂`` (the offset-free thrust disturbance), both axes at the limit.
+    The attitude loop reaches at most ``tilt_per_command`` times the command (DC gain
+    0.5, about 20 % overshoot, 0.71 on a full reversal). Never below ``min_command``.
+
+    Parameters
+    ----------
+    reserve : float
+        Fraction of the hover thrust kept for the height at full tilt (default 0.05).
+    tilt_per_command : float
+        Largest tilt per unit of command (default 0.71).
+    min_command : float
+        Smallest command limit [rad] (default 5°).
+    """
+
+    reserve: float = 0.05
+    tilt_per_command: float = 0.71
+    min_command: float = float(np.deg2rad(5.0))
+
+    def __call__(self, x_hat: FloatArray, input_disturbance: FloatArray
+                 ) -> tuple[FloatArray, FloatArray]:
+        # Scalars and math: this runs in every control period.
+        hover = max(HOVER_THRUST - float(input_disturbance[2]), 1e-9)
+        ratio = (1.0 + self.reserve) * hover / _THRUST_MAX
+        cmax = _ANGLE_CMD_MAX
+        if ratio < 1.0:
+            tilt = math.acos(math.sqrt(ratio))
+            cmax = min(cmax, max(tilt / self.tilt_per_command, self.min_command))
+        else:
+            cmax = self.min_command
+        return (np.array((-cmax, -cmax, -math.inf)), np.array((cmax, cmax, math.inf)))
+
+
+_THRUST_MAX = float(U_UPPER[2])
+_ANGLE_CMD_MAX = float(U_UPPER[0])
 
 
 def make_controller(kind: str = "lbmpc", **options: Any) -> Any:

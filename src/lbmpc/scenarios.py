@@ -33,6 +33,7 @@ from lbmpc.metrics import constraint_violation, rms_error, step_metrics
 
 __all__ = [
     "MPC_CONTROLLERS",
+    "PAPER_PRESET",
     "GroundEffectScenario",
     "HoverScenario",
     "LearningSwitch",
@@ -44,6 +45,7 @@ __all__ = [
     "hover_summary",
     "make_plant",
     "mislearning_summary",
+    "paper_options",
     "run_ground_effect_scenario",
     "run_hover_scenario",
     "run_mislearning_scenario",
@@ -58,6 +60,9 @@ ProgressFactory = Callable[[str], Callable[[int, int], None] | None]
 #: The controllers every scenario compares, in plotting order: the paper's LBMPC and
 #: its baseline, the same MPC with learning off.
 MPC_CONTROLLERS: tuple[str, ...] = ("lbmpc", "linear")
+
+#: Controller preset of the paper's experiments (:func:`paper_options`).
+PAPER_PRESET: str = "paper"
 
 #: Index of β7 (correction to B[10,3]) in the oracle's parameter vector.
 BETA7_INDEX: int = 6
@@ -161,10 +166,25 @@ def run_runs(
     return runs
 
 
+def paper_options(kind: str, options: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Controller options for the paper's experiments: ``preset="paper"`` unless given.
+
+    The scenarios reproduce the paper, so they fly the paper's formulation (no
+    disturbance estimate, no recovery QP, no tilt limit, the default measurement gate;
+    see :func:`lbmpc.lbmpc.make_quadrotor_controller`); ``preset="safe"`` in the options
+    flies them with the project's safety features.
+    """
+    out = dict(options or {})
+    if kind in MPC_CONTROLLERS:
+        out.setdefault("preset", PAPER_PRESET)
+    return out
+
+
 def _make_controllers(kinds: Sequence[str],
                       options: Mapping[str, Mapping[str, Any]] | None) -> dict[str, Any]:
     opts = options or {}
-    return {kind: quad.make_controller(kind, **dict(opts.get(kind, {}))) for kind in kinds}
+    return {kind: quad.make_controller(kind, **paper_options(kind, opts.get(kind))) for kind
+            in kinds}
 
 
 def _config(scenario: Any, controllers: Sequence[str],
@@ -580,14 +600,15 @@ def run_mislearning_scenario(
     """
     sc = scenario or MislearningScenario()
     opts = {k: dict(v) for k, v in (controller_options or {}).items()}
-    lb_opts = dict(opts.get("lbmpc", {}))
+    lb_opts = paper_options("lbmpc", opts.get("lbmpc"))
     lb_opts["upsilon_scale"] = sc.upsilon_scale
     lb_opts.pop("learning", None)
     ctrls: dict[str, Any] = {
         "lbmpc": LearningSwitch(quad.make_controller("lbmpc", **lb_opts), sc.learn_on)
     }
     if with_linear:
-        ctrls["linear"] = quad.make_controller("linear", **opts.get("linear", {}))
+        ctrls["linear"] = quad.make_controller("linear", **paper_options("linear",
+                                                                         opts.get("linear")))
     opts["lbmpc"] = lb_opts
     contact_height = _truth_or_default(truth).ground_contact_height
 

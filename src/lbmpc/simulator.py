@@ -40,7 +40,10 @@ optional disturbance force [N] (world frame).
 
 Thrust
 ------
-``T = thrust_ratio · clip(u3, 0, thrust_command_max) · ge(h_rotor)``, where
+``T = s_T · thrust_ratio · clip(ũ3, 0, thrust_command_max) · ge(h_rotor)``, where
+``ũ3 = u3``, or ``u3 / max(cos θ1 cos θ2, c_min)`` with
+:attr:`QuadrotorTruth.tilt_compensation`, ``s_T`` is the thrust scale
+(:attr:`QuadrotorSimulator.thrust_scale`, 1 unless a fault is injected),
 ``h_rotor = x3 + rotor_plane_offset`` is the height of the rotor plane and
 
     ge(h) = 1 / (1 − a (h_ref / h)^p),   a = 1 − 1/ge_ref,
@@ -58,30 +61,51 @@ state constraint set X.
 
 Integration and measurement
 ---------------------------
-Each 40 Hz period is integrated by fixed-step RK4 with ``substeps`` (default 25, i.e.
-1 kHz) sub-steps; the command is held (ZOH). Callable wind and disturbance forces are
-sampled at the start of each sub-step (held over its RK4 stages). At the end of each
+Each 40 Hz period is integrated by fixed-step classical RK4 with ``substeps`` (default
+25, i.e. 1 kHz) sub-steps and the command held (ZOH), in one compiled call
+(numba, :func:`lbmpc._sim_kernels.integrate_period`): the sub-steps, the ground-contact
+check after each of them, then the finiteness and envelope checks. Its right-hand side
+is the only implementation of the dynamics: :func:`dynamics` evaluates the same compiled
+function, and :func:`propagate` / :func:`propagate_many` run the same integration
+without the ground and envelope checks. The vehicle's constants are a float64 vector,
+so :meth:`QuadrotorSimulator.set_truth` and :attr:`QuadrotorSimulator.thrust_scale`
+change the physics mid-run without recompiling; the constructor loads the kernel (from
+numba's disk cache after the first run), so no control period compiles. A ``step``
+costs about 15 µs with constant inputs on a 2 GHz Xeon, 30–40 µs with a callable or
+sampled input (the pure-Python RK4 it replaced: 0.27 and 0.37 ms;
+``benchmarks/bench_simulator.py``).
+
+Wind and disturbance force are constant 3-vectors (handed to the kernel as they are),
+callables ``f(t)`` evaluated in Python at the start of each sub-step (all of a period's
+sub-steps before it is integrated, into a (substeps, 3) array), or
+:class:`SampledVectorInput` objects whose ``sample(times)`` returns that array in one
+call. Each sub-step holds its sample over its four RK4 stages. At the end of each
 period the motion-capture measurement ``y = (x1, θ1, x2, θ2, x3) + ε`` is returned,
 with ``ε`` Gaussian from the simulator's own :class:`numpy.random.Generator`.
 
 The dynamics are pure functions (:func:`dynamics`, :func:`ground_effect_factor`,
-:func:`thrust_force`, :func:`linearize`); :class:`QuadrotorSimulator` wraps them with
-state, time, status and the random generator, in the manner of gymnasium.
+:func:`thrust_force`, :func:`linearize`, :func:`propagate`); :class:`QuadrotorSimulator`
+wraps them with state, time, status and the random generator, in the manner of
+gymnasium.
 """
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import TypeAlias
+from typing import Protocol, TypeAlias, cast, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lbmpc import _sim_kernels as _sk
 from lbmpc._validation import (
     FloatArray,
+    as_array,
+    as_matrix,
     as_vector,
     check_positive,
     check_range,
@@ -100,9 +124,11 @@ from lbmpc.quadrotor import (
 __all__ = [
     "DEFAULT_HEIGHT",
     "DEFAULT_NOISE_STD",
+    "TILT_COMPENSATION_MIN_COS",
     "Envelope",
     "QuadrotorSimulator",
     "QuadrotorTruth",
+    "SampledVectorInput",
     "SimStatus",
     "VectorInput",
     "dynamics",
@@ -110,13 +136,56 @@ __all__ = [
     "hover_point",
     "linearize",
     "output",
+    "propagate",
+    "propagate_many",
     "thrust_force",
     "to_model_state",
     "true_hover_command",
 ]
 
-#: A constant 3-vector or a function of time [s] returning one (wind [m/s], force [N]).
-VectorInput: TypeAlias = ArrayLike | Callable[[float], ArrayLike]
+
+@runtime_checkable
+class SampledVectorInput(Protocol):
+    """A vectorised time series of 3-vectors (wind [m/s] or force [N]).
+
+    Anything with a ``sample`` method of this signature, e.g. a pre-generated gust
+    record of a Monte-Carlo campaign interpolated at the requested times. The simulator
+    calls it once per control period with the start times of that period's sub-steps,
+    instead of calling a scalar function ``f(t)`` once per sub-step. An object with a
+    ``sample`` method is used through it even if it is also callable, unless numpy
+    converts it to an array (it has ``__array__``, e.g. a pandas Series): that is a
+    constant.
+    """
+
+    def sample(self, times: FloatArray) -> ArrayLike:
+        """The 3-vectors at ``times``.
+
+        Parameters
+        ----------
+        times : ndarray, shape (k,)
+            Simulated times [s] (since ``reset``), increasing; a fresh array the method
+            may keep or modify.
+
+        Returns
+        -------
+        array_like, shape (k, 3)
+            Row i is the value at ``times[i]``, held over that sub-step. Non-finite
+            entries are allowed: they end the run as NON_FINITE.
+        """
+        ...
+
+
+#: Wind [m/s] or disturbance force [N] of the simulator: a constant 3-vector, a
+#: function of time [s] returning one (evaluated at the start of every RK4 sub-step),
+#: or a :class:`SampledVectorInput` (``sample(times) -> (len(times), 3)``, called once
+#: per control period with the sub-steps' start times).
+VectorInput: TypeAlias = ArrayLike | Callable[[float], ArrayLike] | SampledVectorInput
+
+#: Floor of ``cos θ1 cos θ2`` in the tilt compensation of the thrust command
+#: (:attr:`QuadrotorTruth.tilt_compensation`): cos 60° · cos 60° = 0.25, so the
+#: compensated command stays finite (at most 4 × u3 before the motors' saturation) at
+#: any tilt, including the π/2 of sampled states and tumbling runs.
+TILT_COMPENSATION_MIN_COS: float = 0.25
 
 #: Motion-capture noise standard deviations for y = (x1, θ1, x2, θ2, x3): 2 mm on
 #: positions, 3 mrad on angles. A Vicon MX system tracking a marker rigid body is
@@ -205,6 +274,20 @@ class QuadrotorTruth:
         Height of the tracked point when the landing gear touches the ground [m].
         Default 0.13 (= the lower height bound of X; gear 0.13 m below the tracked
         point). Below it the run ends with :attr:`SimStatus.GROUND_CONTACT`.
+    tilt_compensation : bool
+        Whether the vehicle's low-level loop divides the collective thrust command by
+        the tilt. Default False. Many attitude controllers do this so that the vertical
+        thrust component follows the command when the vehicle tilts (a tilted vehicle
+        otherwise sinks at ``g (1 − cos θ1 cos θ2)`` at the hover command, which the
+        outer loop has to make up). When True the command reaching the motors is
+        ``u3 / max(cos θ1 cos θ2, c_min)`` with the actual (true) angles at every RK4
+        stage, ``c_min =`` :data:`TILT_COMPENSATION_MIN_COS` (cos 60° · cos 60°, which
+        keeps it finite), and *then* saturated to ``[0, thrust_command_max]`` (the
+        motors' limit). The default is off because whether the AscTec low-level loop of
+        the paper's vehicle compensates is not published (the nominal model, a
+        linearisation at hover, cannot tell: the two differ at second order in the
+        angles). Level hover is unaffected (:func:`true_hover_command`,
+        :func:`hover_point`).
 
     Notes
     -----
@@ -229,8 +312,14 @@ class QuadrotorTruth:
     ground_effect_exponent: float = 3.0
     rotor_plane_offset: float = 0.03
     ground_contact_height: float = 0.13
+    tilt_compensation: bool = False
 
     def __post_init__(self) -> None:
+        if not isinstance(self.tilt_compensation, bool | np.bool_):
+            raise TypeError(
+                f"tilt_compensation must be a bool, got {type(self.tilt_compensation).__name__}"
+            )
+        object.__setattr__(self, "tilt_compensation", bool(self.tilt_compensation))
         for name in ("mass", "gravity", "thrust_ratio", "attitude_n0", "attitude_d1",
                      "attitude_d0", "thrust_command_max", "ground_effect_ref_height",
                      "ground_effect_exponent"):
@@ -319,16 +408,17 @@ class Envelope:
             raise ValueError(f"max_tilt must be < π/2, got {self.max_tilt!r}")
 
     def contains(self, s: ArrayLike) -> bool:
-        """Whether the (finite) state ``s`` lies inside the envelope."""
-        v = as_vector(s, "s", 10)
-        return bool(
-            abs(v[0]) <= self.max_lateral
-            and abs(v[4]) <= self.max_lateral
-            and v[8] <= self.max_height
-            and abs(v[2]) <= self.max_tilt
-            and abs(v[6]) <= self.max_tilt
-            and max(abs(v[1]), abs(v[5]), abs(v[9])) <= self.max_speed
-        )
+        """Whether the (finite) state ``s`` lies inside the envelope.
+
+        The same compiled test the simulator applies at the end of every period.
+        """
+        v = np.array(as_vector(s, "s", 10), dtype=np.float64, order="C", copy=True)
+        return bool(_sk.inside_envelope(v, self._vector()))
+
+    def _vector(self) -> FloatArray:
+        """The bounds as the kernels' envelope vector (``_sim_kernels.E_*``)."""
+        return np.array([self.max_lateral, self.max_height, self.max_tilt, self.max_speed],
+                        dtype=np.float64)
 
 
 class SimStatus(Enum):
@@ -342,170 +432,104 @@ class SimStatus(Enum):
 
 # ----------------------------------------------------------------------- pure physics
 
-_Vec3: TypeAlias = tuple[float, float, float]
-_State: TypeAlias = tuple[float, float, float, float, float, float, float, float, float, float]
-_ZERO3: _Vec3 = (0.0, 0.0, 0.0)
+#: Kernel status code -> SimStatus (the simulator's statuses, by ``_sim_kernels.SIM_*``).
+_STATUS: dict[int, SimStatus] = {
+    _sk.SIM_OK: SimStatus.OK,
+    _sk.SIM_GROUND_CONTACT: SimStatus.GROUND_CONTACT,
+    _sk.SIM_OUT_OF_BOUNDS: SimStatus.OUT_OF_BOUNDS,
+    _sk.SIM_NON_FINITE: SimStatus.NON_FINITE,
+}
 
 
-class _Core:
-    """Scalar right-hand side with the truth's constants unpacked (speed: no arrays).
+def _owned(a: ArrayLike) -> FloatArray:
+    """A private, writable, C-contiguous float64 copy for a kernel argument.
 
-    One 40 Hz step makes 100 right-hand-side evaluations; small numpy arrays cost about
-    a microsecond per operation, Python floats tens of nanoseconds.
+    The kernels are compiled per argument type (dtype, layout, read-only flag); passing
+    only such copies keeps one compiled specialisation per kernel.
     """
-
-    __slots__ = ("a_ge", "cl", "cq", "d0", "d1", "g", "h_min", "h_ref", "inv_m", "n0",
-                 "off", "p", "ratio", "tmax", "trim1", "trim2")
-
-    def __init__(self, truth: QuadrotorTruth) -> None:
-        self.n0 = truth.attitude_n0
-        self.d1 = truth.attitude_d1
-        self.d0 = truth.attitude_d0
-        self.trim1, self.trim2 = truth.attitude_trim
-        self.inv_m = 1.0 / truth.mass
-        self.g = truth.gravity
-        self.ratio = truth.thrust_ratio
-        self.tmax = truth.thrust_command_max
-        self.cl = truth.drag_linear
-        self.cq = truth.drag_quadratic
-        self.a_ge = truth._ge_coefficient()
-        self.h_ref = truth.ground_effect_ref_height
-        self.p = truth.ground_effect_exponent
-        self.off = truth.rotor_plane_offset
-        self.h_min = truth.min_rotor_height
-
-    def ge(self, h_rotor: float) -> float:
-        if self.a_ge == 0.0:
-            return 1.0
-        # The rotor plane cannot be below its touchdown height; clipping keeps the
-        # factor finite for states the integrator visits within a sub-step.
-        h = max(h_rotor, self.h_min)
-        return 1.0 / (1.0 - self.a_ge * (self.h_ref / h) ** self.p)
-
-    def saturate(self, thrust_command: float) -> float:
-        return min(max(thrust_command, 0.0), self.tmax)
-
-    def rhs(
-        self, s: _State, c1: float, c2: float, tc: float, wind: _Vec3, force: _Vec3
-    ) -> _State:
-        """ds/dt for attitude commands c1, c2 [rad] and a *saturated* thrust command tc."""
-        _, v1, th1, w1, _, v2, th2, w2, x3, v3 = s
-        a1, a2, a3 = self.accel(th1, th2, x3, v1, v2, v3, tc, wind, force)
-        return (
-            v1,
-            a1,
-            -self.d1 * th1 + w1,
-            -self.d0 * th1 + self.n0 * (c1 + self.trim1),
-            v2,
-            a2,
-            -self.d1 * th2 + w2,
-            -self.d0 * th2 + self.n0 * (c2 + self.trim2),
-            v3,
-            a3,
-        )
-
-    def accel(
-        self, th1: float, th2: float, x3: float, v1: float, v2: float, v3: float,
-        tc: float, wind: _Vec3, force: _Vec3,
-    ) -> tuple[float, float, float]:
-        """Translational acceleration [m/s²] (the only nonlinear part of the dynamics)."""
-        thrust = self.ratio * tc * self.ge(x3 + self.off)
-        co2 = math.cos(th2)
-        r1 = v1 - wind[0]
-        r2 = v2 - wind[1]
-        r3 = v3 - wind[2]
-        damp = self.cl + self.cq * math.sqrt(r1 * r1 + r2 * r2 + r3 * r3)
-        im = self.inv_m
-        return (
-            (thrust * math.sin(th1) * co2 - damp * r1 + force[0]) * im,
-            (thrust * math.sin(th2) - damp * r2 + force[1]) * im,
-            (thrust * math.cos(th1) * co2 - damp * r3 + force[2]) * im - self.g,
-        )
-
-    def rk4(
-        self, s: _State, c1: float, c2: float, tc: float, h: float, wind: _Vec3, force: _Vec3
-    ) -> _State:
-        """One classical RK4 step of length h with the inputs held.
-
-        Written out on scalars (the attitude rows of :meth:`rhs` inline, the shared
-        :meth:`accel`); a generic tuple version took 0.6 ms per 40 Hz step, this one
-        about 0.33 ms. The tests compare finite differences of a step with
-        :func:`linearize` (which uses :meth:`rhs`).
-        """
-        x1, v1, p1, w1, x2, v2, p2, w2, x3, v3 = s
-        d1 = self.d1
-        d0 = self.d0
-        e1 = self.n0 * (c1 + self.trim1)
-        e2 = self.n0 * (c2 + self.trim2)
-        acc = self.accel
-        hh = 0.5 * h
-        # Stage 1 at s.
-        a1, a2, a3 = acc(p1, p2, x3, v1, v2, v3, tc, wind, force)
-        q1 = w1 - d1 * p1
-        r1 = e1 - d0 * p1
-        q2 = w2 - d1 * p2
-        r2 = e2 - d0 * p2
-        # Stage 2 at s + h/2 k1.
-        V1 = v1 + hh * a1
-        V2 = v2 + hh * a2
-        V3 = v3 + hh * a3
-        P1 = p1 + hh * q1
-        W1 = w1 + hh * r1
-        P2 = p2 + hh * q2
-        W2 = w2 + hh * r2
-        b1, b2, b3 = acc(P1, P2, x3 + hh * v3, V1, V2, V3, tc, wind, force)
-        Q1 = W1 - d1 * P1
-        R1 = e1 - d0 * P1
-        Q2 = W2 - d1 * P2
-        R2 = e2 - d0 * P2
-        # Stage 3 at s + h/2 k2.
-        U1 = v1 + hh * b1
-        U2 = v2 + hh * b2
-        U3 = v3 + hh * b3
-        S1 = p1 + hh * Q1
-        T1 = w1 + hh * R1
-        S2 = p2 + hh * Q2
-        T2 = w2 + hh * R2
-        c_1, c_2, c_3 = acc(S1, S2, x3 + hh * V3, U1, U2, U3, tc, wind, force)
-        Q1b = T1 - d1 * S1
-        R1b = e1 - d0 * S1
-        Q2b = T2 - d1 * S2
-        R2b = e2 - d0 * S2
-        # Stage 4 at s + h k3.
-        Z1 = v1 + h * c_1
-        Z2 = v2 + h * c_2
-        Z3 = v3 + h * c_3
-        G1 = p1 + h * Q1b
-        H1 = w1 + h * R1b
-        G2 = p2 + h * Q2b
-        H2 = w2 + h * R2b
-        f1, f2, f3 = acc(G1, G2, x3 + h * U3, Z1, Z2, Z3, tc, wind, force)
-        Q1c = H1 - d1 * G1
-        R1c = e1 - d0 * G1
-        Q2c = H2 - d1 * G2
-        R2c = e2 - d0 * G2
-        h6 = h / 6.0
-        return (
-            x1 + h6 * (v1 + 2.0 * (V1 + U1) + Z1),
-            v1 + h6 * (a1 + 2.0 * (b1 + c_1) + f1),
-            p1 + h6 * (q1 + 2.0 * (Q1 + Q1b) + Q1c),
-            w1 + h6 * (r1 + 2.0 * (R1 + R1b) + R1c),
-            x2 + h6 * (v2 + 2.0 * (V2 + U2) + Z2),
-            v2 + h6 * (a2 + 2.0 * (b2 + c_2) + f2),
-            p2 + h6 * (q2 + 2.0 * (Q2 + Q2b) + Q2c),
-            w2 + h6 * (r2 + 2.0 * (R2 + R2b) + R2c),
-            x3 + h6 * (v3 + 2.0 * (V3 + U3) + Z3),
-            v3 + h6 * (a3 + 2.0 * (b3 + c_3) + f3),
-        )
+    return np.array(a, dtype=np.float64, order="C", copy=True)
 
 
-def _as_tuple3(value: ArrayLike, name: str, finite: bool = True) -> _Vec3:
-    v = as_vector(value, name, 3, finite=finite)
-    return (float(v[0]), float(v[1]), float(v[2]))
+#: The default truth, built once (a truth is immutable; building one costs ~0.1 ms).
+_DEFAULT_TRUTH = QuadrotorTruth()
 
 
-def _as_state(s: ArrayLike, name: str = "s") -> _State:
-    return tuple(float(a) for a in as_vector(s, name, 10))  # type: ignore[return-value]
+def _check_truth(truth: object, name: str = "truth") -> QuadrotorTruth:
+    """``truth`` itself if it is a :class:`QuadrotorTruth`, the defaults for None."""
+    if truth is None:
+        return _DEFAULT_TRUTH
+    if not isinstance(truth, QuadrotorTruth):
+        raise TypeError(f"{name} must be a QuadrotorTruth, got {type(truth).__name__}")
+    return truth
+
+
+def _check_thrust_scale(value: object) -> float:
+    """``float(value)`` if it is a finite real number ≥ 0."""
+    if isinstance(value, bool | np.bool_):
+        raise TypeError("thrust_scale must be a real number, got bool")
+    try:
+        v = float(value)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise TypeError(f"thrust_scale must be a real number, got {type(value).__name__}") from None
+    if not (math.isfinite(v) and v >= 0.0):
+        raise ValueError(f"thrust_scale must be finite and >= 0, got {value!r}")
+    return v
+
+
+def _check_substeps(dt: float, substeps: int) -> tuple[float, int, float]:
+    """Validated ``(dt, substeps, dt / substeps)``; the sub-step must be ≤ 1 ms."""
+    d = check_positive(dt, "dt")
+    if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
+        raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
+    n = int(substeps)
+    h = d / n
+    if h > 1e-3 * (1.0 + 1e-12):
+        raise ValueError(f"substeps must make the RK4 step ≤ 1 ms, got dt/substeps = {h:.6g} s")
+    return d, n, h
+
+
+def _truth_parameters(truth: QuadrotorTruth, thrust_scale: float = 1.0) -> FloatArray:
+    """The kernels' parameter vector (indices ``_sim_kernels.P_*``) of a truth (a new array)."""
+    p = _cached_parameters(truth).copy()  # writable: one kernel type, and ours to change
+    p[_sk.P_SCALE] = thrust_scale
+    return p
+
+
+@functools.lru_cache(maxsize=32)
+def _cached_parameters(truth: QuadrotorTruth) -> FloatArray:
+    # Truths are frozen and hashable; the pure functions are called with the same few
+    # truths over and over (linearize makes 27 calls), so the vector is built once each.
+    p = np.zeros(_sk.N_PARAMS)
+    p[_sk.P_N0] = truth.attitude_n0
+    p[_sk.P_D1] = truth.attitude_d1
+    p[_sk.P_D0] = truth.attitude_d0
+    p[_sk.P_TRIM1], p[_sk.P_TRIM2] = truth.attitude_trim
+    p[_sk.P_INV_M] = 1.0 / truth.mass
+    p[_sk.P_G] = truth.gravity
+    p[_sk.P_RATIO] = truth.thrust_ratio
+    p[_sk.P_TMAX] = truth.thrust_command_max
+    p[_sk.P_CL] = truth.drag_linear
+    p[_sk.P_CQ] = truth.drag_quadratic
+    p[_sk.P_GE_A] = truth._ge_coefficient()
+    p[_sk.P_GE_HREF] = truth.ground_effect_ref_height
+    p[_sk.P_GE_P] = truth.ground_effect_exponent
+    p[_sk.P_OFF] = truth.rotor_plane_offset
+    p[_sk.P_HMIN] = truth.min_rotor_height
+    p[_sk.P_Z_GROUND] = truth.ground_contact_height
+    p[_sk.P_TILT] = 1.0 if truth.tilt_compensation else 0.0
+    p[_sk.P_TILT_MIN] = TILT_COMPENSATION_MIN_COS
+    p[_sk.P_SCALE] = 1.0
+    e = truth.ground_effect_exponent
+    p[_sk.P_GE_PINT] = e if e == int(e) and 1 <= e <= 16 else 0.0
+    p.setflags(write=False)
+    return p
+
+
+def _constant_row(value: ArrayLike | None, name: str) -> FloatArray:
+    """A constant wind/force as the kernels' (1, 3) row (zeros for None)."""
+    if value is None:
+        return np.zeros((1, 3))
+    return _owned(as_vector(value, name, 3)).reshape(1, 3)
 
 
 def ground_effect_factor(rotor_height: float, truth: QuadrotorTruth | None = None) -> float:
@@ -530,7 +554,7 @@ def ground_effect_factor(rotor_height: float, truth: QuadrotorTruth | None = Non
     h = float(rotor_height)
     if not math.isfinite(h):
         raise ValueError(f"rotor_height must be finite, got {rotor_height!r}")
-    return _Core(truth if truth is not None else QuadrotorTruth()).ge(h)
+    return float(_sk.ground_effect(_truth_parameters(_check_truth(truth)), h))
 
 
 def thrust_force(
@@ -538,14 +562,14 @@ def thrust_force(
 ) -> float:
     """Thrust force [N] for a thrust command [N] with the tracked point at ``height`` [m].
 
-    ``thrust_ratio · clip(command, 0, thrust_command_max) · ge(height + rotor_plane_offset)``.
+    ``thrust_ratio · clip(command, 0, thrust_command_max) · ge(height + rotor_plane_offset)``
+    for the level vehicle (where the tilt compensation, if any, is the identity).
     """
     tc = float(thrust_command)
     z = float(height)
     if not (math.isfinite(tc) and math.isfinite(z)):
         raise ValueError("thrust_command and height must be finite")
-    core = _Core(truth if truth is not None else QuadrotorTruth())
-    return core.ratio * core.saturate(tc) * core.ge(z + core.off)
+    return float(_sk.level_thrust(_truth_parameters(_check_truth(truth)), tc, z))
 
 
 def true_hover_command(
@@ -562,10 +586,10 @@ def true_hover_command(
         If ``height`` is below the ground-contact height or the command needed exceeds
         the thrust saturation.
     """
-    t = truth if truth is not None else QuadrotorTruth()
+    t = _check_truth(truth)
     z = check_range(height, "height", t.ground_contact_height, math.inf)
-    core = _Core(t)
-    u = t.mass * t.gravity / (t.thrust_ratio * core.ge(z + t.rotor_plane_offset))
+    ge = float(_sk.ground_effect(_truth_parameters(t), z + t.rotor_plane_offset))
+    u = t.mass * t.gravity / (t.thrust_ratio * ge)
     if u > t.thrust_command_max:
         raise ValueError(
             f"hovering needs a thrust command of {u:.3f} N, above the saturation "
@@ -586,7 +610,7 @@ def hover_point(
         ``(−trim1, −trim2, true_hover_command(truth, height))``: the attitude commands
         cancel any trim so that the angles are zero.
     """
-    t = truth if truth is not None else QuadrotorTruth()
+    t = _check_truth(truth)
     s = np.zeros(10)
     s[8] = height
     u = np.array([-t.attitude_trim[0], -t.attitude_trim[1], true_hover_command(t, height)])
@@ -602,13 +626,16 @@ def dynamics(
 ) -> FloatArray:
     """Continuous-time right-hand side ``ds/dt = f(s, u)`` of the true system.
 
+    Evaluates the compiled right-hand side the simulator integrates (thrust scale 1).
+
     Parameters
     ----------
     s : array_like, shape (10,)
         State (x1, ẋ1, θ1, w1, x2, ẋ2, θ2, w2, x3, ẋ3), see the module docstring.
     u : array_like, shape (3,)
         (pitch command [rad], roll command [rad], thrust command [N]); the thrust
-        command is saturated to ``[0, thrust_command_max]``.
+        command is (tilt-compensated if the truth says so and) saturated to
+        ``[0, thrust_command_max]``.
     truth : QuadrotorTruth, optional
         Vehicle parameters; the defaults when omitted.
     wind : array_like, shape (3,), optional
@@ -620,12 +647,118 @@ def dynamics(
     -------
     ndarray, shape (10,)
     """
-    st = _as_state(s, "s")
-    uv = as_vector(u, "u", 3)
-    w = _ZERO3 if wind is None else _as_tuple3(wind, "wind")
-    f = _ZERO3 if force is None else _as_tuple3(force, "force")
-    core = _Core(truth if truth is not None else QuadrotorTruth())
-    return np.array(core.rhs(st, float(uv[0]), float(uv[1]), core.saturate(float(uv[2])), w, f))
+    sv = _owned(as_vector(s, "s", 10))
+    uv = _owned(as_vector(u, "u", 3))
+    w = _constant_row(wind, "wind")[0]
+    f = _constant_row(force, "force")[0]
+    out = np.empty(10)
+    _sk.rhs(sv, uv, _truth_parameters(_check_truth(truth)), w, f, out)
+    return out
+
+
+def propagate(
+    s: ArrayLike,
+    u: ArrayLike,
+    truth: QuadrotorTruth | None = None,
+    *,
+    dt: float = DT,
+    substeps: int = 25,
+    wind: ArrayLike | None = None,
+    force: ArrayLike | None = None,
+    thrust_scale: float = 1.0,
+) -> FloatArray:
+    """One control period of the true dynamics from ``s`` with ``u`` held: the one-step map.
+
+    The simulator's own integration (the same compiled RK4 sub-steps) *without* ground
+    contact and envelope checks, for any state: e.g. to compare a linear model's
+    one-step error with its disturbance set over a sampled box of states and inputs
+    (tilts up to π/2 are fine; below the contact height the ground effect stays
+    clipped at its touchdown value). :func:`propagate_many` does many at once.
+
+    Parameters
+    ----------
+    s : array_like, shape (10,)
+        Initial state (nominal ordering).
+    u : array_like, shape (3,)
+        Command (pitch [rad], roll [rad], thrust [N]) held over the period.
+    truth : QuadrotorTruth, optional
+        Vehicle parameters; the defaults when omitted.
+    dt : float, default DT (0.025 s)
+        Period [s].
+    substeps : int, default 25
+        RK4 sub-steps; ``dt / substeps`` must be ≤ 1 ms.
+    wind : array_like, shape (3,), optional
+        Constant wind [m/s] over the period.
+    force : array_like, shape (3,), optional
+        Constant disturbance force [N] over the period.
+    thrust_scale : float, default 1.0
+        Thrust effectiveness factor, as :attr:`QuadrotorSimulator.thrust_scale`.
+
+    Returns
+    -------
+    ndarray, shape (10,)
+        The state after ``dt`` (non-finite if the dynamics blew up).
+
+    Raises
+    ------
+    ValueError
+        If ``s`` or ``u`` has the wrong shape or is not finite, or for a bad ``dt``,
+        ``substeps``, ``wind``, ``force`` or ``thrust_scale``.
+    """
+    S = as_vector(s, "s", 10).reshape(1, 10)
+    U = as_vector(u, "u", 3).reshape(1, 3)
+    return _propagate(S, U, truth, dt, substeps, wind, force, thrust_scale)[0]
+
+
+def propagate_many(
+    S: ArrayLike,
+    U: ArrayLike,
+    truth: QuadrotorTruth | None = None,
+    *,
+    dt: float = DT,
+    substeps: int = 25,
+    wind: ArrayLike | None = None,
+    force: ArrayLike | None = None,
+    thrust_scale: float = 1.0,
+) -> FloatArray:
+    """:func:`propagate` for each row of ``S`` and ``U``, in one compiled loop.
+
+    About 10 µs per row (10⁵ rows in about a second) on one core; the kernel releases
+    the GIL, so threads can share a large batch.
+
+    Parameters
+    ----------
+    S : array_like, shape (k, 10)
+        Initial states.
+    U : array_like, shape (k, 3)
+        Commands, row j held from ``S[j]``.
+    truth, dt, substeps, wind, force, thrust_scale
+        As :func:`propagate` (shared by all rows).
+
+    Returns
+    -------
+    ndarray, shape (k, 10)
+        Row j is ``propagate(S[j], U[j], ...)``.
+    """
+    Sv = as_matrix(S, "S", None, 10)
+    Uv = as_matrix(U, "U", Sv.shape[0], 3)
+    return _propagate(Sv, Uv, truth, dt, substeps, wind, force, thrust_scale)
+
+
+def _propagate(
+    S: FloatArray, U: FloatArray, truth: QuadrotorTruth | None, dt: float, substeps: int,
+    wind: ArrayLike | None, force: ArrayLike | None, thrust_scale: float,
+) -> FloatArray:
+    t = _check_truth(truth)
+    _, n, h = _check_substeps(dt, substeps)
+    p = _truth_parameters(t, _check_thrust_scale(thrust_scale))
+    W = _constant_row(wind, "wind")
+    F = _constant_row(force, "force")
+    out = np.empty((S.shape[0], 10))
+    code = _sk.propagate_batch(_owned(S), _owned(U), p, W, F, h, n, out)
+    if code != _sk.SIM_OK:  # pragma: no cover - the shapes are validated above
+        raise RuntimeError("propagate_batch rejected its arguments")
+    return out
 
 
 def to_model_state(s: ArrayLike) -> FloatArray:
@@ -671,7 +804,7 @@ def linearize(
     LinearAffineModel
         With the 5×10 motion-capture read-out C.
     """
-    t = truth if truth is not None else QuadrotorTruth()
+    t = _check_truth(truth)
     if s is None or u is None:
         s0, u0 = hover_point(t)
         s = s0 if s is None else s
@@ -700,27 +833,81 @@ def linearize(
 # -------------------------------------------------------------------------- simulator
 
 
-def _input_fn(
-    value: VectorInput | None, name: str
-) -> tuple[_Vec3, Callable[[float], _Vec3] | None]:
-    """Split a wind/force argument into a constant part or a validated callable."""
-    if value is None:
-        return _ZERO3, None
-    if callable(value):
-        fn = value
+def _command(u: ArrayLike) -> tuple[float, float, float]:
+    """The command as three floats, accepted and rejected as ``as_vector(u, "u", 3)``.
 
-        def sampled(t: float) -> _Vec3:
-            # Non-finite values are let through on purpose: they make the state
-            # non-finite and the run ends with NON_FINITE, as a real blow-up would.
-            return _as_tuple3(fn(t), f"{name}(t)", finite=False)
+    The common case (a finite 3-vector) takes one conversion; numpy's reductions cost
+    microseconds each, a large share of a compiled step.
+    """
+    try:
+        v = np.asarray(u, dtype=np.float64)
+    except (TypeError, ValueError):
+        v = None
+    if v is not None and v.shape == (3,):
+        c1, c2, c3 = v.tolist()
+        if math.isfinite(c1) and math.isfinite(c2) and math.isfinite(c3):
+            return c1, c2, c3
+    as_vector(u, "u", 3)  # raises the error that names u
+    raise ValueError(f"u must be a finite vector of shape (3,), got {u!r}")  # pragma: no cover
 
-        return _ZERO3, sampled
-    return _as_tuple3(value, name), None
+
+class _VectorSource:
+    """A wind or force argument as the kernel's (n_w, 3) rows, refreshed each period.
+
+    Constant: one row, never touched again. Callable ``f(t)`` or
+    :class:`SampledVectorInput`: one row per sub-step, filled by :meth:`fill` with the
+    values at the sub-steps' start times.
+    """
+
+    __slots__ = ("_fn", "_name", "_sampler", "rows")
+
+    def __init__(self, value: VectorInput | None, name: str, substeps: int) -> None:
+        self._name = name
+        self._fn: Callable[[float], ArrayLike] | None = None
+        self._sampler: SampledVectorInput | None = None
+        # Array-likes are constants even with a ``sample`` method (a pandas Series has one).
+        if isinstance(value, SampledVectorInput) and not hasattr(value, "__array__"):
+            self._sampler = value
+            self.rows = np.zeros((substeps, 3))
+        elif callable(value):
+            self._fn = value
+            self.rows = np.zeros((substeps, 3))
+        else:
+            self.rows = _constant_row(cast(ArrayLike, value), name)
+
+    @property
+    def timed(self) -> bool:
+        """Whether the rows depend on time (a callable or a sampled input)."""
+        return self._fn is not None or self._sampler is not None
+
+    def fill(self, times: FloatArray) -> None:
+        """Write the values at ``times`` (the sub-steps' start times [s]) into the rows.
+
+        Non-finite values are let through on purpose: they make the state non-finite and
+        the run ends with NON_FINITE, as a real blow-up would.
+        """
+        if self._sampler is not None:
+            vals = as_array(self._sampler.sample(times.copy()), f"{self._name}.sample(times)",
+                            self.rows.shape, finite=False)
+        elif self._fn is not None:
+            fn = self._fn
+            raw = [fn(t) for t in times.tolist()]
+            try:
+                vals = np.asarray(raw, dtype=np.float64)
+            except (TypeError, ValueError):
+                vals = np.empty(0)
+            if vals.shape != self.rows.shape:
+                # One conversion for the whole period is the fast path; on a mismatch,
+                # find the culprit for an error message that names it.
+                vals = np.array([as_vector(r, f"{self._name}(t)", 3, finite=False) for r in raw])
+        else:
+            return
+        self.rows[...] = vals
 
 
 @dataclass
 class _RunState:
-    s: _State
+    s: FloatArray  # the true state, owned and updated in place by the kernel
     t: float = 0.0
     n_steps: int = 0
     status: SimStatus = SimStatus.OK
@@ -733,7 +920,8 @@ class QuadrotorSimulator:
     Parameters
     ----------
     truth : QuadrotorTruth, optional
-        Vehicle parameters; :class:`QuadrotorTruth` defaults when omitted.
+        Vehicle parameters; :class:`QuadrotorTruth` defaults when omitted. Can be
+        replaced mid-run with :meth:`set_truth`.
     dt : float, default DT (0.025 s)
         Control period [s]; commands are held over it (ZOH).
     substeps : int, default 25
@@ -741,10 +929,11 @@ class QuadrotorSimulator:
     noise_std : array_like, shape (5,), default DEFAULT_NOISE_STD
         Standard deviations of the measurement noise on (x1, θ1, x2, θ2, x3) [m, rad];
         zeros give noise-free measurements.
-    wind : array_like (3,) or callable, optional
-        Wind velocity [m/s], constant or a function of time [s].
-    disturbance_force : array_like (3,) or callable, optional
-        Additive force [N] in the world frame, constant or a function of time [s].
+    wind : VectorInput, optional
+        Wind velocity [m/s]: a constant 3-vector, a function of time [s], or a
+        :class:`SampledVectorInput`.
+    disturbance_force : VectorInput, optional
+        Additive force [N] in the world frame, in the same three forms.
     envelope : Envelope, optional
         Box beyond which the run ends as OUT_OF_BOUNDS.
     seed : int or numpy.random.SeedSequence, optional
@@ -756,6 +945,17 @@ class QuadrotorSimulator:
     ``OK``: on ground contact the state is clamped to the contact height with zero
     vertical velocity and the remaining sub-steps are skipped. Further ``step`` calls
     raise :class:`RuntimeError` until ``reset``.
+
+    A callable or sampled wind/force is evaluated for all sub-steps of a period before
+    the period is integrated, so after a touchdown it has also been asked for the
+    sub-steps that were skipped.
+
+    Fault injection: :meth:`set_truth` (new vehicle parameters) and
+    :attr:`thrust_scale` (actuator effectiveness) act from the next ``step`` on; neither
+    is undone by ``reset``.
+
+    The constructor loads the compiled integration kernel (compiling it on the very
+    first use on a machine, numba caches it on disk), so no ``step`` compiles.
 
     Examples
     --------
@@ -778,32 +978,42 @@ class QuadrotorSimulator:
         envelope: Envelope | None = None,
         seed: int | np.random.SeedSequence | None = None,
     ) -> None:
-        self._truth = truth if truth is not None else QuadrotorTruth()
-        self._core = _Core(self._truth)
-        self._dt = check_positive(dt, "dt")
-        if isinstance(substeps, bool) or not isinstance(substeps, int | np.integer) or substeps < 1:
-            raise ValueError(f"substeps must be a positive integer, got {substeps!r}")
-        self._substeps = int(substeps)
-        self._h = self._dt / self._substeps
-        if self._h > 1e-3 * (1.0 + 1e-12):
-            raise ValueError(
-                f"substeps must make the RK4 step ≤ 1 ms, got dt/substeps = {self._h:.6g} s"
-            )
+        self._truth = _check_truth(truth)
+        self._dt, self._substeps, self._h = _check_substeps(dt, substeps)
         std = as_vector(noise_std, "noise_std", 5)
         if np.any(std < 0):
             raise ValueError("noise_std must be non-negative")
         self._noise_std = frozen_array(std)
-        self._wind_const, self._wind_fn = _input_fn(wind, "wind")
-        self._force_const, self._force_fn = _input_fn(disturbance_force, "disturbance_force")
+        self._wind = _VectorSource(wind, "wind", self._substeps)
+        self._force = _VectorSource(disturbance_force, "disturbance_force", self._substeps)
+        self._timed = self._wind.timed or self._force.timed
+        # Sub-step start times relative to the period's start: i·h, as the sub-step loop
+        # computes them (t + i·h, the same floats).
+        self._offsets: FloatArray = np.arange(self._substeps, dtype=np.float64) * self._h
         self._envelope = envelope if envelope is not None else Envelope()
+        # The kernel's envelope bounds followed by the noise standard deviations.
+        self._cfg = np.concatenate([self._envelope._vector(), self._noise_std])
+        self._thrust_scale = 1.0
+        self._params = _truth_parameters(self._truth, self._thrust_scale)
         self._rng = np.random.default_rng(seed)
         self._run: _RunState | None = None
+        self._warm_up()
+
+    def _warm_up(self) -> None:
+        """Compile (or load) the kernels on scratch copies, so the first ``step`` does not
+        pay for it (a first load from numba's disk cache alone takes milliseconds)."""
+        s = np.zeros(10)
+        s[8] = DEFAULT_HEIGHT
+        _sk.integrate_period(s, 0.0, 0.0, 0.0, self._params.copy(), self._wind.rows.copy(),
+                             self._force.rows.copy(), self._h, self._substeps,
+                             self._cfg.copy(), np.zeros(5), True)
+        _sk.ground_effect(self._params, DEFAULT_HEIGHT)
 
     # -- read-only views -------------------------------------------------------------
 
     @property
     def truth(self) -> QuadrotorTruth:
-        """The vehicle parameters."""
+        """The vehicle parameters (as last set by the constructor or :meth:`set_truth`)."""
         return self._truth
 
     @property
@@ -839,7 +1049,7 @@ class QuadrotorSimulator:
     @property
     def state(self) -> FloatArray:
         """The true state, a fresh (10,) array in the nominal model's ordering."""
-        return np.array(self._require_run().s)
+        return self._require_run().s.copy()
 
     @property
     def model_state(self) -> FloatArray:
@@ -875,7 +1085,47 @@ class QuadrotorSimulator:
     def ground_effect(self) -> float:
         """Current ground-effect factor (multiplies the thrust)."""
         run = self._require_run()
-        return self._core.ge(run.s[8] + self._core.off)
+        return float(_sk.ground_effect(self._params,
+                                       float(run.s[8]) + self._truth.rotor_plane_offset))
+
+    # -- physics changes (fault injection) -------------------------------------------
+
+    def set_truth(self, truth: QuadrotorTruth) -> None:
+        """Give the vehicle new physical parameters from the next :meth:`step` on.
+
+        The state, time and status of the run continue (e.g. a mass change when a
+        payload drops, a damaged propeller as a lower ``thrust_ratio``). A higher
+        ``ground_contact_height`` than the current height ends the run at the next
+        sub-step. The thrust scale is kept; ``reset`` keeps the new truth.
+
+        Raises
+        ------
+        TypeError
+            If ``truth`` is not a :class:`QuadrotorTruth`.
+        """
+        if not isinstance(truth, QuadrotorTruth):
+            raise TypeError(f"truth must be a QuadrotorTruth, got {type(truth).__name__}")
+        self._truth = truth
+        # Written into the vector the kernel reads: no rebuild, no recompilation.
+        self._params[:] = _truth_parameters(truth, self._thrust_scale)
+
+    @property
+    def thrust_scale(self) -> float:
+        """Factor on the thrust force (actuator effectiveness), default 1.0.
+
+        Models battery sag or propeller damage without changing the truth: the force is
+        ``thrust_scale`` times what :class:`QuadrotorTruth` gives (after saturation, so
+        it also scales the maximum thrust). Settable at any time, also every period
+        (a write into the kernel's parameter vector); acts from the next ``step`` on and
+        is kept by ``reset``. Must be finite and ≥ 0 (ValueError otherwise).
+        """
+        return self._thrust_scale
+
+    @thrust_scale.setter
+    def thrust_scale(self, value: float) -> None:
+        v = _check_thrust_scale(value)
+        self._thrust_scale = v
+        self._params[_sk.P_SCALE] = v
 
     # -- episode ---------------------------------------------------------------------
 
@@ -883,6 +1133,9 @@ class QuadrotorSimulator:
         self, x0: ArrayLike | None = None, *, seed: int | np.random.SeedSequence | None = None
     ) -> FloatArray:
         """Start a run at ``x0`` and return the first measurement.
+
+        The truth and the thrust scale stay as they are (see :meth:`set_truth`,
+        :attr:`thrust_scale`).
 
         Parameters
         ----------
@@ -907,7 +1160,7 @@ class QuadrotorSimulator:
             s = np.zeros(10)
             s[8] = DEFAULT_HEIGHT
         else:
-            s = as_vector(x0, "x0", 10)
+            s = _owned(as_vector(x0, "x0", 10))
         if s[8] < self._truth.ground_contact_height:
             raise ValueError(
                 f"x0 must have x3 >= the ground-contact height "
@@ -917,9 +1170,8 @@ class QuadrotorSimulator:
             raise ValueError("x0 must lie inside the simulator's envelope")
         if seed is not None:
             self._rng = np.random.default_rng(seed)
-        st: _State = tuple(float(a) for a in s)  # type: ignore[assignment]
-        self._run = _RunState(s=st)
-        self._run.last_y = self._measure(st)
+        self._run = _RunState(s=s)
+        self._run.last_y = self._measure(s)
         return self._run.last_y.copy()
 
     def step(self, u: ArrayLike) -> FloatArray:
@@ -945,48 +1197,34 @@ class QuadrotorSimulator:
             If ``reset`` was not called or the run has ended.
         """
         run = self._require_run()
-        uv = as_vector(u, "u", 3)
+        c1, c2, c3 = _command(u)
         if run.status is not SimStatus.OK:
             raise RuntimeError(f"the run has ended ({run.status.value}); call reset()")
-        core = self._core
-        c1 = float(uv[0])
-        c2 = float(uv[1])
-        tc = core.saturate(float(uv[2]))
-        h = self._h
-        s = run.s
         t = run.t
-        wind, force = self._wind_const, self._force_const
-        z_ground = self._truth.ground_contact_height
-        status = SimStatus.OK
-        for i in range(self._substeps):
-            ti = t + i * h
-            if self._wind_fn is not None:
-                wind = self._wind_fn(ti)
-            if self._force_fn is not None:
-                force = self._force_fn(ti)
-            s = core.rk4(s, c1, c2, tc, h, wind, force)
-            if s[8] < z_ground:
-                # Touchdown ends the run: clamp to the ground and stop integrating.
-                s = (*s[:8], z_ground, 0.0)
-                status = SimStatus.GROUND_CONTACT
-                t = ti + h
-                break
-        else:
-            t = t + self._dt
-        if not all(math.isfinite(a) for a in s):
-            status = SimStatus.NON_FINITE
-        elif status is SimStatus.OK and not self._envelope.contains(s):
-            status = SimStatus.OUT_OF_BOUNDS
-        run.s = s
-        run.t = t
+        if self._timed:
+            times: FloatArray = t + self._offsets
+            self._wind.fill(times)
+            self._force.fill(times)
+        # Drawn here, after anything that can raise: one draw per completed step, as the
+        # generator's stream is part of "same seed, same run". The kernel turns it into
+        # the measurement of the new state.
+        y = self._rng.standard_normal(5)
+        code, n_done, touched = _sk.integrate_period(
+            run.s, c1, c2, c3, self._params, self._wind.rows, self._force.rows, self._h,
+            self._substeps, self._cfg, y, True)
+        if code == _sk.SIM_BAD_INPUT:  # pragma: no cover - u and the rows are validated
+            raise RuntimeError("the integration kernel rejected its arguments")
+        # On touchdown the run ends at the end of that sub-step (its start plus h).
+        run.t = (t + (n_done - 1) * self._h) + self._h if touched else t + self._dt
         run.n_steps += 1
-        run.status = status
-        run.last_y = self._measure(s)
-        return run.last_y.copy()
+        run.status = _STATUS[code]
+        run.last_y = y
+        return y.copy()
 
-    def _measure(self, s: _State) -> FloatArray:
-        y = np.array((s[0], s[2], s[4], s[6], s[8]))
-        return y + self._noise_std * self._rng.standard_normal(5)
+    def _measure(self, s: FloatArray) -> FloatArray:
+        # s[0:10:2] = (x1, θ1, x2, θ2, x3), the motion-capture outputs (OUTPUT_STATES);
+        # the same sum the kernel forms at the end of a step.
+        return s[0:10:2] + self._noise_std * self._rng.standard_normal(5)
 
     def __repr__(self) -> str:
         status = "not reset" if self._run is None else self._run.status.value

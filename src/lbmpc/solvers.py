@@ -47,12 +47,14 @@ __all__ = [
     "QPResult",
     "QPSolver",
     "QPStatus",
+    "SoftQPResult",
     "available_solvers",
     "lsq_to_qp",
     "make_lsq_solver",
     "make_solver",
     "solve_lsq",
     "solve_qp",
+    "solve_soft_qp",
 ]
 
 #: Backend used when none is named: DAQP, a dense dual active-set solver, the closest
@@ -1008,3 +1010,122 @@ def solve_lsq(
     """One-shot solve of the least-squares form (27)–(28)."""
     return make_lsq_solver(solver, W1=W1, v1=v1, U=U, b_L=b_L, b_U=b_U, lb=lb, ub=ub,
                            **settings).solve()
+
+
+@dataclass(frozen=True, eq=False)
+class SoftQPResult:
+    """Result of :func:`solve_soft_qp`.
+
+    Attributes
+    ----------
+    result : QPResult
+        The solve of the augmented problem (its ``x`` holds μ and the slacks).
+    x : ndarray or None
+        μ, the minimiser in the original variables (None if the solve failed).
+    slack : ndarray or None
+        The violation of each soft row (≥ 0; 0 where the row holds).
+    """
+
+    result: QPResult
+    x: FloatArray | None
+    slack: FloatArray | None
+
+    @property
+    def success(self) -> bool:
+        """Whether the augmented QP was solved."""
+        return self.x is not None
+
+    @property
+    def max_violation(self) -> float:
+        """The largest slack (inf if the solve failed)."""
+        if self.slack is None:
+            return float("inf")
+        return float(self.slack.max()) if self.slack.size else 0.0
+
+
+def solve_soft_qp(
+    W: ArrayLike,
+    v: ArrayLike,
+    U: ArrayLike,
+    b_L: ArrayLike,
+    b_U: ArrayLike,
+    weights: ArrayLike,
+    *,
+    penalty: float = 1e4,
+    slack_regularisation: float = 1e-6,
+    solver: str = DEFAULT_SOLVER,
+    **settings: Any,
+) -> SoftQPResult:
+    """(29)–(30) with the rows of positive weight softened by an exact (L1) penalty.
+
+    Solves
+
+        min  ½ μ'Wμ + v'μ + Σ_r ρ w_r s_r + ½ σ Σ_r s_r²
+        s.t. b_L,r − s_r ≤ U_r μ ≤ b_U,r + s_r,  s_r ≥ 0     (w_r > 0: soft)
+             b_L,r ≤ U_r μ ≤ b_U,r                           (w_r = 0: hard)
+
+    with ρ = ``penalty`` and σ = ``slack_regularisation`` (keeps the problem strictly
+    convex). For ρ w_r above the rows' multipliers the solution is the one of the hard
+    problem whenever that is feasible (exact penalty); otherwise it is the plan that
+    violates the soft rows least (weighted), within the hard rows. Used by the
+    controller to recover when the hard QP is infeasible.
+
+    Parameters
+    ----------
+    W, v, U, b_L, b_U : array_like
+        The QP (29)–(30) (bounds may be ±inf).
+    weights : array_like, shape (rows,)
+        ``w_r ≥ 0`` per row; 0 keeps the row hard.
+    penalty, slack_regularisation : float
+        ρ > 0, σ > 0.
+    solver : str
+        Backend for the augmented QP.
+    """
+    Wm = as_matrix(W, "W")
+    nv = Wm.shape[0]
+    Um = as_matrix(U, "U", None, nv)
+    r = Um.shape[0]
+    vv = as_vector(v, "v", nv)
+    bl = as_vector(b_L, "b_L", r, finite=False)
+    bu = as_vector(b_U, "b_U", r, finite=False)
+    w = as_vector(weights, "weights", r)
+    if np.any(w < 0):
+        raise ValueError("weights must be >= 0")
+    rho = float(penalty)
+    sig = float(slack_regularisation)
+    if not (rho > 0 and sig > 0 and np.isfinite(rho) and np.isfinite(sig)):
+        raise ValueError("penalty and slack_regularisation must be finite and > 0")
+    soft = np.flatnonzero(w > 0)
+    ns = soft.size
+    Wa = np.zeros((nv + ns, nv + ns))
+    Wa[:nv, :nv] = Wm
+    Wa[nv:, nv:] = sig * np.eye(ns)
+    va = np.concatenate([vv, rho * w[soft]])
+    hard = np.flatnonzero(w == 0)
+    blocks, lows, ups = [], [], []
+    if hard.size:
+        blocks.append(np.hstack([Um[hard], np.zeros((hard.size, ns))]))
+        lows.append(bl[hard])
+        ups.append(bu[hard])
+    if ns:
+        E = np.eye(ns)
+        has_lo = np.isfinite(bl[soft])
+        has_hi = np.isfinite(bu[soft])
+        # U_r μ + s_r ≥ b_L,r  and  U_r μ − s_r ≤ b_U,r (one slack serves both sides).
+        blocks.append(np.hstack([Um[soft][has_lo], E[has_lo]]))
+        lows.append(bl[soft][has_lo])
+        ups.append(np.full(int(has_lo.sum()), np.inf))
+        blocks.append(np.hstack([Um[soft][has_hi], -E[has_hi]]))
+        lows.append(np.full(int(has_hi.sum()), -np.inf))
+        ups.append(bu[soft][has_hi])
+    Ua = np.vstack(blocks) if blocks else np.zeros((0, nv + ns))
+    lb = np.concatenate([np.full(nv, -np.inf), np.zeros(ns)])
+    res = solve_qp(Wa, va, Ua, np.concatenate(lows) if lows else np.zeros(0),
+                   np.concatenate(ups) if ups else np.zeros(0), lb=lb, solver=solver,
+                   **settings)
+    if not res.success or res.x is None:
+        return SoftQPResult(res, None, None)
+    x = np.array(res.x[:nv])
+    slack = np.zeros(r)
+    slack[soft] = np.maximum(np.asarray(res.x[nv:]), 0.0)
+    return SoftQPResult(res, x, slack)
