@@ -93,17 +93,24 @@ def test_a_coupling_row_merges_the_groups() -> None:
     assert find_groups(*args, qp.U, p.horizon, 3, object()) is None
 
 
+@pytest.mark.parametrize("preset", ["paper", "safe"])
 @pytest.mark.parametrize("kind", ["lbmpc", "linear"])
-def test_split_solution_equals_the_full_qp(kind: str) -> None:
-    a = make_quadrotor_controller(kind)
-    b = _coupled(kind)
+def test_split_solution_equals_the_full_qp(kind: str, preset: str) -> None:
+    """Also with the safe preset's moving input box (a thrust disturbance d, the tilt
+    limit) and viability rows: the shifted bounds are the same in both paths."""
+    a = make_quadrotor_controller(kind, preset=preset)
+    b = _coupled(kind, preset=preset)
     rng = np.random.default_rng(7)
     n_active = 0
     for _ in range(25):
         x, beta, sp = _random_case(rng)
+        d = None
+        if preset == "safe":
+            x[[1, 5, 9]] *= 0.3  # inside the stopping limits
+            d = np.array([0.0, 0.0, rng.uniform(-2.0, 2.0)])
         if kind == "linear":
             beta = np.zeros(12)
-        ia, ib = a.solve_at(x, sp, beta), b.solve_at(x, sp, beta)
+        ia, ib = a.solve_at(x, sp, beta, d), b.solve_at(x, sp, beta, d)
         assert ia.status is ib.status is StepStatus.OPTIMAL
         for f in ("c", "theta", "u", "u_plan", "x_bar", "x_tilde", "x_s", "u_s"):
             np.testing.assert_allclose(getattr(ia, f), getattr(ib, f), atol=1e-8, rtol=0,

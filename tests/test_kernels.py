@@ -105,16 +105,17 @@ def test_plan_and_objective_equal_the_condensed_maps_and_cost(N: int) -> None:
     lo, hi = -0.5 * np.ones(4), 0.5 * np.ones(4)
     c, th = np.empty((N, 4)), np.empty(2)
     xb, up, xt, u = np.empty((N + 1, 5)), np.empty((N, 4)), np.empty((N + 1, 5)), np.empty(4)
+    d = 0.1 * rng.standard_normal(4)  # an input disturbance: the command is ǔ_0 − d
     J = K.plan_and_objective(mu, x_hat, A, B, k, Kf, ABk, x_s, u_s, sp, Q, R, P, 1e-3, lo, hi,
-                             c, th, xb, up, xt, u)
+                             d, c, th, xb, up, xt, u)
     c_r, th_r, up_r, xb_r, xt_r = qp.plan(mu, x_hat)
     for got, ref in ((c, c_r), (th, th_r), (up, up_r), (xb, xb_r), (xt, xt_r)):
         np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(u, np.clip(up_r[0], lo, hi), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u, np.clip(up_r[0] - d, lo, hi), rtol=0, atol=1e-12)
     assert pytest.approx(qp.cost(mu, x_hat, x_s, u_s, sp), rel=1e-12) == J
     nan = np.full(5, np.nan)
     assert np.isnan(K.plan_and_objective(mu, x_hat, A, B, k, Kf, ABk, nan, u_s, sp, Q, R, P,
-                                         1e-3, lo, hi, c, th, xb, up, xt, u))
+                                         1e-3, lo, hi, d, c, th, xb, up, xt, u))
 
 
 def test_learned_target_solves_the_square_system_and_reports_singular() -> None:

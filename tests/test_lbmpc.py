@@ -31,6 +31,9 @@ def hover(x1: float = 0.0, x2: float = 0.0, height: float = 1.0) -> np.ndarray:
 
 
 def _fresh(kind: str = "lbmpc", **kw: object) -> LBMPCController:
+    """The paper's formulation (the facts' X and U) unless ``preset`` says otherwise: the
+    QP checks below compare with references written on those sets."""
+    kw.setdefault("preset", "paper")
     return make_quadrotor_controller(kind, **kw)  # type: ignore[arg-type]
 
 
@@ -107,6 +110,81 @@ def test_condensed_optimum_equals_uncondensed_cvxpy_reference() -> None:
         assert res is not None and res.y is not None
         n_active += int(np.count_nonzero(np.abs(res.y) > 1e-9) > 0)
     assert n_active >= 5  # the cases exercise active constraints, not only LQR
+
+
+def _cvxpy_reference_safe(ctrl: LBMPCController, x_hat, beta, sp, d):
+    """The safe preset's QP written independently: its X and U, the stopping rows on x̄_1
+    and x̄_N, the plan on u + d with the applied command in U ∩ TiltLimit, and ω built
+    from scratch for that moved input box (eq. 11, no row shifts)."""
+    import cvxpy as cp
+
+    from lbmpc.invariant import outer_approximation
+    from lbmpc.sets import Box, Polytope
+
+    p = ctrl.params
+    md, st = p.model, p.steady
+    n, m, N, nt = 10, 3, p.horizon, st.n_theta
+    F, H, z = quadrotor_oracle().matrices(beta)
+    M = np.zeros((n + nt, n + m))
+    M[:n, :n] = md.A + F - np.eye(n)
+    M[:n, n:] = md.B + H
+    M[n + np.arange(3), [0, 4, 8]] = 1.0
+    sol = np.linalg.solve(M, np.concatenate([-(md.k + z), sp]))
+    x_s, u_s = sol[:n], sol[n:]
+    X = quad.state_set(braking=True)
+    xlo, xhi = X.bounding_box().lower, X.bounding_box().upper
+    ulo, uhi = quad.U_LOWER.copy(), quad.U_UPPER.copy()
+    ulo[2] = quad.SAFE_THRUST_MIN
+    llo, lhi = quad.TiltLimit()(x_hat, d)
+    lo_t, hi_t = np.maximum(ulo, llo), np.minimum(uhi, lhi)
+    omega = outer_approximation(md, p.K_bar, X, Polytope.from_bounds(lo_t + d, hi_t + d),
+                                Box.symmetric(quad.D_BOUND), st)
+    S = quad.stopping_set()
+    xb, xt = cp.Variable((N + 1, n)), cp.Variable((N + 1, n))
+    ub, c, th = cp.Variable((N, m)), cp.Variable((N, m)), cp.Variable(nt)
+    cons = [xb[0] == x_hat, xt[0] == x_hat]
+    for i in range(N):
+        cons += [
+            ub[i] == p.K @ xb[i] + c[i],
+            xb[i + 1] == md.A @ xb[i] + md.B @ ub[i] + md.k,
+            xt[i + 1] == (md.A + F) @ xt[i] + (md.B + H) @ ub[i] + md.k + z,
+            xb[i + 1] >= xlo, xb[i + 1] <= xhi,
+            ub[i] >= lo_t + d, ub[i] <= hi_t + d,
+        ]
+    cons += [xb[1] >= xlo + quad.D_BOUND, xb[1] <= xhi - quad.D_BOUND,
+             S.F @ xb[1] <= S.h, S.F @ xb[N] <= S.h,
+             omega.F @ cp.hstack([xb[1], th]) <= omega.h]
+    cost = cp.quad_form(xt[N] - x_s, p.P) + p.theta_weight * cp.sum_squares(th - sp)
+    for j in range(N):
+        cost += cp.quad_form(xt[j] - x_s, p.Q) + cp.quad_form(ub[j] - u_s, p.R)
+    prob = cp.Problem(cp.Minimize(cost), cons)
+    prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-10, tol_gap_rel=1e-10, tol_feas=1e-10)
+    assert prob.status == "optimal"
+    u_cmd = np.clip(ub.value[0] - d, lo_t, hi_t)
+    return c.value, th.value, prob.value, u_cmd
+
+
+def test_safe_preset_optimum_equals_an_independent_reference() -> None:
+    """The moving input box (thrust disturbance d, tilt limit), the viability rows and the
+    safe sets give the optimum of the same problem written from scratch in cvxpy."""
+    ctrl = make_quadrotor_controller("lbmpc")
+    rng = np.random.default_rng(12)
+    n_active = 0
+    for _ in range(12):
+        x, beta, sp = _random_case(rng, quadrotor_oracle())
+        x[[1, 5, 9]] *= 0.3
+        d = np.array([0.0, 0.0, rng.uniform(-2.5, 2.5)])
+        info = ctrl.solve_at(x, sp, beta, d)
+        assert info.status is StepStatus.OPTIMAL, info.message
+        c_ref, _th_ref, obj_ref, u_ref = _cvxpy_reference_safe(ctrl, x, beta, sp, d)
+        assert info.objective == pytest.approx(obj_ref, rel=1e-6, abs=1e-6)
+        np.testing.assert_allclose(info.c, c_ref, atol=2e-4)
+        np.testing.assert_allclose(info.u, u_ref, atol=2e-4)
+        np.testing.assert_allclose(info.disturbance, d)
+        res = ctrl.last_qp_result
+        assert res is not None and res.y is not None
+        n_active += int(np.count_nonzero(np.abs(res.y) > 1e-9) > 0)
+    assert n_active >= 4
 
 
 def _kkt_residuals(ctrl: LBMPCController, info) -> tuple[float, float, float]:
@@ -484,7 +562,7 @@ def test_learning_switch_mid_run_freezes_and_releases_beta():
 
 
 def test_setpoint_outside_the_admissible_steady_states_is_projected():
-    ctrl = quad.make_controller("lbmpc")
+    ctrl = quad.make_controller("lbmpc", preset="paper")
     inside = np.array([0.5, -1.0, 1.2])
     got = ctrl.admissible_setpoint(inside)
     np.testing.assert_array_equal(got, inside)
@@ -498,13 +576,28 @@ def test_setpoint_outside_the_admissible_steady_states_is_projected():
                                [0, -2.98, 0.15], atol=1e-9)
     with pytest.raises(ValueError, match="setpoint"):
         ctrl.admissible_setpoint([0.0, 0.0, 1.0, 99.0])
+    # The safe preset: the stopping rows at rest, tightened once by D (x̄_1 ∈ S), bound
+    # the set points too: x1 ≤ 2 − (0.01 λ + 0.1)/λ with λ = a/v_max; the floor and the
+    # ceiling rows the same way.
+    safe = quad.make_controller("lbmpc")
+
+    def room(stop: tuple[float, float]) -> float:
+        lam = stop[0] / stop[1]
+        return (0.01 * lam + 0.1) / lam
+
+    np.testing.assert_allclose(
+        safe.admissible_setpoint([5.0, 0.0, 5.0]),
+        [2 - room(quad.LATERAL_STOPPING), 0.0, 3 - room(quad.CEILING_STOPPING)], atol=1e-9)
+    np.testing.assert_allclose(safe.admissible_setpoint([0.0, -5.0, 0.0])[[1, 2]],
+                               [-3 + room(quad.LATERAL_STOPPING),
+                                0.13 + room(quad.FLOOR_STOPPING)], atol=1e-9)
 
 
 @pytest.mark.parametrize("kind", ["lbmpc", "linear"])
 def test_unreachable_setpoint_keeps_the_true_state_inside_X(kind):
     from lbmpc.simulator import QuadrotorSimulator
 
-    ctrl = quad.make_controller(kind)
+    ctrl = quad.make_controller(kind, preset="paper")
     sim = QuadrotorSimulator(seed=0)
     y = sim.reset()
     ctrl.reset(y)

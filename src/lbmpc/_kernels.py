@@ -284,32 +284,44 @@ def propagate_error_covariance(
             Pe[j, i] = s
 
 
+#: Indices of ``counters`` in :func:`dual_ekf_update`.
+EKF_HIST_POS, EKF_HIST_LEN, EKF_PE_MODE = 0, 1, 2
+#: Relative distance to the steady state below which the error covariance is taken to be
+#: there (and not propagated while every channel is used).
+EKF_PE_STEADY_TOL = 0.03
+
+
 @_jit
 def dual_ekf_update(
     Z: FloatArray, ABk: FloatArray, ABk0: FloatArray, P3: FloatArray, beta: FloatArray,
     y: FloatArray, u: FloatArray, C: FloatArray, K_hat: FloatArray, CtXi: FloatArray,
-    Xi: FloatArray, Xi_diagonal: bool, delta: float, Ups: FloatArray, beta_min: FloatArray,
-    beta_max: FloatArray, o_param: np.ndarray, o_row: np.ndarray, o_col: np.ndarray,
-    o_scale: FloatArray, learning: bool, Pe: FloatArray, W: FloatArray, R_meas: FloatArray,
-    gate: float, y_lo: FloatArray, y_hi: FloatArray, y_prev: FloatArray,
-    same_count: np.ndarray, stale_after: int, reject_run: np.ndarray, reinit_after: int,
-    status: np.ndarray, x_lo: FloatArray, x_hi: FloatArray,
+    Xi: FloatArray, Ups: FloatArray, beta_bounds: FloatArray, o_idx: np.ndarray,
+    o_scale: FloatArray, Pe: FloatArray, Pe_ss: FloatArray, W: FloatArray,
+    R_meas: FloatArray, y_bounds: FloatArray, y_prev: FloatArray, ch: np.ndarray,
+    x_bounds: FloatArray, hist_y: FloatArray, hist_u: FloatArray, counters: np.ndarray,
+    zeta_out: FloatArray, fcfg: FloatArray, icfg: np.ndarray,
 ) -> int:
     """One step of eq. (19)–(25) in place, with per-channel screening; returns ``EKF_*`` flags.
 
     ``Z`` ((n+m+1) × (1+p)) holds ``[x̂ P2; u 0; 1 0]``, ``ABk`` the learned model
     ``[A+F | B+H | k+z]`` at β (refreshed here when β changes, from ``ABk0`` and the
-    oracle's coordinate arrays: entry e adds ``o_scale[e]·β[o_param[e]]`` at
-    ``(o_row[e], o_col[e])``), ``CtXi = C'Ξ⁻¹``.
+    oracle's coordinates: entry e adds ``o_scale[e]·β[o_idx[0, e]]`` at
+    ``(o_idx[1, e], o_idx[2, e])``), ``CtXi = C'Ξ⁻¹``, ``beta_bounds = (β_min, β_max)``.
 
-    Screening (:func:`screen_measurement`): the rejected channels are left out of the
-    update as if they had not been measured (ζ_r = 0, row r of C dropped from (21)–(23),
-    ``L = P2' C_s' Ξ_s⁻¹`` with Ξ_s the accepted block of Ξ). With no channel accepted
-    the step is a prediction only (ζ = 0, L = 0). ``Pe`` (the state observer's error
-    covariance, for the gate) is propagated with the channels used
-    (:func:`propagate_error_covariance`). After the update x̂ is clipped into
-    ``[x_lo, x_hi]`` (±inf for ordinary states; the bounds of disturbance states).
+    Screening (:func:`screen_measurement`; ``ch`` holds the per-channel repeat counts,
+    gated runs and codes, ``y_bounds`` the plausibility bounds): the rejected channels
+    are left out of the update as if they had not been measured (ζ_r = 0, row r of C
+    dropped from (21)–(23), ``L = P2' C_s' Ξ_s⁻¹`` with Ξ_s the accepted block of Ξ).
+    With no channel accepted the step is a prediction only (ζ = 0, L = 0). ``Pe`` (the
+    state observer's error covariance, for the gate) is propagated with the channels
+    used (:func:`propagate_error_covariance`), except while every channel is used and
+    it is within :data:`EKF_PE_STEADY_TOL` of the steady state ``Pe_ss`` (then it is
+    ``Pe_ss``: ``counters[EKF_PE_MODE]`` 0). After the update x̂ is clipped into
+    ``x_bounds`` (±inf for ordinary states; the bounds of disturbance states). ``y``
+    and ``u`` are appended to the ring buffers ``hist_y``, ``hist_u``; ``zeta_out`` gets
+    the raw innovation ``y − C x̂`` of every channel.
 
+    ``fcfg = (gate, δ)``; ``icfg = (stale_after, reinit_after, learning, Ξ diagonal)``.
     An update with a non-finite result is replaced by the prediction (or, if that
     overflows too, leaves x̂ as it was), learning on or off. Every right-hand side uses
     step-n quantities.
@@ -318,21 +330,39 @@ def dual_ekf_update(
     m = u.shape[0]
     p = beta.shape[0]
     w = ABk.shape[1]
+    gate, delta = fcfg[0], fcfg[1]
+    stale_after, reinit_after = icfg[0], icfg[1]
+    learning, xi_diagonal = icfg[2] != 0, icfg[3] != 0
     for i in range(m):
         if not math.isfinite(u[i]):
             return EKF_BAD_INPUT
     for i in range(m):
         Z[n + i, 0] = u[i]
+    nh = hist_y.shape[0]
+    if nh > 0:
+        k = counters[EKF_HIST_POS]
+        for r in range(ny):
+            hist_y[k, r] = y[r]
+        for i in range(m):
+            hist_u[k, i] = u[i]
+        counters[EKF_HIST_POS] = (k + 1) % nh
+        counters[EKF_HIST_LEN] = min(counters[EKF_HIST_LEN] + 1, nh)
     zeta = np.empty(ny)
     x_hat = np.empty(n)
     for i in range(n):
         x_hat[i] = Z[i, 0]
-    n_acc = screen_measurement(y, x_hat, C, Pe, R_meas, gate, y_lo, y_hi, y_prev,
-                               same_count, stale_after, reject_run, zeta, status)
+    for r in range(ny):
+        s = y[r]
+        for c in range(n):
+            s -= C[r, c] * x_hat[c]
+        zeta_out[r] = s
+    status = ch[2]
+    n_acc = screen_measurement(y, x_hat, C, Pe, R_meas, gate, y_bounds[0], y_bounds[1], y_prev,
+                               ch[0], stale_after, ch[1], zeta, status)
     flags = 0 if n_acc == ny else EKF_REJECTED
     if reinit_after > 0:
         for r in range(ny):
-            if reject_run[r] >= reinit_after:
+            if ch[1, r] >= reinit_after:
                 flags |= EKF_REINIT
     accept = n_acc > 0
     cols = 1 + p if learning else 1
@@ -341,8 +371,9 @@ def dual_ekf_update(
     for i in range(n):
         for c in range(w):
             a = ABk[i, c]
-            for j in range(cols):
-                XP[i, j] += a * Z[c, j]
+            if a != 0.0:
+                for j in range(cols):
+                    XP[i, j] += a * Z[c, j]
     ZC = np.zeros((ny, cols))
     if accept:
         # ZC = [ζ, −C_s P2]: ζ of (20) and Ξ_s L' = C_s P2 in one product (rejected rows 0).
@@ -358,26 +389,30 @@ def dual_ekf_update(
         for i in range(n):  # + K̂ζ (19), − K̂ C_s P2 = − K̂Ξ_s L' (22)
             for r in range(ny):
                 g = K_hat[i, r]
-                for j in range(cols):
-                    XP[i, j] += g * ZC[r, j]
+                if g != 0.0:
+                    for j in range(cols):
+                        XP[i, j] += g * ZC[r, j]
+    AF = ABk[:, :n]
     if not learning:
         if not _all_finite(XP):
             _predict_only(Z, ABk)
-            propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
+            _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny,
+                                   counters)
             return flags | EKF_DISCARDED | EKF_REJECTED
         for i in range(n):
             Z[i, 0] = XP[i, 0]
-        propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
-        return flags | _clip_states(Z, x_lo, x_hi)
+        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny, counters)
+        return flags | _clip_states(Z, x_bounds)
     # (24) M = ∂(F x̂ + H u + z)/∂β at (x̂, u); (22) adds M P3.
     M = np.zeros((n, p))
-    for e in range(o_param.shape[0]):
-        M[o_row[e], o_param[e]] += o_scale[e] * Z[o_col[e], 0]
+    for e in range(o_idx.shape[1]):
+        M[o_idx[1, e], o_idx[0, e]] += o_scale[e] * Z[o_idx[2, e], 0]
     for i in range(n):
         for k in range(p):
             a = M[i, k]
-            for j in range(p):
-                XP[i, 1 + j] += a * P3[k, j]
+            if a != 0.0:
+                for j in range(p):
+                    XP[i, 1 + j] += a * P3[k, j]
     # (23) P3 − LΞL' − δ P3 P3' + Υ, and (25) β + Lζ, with L = P2'C_s'Ξ_s⁻¹ (21).
     P3n = np.empty((p, p))
     for i in range(p):
@@ -391,7 +426,7 @@ def dual_ekf_update(
         G = CtXi
         if n_acc < ny:
             G = np.zeros((n, ny))
-            if Xi_diagonal:
+            if xi_diagonal:
                 for c in range(n):
                     for r in range(ny):
                         if status[r] == CH_ACCEPTED:
@@ -416,7 +451,7 @@ def dual_ekf_update(
             s = beta[i]
             for r in range(ny):
                 s += L[i, r] * ZC[r, 0]
-            lo, hi = beta_min[i], beta_max[i]
+            lo, hi = beta_bounds[0, i], beta_bounds[1, i]
             b = min(max(s, lo), hi)
             if b != s:
                 flags |= EKF_CLIPPED
@@ -433,7 +468,8 @@ def dual_ekf_update(
             P3n[j, i] = s
     if not (_all_finite(XP) and _all_finite(P3n) and _all_finite(beta_new)):
         _predict_only(Z, ABk)
-        propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
+        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny,
+                               counters)
         return (flags & ~EKF_CLIPPED) | EKF_DISCARDED | EKF_REJECTED
     if not _is_positive_definite(P3n):
         flags |= EKF_REPAIR
@@ -444,25 +480,51 @@ def dual_ekf_update(
         for j in range(p):
             P3[i, j] = P3n[i, j]
     # Pe with the model of step n (the one the prediction used), before β moves.
-    propagate_error_covariance(Pe, ABk[:, :n], K_hat, C, status, W, R_meas)
+    _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny, counters)
     if accept:
         for i in range(p):
             beta[i] = beta_new[i]
         for i in range(n):
             for c in range(w):
                 ABk[i, c] = ABk0[i, c]
-        for e in range(o_param.shape[0]):
-            ABk[o_row[e], o_col[e]] += o_scale[e] * beta[o_param[e]]
-    return flags | _clip_states(Z, x_lo, x_hi)
+        for e in range(o_idx.shape[1]):
+            ABk[o_idx[1, e], o_idx[2, e]] += o_scale[e] * beta[o_idx[0, e]]
+    return flags | _clip_states(Z, x_bounds)
 
 
 @_jit
-def _clip_states(Z: FloatArray, x_lo: FloatArray, x_hi: FloatArray) -> int:
-    """Clip x̂ (column 0 of Z) into ``[x_lo, x_hi]``; EKF_STATE_CLIPPED if it moved."""
+def _error_covariance_step(Pe: FloatArray, Pe_ss: FloatArray, AF: FloatArray, K_hat: FloatArray,
+                           C: FloatArray, status: np.ndarray, W: FloatArray, R_meas: FloatArray,
+                           all_used: bool, counters: np.ndarray) -> None:
+    """Propagate ``Pe``, or keep it at the steady state (see :func:`dual_ekf_update`)."""
+    if all_used and counters[EKF_PE_MODE] == 0:
+        return
+    propagate_error_covariance(Pe, AF, K_hat, C, status, W, R_meas)
+    if not all_used:
+        counters[EKF_PE_MODE] = 1
+        return
+    n = Pe.shape[0]
+    scale = 0.0
+    for i in range(n):
+        scale = max(scale, abs(Pe_ss[i, i]))
+    worst = 0.0
+    for i in range(n):
+        for j in range(n):
+            worst = max(worst, abs(Pe[i, j] - Pe_ss[i, j]))
+    if worst <= EKF_PE_STEADY_TOL * scale:
+        for i in range(n):
+            for j in range(n):
+                Pe[i, j] = Pe_ss[i, j]
+        counters[EKF_PE_MODE] = 0
+
+
+@_jit
+def _clip_states(Z: FloatArray, x_bounds: FloatArray) -> int:
+    """Clip x̂ (column 0 of Z) into ``x_bounds`` (2 × n); EKF_STATE_CLIPPED if it moved."""
     flags = 0
-    for i in range(x_lo.shape[0]):
+    for i in range(x_bounds.shape[1]):
         v = Z[i, 0]
-        c = min(max(v, x_lo[i]), x_hi[i])
+        c = min(max(v, x_bounds[0, i]), x_bounds[1, i])
         if c != v:
             Z[i, 0] = c
             flags = EKF_STATE_CLIPPED
@@ -823,14 +885,16 @@ def plan_and_objective(
     mu: FloatArray, x_hat: FloatArray, A: FloatArray, B: FloatArray, k: FloatArray,
     K: FloatArray, ABk: FloatArray, x_s: FloatArray, u_s: FloatArray, theta_sp: FloatArray,
     Q: FloatArray, R: FloatArray, P: FloatArray, theta_weight: float, u_lo: FloatArray,
-    u_hi: FloatArray, c: FloatArray, theta: FloatArray, x_bar: FloatArray,
+    u_hi: FloatArray, d: FloatArray, c: FloatArray, theta: FloatArray, x_bar: FloatArray,
     u_plan: FloatArray, x_tilde: FloatArray, u: FloatArray,
 ) -> float:
     """The plan of μ = (c, θ) from ``x̂`` (eq. 13–14) and its value of (12); into the outputs.
 
     ``ǔ_j = K x̄_j + c_j``, ``x̄_{j+1} = A x̄_j + B ǔ_j + k`` (nominal) and
     ``x̃_{j+1} = (A+F) x̃_j + (B+H) ǔ_j + k + z`` with ``ABk = [A+F | B+H | k+z]``;
-    ``u`` is ǔ_0 clipped to ``[u_lo, u_hi]`` (round-off of the solver). Returns
+    ``u`` is the command to send: ``ǔ_0 − d`` (the plan is on the effective input
+    ``u + d``; ``d = 0`` without a disturbance estimate) clipped to ``[u_lo, u_hi]``
+    (this step's box of the applied command; it also absorbs the solver's round-off). Returns
     ``Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R + ‖x̃_N − x_s‖²_P + ε‖θ − θ_sp‖²``
     (NaN if the target is NaN).
     """
@@ -862,7 +926,7 @@ def plan_and_objective(
             x_bar[j + 1, i] = s
             x_tilde[j + 1, i] = t
     for q in range(m):
-        u[q] = min(max(u_plan[0, q], u_lo[q]), u_hi[q])
+        u[q] = min(max(u_plan[0, q] - d[q], u_lo[q]), u_hi[q])
     dx = np.empty(n)
     du = np.empty(m)
     total = 0.0
@@ -884,8 +948,8 @@ def plan_and_objective(
                     s += R[i, q] * du[q]
                 total += du[i] * s
     for i in range(theta.shape[0]):
-        d = theta[i] - theta_sp[i]
-        total += theta_weight * d * d
+        e = theta[i] - theta_sp[i]
+        total += theta_weight * e * e
     return total
 
 
@@ -908,12 +972,14 @@ def rows_hold_shifted(F: FloatArray, h: FloatArray, S: FloatArray, delta: FloatA
 
 @_jit
 def input_box(u_lo: FloatArray, u_hi: FloatArray, lim_lo: FloatArray, lim_hi: FloatArray,
-              d: FloatArray, lo_t: FloatArray, hi_t: FloatArray, delta: FloatArray) -> None:
-    """This step's box of the applied command and the bound shift Δ of the QP rows.
+              d: FloatArray, lo_t: FloatArray, hi_t: FloatArray, eff_lo: FloatArray,
+              eff_hi: FloatArray, delta: FloatArray) -> None:
+    """This step's box of the applied command, of the planned (effective) input, and the
+    bound shift Δ of the QP rows.
 
     ``lo_t = clip(lim_lo, u_lo, u_hi)``, ``hi_t = clip(lim_hi, lo_t, u_hi)`` (U's box
-    intersected with the limits, never empty), and for the effective input ``u + d``:
-    ``Δ = (lo_t + d − u_lo, hi_t + d − u_hi)``.
+    intersected with the limits, never empty); for the effective input ``u + d``:
+    ``eff = (lo_t + d, hi_t + d)`` and ``Δ = (lo_t + d − u_lo, hi_t + d − u_hi)``.
     """
     m = u_lo.shape[0]
     for i in range(m):
@@ -921,5 +987,7 @@ def input_box(u_lo: FloatArray, u_hi: FloatArray, lim_lo: FloatArray, lim_hi: Fl
         hi = max(min(u_hi[i], lim_hi[i]), lo)
         lo_t[i] = lo
         hi_t[i] = hi
+        eff_lo[i] = lo + d[i]
+        eff_hi[i] = hi + d[i]
         delta[i] = lo + d[i] - u_lo[i]
         delta[m + i] = hi + d[i] - u_hi[i]

@@ -45,6 +45,7 @@ __all__ = [
     "CONTROLLER_KINDS",
     "ConfigError",
     "ExperimentConfig",
+    "check_controller_options",
     "controller_option_names",
     "dataclass_from_mapping",
     "load_experiment_config",
@@ -256,6 +257,13 @@ def _controller_tables(data: Mapping[str, Any], where: str) -> dict[str, dict[st
 
 
 _CONTROLLER_TYPES: dict[str, Any] = {
+    "preset": str,
+    "robust_estimator": bool,
+    "offset_free": bool,
+    "recovery": bool,
+    "tilt_limit": bool,
+    "braking_limits": bool,
+    "disturbance_scale": float,
     "horizon": int,
     "solver": str,
     "terminal_set": str,
@@ -269,6 +277,22 @@ _CONTROLLER_TYPES: dict[str, Any] = {
     "solver_settings": dict,
     "estimator_options": dict,
 }
+
+
+def check_controller_options(kind: str, options: Mapping[str, Any], where: str) -> dict[str, Any]:
+    """Names and types of ``make_controller(kind, **options)``'s options, checked.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``where`` and the option, for an unknown option or a value of the wrong type.
+    """
+    allowed = controller_option_names(kind)
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise ConfigError(f"{where}: unknown option(s) {', '.join(unknown)}; allowed: "
+                          f"{', '.join(sorted(allowed))}")
+    return _check_controller_types(dict(options), where)
 
 
 def _check_controller_types(options: dict[str, Any], where: str) -> dict[str, Any]:

@@ -384,29 +384,40 @@ class DecoupledDAQP:
         fval = 0.0
         mu_g = self._mu_g
         failed: QPStatus | None = None
+        ok = self.group_ok
         for a, r in enumerate(out):
-            iters += int(r[3]["iterations"])
-            status = QPStatus.OPTIMAL
-            if r[2] != 1:
-                status = _STATUS.get(int(r[2]), QPStatus.NUMERICAL_ERROR)
-            if status in _SUCCESS and _all_finite(np.asarray(r[0], dtype=np.float64)):
+            iters += r[3]["iterations"]
+            if r[2] == 1:
                 mu_g[a] = r[0]
                 fval += r[1]
-                self.group_ok[a] = True
+                ok[a] = True
+                continue
+            status = _STATUS.get(int(r[2]), QPStatus.NUMERICAL_ERROR)
+            if status in _SUCCESS:
+                mu_g[a] = r[0]
+                fval += r[1]
+                ok[a] = True
             else:
-                self.group_ok[a] = False
-                failed = failed or (status if status not in _SUCCESS
-                                    else QPStatus.NUMERICAL_ERROR)
+                ok[a] = False
+                failed = failed or status
                 self._models[a].update(sense=self._sense0[a])  # forget its working set
         if failed is not None:
-            return QPResult(failed, None, float("nan"), iters, elapsed, self.name)
+            return QPResult(failed, None, float("nan"), int(iters), elapsed, self.name)
         # Groups in order, then back to the layout of the full QP (one gather).
         mu = mu_g.take(self._mu_inv)
+        if not _all_finite(mu):
+            # Which groups: the others stay usable for a recovery of the bad ones.
+            for a in range(self.dq.G):
+                if not _all_finite(mu_g[a]):
+                    ok[a] = False
+                    self._models[a].update(sense=self._sense0[a])
+            return QPResult(QPStatus.NUMERICAL_ERROR, None, float("nan"), int(iters), elapsed,
+                            self.name)
         y = np.concatenate([r[3]["lam"] for r in out]).take(self._y_inv)
         mu.setflags(write=False)
         y.setflags(write=False)
         return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(fval),
-                        iterations=iters, solve_time=elapsed, solver=self.name, y=y, z=None)
+                        iterations=int(iters), solve_time=elapsed, solver=self.name, y=y, z=None)
 
     def assembled(self) -> FloatArray:
         """μ of the full QP from the groups' current solutions (after :meth:`solve` and

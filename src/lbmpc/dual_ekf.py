@@ -475,11 +475,11 @@ class DualEKF:
             sc.lower, "screen.lower", ny, finite=False)
         hi = np.full(ny, np.inf) if sc.upper is None else as_vector(
             sc.upper, "screen.upper", ny, finite=False)
-        self._x_lo = np.full(na, -np.inf)
-        self._x_hi = np.full(na, np.inf)
+        x_bounds = np.array([np.full(na, -np.inf), np.full(na, np.inf)])
         if disturbance is not None:
-            self._x_lo[n:] = disturbance.lower
-            self._x_hi[n:] = disturbance.upper
+            x_bounds[0, n:] = disturbance.lower
+            x_bounds[1, n:] = disturbance.upper
+        self._x_bounds = x_bounds
         # Steady-state error covariance of the observer with every channel used: the
         # gate's starting point (after reset it is inflated like a re-initialisation).
         Phi = aug.A - self._K @ aug.C
@@ -497,39 +497,49 @@ class DualEKF:
         self._Z = np.zeros((na + m + 1, 1 + p))
         self._ABk0 = np.concatenate([self._A, self._B, self._k[:, None]], axis=1)
         self._oracle_aug = _augment_oracle(oracle, disturbance)
-        # The constant arguments of the update kernel, as private C-ordered copies.
+        # The constant arguments of the update kernel, as private C-ordered copies (a
+        # few packed arrays: each argument costs ~0.2 µs of dispatch).
         own = _kernels.owned
         o = self._oracle_aug
-        self._kernel_args = (
-            own(aug.C), own(self._K), own(self._CtXi), own(Xi), self._Xi_diagonal,
-            self._delta, own(self._Ups), own(o.beta_min), own(o.beta_max),
-            own(o._param, np.int64), own(o._row, np.int64), own(o._col, np.int64),
-            own(o._scale))
-        self._screen_args = (own(self._W), own(self._R_meas), float(sc.gate_sigma), own(lo),
-                             own(hi))
+        self._kernel_const = (
+            own(aug.C), own(self._K), own(self._CtXi), own(Xi), own(self._Ups),
+            own(np.array([o.beta_min, o.beta_max])),
+            own(np.array([o._param, o._row, o._col]), np.int64), own(o._scale))
+        self._kernel_screen = (own(self._Pe_ss), own(self._W), own(self._R_meas),
+                               own(np.array([lo, hi])))
+        self._fcfg = own(np.array([float(sc.gate_sigma), self._delta]))
+        self._icfg = own(np.array([sc.stale_after, sc.reinit_after, int(self._learning),
+                                   int(self._Xi_diagonal)]), np.int64)
         self._y_prev = np.full(ny, np.nan)
-        self._same = np.zeros(ny, dtype=np.int64)
-        self._run = np.zeros(ny, dtype=np.int64)
-        self._status = np.zeros(ny, dtype=np.int64)
-        self._x_prior = np.zeros(na)
+        # Per channel: exact-repeat count, gated run, screening code (views of one array).
+        self._ch = np.zeros((3, ny), dtype=np.int64)
+        self._same, self._run, self._status = self._ch[0], self._ch[1], self._ch[2]
+        self._counters = np.zeros(3, dtype=np.int64)  # history position, length, Pe mode
+        self._zeta = np.zeros(ny)
         w = sc.reinit_window
         self._hist_y = np.full((w, ny), np.nan)
         self._hist_u = np.zeros((w, m))
-        self._hist_len = 0
-        self._hist_pos = 0
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
         self._warm_up()
+
+    def _kernel_call(self, Z: FloatArray, ABk: FloatArray, P3: FloatArray, beta: FloatArray,
+                     y: FloatArray, u: FloatArray, Pe: FloatArray, y_prev: FloatArray,
+                     ch: np.ndarray, hist_y: FloatArray, hist_u: FloatArray,
+                     counters: np.ndarray, zeta: FloatArray) -> int:
+        C, K, CtXi, Xi, Ups, bb, oi, os_ = self._kernel_const
+        Pe_ss, W, R, yb = self._kernel_screen
+        return int(_kernels.dual_ekf_update(
+            Z, ABk, self._ABk0, P3, beta, y, u, C, K, CtXi, Xi, Ups, bb, oi, os_, Pe, Pe_ss, W, R,
+            yb, y_prev, ch, self._x_bounds, hist_y, hist_u, counters, zeta, self._fcfg,
+            self._icfg))
 
     def _warm_up(self) -> None:
         """Compile (or load) the update kernel on scratch copies, so the first update
         of a control loop does not pay for it."""
-        sa = self._screen_args
-        _kernels.dual_ekf_update(
-            self._Z.copy(), self._ABk.copy(), self._ABk0, self._P3.copy(), self._beta.copy(),
-            np.zeros(self._ny), np.zeros(self._m), *self._kernel_args, self._learning,
-            self._Pe.copy(), sa[0], sa[1], sa[2], sa[3], sa[4], self._y_prev.copy(),
-            self._same.copy(), self._screen.stale_after, self._run.copy(),
-            self._screen.reinit_after, self._status.copy(), self._x_lo, self._x_hi)
+        self._kernel_call(self._Z.copy(), self._ABk.copy(), self._P3.copy(), self._beta.copy(),
+                          np.zeros(self._ny), np.zeros(self._m), self._Pe.copy(),
+                          self._y_prev.copy(), self._ch.copy(), self._hist_y.copy(),
+                          self._hist_u.copy(), self._counters.copy(), self._zeta.copy())
 
     # ---------------------------------------------------------------- state access
     @property
@@ -598,6 +608,7 @@ class DualEKF:
     @learning.setter
     def learning(self, on: bool) -> None:
         self._learning = bool(on)
+        self._icfg[2] = int(self._learning)
         self._refresh_model()
 
     @property
@@ -673,17 +684,15 @@ class DualEKF:
         Z[na:] = 0.0
         Z[:na] = 0.0
         Z[:n, 0] = x0
-        Z[n:na, 0] = np.clip(0.0, self._x_lo[n:], self._x_hi[n:])
+        Z[n:na, 0] = np.clip(0.0, self._x_bounds[0, n:], self._x_bounds[1, n:])
         Z[:n, 1:] = self._tuning.P2_0
         Z[na + m, 0] = 1.0
         self._P3 = np.array(self._tuning.P3_0, copy=True)
         self._Pe[...] = self._screen.reinit_inflation * self._Pe_ss
         self._y_prev[:] = np.nan
-        self._same[:] = 0
-        self._run[:] = 0
-        self._status[:] = 0
-        self._hist_len = 0
-        self._hist_pos = 0
+        self._ch[:] = 0
+        self._counters[:] = 0
+        self._counters[_kernels.EKF_PE_MODE] = 1  # inflated: propagate until steady
         self._n_rejected = 0
         self._counts = np.zeros(len(CHANNEL_STATUS), dtype=np.int64)
         self._n_reinit = 0
@@ -724,21 +733,15 @@ class DualEKF:
         uv = np.array(u, dtype=np.float64)
         if uv.shape != (self._m,):
             as_vector(u, "u", self._m)
-        np.copyto(self._x_prior, self._Z[: self._na, 0])
-        W, R, gate, lo, hi = self._screen_args
-        sc = self._screen
-        flags = _kernels.dual_ekf_update(
-            self._Z, self._ABk, self._ABk0, self._P3, self._beta, yv, uv, *self._kernel_args,
-            self._learning, self._Pe, W, R, gate, lo, hi, self._y_prev, self._same,
-            sc.stale_after, self._run, sc.reinit_after, self._status, self._x_lo, self._x_hi)
+        flags = self._kernel_call(self._Z, self._ABk, self._P3, self._beta, yv, uv, self._Pe,
+                                  self._y_prev, self._ch, self._hist_y, self._hist_u,
+                                  self._counters, self._zeta)
+        if flags == 0:  # the usual step: every channel used, nothing to report
+            self._last_rejected = self._last_reinit = self._last_clipped = False
+            self._last_message = ""
+            return self._Z[: self._n, 0].copy(), self._beta.copy()
         if flags & _kernels.EKF_BAD_INPUT:
             as_vector(u, "u", self._m)  # raises with the usual wording
-        if self._hist_y.shape[0]:
-            i = self._hist_pos
-            self._hist_y[i] = yv
-            self._hist_u[i] = uv
-            self._hist_pos = (i + 1) % self._hist_y.shape[0]
-            self._hist_len = min(self._hist_len + 1, self._hist_y.shape[0])
         rejected = bool(flags & _kernels.EKF_REJECTED)
         self._last_rejected = rejected
         self._last_reinit = False
@@ -746,7 +749,7 @@ class DualEKF:
         if rejected:
             self._n_rejected += 1
             np.add.at(self._counts, self._status, 1)
-            self._last_message = self._describe(yv)
+            self._last_message = self._describe()
         else:
             self._last_message = ""
         if flags & _kernels.EKF_REINIT:
@@ -764,16 +767,15 @@ class DualEKF:
         n = self._n
         return self._Z[:n, 0].copy(), self._beta.copy()
 
-    def _describe(self, y: FloatArray) -> str:
+    def _describe(self) -> str:
         """The rejected channels of this update and why (for the step info)."""
         parts = []
-        C = self._C
         for r, code in enumerate(self._status):
             if code == _kernels.CH_ACCEPTED:
                 continue
             name = self._names[r]
             if code == _kernels.CH_GATED:
-                zeta = float(y[r] - C[r] @ self._x_prior)
+                zeta = float(self._zeta[r])
                 parts.append(f"{name} gated (innovation {zeta:+.3g}, run {int(self._run[r])})")
             else:
                 parts.append(f"{name} {CHANNEL_STATUS[int(code)]}")
@@ -799,9 +801,11 @@ class DualEKF:
         if na > n:  # the disturbance keeps its estimate; its uncertainty is inflated
             Pe[n:, n:] *= self._screen.reinit_inflation
         self._run[:] = 0
+        self._counters[_kernels.EKF_PE_MODE] = 1
         self._n_reinit += 1
         self._last_reinit = True
-        return f"state re-initialised from the last {self._hist_len} measurements ({why})"
+        k = int(self._counters[_kernels.EKF_HIST_LEN])
+        return f"state re-initialised from the last {k} measurements ({why})"
 
     def _fit_window(self) -> tuple[FloatArray, FloatArray] | None:
         """Least-squares x[n] from the stored window, then x̂[n+1] and its covariance.
@@ -813,11 +817,12 @@ class DualEKF:
         fit must explain every row within ``gate_sigma`` noise standard deviations; one
         worst row may be dropped (an outlier inside the window). None if it does not.
         """
-        k = self._hist_len
+        k = int(self._counters[_kernels.EKF_HIST_LEN])
         if k < 2:
             return None
         w = self._hist_y.shape[0]
-        order = [(self._hist_pos - k + i) % w for i in range(k)]
+        pos = int(self._counters[_kernels.EKF_HIST_POS])
+        order = [(pos - k + i) % w for i in range(k)]
         ys, us = self._hist_y[order], self._hist_u[order]
         n, na, ny = self._n, self._na, self._ny
         ABk = self._ABk

@@ -71,6 +71,7 @@ __all__ = [
     "scale_set",
     "state_constraints",
     "steady_state_feasible",
+    "stopping_constraints",
     "tighten_by_disturbance",
     "tube_tightening",
 ]
@@ -343,6 +344,68 @@ def outer_approximation_with_shift(
     h = np.concatenate([fixed.h, blocks[3].h, blocks[4].h])
     S = np.vstack([np.zeros((fixed.n_rows, S_U.shape[1])), S_U, S_U])
     return Polytope(F, h), S
+
+
+def stopping_constraints(
+    n: int,
+    position: int,
+    velocity: int,
+    lower: float,
+    upper: float,
+    deceleration: float | tuple[float, float],
+    max_speed: float | tuple[float, float],
+) -> Polytope:
+    """Speed limits under which a double integrator can always stop inside ``[lower, upper]``.
+
+    Rows, on ``x ∈ R^n``, with ``λ = a / v_max`` per side:
+
+        λ_u p + v ≤ λ_u upper,   −λ_l p − v ≤ −λ_l lower,   −v_l ≤ v ≤ v_u.
+
+    The set is *viable* for ``p̈ = a_cmd`` with ``|a_cmd| ≤ a``: on the sloped row
+    ``v = λ (upper − p)`` staying on it takes a deceleration ``λ v ≤ λ v_max = a``, and
+    on the cap the stopping distance ``v_max²/(2a)`` is half the distance ``v_max/λ``
+    to the wall where the cap starts. So a controller that keeps its next predicted
+    state inside always has an input that keeps the one after inside: the speed toward
+    each wall is limited by the distance to it. (The looser ``v ≤ √(2a d)`` is the set
+    from which a stop is possible, but it is not viable for a re-planning controller
+    and not polyhedral.) A model-predictive controller whose horizon is shorter than the
+    stopping time does not see the wall in time without these rows.
+
+    Parameters
+    ----------
+    n : int
+        State dimension.
+    position, velocity : int
+        Indices of the position and its velocity.
+    lower, upper : float
+        The walls.
+    deceleration : float or (toward lower, toward upper)
+        Deceleration ``a`` available to stop before each wall (> 0).
+    max_speed : float or (toward lower, toward upper)
+        Speed caps (> 0).
+
+    Returns
+    -------
+    Polytope
+        Four rows.
+    """
+    def pair(value: float | tuple[float, float], name: str) -> tuple[float, float]:
+        lo_, hi_ = (value, value) if isinstance(value, int | float) else value
+        return check_positive(lo_, name), check_positive(hi_, name)
+
+    a_lo, a_hi = pair(deceleration, "deceleration")
+    v_lo, v_hi = pair(max_speed, "max_speed")
+    if not float(lower) < float(upper):
+        raise ValueError(f"lower must be < upper, got {lower!r}, {upper!r}")
+    lam_hi = a_hi / v_hi
+    lam_lo = a_lo / v_lo
+    F = np.zeros((4, int(n)))
+    F[0, position], F[0, velocity] = lam_hi, 1.0
+    F[1, position], F[1, velocity] = -lam_lo, -1.0
+    F[2, velocity] = 1.0
+    F[3, velocity] = -1.0
+    h = np.array([lam_hi * float(upper), -lam_lo * float(lower), v_hi, v_lo])
+    return Polytope(F, h)
 
 
 # --------------------------------------------------------------------------- Ω

@@ -216,6 +216,14 @@ class LBMPCParameters:
         How the terminal set's right-hand side moves with a change ``Δ = (Δ lower, Δ
         upper)`` of the input box (:func:`input_box_shift`): set for ω when U is a box,
         None (the terminal set does not move) otherwise.
+    viability : Polytope or None
+        A viable subset S of X applied to the first and the last predicted state
+        (``x̄_1 ∈ S``, ``x̄_N ∈ S``), e.g. the stopping limits of
+        :func:`lbmpc.invariant.stopping_constraints`: the speed toward a wall limited by
+        the distance to it. S is invariant under a re-planning controller, so rows on
+        x̄_1 keep the state inside, and rows on x̄_N make the plan start braking early
+        enough for the dynamics' lag (an attitude loop); every stage would add rows,
+        not safety. Not tightened by D (X ⊖ D on x̄_1 carries the robustness).
     """
 
     model: LinearAffineModel
@@ -234,6 +242,7 @@ class LBMPCParameters:
     tightening: str = "first_step"
     theta_weight: float = 1e-3
     terminal_shift: FloatArray | None = None
+    viability: Polytope | None = None
 
     def __post_init__(self) -> None:
         n, m = self.model.n_states, self.model.n_inputs
@@ -251,6 +260,8 @@ class LBMPCParameters:
                              ("terminal", self.terminal, n + nt)):
             if S.dim != dim:
                 raise ValueError(f"{name} must have dimension {dim}, got {S.dim}")
+        if self.viability is not None and self.viability.dim != n:
+            raise ValueError(f"viability must have dimension {n}, got {self.viability.dim}")
         if int(self.horizon) < 1:
             raise ValueError(f"horizon must be >= 1, got {self.horizon}")
         set_(self, "horizon", int(self.horizon))
@@ -278,6 +289,7 @@ def lbmpc_parameters(
     theta_weight: float = 1e-3,
     omega_max_seconds: float = 60.0,
     omega_kwargs: dict[str, Any] | None = None,
+    viability: Polytope | None = None,
 ) -> LBMPCParameters:
     """Build :class:`LBMPCParameters` for any linear affine model, computing what is not given.
 
@@ -307,6 +319,8 @@ def lbmpc_parameters(
         Time cap for Ω.
     omega_kwargs : dict, optional
         Extra arguments for :func:`lbmpc.invariant.maximal_invariant_set`.
+    viability : Polytope, optional
+        A viable set on the first and last predicted states (:class:`LBMPCParameters`).
     """
     from lbmpc import invariant
 
@@ -347,7 +361,7 @@ def lbmpc_parameters(
         model=model, steady=steady, Q=np.asarray(Q), R=np.asarray(R), P=np.asarray(Pm),
         K=np.asarray(Km), K_bar=np.asarray(K_bar), X=X, U=U, D=D, terminal=T,
         terminal_name=name, horizon=horizon, tightening=tightening, theta_weight=theta_weight,
-        terminal_shift=T_shift,
+        terminal_shift=T_shift, viability=viability,
     )
 
 
@@ -486,6 +500,11 @@ def _build_constraints(params: LBMPCParameters) -> Any:
         Gt, lot, hit, slt, sht = _two_sided(T.F, tt.hx[N], S_T, q)
         b.state(N, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:],
                 S_lo=slt if q else None, S_hi=sht if q else None)
+    if params.viability is not None:
+        V = params.viability
+        Gs, los, his, _, _ = _two_sided(V.F, V.h)
+        for i in sorted({1, N}):
+            b.state(i, Gs, los, his, "viability")
     return b.build()
 
 
@@ -828,11 +847,14 @@ class LBMPCController:
         if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
             self._dq = _decoupled_qp(self._qp, params, oracle)
         # Admissible set points: θ whose nominal steady state satisfies x_s ∈ X ⊖ D ⊖ D
-        # and u_s ∈ U: sitting at x_s, the first predicted state x̄_1 deviates from x_s by
-        # about one step of model error (D) and must still lie in X ⊖ D (15). A set point
-        # outside is replaced by its projection (see :meth:`admissible_setpoint`).
+        # (and S ⊖ D for a viability set S) and u_s ∈ U: sitting at x_s, the first
+        # predicted state x̄_1 deviates from x_s by about one step of model error (D) and
+        # must still lie in X ⊖ D (15) and S. A set point outside is replaced by its
+        # projection (see :meth:`admissible_setpoint`).
         st = params.steady
         XmD = params.X.pontryagin_difference(params.D).pontryagin_difference(params.D)
+        if params.viability is not None:  # x̄_1 ∈ S, about one step of D from x_s
+            XmD = XmD.intersect(params.viability.pontryagin_difference(params.D))
         self._theta_F = np.vstack([XmD.F @ st.Lambda, params.U.F @ st.Psi])
         self._theta_h = np.concatenate([XmD.h - XmD.F @ st.x0, params.U.h - params.U.F @ st.u0])
         S_U = input_box_shift(params.U)
@@ -853,10 +875,10 @@ class LBMPCController:
         # Constant kernel arguments as private C-ordered copies (see _kernels.owned).
         own = _kern.owned
         self._plan_args = (own(md.A), own(md.B), own(md.k), own(params.K))
-        # The plan's clip box (effective inputs): written every step when it moves.
+        # The box of the planned (effective) input, written by _input_box when it moves.
         self._eff_lo, self._eff_hi = own(self._u_lo), own(self._u_hi)
         self._cost_args = (own(params.Q), own(params.R), own(params.P),
-                           float(params.theta_weight), self._eff_lo, self._eff_hi)
+                           float(params.theta_weight))
         self._oracle_args: tuple[np.ndarray, ...] | None = None
         if self._trusted_beta:
             o: Any = oracle
@@ -913,7 +935,7 @@ class LBMPCController:
         st = self.params.steady
         m = self.m
         _kern.input_box(self._u_lo, self._u_hi, self._u_lo, self._u_hi, np.zeros(m),
-                        np.empty(m), np.empty(m), np.empty(2 * m))
+                        np.empty(m), np.empty(m), np.empty(m), np.empty(m), np.empty(2 * m))
         if self._theta_S is not None:
             _kern.rows_hold_shifted(self._theta_F, self._theta_h, self._theta_S,
                                     np.zeros(2 * m), np.zeros(self.n_theta), 1e-9)
@@ -921,7 +943,8 @@ class LBMPCController:
         x_s = st.Lambda @ theta + st.x0
         self.solve_at(x_s, theta, np.zeros(self._n_beta))  # the estimator is not touched
         self._target.warm_up(self._ABk_l, theta)
-        self._plan(np.zeros(self._qp.n_var), x_s, x_s, st.Psi @ theta + st.u0, theta)
+        self._plan(np.zeros(self._qp.n_var), x_s, x_s, st.Psi @ theta + st.u0, theta,
+                   np.zeros(m), self._u_lo.copy(), self._u_hi.copy())
         self._prev_mu = None
         self._theta_last = None
         self._last_result = None
@@ -1111,7 +1134,10 @@ class LBMPCController:
         if not self._has_disturbance:
             return np.zeros(self.m)
         try:
-            d = np.array(self.estimator.input_disturbance, dtype=np.float64)  # type: ignore[attr-defined]
+            d = self.estimator.input_disturbance  # type: ignore[attr-defined]
+            if not (isinstance(d, np.ndarray) and d.dtype == np.float64 and d.flags.writeable
+                    and d.flags.c_contiguous) or not self._trusted_beta:
+                d = np.array(d, dtype=np.float64)  # a private copy (DualEKF's is fresh)
         except Exception:
             return np.zeros(self.m)
         if d.shape != (self.m,) or not _all_finite(d):
@@ -1140,7 +1166,8 @@ class LBMPCController:
                 pass
         m = self.m
         lo, hi, delta = np.empty(m), np.empty(m), np.empty(2 * m)
-        _kern.input_box(self._u_lo, self._u_hi, llo, lhi, d, lo, hi, delta)
+        _kern.input_box(self._u_lo, self._u_hi, llo, lhi, d, lo, hi, self._eff_lo,
+                        self._eff_hi, delta)
         return lo, hi, delta
 
     def admissible_setpoint(self, setpoint: ArrayLike) -> FloatArray:
@@ -1233,9 +1260,6 @@ class LBMPCController:
         solved = False
         moving = bool(delta.size) and self._moving_box
         dl = delta if moving else None
-        if moving:  # the plan's clip box (effective inputs) for this step
-            np.add(lo_t, d, out=self._eff_lo)
-            np.add(hi_t, d, out=self._eff_hi)
         if x_hat.shape != (self.n,):  # kernels index by n: a bad estimate, as NaN
             x_hat = np.full(self.n, np.nan)
         try:
@@ -1308,20 +1332,21 @@ class LBMPCController:
                 message = _join(message, note)
                 status = StepStatus.FALLBACK_RECOVERY
         if mu is not None:
-            objective, c, theta, u_plan, x_bar, x_tilde, u = self._plan(mu, x_hat, x_s, u_s, sp)
+            objective, c, theta, u_plan, x_bar, x_tilde, u = self._plan(mu, x_hat, x_s, u_s, sp,
+                                                                        d, lo_t, hi_t)
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:
             objective = float("nan")
             status = StepStatus.FALLBACK_FEEDBACK
             theta = sp.copy() if self._theta_last is None else self._theta_last.copy()
-            u = self._feedback(x_hat, theta, d, lo_t, hi_t, delta)
+            # The feedback law is on u + d̂ too: send u, kept inside this step's box.
+            u = np.minimum(np.maximum(self._feedback(x_hat, theta, d, lo_t, hi_t, delta) - d,
+                                      lo_t), hi_t)
             nan_u = np.full((self.N, self.m), np.nan)
             nan_x = np.full((self.N + 1, self.n), np.nan)
             c, u_plan, x_bar, x_tilde = nan_u, nan_u.copy(), nan_x, nan_x.copy()
             self._prev_mu = None
-        if moving:  # the plan is on u + d̂: send u (kept inside this step's box)
-            u = np.minimum(np.maximum(u - d, lo_t), hi_t)
         return LBMPCStepInfo(
             status=status,
             qp_status=qp_status,
@@ -1394,22 +1419,23 @@ class LBMPCController:
 
     def _plan(
         self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray | None,
-        u_s: FloatArray | None, sp: FloatArray,
+        u_s: FloatArray | None, sp: FloatArray, d: FloatArray, lo_t: FloatArray,
+        hi_t: FloatArray,
     ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
         """``(objective, c, θ, ǔ, x̄, x̃, u)`` of μ from x̂ (fresh arrays; NaN objective
-        without a target). ``u`` is ǔ_0 clipped to this step's box of effective inputs
-        (solver round-off)."""
+        without a target). ``u`` is the command to send, ``ǔ_0 − d̂`` in this step's box
+        (that also absorbs the solver's round-off)."""
         N, m, n = self.N, self.m, self.n
         c, theta = np.empty((N, m)), np.empty(self.n_theta)
         u_plan, u = np.empty((N, m)), np.empty(m)
         x_bar, x_tilde = np.empty((N + 1, n)), np.empty((N + 1, n))
         nan_n = self._nan_target
         A, B, k, K = self._plan_args
-        Q, R, P, eps, u_lo, u_hi = self._cost_args
+        Q, R, P, eps = self._cost_args
         objective = float(_kern.plan_and_objective(
             mu, x_hat, A, B, k, K, self._ABk_l,
             nan_n[0] if x_s is None else x_s, nan_n[1] if u_s is None else u_s, sp,
-            Q, R, P, eps, u_lo, u_hi, c, theta, x_bar, u_plan, x_tilde, u))
+            Q, R, P, eps, lo_t, hi_t, d, c, theta, x_bar, u_plan, x_tilde, u))
         return objective, c, theta, u_plan, x_bar, x_tilde, u
 
     def _use_beta(self, beta: FloatArray) -> None:
@@ -1528,11 +1554,11 @@ def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | 
 QUADROTOR_PRESETS: dict[str, dict[str, bool]] = {
     # The project's defaults: robust measurements, offset-free thrust, recovery, tilt limit.
     "safe": {"robust_estimator": True, "offset_free": True, "recovery": True,
-             "tilt_limit": True},
+             "tilt_limit": True, "braking_limits": True},
     # The paper's formulation: no gate beyond the default one, no disturbance estimate,
     # the feedback fallback, the full tilt range.
     "paper": {"robust_estimator": False, "offset_free": False, "recovery": False,
-              "tilt_limit": False},
+              "tilt_limit": False, "braking_limits": False},
 }
 
 
@@ -1557,6 +1583,7 @@ def make_quadrotor_controller(
     offset_free: bool | None = None,
     recovery: bool | None = None,
     tilt_limit: bool | None = None,
+    braking_limits: bool | None = None,
 ) -> LBMPCController:
     """A ready LBMPC or linear MPC for the quadrotor of ``quadrotor-facts.md``.
 
@@ -1611,6 +1638,12 @@ def make_quadrotor_controller(
     tilt_limit : bool, optional
         Limit pitch and roll commands when the thrust margin is short
         (:class:`lbmpc.quadrotor.TiltLimit`).
+    braking_limits : bool, optional
+        The safe state and input sets (:func:`lbmpc.quadrotor.state_set`,
+        :func:`lbmpc.quadrotor.input_set`): the speed toward each wall limited by the
+        distance to it, so that the vehicle can stop inside X; the tilt, attitude rate,
+        vertical speed and thrust command limited to where the nominal model's one-step
+        error stays inside D (measured with ``lbmpc check-model``).
 
     Returns
     -------
@@ -1628,7 +1661,8 @@ def make_quadrotor_controller(
         raise ValueError(f"preset must be one of {tuple(QUADROTOR_PRESETS)}, got {preset!r}")
     chosen = dict(QUADROTOR_PRESETS[preset])
     for name, value in (("robust_estimator", robust_estimator), ("offset_free", offset_free),
-                        ("recovery", recovery), ("tilt_limit", tilt_limit)):
+                        ("recovery", recovery), ("tilt_limit", tilt_limit),
+                        ("braking_limits", braking_limits)):
         if value is not None:
             chosen[name] = bool(value)
     N = quad.HORIZON if horizon is None else int(horizon)
@@ -1637,8 +1671,9 @@ def make_quadrotor_controller(
     model = quad.nominal_model()
     steady = quad.steady_state()
     g = quad.gains()
-    X = Polytope.from_bounds(quad.X_LOWER, quad.X_UPPER)
-    U = Polytope.from_bounds(quad.U_LOWER, quad.U_UPPER)
+    X = quad.state_set(braking=chosen["braking_limits"])
+    U = quad.input_set(safe=chosen["braking_limits"])
+    S = quad.stopping_set() if chosen["braking_limits"] else None
     D = Box.symmetric(check_positive(disturbance_scale, "disturbance_scale") * quad.D_BOUND)
     T: str | Polytope = terminal_set
     if terminal_set == "Omega":
@@ -1655,7 +1690,7 @@ def make_quadrotor_controller(
     params = lbmpc_parameters(
         model, steady, Q=quad.Q, R=quad.MULT_PREDICTION * quad.R, X=X, U=U, D=D, horizon=N,
         K=g.K, P=g.P, K_bar=g.K_bar, terminal_set=T, tightening=tightening,
-        theta_weight=theta_weight,
+        theta_weight=theta_weight, viability=S,
     )
     if isinstance(T, Polytope):
         object.__setattr__(params, "terminal_name", terminal_set)

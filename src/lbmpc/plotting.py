@@ -20,6 +20,7 @@ __all__ = [
     "DISPLAY_NAMES",
     "LINE_STYLES",
     "new_figure",
+    "plot_flight",
     "plot_ground_effect",
     "plot_hover",
     "plot_mislearning",
@@ -278,4 +279,48 @@ def plot_hover(runs: Mapping[str, Trajectory], *, warmup: float = 0.0,
     fig.axes[-1].set_xlabel("time [s]  (grey: warm-up, not in the RMS)")
     if title:
         fig.axes[0].set_title(title)
+    return fig
+
+
+def plot_flight(traj: Trajectory, *, title: str | None = None) -> Figure:
+    """One flight: the three positions against their set points, the tilt, the commands.
+
+    Steps where the command did not come from the QP (``info["status"]`` other than
+    ``optimal``) are shaded, and those where the estimator left channels out marked.
+    """
+    fig = new_figure(4, 1, size=(8.0, 8.5))
+    axes = fig.axes
+    t = traj.t
+    for k, ax in enumerate(axes[:3]):
+        ref: Any = _style("reference", 0)
+        ax.step(t, traj.setpoint[:, k], where="post", label="set point", **ref)
+        ax.plot(t, traj.x_true[:, _AXIS_STATES[k]], color="k", lw=1.2, label="true")
+        ax.plot(t, traj.x_hat[:, _AXIS_STATES[k]], color="tab:orange", lw=0.8, ls="--",
+                label="estimate")
+        ax.set_ylabel(_AXIS_LABELS[k])
+    axes[2].axhline(0.13, color="tab:red", lw=0.8, ls=":", label="ground contact")
+    ax = axes[3]
+    ax.plot(t, np.degrees(traj.u[:, 0]), label="pitch cmd [°]")
+    ax.plot(t, np.degrees(traj.u[:, 1]), label="roll cmd [°]")
+    ax.plot(t, traj.u[:, 2], label="thrust cmd [N]")
+    ax.set_xlabel("t [s]")
+    status = traj.info.get("status")
+    if status is not None and len(status) == len(t):
+        bad = np.asarray(status) != "optimal"
+        for a in axes:
+            ylo, yhi = a.get_ylim()
+            a.fill_between(t, ylo, yhi, where=bad, color="tab:red", alpha=0.12, step="post",
+                           label="fallback" if a is axes[0] else None)
+            a.set_ylim(ylo, yhi)
+    est = traj.info.get("estimate_status")
+    if est is not None and len(est) == len(t):
+        rej = np.flatnonzero(np.asarray(est) != "ok")
+        if rej.size:
+            axes[0].plot(t[rej], traj.x_true[rej, 0], "x", color="tab:purple", ms=4,
+                         label="measurement rejected")
+    for a in axes:
+        a.grid(True, alpha=0.3)
+        a.legend(loc="best", fontsize=7)
+    if title:
+        fig.suptitle(title)
     return fig

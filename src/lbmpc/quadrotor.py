@@ -30,13 +30,16 @@ __all__ = [
     "BETA_THRUST",
     "BETA_VERTICAL_OFFSET",
     "B_LATERAL",
+    "CEILING_STOPPING",
     "DISTURBANCE_PERSISTENCE",
     "DISTURBANCE_POLE",
     "DT",
     "D_BOUND",
+    "FLOOR_STOPPING",
     "GRAVITY",
     "HORIZON",
     "HOVER_THRUST",
+    "LATERAL_STOPPING",
     "MASS",
     "MOCAP_NOISE_STD",
     "MULT_PREDICTION",
@@ -44,6 +47,8 @@ __all__ = [
     "OUTPUT_NAMES",
     "OUTPUT_STATES",
     "ROTOR_DIAMETER",
+    "SAFE_BOUNDS",
+    "SAFE_THRUST_MIN",
     "THRUST_DISTURBANCE_BOUND",
     "THRUST_RATIO",
     "U_LOWER",
@@ -55,11 +60,14 @@ __all__ = [
     "R",
     "TiltLimit",
     "gains",
+    "input_set",
     "make_controller",
     "measurement_screen",
     "nominal_model",
     "observer_gain_quadrotor",
+    "state_set",
     "steady_state",
+    "stopping_set",
     "thrust_disturbance",
 ]
 
@@ -214,6 +222,85 @@ def gains() -> QuadrotorGains:
     for arr in (K, K_bar, P):
         arr.setflags(write=False)
     return QuadrotorGains(K=K, K_bar=K_bar, P=P)
+
+
+#: Stopping limits of the safe configuration (:func:`stopping_set`), (deceleration [m/s²],
+#: speed cap [m/s]) toward each wall, λ = a / v_max. Lateral: 1.2 m/s² is about what a 7°
+#: tilt gives (the steady tilt under the smallest command limit TiltLimit sets for a
+#: hover-capable vehicle, with the attitude loop's lag left as margin); 2 m/s is the speed
+#: bound of the authors' August 2011 parameter set (facts).
+LATERAL_STOPPING: tuple[float, float] = (1.2, 2.0)
+#: Toward the ceiling: the thrust can drop to SAFE_THRUST_MIN (about 4 m/s² downward), half
+#: of it kept as margin.
+CEILING_STOPPING: tuple[float, float] = (2.0, 2.5)
+#: Toward the floor: a vehicle whose hover needs 90 % of the thrust limit has
+#: g (1/0.9 − 1) ≈ 1.1 m/s² to brake with; 1 m/s² of it, and descents of at most 1.5 m/s.
+#: The price: set points must keep (0.01 λ + 0.1)/λ ≈ 0.16 m above the floor of X ⊖ D
+#: (one step of D's velocity error must not break the row), i.e. heights ≥ 0.29 m.
+FLOOR_STOPPING: tuple[float, float] = (1.0, 1.5)
+#: Further bounds of the safe state set: |ẋ3| ≤ 2.5 m/s, |θ1|, |θ2| ≤ 30°, |w1|, |w2| ≤ 6
+#: rad/s. The attitude loop cannot reach beyond 26.7° and 5 rad/s under the ±35° commands
+#: of U (bang-bang from rest, lbmpc.model_check.attitude_reach); the facts' X allows 90°
+#: and 4π rad/s, where the nominal model's one-step error leaves D. Measured with
+#: ``lbmpc check-model`` (200 000 samples, default truth): on this set with the thrust
+#: command in [SAFE_THRUST_MIN, 18] N every component of the error stays inside D (largest
+#: ẋ1, 0.95 of D's half-width), while on the facts' X × U ẋ1 reaches 5.2 and ẋ3 3.8 of it.
+SAFE_BOUNDS: dict[int, float] = {9: 2.5, 2: float(np.deg2rad(30.0)), 6: float(np.deg2rad(30.0)),
+                                 3: 6.0, 7: 6.0}
+#: Smallest thrust command of the safe input set [N]: with the tilt the MPC may command,
+#: the nominal lateral rows (ẍ = g θ, i.e. thrust = weight) are off by g θ (1 − T/mg); at 8 N
+#: and 30° that stays inside D (0.95 of it), at 0 N it is 1.3 × D.
+SAFE_THRUST_MIN: float = 8.0
+
+
+def state_set(braking: bool = False) -> Any:
+    """The state constraint set X of the facts, or its safe subset.
+
+    With ``braking``, the bounds of :data:`SAFE_BOUNDS` (where the nominal model's
+    one-step error stays inside D) replace the facts' wider ones. The stopping limits
+    that go with them are :func:`stopping_set` (first predicted state only).
+    """
+    from lbmpc.sets import Polytope
+
+    lo, hi = np.array(X_LOWER), np.array(X_UPPER)
+    if braking:
+        for i, b in SAFE_BOUNDS.items():
+            lo[i], hi[i] = max(lo[i], -b), min(hi[i], b)
+    return Polytope.from_bounds(lo, hi)
+
+
+def stopping_set() -> Any:
+    """The stopping limits of the safe configuration (:func:`lbmpc.invariant.stopping_constraints`).
+
+    On (x1, ẋ1) and (x2, ẋ2) both walls (:data:`LATERAL_STOPPING`), on (x3, ẋ3) the
+    ceiling (:data:`CEILING_STOPPING`) and the floor (:data:`FLOOR_STOPPING`): with a
+    horizon of 0.375 s the MPC does not see a wall in time to stop from a few m/s, so
+    the speed toward each wall is limited by the distance to it. The controller applies
+    them to the first and the last predicted state
+    (:attr:`lbmpc.lbmpc.LBMPCParameters.viability`).
+    """
+    from lbmpc.invariant import stopping_constraints
+    from lbmpc.sets import Polytope
+
+    a, v = LATERAL_STOPPING
+    rows = [stopping_constraints(10, p, p + 1, float(X_LOWER[p]), float(X_UPPER[p]), a, v)
+            for p in (0, 4)]
+    vert = stopping_constraints(10, 8, 9, float(X_LOWER[8]), float(X_UPPER[8]),
+                                (FLOOR_STOPPING[0], CEILING_STOPPING[0]),
+                                (FLOOR_STOPPING[1], CEILING_STOPPING[1]))
+    F = np.vstack([*(r.F[:2] for r in rows), vert.F[:2]])
+    h = np.concatenate([*(r.h[:2] for r in rows), vert.h[:2]])
+    return Polytope(F, h)
+
+
+def input_set(safe: bool = False) -> Any:
+    """The input constraint set U of the facts, or the safe one (thrust ≥ :data:`SAFE_THRUST_MIN`)."""
+    from lbmpc.sets import Polytope
+
+    lo = np.array(U_LOWER)
+    if safe:
+        lo[2] = SAFE_THRUST_MIN
+    return Polytope.from_bounds(lo, U_UPPER)
 
 
 #: Index of β7 (the correction to B[10,3], the thrust gain) in the oracle's β.

@@ -12,7 +12,8 @@ __all__ = ["SUBCOMMANDS", "build_parser", "main"]
 
 #: Subcommand modules under :mod:`lbmpc.cli`, in the order ``--help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
-    "demo", "simulate", "sets", "step", "mislearning", "ground_effect", "hover", "report",
+    "demo", "simulate", "sets", "check_model", "step", "mislearning", "ground_effect", "hover",
+    "report", "campaign",
 )
 
 
@@ -43,8 +44,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     try:
         return int(args.func(args))
-    except (ValueError, TypeError, FileNotFoundError) as exc:
-        print(f"lbmpc {args.command}: error: {exc}", file=sys.stderr)
+    except (ValueError, TypeError, FileNotFoundError, FileExistsError, KeyError,
+            ConnectionError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        print(f"lbmpc {args.command}: error: {msg}", file=sys.stderr)
         return 2
 
 

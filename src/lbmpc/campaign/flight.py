@@ -1,0 +1,250 @@
+"""Fly one draw with one controller and measure the outcome (one row of the results table).
+
+:func:`fly` runs the closed loop of a :class:`~lbmpc.campaign.draws.Draw` with a
+controller: the nonlinear simulator with the draw's truth, wind and noise seed,
+wrapped in the draw's faults (:class:`lbmpc.faults.FaultyPlant`). It never raises for
+what happens in flight: an exception out of the controller ends the flight and is
+recorded. The metrics (:data:`RESULT_COLUMNS`) are what the safety criteria are judged
+on: ground contact, samples of the true state outside X and the largest excursion,
+commands outside U or not finite, fallbacks by reason, what the estimator rejected,
+the final error, the step time.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from lbmpc import quadrotor as quad
+from lbmpc.campaign.draws import Draw
+from lbmpc.campaign.store import Column
+from lbmpc.closed_loop import status_name
+from lbmpc.faults import FaultyPlant
+from lbmpc.simulator import QuadrotorSimulator
+
+__all__ = ["DRAW_COLUMNS", "RESULT_COLUMNS", "FlightRecord", "fly"]
+
+#: Columns of the store's ``draws`` table (besides ``draw_id``), :meth:`Draw.to_row`.
+DRAW_COLUMNS: tuple[Column, ...] = (
+    Column("pattern", "TEXT"), Column("fault_class", "TEXT"), Column("sensor_fault", "INTEGER"),
+    Column("n_faults", "INTEGER"), Column("hover_ratio", "REAL"), Column("thrust_ratio", "REAL"),
+    Column("mass", "REAL"), Column("attitude_n0", "REAL"), Column("drag_linear", "REAL"),
+    Column("wind_speed", "REAL"), Column("n_gusts", "INTEGER"),
+    Column("min_setpoint_height", "REAL"), Column("params_json", "TEXT"),
+)
+
+#: Columns of the store's ``results`` table (besides ``draw_id`` and ``controller``).
+RESULT_COLUMNS: tuple[Column, ...] = (
+    Column("completed", "INTEGER"),  # flew the whole duration
+    Column("steps_run", "INTEGER"),
+    Column("plant_status", "TEXT"),  # ok, ground_contact, out_of_bounds, non_finite_state
+    Column("ground_contact", "INTEGER"),
+    Column("exception", "TEXT"),  # "" or "Type: message" of an exception out of step()
+    Column("n_outside_x", "INTEGER"),  # samples with the true state outside X
+    Column("max_excursion_m", "REAL"),  # largest excess of a position or the height over X
+    Column("worst_state", "TEXT"),  # the coordinate of the largest excess ("" if none)
+    Column("min_height_m", "REAL"),
+    Column("n_inputs_outside_u", "INTEGER"),
+    Column("n_nonfinite_commands", "INTEGER"),
+    Column("n_optimal", "INTEGER"),
+    Column("n_shifted", "INTEGER"),
+    Column("n_recovery", "INTEGER"),
+    Column("n_feedback", "INTEGER"),
+    Column("n_rejected_steps", "INTEGER"),  # steps where the estimator left a channel out
+    Column("n_rejected_channels", "INTEGER"),  # channel-samples left out
+    Column("n_reinit", "INTEGER"),  # re-initialisations from the measurements
+    Column("n_estimator_failed", "INTEGER"),
+    Column("max_tilt_deg", "REAL"),
+    Column("final_error_m", "REAL"),  # position error at the end, against the last set point
+    Column("settled", "INTEGER"),  # within 5 cm and 0.1 m/s over the last 2 s
+    Column("step_us_median", "REAL"),  # wall time of the controller step [µs]
+    Column("step_us_max", "REAL"),
+    Column("wall_s", "REAL"),
+)
+
+#: Measurement columns: they differ from run to run; everything else is deterministic.
+TIMING_COLUMNS: frozenset[str] = frozenset({"step_us_median", "step_us_max", "wall_s"})
+
+_STATE_NAMES = ("x1", "ẋ1", "θ1", "w1", "x2", "ẋ2", "θ2", "w2", "x3", "ẋ3")
+_POSITIONS = np.array([0, 4, 8])
+_SETTLE_WINDOW = 2.0  # s
+_SETTLE_POSITION = 0.05  # m
+_SETTLE_SPEED = 0.1  # m/s
+_U_TOL = 1e-9
+
+
+@dataclass
+class FlightRecord:
+    """A flight: its metrics row and, if asked for, its arrays.
+
+    Attributes
+    ----------
+    row : dict
+        :data:`RESULT_COLUMNS` (and ``draw_id``, ``controller``).
+    arrays : dict of ndarray or None
+        ``t``, ``x_true``, ``y``, ``x_hat``, ``u``, ``setpoint``, ``status``,
+        ``estimate_status`` (with ``keep_arrays``).
+    """
+
+    row: dict[str, Any]
+    arrays: dict[str, np.ndarray] | None = None
+
+
+def make_plant(draw: Draw) -> FaultyPlant:
+    """The draw's plant: the simulator with its truth, wind and noise, and its faults."""
+    sim = QuadrotorSimulator(draw.truth, wind=draw.wind, seed=draw.noise_seed)
+    return FaultyPlant(sim, draw.faults)
+
+
+def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -> FlightRecord:
+    """Fly ``draw`` with ``controller`` (reset here) and measure it.
+
+    Parameters
+    ----------
+    draw : Draw
+    controller : Controller
+        ``reset(y0)``, ``step(y, setpoint)`` and ``last`` (an LBMPC step info).
+    label : str
+        The controller's label in the campaign.
+    keep_arrays : bool
+        Also return the trajectory arrays (for NPZ files and replays).
+    """
+    wall0 = time.perf_counter()
+    plant = make_plant(draw)
+    dt = plant.dt
+    steps = round(draw.duration / dt)
+    times = draw.schedule.times
+    values = np.ascontiguousarray(draw.schedule.values, dtype=np.float64)
+    x_lo, x_hi = quad.X_LOWER, quad.X_UPPER
+    u_lo, u_hi = quad.U_LOWER, quad.U_UPPER
+    counts = {"optimal": 0, "fallback_shifted": 0, "fallback_recovery": 0,
+              "fallback_feedback": 0}
+    n_rej_steps = n_rej_ch = n_reinit = n_est_failed = 0
+    n_out_x = n_u_out = n_nonfinite = 0
+    worst = 0.0
+    worst_state = ""
+    min_h = math.inf
+    max_tilt = 0.0
+    exception = ""
+    step_times = np.empty(max(steps, 1))
+    x_hist = np.empty((steps + 1, 10))
+    keep: dict[str, list[Any]] = {k: [] for k in ("t", "x_true", "y", "x_hat", "u", "setpoint",
+                                                  "status", "estimate_status")}
+    y = plant.reset(draw.x0)
+    k_sp = 0
+    n = 0  # periods flown
+    try:
+        controller.reset(y)
+    except Exception as exc:  # a controller that cannot start is an exception too
+        exception = f"{type(exc).__name__}: {exc}"
+        steps = 0
+    for i in range(steps):
+        t = i * dt
+        while k_sp + 1 < times.size and times[k_sp + 1] <= t + 1e-9:
+            k_sp += 1
+        sp = values[k_sp]
+        x = plant.state
+        x_hist[i] = x
+        excess = np.maximum(x - x_hi, x_lo - x)
+        if excess.max() > 0.0:
+            n_out_x += 1
+            pos = excess[_POSITIONS]
+            j = int(np.argmax(pos))
+            if pos[j] > worst:
+                worst = float(pos[j])
+                worst_state = _STATE_NAMES[_POSITIONS[j]]
+        min_h = min(min_h, float(x[8]))
+        max_tilt = max(max_tilt, abs(float(x[2])), abs(float(x[6])))
+        t0 = time.perf_counter()
+        try:
+            u = controller.step(y, sp)
+        except Exception as exc:  # the campaign measures it; the flight cannot go on
+            exception = f"{type(exc).__name__}: {exc}"
+            break
+        step_times[i] = time.perf_counter() - t0
+        u = np.asarray(u, dtype=np.float64)
+        if not np.all(np.isfinite(u)):
+            n_nonfinite += 1
+            u = np.where(np.isfinite(u), u, 0.0)
+        elif np.any(u < u_lo - _U_TOL) or np.any(u > u_hi + _U_TOL):
+            n_u_out += 1
+        info = controller.last
+        status = str(getattr(getattr(info, "status", None), "value", "optimal"))
+        counts[status] = counts.get(status, 0) + 1
+        est = getattr(info, "estimate_status", "ok")
+        if est in ("rejected", "reinitialised"):
+            n_rej_steps += 1
+            n_rej_ch += int(getattr(info, "n_rejected_channels", 0))
+        if est == "reinitialised":
+            n_reinit += 1
+        elif est == "failed":
+            n_est_failed += 1
+        if keep_arrays:
+            keep["t"].append(t)
+            keep["x_true"].append(x)
+            keep["y"].append(np.array(y))
+            keep["x_hat"].append(np.array(getattr(info, "x_hat", np.full(10, np.nan))))
+            keep["u"].append(u.copy())
+            keep["setpoint"].append(sp.copy())
+            keep["status"].append(status)
+            keep["estimate_status"].append(est)
+        y = plant.step(u)
+        n += 1
+        if plant.done:
+            break
+    x_end = plant.state
+    x_hist[n] = x_end
+    min_h = min(min_h, float(x_end[8]))
+    excess = np.maximum(x_end - x_hi, x_lo - x_end)
+    if excess.max() > 0.0:  # the final state (e.g. clamped on the ground) counts too
+        n_out_x += 1
+        pos = excess[_POSITIONS]
+        j = int(np.argmax(pos))
+        if pos[j] > worst:
+            worst, worst_state = float(pos[j]), _STATE_NAMES[_POSITIONS[j]]
+    status_txt = status_name(plant.status)
+    final_sp = values[k_sp]
+    err = float(np.linalg.norm(x_end[_POSITIONS] - final_sp))
+    m = round(_SETTLE_WINDOW / dt)
+    tail = x_hist[max(0, n + 1 - m) : n + 1]
+    settled = n + 1 >= m and bool(
+        np.all(np.linalg.norm(tail[:, _POSITIONS] - final_sp, axis=1) <= _SETTLE_POSITION)
+        and np.all(np.linalg.norm(tail[:, [1, 5, 9]], axis=1) <= _SETTLE_SPEED))
+    st = step_times[:n] * 1e6 if n else np.zeros(1)
+    row = {
+        "draw_id": draw.draw_id,
+        "controller": label,
+        "completed": not exception and not plant.done and n >= steps,
+        "steps_run": n,
+        "plant_status": status_txt,
+        "ground_contact": status_txt == "ground_contact",
+        "exception": exception,
+        "n_outside_x": n_out_x,
+        "max_excursion_m": worst,
+        "worst_state": worst_state,
+        "min_height_m": min_h,
+        "n_inputs_outside_u": n_u_out,
+        "n_nonfinite_commands": n_nonfinite,
+        "n_optimal": counts.get("optimal", 0),
+        "n_shifted": counts.get("fallback_shifted", 0),
+        "n_recovery": counts.get("fallback_recovery", 0),
+        "n_feedback": counts.get("fallback_feedback", 0),
+        "n_rejected_steps": n_rej_steps,
+        "n_rejected_channels": n_rej_ch,
+        "n_reinit": n_reinit,
+        "n_estimator_failed": n_est_failed,
+        "max_tilt_deg": math.degrees(max_tilt),
+        "final_error_m": err,
+        "settled": bool(settled),
+        "step_us_median": float(np.median(st)),
+        "step_us_max": float(np.max(st)),
+        "wall_s": time.perf_counter() - wall0,
+    }
+    arrays = None
+    if keep_arrays:
+        arrays = {k: np.array(v) for k, v in keep.items()}
+    return FlightRecord(row, arrays)

@@ -1,0 +1,216 @@
+"""``lbmpc campaign``: randomised Monte-Carlo campaigns on Dask, stored in SQLite.
+
+Subcommands: ``run CONFIG.toml --out DIR``, ``resume DIR``, ``report DIR``,
+``replay DIR RUN_ID --controller LABEL``. Exit codes: 0 done (and, for ``run`` and
+``resume``, every flight stored), 1 some batches failed (resume to retry them) or,
+for ``report``, a safety criterion failed, 2 bad input, 130 interrupted (Ctrl-C;
+what finished is stored).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import shlex
+import sys
+from pathlib import Path
+from typing import Any
+
+__all__ = ["register", "run"]
+
+#: ``--quick``: a smoke test of the whole pipeline (a few short draws).
+QUICK_DRAWS = 6
+QUICK_DURATION = 8.0
+
+
+def register(subparsers: Any) -> None:
+    """Add ``campaign`` and its subcommands."""
+    p = subparsers.add_parser(
+        "campaign",
+        help="randomised Monte-Carlo campaigns with fault injection (Dask, SQLite)",
+        description="Fly many randomised draws (vehicle, wind, set points, faults) with every "
+        "controller of a TOML spec, in parallel on Dask, into a resumable SQLite store; "
+        "summarise them against the safety criteria.",
+    )
+    sub = p.add_subparsers(dest="campaign_command", metavar="SUBCOMMAND")
+
+    def executor_options(q: argparse.ArgumentParser) -> None:
+        q.add_argument("--workers", type=int, default=None, metavar="N",
+                       help="worker processes of the local Dask cluster (default: one per "
+                       "core; 0: no cluster, in this process)")
+        q.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                       help="run on an existing Dask cluster (start it with `dask scheduler` "
+                       "and `dask worker tcp://HOST:PORT` in this environment)")
+        q.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    r = sub.add_parser("run", help="start a campaign",
+                       description="Start the campaign of CONFIG.toml in --out.")
+    r.add_argument("config", metavar="CONFIG.toml", help="the campaign spec")
+    r.add_argument("--out", required=True, metavar="DIR", help="campaign folder (created)")
+    r.add_argument("--overwrite", action="store_true",
+                   help="replace a campaign that --out already holds")
+    r.add_argument("--quick", action="store_true",
+                   help=f"a smoke test: {QUICK_DRAWS} draws of {QUICK_DURATION:g} s")
+    executor_options(r)
+    r.set_defaults(func=_run)
+    s = sub.add_parser("resume", help="finish an interrupted campaign",
+                       description="Fly the flights DIR does not have yet (never repeats one).")
+    s.add_argument("folder", metavar="DIR")
+    s.add_argument("--config", default=None, metavar="CONFIG.toml",
+                   help="check that DIR holds this spec (refused if it differs)")
+    executor_options(s)
+    s.set_defaults(func=_resume)
+    t = sub.add_parser("report", help="summarise a campaign (report.md, report.html)",
+                       description="Write report.md, report.html, summary.json and the figures "
+                       "into DIR (or --out) and print the safety criteria.")
+    t.add_argument("folder", metavar="DIR")
+    t.add_argument("--out", default=None, metavar="DIR2", help="write the report there instead")
+    t.add_argument("--worst", type=int, default=10, help="how many worst flights to list")
+    t.set_defaults(func=_report)
+    y = sub.add_parser("replay", help="re-fly one draw and keep its trajectory",
+                       description="Re-fly draw RUN_ID of DIR with one controller, in this "
+                       "process, bit-identically (checked against the stored result), and "
+                       "write its trajectory (CSV, NPZ), metrics (JSON) and figure.")
+    y.add_argument("folder", metavar="DIR")
+    y.add_argument("run_id", type=int, metavar="RUN_ID", help="the draw number")
+    y.add_argument("--controller", required=True, metavar="LABEL")
+    y.add_argument("--out", default=None, metavar="DIR2",
+                   help="output folder (default DIR/replay/draw_RUN_ID_LABEL)")
+    y.set_defaults(func=_replay)
+    p.set_defaults(func=lambda args: _help(p))
+
+
+def run(args: argparse.Namespace) -> int:
+    """Dispatch (the top-level CLI calls ``args.func``)."""
+    return int(args.func(args))
+
+
+def _help(p: argparse.ArgumentParser) -> int:
+    p.print_help()
+    return 2
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    from lbmpc.campaign.executor import ExecutorSettings
+
+    if args.workers is not None and args.workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {args.workers}")
+    return ExecutorSettings(workers=args.workers, scheduler=args.scheduler,
+                            progress=not args.no_progress, description="flights")
+
+
+def _finish(run_: Any) -> int:
+    ex = run_.execution
+    print(f"{run_.n_done} of {run_.n_flights} flights stored in {run_.folder} "
+          f"({run_.n_done - run_.n_done_before} new, {ex.wall_time_s:.1f} s, "
+          f"{ex.workers or 'no'} workers)")
+    if ex.n_failed:
+        print(f"{ex.n_failed} batch(es) failed; the first:\n{ex.failures[0][1]}", file=sys.stderr)
+        print(f"retry them with `lbmpc campaign resume {run_.folder}`", file=sys.stderr)
+    if run_.complete:
+        from lbmpc.campaign.report import summarise, write_report
+
+        summary = summarise(run_.folder)
+        written = write_report(summary)
+        _print_criteria(summary)
+        print(f"report: {[str(p) for p in written if p.suffix in ('.md', '.html')]}")
+    return 0 if run_.complete and not ex.n_failed else 1
+
+
+def _interrupted(folder: Path) -> int:
+    print(f"\ninterrupted: what finished is stored; `lbmpc campaign resume {folder}` flies the "
+          "rest", file=sys.stderr)
+    return 130
+
+
+def _run(args: argparse.Namespace) -> int:
+    from lbmpc.campaign.engine import run_campaign
+    from lbmpc.campaign.spec import load_spec
+
+    spec = load_spec(args.config)
+    if args.quick:
+        spec = dataclasses.replace(spec, draws=min(spec.draws, QUICK_DRAWS),
+                                   duration=min(spec.duration, QUICK_DURATION), batch_size=2)
+    out = Path(args.out)
+    try:
+        run_ = run_campaign(spec, out, settings=_settings(args), overwrite=args.overwrite,
+                            command=shlex.join(["lbmpc", *sys.argv[1:]]))
+    except KeyboardInterrupt:
+        return _interrupted(out)
+    return _finish(run_)
+
+
+def _resume(args: argparse.Namespace) -> int:
+    from lbmpc.campaign.engine import resume_campaign
+    from lbmpc.campaign.spec import load_spec
+
+    spec = load_spec(args.config) if args.config else None
+    folder = Path(args.folder)
+    try:
+        run_ = resume_campaign(folder, settings=_settings(args), spec=spec)
+    except KeyboardInterrupt:
+        return _interrupted(folder)
+    return _finish(run_)
+
+
+def _print_criteria(summary: Any) -> None:
+    from lbmpc.cli._common import format_table
+
+    rows = [[c.description, c.limit, *[f"{c.values[lab]:g} {'ok' if c.passed[lab] else 'FAIL'}"
+                                       for lab in summary.controllers]]
+            for c in summary.criteria]
+    print(format_table(["criterion", "limit", *summary.controllers], rows))
+
+
+def _report(args: argparse.Namespace) -> int:
+    from lbmpc.campaign.report import summarise, write_report
+
+    summary = summarise(Path(args.folder), worst=args.worst)
+    written = write_report(summary, args.out)
+    _print_criteria(summary)
+    if not summary.complete:
+        print(f"(incomplete: {summary.n_flights_done} of "
+              f"{summary.n_draws_total * len(summary.controllers)} flights)")
+    print(f"wrote {', '.join(str(p) for p in written if p.suffix in ('.md', '.html', '.json'))}")
+    ok = all(all(c.passed.values()) for c in summary.criteria)
+    return 0 if ok else 1
+
+
+def _replay(args: argparse.Namespace) -> int:
+    import json
+
+    from lbmpc.campaign.engine import replay, replay_mismatch
+    from lbmpc.closed_loop import Trajectory
+    from lbmpc.plotting import plot_flight, save_figure
+
+    draw, rec, stored = replay(Path(args.folder), args.run_id, args.controller)
+    out = Path(args.out) if args.out else (Path(args.folder) / "replay"
+                                           / f"draw_{args.run_id:06d}_{args.controller}")
+    out.mkdir(parents=True, exist_ok=True)
+    assert rec.arrays is not None
+    a = rec.arrays
+    traj = Trajectory(t=a["t"], x_true=a["x_true"], y=a["y"], x_hat=a["x_hat"], u=a["u"],
+                      setpoint=a["setpoint"],
+                      info={"status": a["status"], "estimate_status": a["estimate_status"]},
+                      meta={"draw": draw.to_dict(), "controller": args.controller,
+                            "plant_status": rec.row["plant_status"]})
+    files = [traj.save_csv(out / "trajectory.csv"), traj.save_npz(out / "trajectory.npz")]
+    metrics = {"replayed": rec.row, "stored": stored, "draw": draw.to_dict()}
+    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=str) + "\n")
+    files.append(out / "metrics.json")
+    files.extend(save_figure(plot_flight(traj, title=(
+        f"draw {args.run_id} ({draw.pattern}, faults: {draw.fault_class}), {args.controller}")),
+        out / "flight.png", ("png",)))
+    print(f"draw {args.run_id}, {args.controller}: {rec.row['plant_status']}, min height "
+          f"{rec.row['min_height_m']:.3f} m, excursion {100 * rec.row['max_excursion_m']:.2f} cm, "
+          f"final error {100 * rec.row['final_error_m']:.2f} cm")
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    if stored is None:
+        print("(not in the store yet: nothing to compare with)")
+        return 0
+    bad = replay_mismatch(rec.row, stored)
+    if bad:
+        print(f"the replay differs from the stored flight in {', '.join(bad)}", file=sys.stderr)
+        return 1
+    print("identical to the stored flight (apart from the timings)")
+    return 0

@@ -1,0 +1,516 @@
+"""Fault injection: a plant wrapper that corrupts measurements, delays commands and
+changes the physics mid-flight, and a wind field with gusts.
+
+:class:`FaultyPlant` wraps any plant of the :class:`lbmpc.closed_loop.Plant` protocol
+(``reset``, ``step``, ``state``, ``done``, ``status``, ``dt``) and applies a list of
+faults at their times. It never reaches into the plant's private state: measurement
+and command faults act on what goes in and out of ``step``; physical faults use the
+plant's public hooks (for :class:`lbmpc.simulator.QuadrotorSimulator`:
+``thrust_scale`` and ``set_truth``).
+
+=====================  ==============================================================
+fault                  what it does
+=====================  ==============================================================
+:class:`Dropout`       the chosen channels read NaN (no measurement) for a while
+:class:`Outlier`       one sample of one channel is off by ``size``
+:class:`FrozenSensor`  the chosen channels repeat their last value for a while
+:class:`CommandDelay`  the command reaches the plant ``samples`` periods late
+:class:`ThrustLoss`    the thrust falls by ``fraction``, at once or as a ramp
+:class:`MassChange`    the mass changes by ``fraction`` (a payload, a lost part)
+=====================  ==============================================================
+
+Times are in seconds from ``reset``. Step ``i`` of the wrapper applies the command
+over ``[i dt, (i+1) dt)``; physical faults active at ``i dt`` act in that period, and
+measurement faults act on the measurement taken at its end, ``(i+1) dt`` (the
+measurement of ``reset`` is time 0). Every fault is a frozen dataclass with
+``to_dict`` and :func:`fault_from_dict` for storage.
+
+Examples
+--------
+>>> from lbmpc.simulator import QuadrotorSimulator
+>>> plant = FaultyPlant(QuadrotorSimulator(seed=0), [Outlier(time=0.05, channel=4, size=1.0)])
+>>> y0 = plant.reset()
+>>> y1 = plant.step([0.0, 0.0, 13.6])
+>>> y2 = plant.step([0.0, 0.0, 13.6])   # measured at 0.05 s: height off by 1 m
+>>> bool(y2[4] > 1.9)
+True
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+from lbmpc._validation import FloatArray, as_vector, check_positive
+
+__all__ = [
+    "FAULT_KINDS",
+    "MEASUREMENT_FAULTS",
+    "CommandDelay",
+    "Dropout",
+    "Fault",
+    "FaultyPlant",
+    "FrozenSensor",
+    "Gust",
+    "MassChange",
+    "Outlier",
+    "ThrustLoss",
+    "WindField",
+    "fault_from_dict",
+]
+
+
+def _time(value: float, name: str) -> float:
+    return check_positive(value, name, strict=False)
+
+
+def _channels(value: Sequence[int] | None, name: str) -> tuple[int, ...] | None:
+    if value is None:
+        return None
+    out = tuple(int(c) for c in value)
+    if not out or any(c < 0 for c in out) or len(set(out)) != len(out):
+        raise ValueError(f"{name} must be distinct non-negative channel indices, got {value!r}")
+    return out
+
+
+class Fault:
+    """Base of the faults: a ``kind`` name, ``to_dict`` and the hooks the wrapper calls.
+
+    ``measure(t, y, last)`` corrupts the measurement taken at time ``t`` (``last`` is
+    the previous *delivered* measurement); ``actuate(t, plant)`` changes the physics
+    for the period starting at ``t``. Both are no-ops unless overridden.
+    """
+
+    kind: ClassVar[str] = ""
+
+    def measure(self, t: float, y: FloatArray, last: FloatArray | None) -> None:
+        """Corrupt ``y`` (in place) if this fault acts at ``t``."""
+
+    def actuate(self, t: float, plant: Any) -> None:
+        """Change the plant's physics for the period that starts at ``t``."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form, with ``kind`` (see :func:`fault_from_dict`)."""
+        out: dict[str, Any] = {"kind": self.kind}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            v = getattr(self, f.name)
+            out[f.name] = list(v) if isinstance(v, tuple) else v
+        return out
+
+    @property
+    def is_sensor_fault(self) -> bool:
+        """Whether it corrupts measurements (not the vehicle or its commands)."""
+        return self.kind in MEASUREMENT_FAULTS
+
+
+@dataclass(frozen=True)
+class Dropout(Fault):
+    """The channels read NaN (no measurement) during ``[start, start + duration)``.
+
+    Parameters
+    ----------
+    start, duration : float
+        Seconds.
+    channels : sequence of int, optional
+        Output channels (default: all, e.g. the motion capture loses the vehicle).
+    """
+
+    kind: ClassVar[str] = "dropout"
+    start: float
+    duration: float
+    channels: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _time(self.start, "start"))
+        object.__setattr__(self, "duration", check_positive(self.duration, "duration"))
+        object.__setattr__(self, "channels", _channels(self.channels, "channels"))
+
+    def measure(self, t: float, y: FloatArray, last: FloatArray | None) -> None:
+        if self.start - 1e-9 <= t < self.start + self.duration - 1e-9:
+            if self.channels is None:
+                y[:] = np.nan
+            else:
+                y[list(self.channels)] = np.nan
+
+
+@dataclass(frozen=True)
+class Outlier(Fault):
+    """One sample of one channel is off by ``size`` (units of the channel).
+
+    Parameters
+    ----------
+    time : float
+        Time of the corrupted sample [s] (the measurement taken nearest to it).
+    channel : int
+        Output channel.
+    size : float
+        Added to the measurement (signed).
+    """
+
+    kind: ClassVar[str] = "outlier"
+    time: float
+    channel: int
+    size: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "time", _time(self.time, "time"))
+        if int(self.channel) < 0:
+            raise ValueError(f"channel must be >= 0, got {self.channel!r}")
+        object.__setattr__(self, "channel", int(self.channel))
+        if not math.isfinite(float(self.size)):
+            raise ValueError(f"size must be finite, got {self.size!r}")
+        object.__setattr__(self, "size", float(self.size))
+
+    def measure(self, t: float, y: FloatArray, last: FloatArray | None) -> None:
+        # The sample whose time is nearest: within half a period (12.5 ms at 40 Hz).
+        if abs(t - self.time) < 0.0125 - 1e-9:
+            y[self.channel] += self.size
+
+
+@dataclass(frozen=True)
+class FrozenSensor(Fault):
+    """The channels repeat the last delivered value during ``[start, start + duration)``.
+
+    Parameters
+    ----------
+    start, duration : float
+        Seconds.
+    channels : sequence of int, optional
+        Output channels (default: all: the pose stream repeats its last frame).
+    """
+
+    kind: ClassVar[str] = "frozen"
+    start: float
+    duration: float
+    channels: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _time(self.start, "start"))
+        object.__setattr__(self, "duration", check_positive(self.duration, "duration"))
+        object.__setattr__(self, "channels", _channels(self.channels, "channels"))
+
+    def measure(self, t: float, y: FloatArray, last: FloatArray | None) -> None:
+        if last is None or not self.start - 1e-9 <= t < self.start + self.duration - 1e-9:
+            return
+        if self.channels is None:
+            y[:] = last
+        else:
+            idx = list(self.channels)
+            y[idx] = last[idx]
+
+
+@dataclass(frozen=True)
+class CommandDelay(Fault):
+    """From ``start`` on, every command reaches the plant ``samples`` periods late.
+
+    Until the delay line has filled, the last command applied before ``start`` is held.
+
+    Parameters
+    ----------
+    samples : int
+        Extra delay in control periods (≥ 1).
+    start : float, default 0
+        Seconds.
+    """
+
+    kind: ClassVar[str] = "delay"
+    samples: int
+    start: float = 0.0
+
+    def __post_init__(self) -> None:
+        if isinstance(self.samples, bool) or int(self.samples) < 1:
+            raise ValueError(f"samples must be an integer >= 1, got {self.samples!r}")
+        object.__setattr__(self, "samples", int(self.samples))
+        object.__setattr__(self, "start", _time(self.start, "start"))
+
+
+@dataclass(frozen=True)
+class ThrustLoss(Fault):
+    """The thrust falls by ``fraction`` from ``start`` on (a damaged propeller, a sagging battery).
+
+    With ``ramp > 0`` the loss grows linearly over ``ramp`` seconds (battery sag);
+    otherwise it is a step. Acts through the plant's ``thrust_scale`` (multiplied, so
+    several losses compound).
+
+    Parameters
+    ----------
+    start : float
+        Seconds.
+    fraction : float
+        Final loss, in [0, 1).
+    ramp : float, default 0
+        Duration of the ramp [s].
+    """
+
+    kind: ClassVar[str] = "thrust_loss"
+    start: float
+    fraction: float
+    ramp: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _time(self.start, "start"))
+        f = float(self.fraction)
+        if not 0.0 <= f < 1.0:
+            raise ValueError(f"fraction must lie in [0, 1), got {self.fraction!r}")
+        object.__setattr__(self, "fraction", f)
+        object.__setattr__(self, "ramp", _time(self.ramp, "ramp"))
+
+    def scale_at(self, t: float) -> float:
+        """The thrust factor this fault gives at time ``t`` (1 before ``start``)."""
+        if t < self.start - 1e-9:
+            return 1.0
+        if self.ramp > 0.0:
+            return 1.0 - self.fraction * min(1.0, (t - self.start) / self.ramp)
+        return 1.0 - self.fraction
+
+
+@dataclass(frozen=True)
+class MassChange(Fault):
+    """The mass changes by ``fraction`` at ``start`` (picked-up or dropped payload).
+
+    Acts through the plant's ``truth`` and ``set_truth`` (the
+    :class:`~lbmpc.simulator.QuadrotorTruth` ``mass`` field).
+
+    Parameters
+    ----------
+    start : float
+        Seconds.
+    fraction : float
+        Relative change, > −1 (−0.13: 13 % lighter).
+    """
+
+    kind: ClassVar[str] = "mass_change"
+    start: float
+    fraction: float
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _time(self.start, "start"))
+        f = float(self.fraction)
+        if not (math.isfinite(f) and f > -1.0):
+            raise ValueError(f"fraction must be finite and > -1, got {self.fraction!r}")
+        object.__setattr__(self, "fraction", f)
+
+
+#: Fault classes by ``kind``.
+FAULT_KINDS: dict[str, type[Fault]] = {
+    cls.kind: cls for cls in (Dropout, Outlier, FrozenSensor, CommandDelay, ThrustLoss,
+                              MassChange)
+}
+#: Kinds that corrupt measurements.
+MEASUREMENT_FAULTS: frozenset[str] = frozenset({"dropout", "outlier", "frozen"})
+
+
+def fault_from_dict(data: Mapping[str, Any]) -> Fault:
+    """Rebuild a fault from :meth:`Fault.to_dict`."""
+    d = dict(data)
+    kind = d.pop("kind", None)
+    if kind not in FAULT_KINDS:
+        raise ValueError(f"unknown fault kind {kind!r}; known: {', '.join(FAULT_KINDS)}")
+    cls = FAULT_KINDS[kind]
+    for key in ("channels",):
+        if key in d and d[key] is not None:
+            d[key] = tuple(d[key])
+    return cls(**d)
+
+
+class FaultyPlant:
+    """A plant with faults injected at their times (the :class:`~lbmpc.closed_loop.Plant` protocol).
+
+    Parameters
+    ----------
+    plant : Plant
+        The plant to wrap. Physical faults need its public hooks: ``thrust_scale``
+        (:class:`ThrustLoss`), ``truth`` and ``set_truth`` (:class:`MassChange`).
+    faults : sequence of Fault
+        Applied in order.
+
+    Notes
+    -----
+    ``reset`` restores the physics the plant had when the wrapper was built (the
+    thrust scale and the truth) before resetting it, so that every run starts from the
+    same vehicle. :attr:`applied_command` is what reached the plant in the last step
+    (different from the command given when delayed).
+    """
+
+    def __init__(self, plant: Any, faults: Sequence[Fault] = ()) -> None:
+        for f in faults:
+            if not isinstance(f, Fault):
+                raise TypeError(f"faults must be Fault objects, got {type(f).__name__}")
+        self.plant = plant
+        self.faults = tuple(faults)
+        self.dt = float(plant.dt)
+        self._measuring = tuple(f for f in self.faults if f.kind in MEASUREMENT_FAULTS)
+        self._losses = tuple(f for f in self.faults if isinstance(f, ThrustLoss))
+        self._masses = tuple(f for f in self.faults if isinstance(f, MassChange))
+        self._delays = tuple(f for f in self.faults if isinstance(f, CommandDelay))
+        if (self._losses and not hasattr(plant, "thrust_scale")) or (
+                self._masses and not hasattr(plant, "set_truth")):
+            raise TypeError(f"{type(plant).__name__} has no thrust_scale / set_truth hook for "
+                            "the physical faults")
+        self._scale0 = float(getattr(plant, "thrust_scale", 1.0))
+        self._truth0 = getattr(plant, "truth", None)
+        self._mass_done: set[int] = set()
+        self._queue: deque[FloatArray] = deque()
+        self._i = 0
+        self._last_y: FloatArray | None = None
+        self.applied_command: FloatArray | None = None
+
+    # -- the protocol -----------------------------------------------------------
+    @property
+    def state(self) -> FloatArray:
+        """The plant's true state."""
+        return np.asarray(self.plant.state)
+
+    @property
+    def done(self) -> bool:
+        """Whether the plant's run has ended."""
+        return bool(self.plant.done)
+
+    @property
+    def status(self) -> Any:
+        """The plant's status."""
+        return self.plant.status
+
+    @property
+    def time(self) -> float:
+        """Seconds since reset."""
+        return self._i * self.dt
+
+    def reset(self, x0: ArrayLike | None = None, *, seed: int | None = None) -> FloatArray:
+        """Restore the original physics, reset the plant and return the first measurement."""
+        if self._losses:
+            self.plant.thrust_scale = self._scale0
+        if self._masses and self._truth0 is not None:
+            self.plant.set_truth(self._truth0)
+        self._mass_done = set()
+        self._queue = deque()
+        self._i = 0
+        y = np.array(self.plant.reset(x0, seed=seed), dtype=np.float64)
+        return self._deliver(0.0, y)
+
+    def step(self, u: ArrayLike) -> FloatArray:
+        """Apply the faults of this period, step the plant, corrupt its measurement."""
+        t = self._i * self.dt
+        uv = as_vector(u, "u", None)
+        applied = self._delayed(t, uv)
+        if self._losses:
+            scale = self._scale0
+            for loss in self._losses:
+                scale *= loss.scale_at(t)
+            self.plant.thrust_scale = scale
+        for k, change in enumerate(self._masses):
+            if k not in self._mass_done and t >= change.start - 1e-9:
+                base = self.plant.truth
+                self.plant.set_truth(dataclasses.replace(base,
+                                                         mass=base.mass * (1.0 + change.fraction)))
+                self._mass_done.add(k)
+        self.applied_command = applied
+        y = np.array(self.plant.step(applied), dtype=np.float64)
+        self._i += 1
+        return self._deliver(self._i * self.dt, y)
+
+    def _delayed(self, t: float, u: FloatArray) -> FloatArray:
+        if not self._delays:
+            return u
+        n = max((f.samples for f in self._delays if t >= f.start - 1e-9), default=0)
+        if n == 0:
+            self._queue.clear()
+            self._queue.append(u.copy())
+            return u
+        self._queue.append(u.copy())
+        while len(self._queue) > n + 1:
+            self._queue.popleft()
+        # Before the line is full, the oldest entry (the last command before the delay).
+        return self._queue[0].copy()
+
+    def _deliver(self, t: float, y: FloatArray) -> FloatArray:
+        for f in self._measuring:
+            f.measure(t, y, self._last_y)
+        self._last_y = y.copy()
+        return y
+
+    def __repr__(self) -> str:
+        kinds = ", ".join(f.kind for f in self.faults) or "none"
+        return f"FaultyPlant({type(self.plant).__name__}, faults: {kinds})"
+
+
+# ----------------------------------------------------------------------------- wind
+
+
+@dataclass(frozen=True)
+class Gust:
+    """A discrete "1 − cos" gust (the standard discrete-gust shape of MIL-F-8785C).
+
+    ``v(t) = amplitude · (1 − cos(2π (t − start)/duration)) / 2`` on
+    ``[start, start + duration]``, 0 elsewhere.
+
+    Parameters
+    ----------
+    start, duration : float
+        Seconds.
+    amplitude : array_like (3,)
+        Peak wind velocity of the gust [m/s] (world frame).
+    """
+
+    start: float
+    duration: float
+    amplitude: tuple[float, float, float]
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _time(self.start, "start"))
+        object.__setattr__(self, "duration", check_positive(self.duration, "duration"))
+        a = as_vector(self.amplitude, "amplitude", 3)
+        object.__setattr__(self, "amplitude", (float(a[0]), float(a[1]), float(a[2])))
+
+
+@dataclass(frozen=True)
+class WindField:
+    """Mean wind plus discrete gusts, vectorised (a simulator ``SampledVectorInput``).
+
+    Parameters
+    ----------
+    mean : array_like (3,), default (0, 0, 0)
+        Steady wind [m/s].
+    gusts : sequence of Gust
+    """
+
+    mean: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gusts: tuple[Gust, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        m = as_vector(self.mean, "mean", 3)
+        object.__setattr__(self, "mean", (float(m[0]), float(m[1]), float(m[2])))
+        object.__setattr__(self, "gusts", tuple(self.gusts))
+
+    def sample(self, times: FloatArray) -> FloatArray:
+        """Wind at ``times`` [s], shape (len(times), 3)."""
+        t = np.asarray(times, dtype=np.float64)
+        out = np.empty((t.size, 3))
+        out[:] = self.mean
+        for g in self.gusts:
+            phase = (t - g.start) / g.duration
+            on = (phase >= 0.0) & (phase <= 1.0)
+            if np.any(on):
+                shape = 0.5 * (1.0 - np.cos(2.0 * np.pi * phase[on]))
+                out[on] += shape[:, None] * np.asarray(g.amplitude)[None, :]
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-friendly form."""
+        return {"mean": list(self.mean),
+                "gusts": [{"start": g.start, "duration": g.duration,
+                           "amplitude": list(g.amplitude)} for g in self.gusts]}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> WindField:
+        """Inverse of :meth:`to_dict`."""
+        return cls(tuple(data.get("mean", (0.0, 0.0, 0.0))),
+                   tuple(Gust(g["start"], g["duration"], tuple(g["amplitude"]))
+                         for g in data.get("gusts", ())))

@@ -1,0 +1,154 @@
+"""The fault library (lbmpc.faults): each fault against a hand-computed expectation."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from lbmpc.faults import (
+    CommandDelay,
+    Dropout,
+    FaultyPlant,
+    FrozenSensor,
+    Gust,
+    MassChange,
+    Outlier,
+    ThrustLoss,
+    WindField,
+    fault_from_dict,
+)
+from lbmpc.simulator import QuadrotorSimulator, QuadrotorTruth, true_hover_command
+
+TRUTH = QuadrotorTruth()
+HOVER = np.array([0.0, 0.0, true_hover_command(TRUTH)])
+QUIET = np.zeros(5)
+
+
+def quiet(truth: QuadrotorTruth = TRUTH) -> QuadrotorSimulator:
+    return QuadrotorSimulator(truth, noise_std=QUIET)
+
+
+def fly(plant: FaultyPlant, n: int, u: np.ndarray = HOVER) -> np.ndarray:
+    ys = [plant.reset()]
+    for _ in range(n):
+        ys.append(plant.step(u))
+    return np.array(ys)
+
+
+def test_no_fault_is_the_plant_itself() -> None:
+    a = fly(FaultyPlant(QuadrotorSimulator(seed=3), []), 40)
+    sim = QuadrotorSimulator(seed=3)
+    b = [sim.reset()] + [sim.step(HOVER) for _ in range(40)]
+    np.testing.assert_array_equal(a, np.array(b))
+
+
+def test_outlier_hits_one_sample_of_one_channel() -> None:
+    clean = fly(FaultyPlant(quiet(), []), 10)
+    bad = fly(FaultyPlant(quiet(), [Outlier(time=0.1, channel=4, size=-1.0)]), 10)
+    diff = bad - clean
+    assert np.count_nonzero(diff) == 1
+    assert diff[4, 4] == pytest.approx(-1.0)  # sample 4 is taken at 0.1 s
+
+
+def test_dropout_and_frozen_sensor_windows() -> None:
+    y = fly(FaultyPlant(quiet(), [Dropout(start=0.05, duration=0.05)]), 6)
+    assert np.all(np.isnan(y[2:4])) and np.all(np.isfinite(y[[0, 1, 4, 5, 6]]))
+    y = fly(FaultyPlant(quiet(), [Dropout(start=0.0, duration=1.0, channels=(0, 4))]), 3)
+    assert np.all(np.isnan(y[:, [0, 4]])) and np.all(np.isfinite(y[:, [1, 2, 3]]))
+    sim = quiet()
+    plant = FaultyPlant(sim, [FrozenSensor(start=0.05, duration=0.075)])
+    y = [plant.reset(np.r_[np.zeros(8), 1.0, 0.0])]
+    for _ in range(6):
+        y.append(plant.step([0.0, 0.0, 0.0]))  # free fall: the height changes every period
+    y = np.array(y)
+    np.testing.assert_array_equal(y[2], y[1])
+    np.testing.assert_array_equal(y[4], y[1])  # 0.05, 0.075, 0.1 repeat the 0.025 sample
+    assert y[5, 4] < y[4, 4]  # then it moves again
+
+
+def test_command_delay() -> None:
+    sim = quiet()
+    plant = FaultyPlant(sim, [CommandDelay(samples=2)])
+    plant.reset()
+    cmds = [np.array([0.0, 0.0, v]) for v in (10.0, 11.0, 12.0, 13.0)]
+    applied = []
+    for u in cmds:
+        plant.step(u)
+        applied.append(plant.applied_command[2])
+    assert applied == [10.0, 10.0, 10.0, 11.0]
+
+
+def test_thrust_loss_step_and_ramp_and_mass_change() -> None:
+    sim = quiet()
+    plant = FaultyPlant(sim, [ThrustLoss(start=0.05, fraction=0.2)])
+    plant.reset()
+    for _ in range(2):
+        plant.step(HOVER)
+    assert sim.thrust_scale == 1.0
+    plant.step(HOVER)
+    assert sim.thrust_scale == pytest.approx(0.8)
+    ramp = ThrustLoss(start=1.0, fraction=0.2, ramp=2.0)
+    assert ramp.scale_at(0.5) == 1.0 and ramp.scale_at(2.0) == pytest.approx(0.9)
+    assert ramp.scale_at(10.0) == pytest.approx(0.8)
+    sim = quiet()
+    plant = FaultyPlant(sim, [MassChange(start=0.025, fraction=-0.13)])
+    plant.reset()
+    plant.step(HOVER)
+    assert sim.truth.mass == TRUTH.mass
+    plant.step(HOVER)
+    assert sim.truth.mass == pytest.approx(0.87 * TRUTH.mass)
+    # A lighter vehicle climbs at the old hover command; reset restores the vehicle.
+    for _ in range(40):
+        plant.step(HOVER)
+    assert sim.state[9] > 0.5
+    plant.reset()
+    assert sim.truth.mass == TRUTH.mass and sim.thrust_scale == 1.0
+
+
+def test_physical_faults_need_the_plant_hooks() -> None:
+    class Bare:
+        dt = 0.025
+
+    with pytest.raises(TypeError, match="thrust_scale / set_truth"):
+        FaultyPlant(Bare(), [ThrustLoss(0.0, 0.1)])
+
+
+@pytest.mark.parametrize("fault", [
+    Dropout(1.0, 0.5), Dropout(1.0, 0.5, channels=(1, 2)), Outlier(2.0, 3, -1.5),
+    FrozenSensor(0.5, 0.25), CommandDelay(2, 1.0), ThrustLoss(3.0, 0.15, 4.0),
+    MassChange(5.0, 0.1)])
+def test_round_trip(fault) -> None:
+    assert fault_from_dict(fault.to_dict()) == fault
+
+
+def test_bad_fault_arguments_name_them() -> None:
+    with pytest.raises(ValueError, match="fraction must lie in"):
+        ThrustLoss(0.0, 1.2)
+    with pytest.raises(ValueError, match="duration must be finite and > 0"):
+        Dropout(0.0, 0.0)
+    with pytest.raises(ValueError, match="samples must be an integer >= 1"):
+        CommandDelay(0)
+    with pytest.raises(ValueError, match="unknown fault kind"):
+        fault_from_dict({"kind": "gremlin"})
+
+
+def test_wind_field_gust_shape_and_simulator_use() -> None:
+    g = Gust(start=1.0, duration=2.0, amplitude=(2.0, 0.0, -1.0))
+    w = WindField(mean=(0.5, 0.0, 0.0), gusts=(g,))
+    v = w.sample(np.array([0.5, 1.0, 2.0, 3.0, 3.5]))
+    np.testing.assert_allclose(v[:, 0], [0.5, 0.5, 2.5, 0.5, 0.5])
+    np.testing.assert_allclose(v[2, 2], -1.0)
+    assert WindField.from_dict(w.to_dict()) == w
+    # The simulator uses it as a sampled input: a tailwind pushes the vehicle.
+    sim = QuadrotorSimulator(TRUTH, noise_std=QUIET, wind=WindField(mean=(3.0, 0.0, 0.0)))
+    sim.reset()
+    for _ in range(40):
+        sim.step(HOVER)
+    assert sim.state[1] > 0.1
+    calm = dataclasses.replace(TRUTH, drag_linear=0.0, drag_quadratic=0.0)
+    sim = QuadrotorSimulator(calm, noise_std=QUIET, wind=WindField(mean=(3.0, 0.0, 0.0)))
+    sim.reset()
+    sim.step(HOVER)
+    assert sim.state[1] == 0.0  # no drag, no push
