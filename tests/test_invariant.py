@@ -369,7 +369,9 @@ def test_quadrotor_vertical_axis_invariance():
     Uv = Polytope.from_bounds(quad.U_LOWER[[2]], quad.U_UPPER[[2]])
     Dv_set = Box(Da.lower[s], Da.upper[s])
     Kv = Kb[np.ix_([2], s)]
-    res = maximal_invariant_set(sub, Kv, Xv, Uv, Dv_set, sst)
+    # It converges in about 190 iterations (~40 s); a loaded CI machine must not turn the
+    # default 120 s wall-clock cap into a failure (the iteration cap still holds).
+    res = maximal_invariant_set(sub, Kv, Xv, Uv, Dv_set, sst, max_seconds=3600.0)
     assert res.status is InvariantSetStatus.CONVERGED
     vert = res.polytope
     dyn = augmented_dynamics(sub, Kv, sst)

@@ -74,6 +74,7 @@ EKF_DISCARDED = 8  # the update overflowed and was replaced by a prediction-only
 EKF_BAD_INPUT = 16  # u has a non-finite entry: nothing was changed
 EKF_REINIT = 32  # a channel has been gated out ``reinit_after`` times in a row: re-initialise
 EKF_STATE_CLIPPED = 64  # a state estimate (e.g. a disturbance) was clipped into its bounds
+EKF_RETURNED = 128  # a channel came back after a gap: covariance-weighted correction
 
 #: Per-channel screening codes written by :func:`dual_ekf_update` into ``status``.
 CH_ACCEPTED = 0
@@ -190,10 +191,10 @@ def _predict_only(Z: FloatArray, ABk: FloatArray) -> None:
 
 @_jit
 def screen_measurement(
-    y: FloatArray, x_hat: FloatArray, C: FloatArray, Pe: FloatArray, R_meas: FloatArray,
-    gate: float, y_lo: FloatArray, y_hi: FloatArray, y_prev: FloatArray,
-    same_count: np.ndarray, stale_after: int, reject_run: np.ndarray, zeta: FloatArray,
-    status: np.ndarray,
+    y: FloatArray, x_hat: FloatArray, C: FloatArray, Pe: FloatArray, Pe_ss: FloatArray,
+    R_meas: FloatArray, gate: float, y_lo: FloatArray, y_hi: FloatArray, y_prev: FloatArray,
+    same_count: np.ndarray, stale_after: int, suspect_after: int, reject_run: np.ndarray,
+    zeta: FloatArray, status: np.ndarray,
 ) -> int:
     """Per-channel screening of ``y`` against the prediction ``C x̂``; returns the number
     of accepted channels.
@@ -203,8 +204,12 @@ def screen_measurement(
     ``[y_lo, y_hi]``, *stale* if bit-identical to the previous sample ``stale_after``
     times in a row (0 disables), *gated* if ``|ζ_r| > gate·σ_r`` with
     ``σ_r² = (C Pe C')_rr + R_meas_r`` (the predicted innovation variance of the state
-    observer plus the sensor noise). ``same_count`` and ``reject_run`` (consecutive
-    gated samples) are updated; ``y_prev`` becomes ``y``.
+    observer plus the sensor noise). A channel gated ``suspect_after`` times in a row
+    (0: never) is tested against the steady-state ``Pe_ss`` instead: ``Pe`` grows while
+    the channel is left out, and an inconsistent sensor must not get back in through
+    the gate it opened itself (it returns by re-initialisation, or inside the steady
+    gate). ``same_count`` and ``reject_run`` (consecutive gated samples) are updated;
+    ``y_prev`` becomes ``y``.
     """
     ny, n = C.shape
     n_acc = 0
@@ -226,12 +231,13 @@ def screen_measurement(
         elif stale_after > 0 and same_count[r] >= stale_after:
             code = CH_STALE
         else:
+            P = Pe_ss if 0 < suspect_after <= reject_run[r] else Pe
             var = R_meas[r]
             for a in range(n):
                 ca = C[r, a]
                 if ca != 0.0:
                     for b in range(n):
-                        var += ca * Pe[a, b] * C[r, b]
+                        var += ca * P[a, b] * C[r, b]
             if not abs(s) <= gate * math.sqrt(max(var, 0.0)):  # NaN is gated out too
                 code = CH_GATED
         status[r] = code
@@ -244,6 +250,87 @@ def screen_measurement(
             if code == CH_GATED:
                 reject_run[r] += 1
     return n_acc
+
+
+@_jit
+def returning_channel(zeta: FloatArray, status: np.ndarray, C: FloatArray, Pe_ss: FloatArray,
+                      R_meas: FloatArray, gate: float) -> bool:
+    """Whether an accepted channel's innovation is beyond the steady-state gate (it got in
+    only because ``Pe`` grew while it, or another channel, was left out)."""
+    ny, n = C.shape
+    for r in range(ny):
+        if status[r] != CH_ACCEPTED:
+            continue
+        var = R_meas[r]
+        for a in range(n):
+            ca = C[r, a]
+            if ca != 0.0:
+                for b in range(n):
+                    var += ca * Pe_ss[a, b] * C[r, b]
+        if abs(zeta[r]) > gate * math.sqrt(max(var, 0.0)):
+            return True
+    return False
+
+
+@_jit
+def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: np.ndarray,
+                          zeta: FloatArray, R_meas: FloatArray) -> bool:
+    """Measurement update of x̂ (column 0 of ``Z``) and ``Pe`` with the accepted channels:
+    ``x̂ ← x̂ + L ζ``, ``Pe ← Pe − L C_s Pe``, ``L = Pe C_s' (C_s Pe C_s' + R_s)⁻¹``.
+
+    The fixed observer gain K̂ is tuned for the small innovations of steady operation
+    (its lateral velocity gain is 18 s⁻¹: 0.3 m of drift after a dropout would become a
+    5 m/s velocity error); after a gap the innovation is weighted by the covariance the
+    gap built up instead. False (nothing changed) if the innovation covariance is
+    singular or the result not finite.
+    """
+    ny, n = C.shape
+    S = np.zeros((ny, ny))
+    CP = np.zeros((ny, n))
+    for r in range(ny):
+        if status[r] != CH_ACCEPTED:
+            continue
+        for j in range(n):
+            s = 0.0
+            for a in range(n):
+                if C[r, a] != 0.0:
+                    s += C[r, a] * Pe[a, j]
+            CP[r, j] = s
+    for r in range(ny):
+        if status[r] != CH_ACCEPTED:
+            continue
+        for q in range(ny):
+            if status[q] != CH_ACCEPTED:
+                continue
+            s = R_meas[r] if r == q else 0.0
+            for j in range(n):
+                s += CP[r, j] * C[q, j]
+            S[r, q] = s
+    Si = np.zeros((ny, ny))
+    if not _masked_inverse(S, status == CH_ACCEPTED, Si):
+        return False
+    Lt = Si @ CP  # (ny × n): L' on the accepted rows, zero elsewhere
+    x_new = np.empty(n)
+    for i in range(n):
+        s = Z[i, 0]
+        for r in range(ny):
+            s += Lt[r, i] * zeta[r]
+        x_new[i] = s
+    P_new = np.empty((n, n))
+    for i in range(n):
+        for j in range(i, n):
+            s = Pe[i, j]
+            for r in range(ny):
+                s -= Lt[r, i] * CP[r, j]
+            P_new[i, j] = s
+            P_new[j, i] = s
+    if not (_all_finite(x_new) and _all_finite(P_new)):
+        return False
+    for i in range(n):
+        Z[i, 0] = x_new[i]
+        for j in range(n):
+            Pe[i, j] = P_new[i, j]
+    return True
 
 
 @_jit
@@ -357,14 +444,27 @@ def dual_ekf_update(
             s -= C[r, c] * x_hat[c]
         zeta_out[r] = s
     status = ch[2]
-    n_acc = screen_measurement(y, x_hat, C, Pe, R_meas, gate, y_bounds[0], y_bounds[1], y_prev,
-                               ch[0], stale_after, ch[1], zeta, status)
+    n_acc = screen_measurement(y, x_hat, C, Pe, Pe_ss, R_meas, gate, y_bounds[0], y_bounds[1],
+                               y_prev, ch[0], stale_after, reinit_after, ch[1], zeta, status)
     flags = 0 if n_acc == ny else EKF_REJECTED
     if reinit_after > 0:
         for r in range(ny):
             if ch[1, r] >= reinit_after:
                 flags |= EKF_REINIT
     accept = n_acc > 0
+    # ``used``: the channels whose innovation goes through K̂ (and into learning).
+    used = status
+    if (accept and counters[EKF_PE_MODE] != 0
+            and returning_channel(zeta, status, C, Pe_ss, R_meas, gate)
+            and covariance_correction(Z, Pe, C, status, zeta, R_meas)):
+        # Back after a gap: x̂ and Pe corrected above; this step is then a prediction
+        # from the corrected x̂, and the gap's innovation is not learnt from.
+        flags |= EKF_RETURNED
+        used = np.full(ny, CH_MISSING, dtype=np.int64)
+        accept = False
+        n_acc = 0
+        for i in range(n):
+            x_hat[i] = Z[i, 0]
     cols = 1 + p if learning else 1
     # [(A+F)x̂ + (B+H)u + k + z, (A+F)P2] = [A+F | B+H | k+z] Z (eq. 19, 22).
     XP = np.zeros((n, cols))
@@ -378,7 +478,7 @@ def dual_ekf_update(
     if accept:
         # ZC = [ζ, −C_s P2]: ζ of (20) and Ξ_s L' = C_s P2 in one product (rejected rows 0).
         for r in range(ny):
-            if status[r] != CH_ACCEPTED:
+            if used[r] != CH_ACCEPTED:
                 continue
             ZC[r, 0] = zeta[r]
             for j in range(1, cols):
@@ -396,12 +496,12 @@ def dual_ekf_update(
     if not learning:
         if not _all_finite(XP):
             _predict_only(Z, ABk)
-            _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny,
+            _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny,
                                    counters)
             return flags | EKF_DISCARDED | EKF_REJECTED
         for i in range(n):
             Z[i, 0] = XP[i, 0]
-        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny, counters)
+        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny, counters)
         return flags | _clip_states(Z, x_bounds)
     # (24) M = ∂(F x̂ + H u + z)/∂β at (x̂, u); (22) adds M P3.
     M = np.zeros((n, p))
@@ -429,11 +529,11 @@ def dual_ekf_update(
             if xi_diagonal:
                 for c in range(n):
                     for r in range(ny):
-                        if status[r] == CH_ACCEPTED:
+                        if used[r] == CH_ACCEPTED:
                             G[c, r] = CtXi[c, r]
             else:
                 Xs = np.empty((ny, ny))
-                if _masked_inverse(Xi, status == CH_ACCEPTED, Xs):
+                if _masked_inverse(Xi, used == CH_ACCEPTED, Xs):
                     for c in range(n):
                         for r in range(ny):
                             s = 0.0
@@ -468,7 +568,7 @@ def dual_ekf_update(
             P3n[j, i] = s
     if not (_all_finite(XP) and _all_finite(P3n) and _all_finite(beta_new)):
         _predict_only(Z, ABk)
-        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny,
+        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny,
                                counters)
         return (flags & ~EKF_CLIPPED) | EKF_DISCARDED | EKF_REJECTED
     if not _is_positive_definite(P3n):
@@ -480,7 +580,7 @@ def dual_ekf_update(
         for j in range(p):
             P3[i, j] = P3n[i, j]
     # Pe with the model of step n (the one the prediction used), before β moves.
-    _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, status, W, R_meas, n_acc == ny, counters)
+    _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny, counters)
     if accept:
         for i in range(p):
             beta[i] = beta_new[i]

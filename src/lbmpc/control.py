@@ -14,6 +14,7 @@ position ``(x1, x2, x3)`` in metres) and ``u`` the command.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol, runtime_checkable
 
@@ -91,6 +92,15 @@ class LQRController:
         Luenberger gain K̂.
     u_lower, u_upper : array_like, shape (m,)
         Input box U.
+    screen : MeasurementScreen, optional
+        Measurement screening of the observer (:class:`LuenbergerObserver`).
+    channel_names : sequence of str, optional
+        Names of the measured channels for messages.
+
+    Notes
+    -----
+    A :meth:`step` before :meth:`reset` resets from its measurement first (as LBMPC
+    does); if that measurement has a non-finite channel it is a RuntimeError.
     """
 
     def __init__(
@@ -101,6 +111,9 @@ class LQRController:
         observer_gain: ArrayLike,
         u_lower: ArrayLike,
         u_upper: ArrayLike,
+        *,
+        screen: Any = None,
+        channel_names: Sequence[str] | None = None,
     ) -> None:
         n, m = model.n_states, model.n_inputs
         self.model = model
@@ -110,8 +123,10 @@ class LQRController:
         self.u_upper = as_vector(u_upper, "u_upper", m, finite=False, copy=True)
         if np.any(self.u_lower > self.u_upper):
             raise ValueError("u_lower must be <= u_upper elementwise")
-        self.observer = LuenbergerObserver(model, observer_gain)
+        self.observer = LuenbergerObserver(model, observer_gain, screen=screen,
+                                           channel_names=channel_names)
         self._last: StepInfo | None = None
+        self._needs_reset = True
 
     @property
     def last(self) -> StepInfo | None:
@@ -123,11 +138,17 @@ class LQRController:
         y = as_vector(y0, "y0", self.model.n_outputs)
         self.observer.reset(initial_estimate(self.model, y))
         self._last = None
+        self._needs_reset = False
 
     def step(self, y: ArrayLike, setpoint: ArrayLike) -> FloatArray:
         """Command for measurement ``y`` and set point ``setpoint`` (θ of eq. 6)."""
         yv = as_vector(y, "y", self.model.n_outputs, finite=False)
         theta = as_vector(setpoint, "setpoint", self.steady.n_theta)
+        if self._needs_reset:
+            if not np.all(np.isfinite(yv)):
+                raise RuntimeError("step() was called before reset() and its measurement is "
+                                   "not finite: call reset(y0) with a finite measurement first")
+            self.reset(yv)
         t0 = time.perf_counter()
         x_hat = self.observer.x_hat.copy()
         u_raw = self.steady.u_s(theta) + self.K @ (x_hat - self.steady.x_s(theta))
@@ -137,7 +158,12 @@ class LQRController:
         self.observer.update(yv, u)
         t2 = time.perf_counter()
         status = "clipped" if np.any(u != u_raw) else "ok"
-        if not np.all(np.isfinite(yv)):
-            status = "measurement_rejected"
-        self._last = StepInfo(status, x_hat, u.copy(), t_estimate=t2 - t1, t_control=t1 - t0)
+        extra: dict[str, Any] = {}
+        message = self.observer.last_message
+        if message:
+            extra["message"] = message
+            if self.observer.last_status.count("accepted") < len(yv):
+                status = "measurement_rejected"
+        self._last = StepInfo(status, x_hat, u.copy(), t_estimate=t2 - t1, t_control=t1 - t0,
+                              extra=extra)
         return u

@@ -177,7 +177,16 @@ class MeasurementScreen:
     A channel gated ``reinit_after`` times in a row means the estimate, not the sensor,
     is wrong (no lock-out): the state is re-initialised by least squares from the last
     ``reinit_window`` measurements, checked for consistency, with ``P_e`` set to the
-    covariance of that fit times ``reinit_inflation``.
+    covariance of that fit times ``reinit_inflation``. If that window is inconsistent
+    (a sensor that keeps jumping) the re-initialisation is postponed, and the channel
+    is screened against the steady-state gate from then on: it cannot come back
+    through the gate its own rejections widened.
+
+    *Back after a gap.* The fixed gain K̂ is made for the innovations of steady
+    operation. When an accepted innovation is beyond the steady-state gate (possible
+    only while ``P_e`` is grown, after a dropout), that step corrects x̂ by the
+    covariance instead, ``x̂ += P_e C_s' (C_s P_e C_s' + R_s)⁻¹ ζ_s`` (a Kalman
+    measurement update), and does not learn from the innovation.
 
     Parameters
     ----------
@@ -628,6 +637,11 @@ class DualEKF:
         return self._n_reinit
 
     @property
+    def n_returns(self) -> int:
+        """Covariance-weighted corrections (channels back after a gap) since the last reset."""
+        return self._n_returns
+
+    @property
     def n_p3_repairs(self) -> int:
         """Number of steps where the PSD guard on P3 had to act since the last reset."""
         return self._n_repairs
@@ -696,6 +710,7 @@ class DualEKF:
         self._n_rejected = 0
         self._counts = np.zeros(len(CHANNEL_STATUS), dtype=np.int64)
         self._n_reinit = 0
+        self._n_returns = 0
         self._n_repairs = 0
         self._last_rejected = False
         self._last_reinit = False
@@ -752,6 +767,10 @@ class DualEKF:
             self._last_message = self._describe()
         else:
             self._last_message = ""
+        if flags & _kernels.EKF_RETURNED:
+            self._n_returns += 1
+            note = self._describe_return()
+            self._last_message = f"{self._last_message}; {note}" if self._last_message else note
         if flags & _kernels.EKF_REINIT:
             note = self._reinitialise()
             self._last_message = f"{self._last_message}; {note}" if self._last_message else note
@@ -780,6 +799,16 @@ class DualEKF:
             else:
                 parts.append(f"{name} {CHANNEL_STATUS[int(code)]}")
         return "measurement rejected: " + ", ".join(parts)
+
+    def _describe_return(self) -> str:
+        """The channels beyond the steady-state gate on a covariance-weighted step."""
+        C, Pe_ss = self._C, self._Pe_ss
+        sigma = np.sqrt(np.einsum("ra,ab,rb->r", C, Pe_ss, C) + self._R_meas)
+        far = [r for r in range(self._ny) if self._status[r] == _kernels.CH_ACCEPTED
+               and abs(self._zeta[r]) > self._screen.gate_sigma * sigma[r]]
+        what = ", ".join(f"{self._names[r]} back after a gap (innovation "
+                         f"{float(self._zeta[r]):+.3g})" for r in far)
+        return f"{what}: covariance-weighted correction"
 
     def _reinitialise(self) -> str:
         """Re-initialise x̂ from the stored measurements by least squares (see

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -54,42 +55,108 @@ class LuenbergerObserver:
         Nominal model.
     gain : array_like, shape (n, p)
         Observer gain K̂; ``A − K̂C`` must be Schur stable.
+    screen : MeasurementScreen, optional
+        Per-channel screening of the measurements, as in the dual EKF
+        (:class:`lbmpc.dual_ekf.MeasurementScreen`: innovation gate, stale and
+        implausible channels, re-initialisation, covariance-weighted return after a
+        gap). Default: only non-finite channels are rejected (no gate).
+    channel_names : sequence of str, optional
+        Names of the measured channels for :attr:`last_message`.
 
     Notes
     -----
     The estimate returned by :meth:`update` is the *predicted* state for the step
     in which ``u`` is applied: call ``update(y, u)`` after the command for the
-    measurement ``y`` has been chosen. A non-finite measurement is rejected: the
-    step is prediction only and :attr:`rejected` counts it.
+    measurement ``y`` has been chosen. A rejected channel (non-finite, or screened out)
+    is left out of the update as if it had not been measured; :attr:`rejected` counts
+    the updates with at least one rejected channel and :attr:`last_message` says which
+    and why. This is the state part of :class:`lbmpc.dual_ekf.DualEKF` with nothing to
+    learn (one frozen zero parameter), so both screen measurements the same way.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc import quadrotor as quad
+    >>> obs = LuenbergerObserver(quad.nominal_model(), quad.observer_gain_quadrotor(),
+    ...                          screen=quad.measurement_screen(),
+    ...                          channel_names=quad.OUTPUT_NAMES)
+    >>> obs.reset(np.r_[np.zeros(8), 1.0, 0.0])
+    >>> y = np.array([0.0, 0.0, 0.0, 0.0, 2.0])  # a 1 m spike on the height
+    >>> _ = obs.update(y, [0.0, 0.0, quad.HOVER_THRUST])
+    >>> obs.last_message
+    'measurement rejected: x3 gated (innovation +1, run 1)'
     """
 
-    def __init__(self, model: LinearAffineModel, gain: ArrayLike) -> None:
+    def __init__(self, model: LinearAffineModel, gain: ArrayLike, screen: Any = None,
+                 channel_names: Sequence[str] | None = None) -> None:
+        from lbmpc.dual_ekf import DualEKF, EKFTuning, MeasurementScreen
+        from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+
         self.model = model
         self.gain = as_matrix(gain, "gain", model.n_states, model.n_outputs, copy=True)
         rho = float(np.max(np.abs(np.linalg.eigvals(model.A - self.gain @ model.C))))
         if rho >= 1.0:
             raise ValueError(f"A - gain C must be Schur stable, spectral radius is {rho:.4f}")
-        self.x_hat = np.zeros(model.n_states)
-        self.rejected = 0
+        if screen is None:
+            screen = MeasurementScreen(gate_sigma=np.inf, reinit_after=0)
+        elif not isinstance(screen, MeasurementScreen):
+            raise TypeError(f"screen must be a MeasurementScreen, got {type(screen).__name__}")
+        n, ny = model.n_states, model.n_outputs
+        noise = (np.ones(ny) if screen.noise_std is None
+                 else np.maximum(np.asarray(screen.noise_std, dtype=float), 1e-12))
+        nothing = AffineOracle(n, model.n_inputs,
+                               (OracleParameter("unused", (OracleEntry("z", 0),), 0.0, 0.0),))
+        tuning = EKFTuning(Xi=np.diag(noise**2), P2_0=np.zeros((n, 1)), P3_0=np.zeros((1, 1)),
+                           Upsilon=np.zeros((1, 1)))
+        self._ekf = DualEKF(model, nothing, self.gain, tuning, learning=False, screen=screen,
+                            channel_names=channel_names)
+
+    @property
+    def x_hat(self) -> FloatArray:
+        """The current (predicted) state estimate (a copy)."""
+        return self._ekf.x_hat
+
+    @property
+    def rejected(self) -> int:
+        """Updates with at least one rejected channel since the last reset."""
+        return self._ekf.n_rejected
+
+    @property
+    def screen(self) -> Any:
+        """The measurement screening settings."""
+        return self._ekf.screen
+
+    @property
+    def last_status(self) -> tuple[str, ...]:
+        """Outcome of each channel in the last update (``accepted``, ``missing``, …)."""
+        return self._ekf.last_status
+
+    @property
+    def last_message(self) -> str:
+        """What the last update rejected or did and why (empty when every channel was used)."""
+        return self._ekf.last_message
+
+    @property
+    def channel_counts(self) -> dict[str, int]:
+        """Rejected channel-samples since the last reset, by reason."""
+        return self._ekf.channel_counts
+
+    @property
+    def n_reinitialisations(self) -> int:
+        """Re-initialisations from the measurements since the last reset."""
+        return self._ekf.n_reinitialisations
 
     def reset(self, x_hat0: ArrayLike) -> None:
-        """Set the estimate to ``x_hat0`` and clear the rejection counter."""
-        self.x_hat = as_vector(x_hat0, "x_hat0", self.model.n_states, copy=True)
-        self.rejected = 0
+        """Set the estimate to ``x_hat0`` and clear the counters."""
+        self._ekf.reset(x_hat0)
 
-    def innovation(self, y: FloatArray) -> FloatArray:
-        """``ζ = y − C x̂`` (eq. 20); zero for a rejected (non-finite) measurement."""
-        if not np.all(np.isfinite(y)):
-            return np.zeros(self.model.n_outputs)
-        return np.asarray(y - self.model.C @ self.x_hat)
+    def innovation(self, y: ArrayLike) -> FloatArray:
+        """``ζ = y − C x̂`` (eq. 20), channel by channel (NaN where ``y`` is not finite)."""
+        yv = as_vector(y, "y", self.model.n_outputs, finite=False)
+        return np.asarray(yv - self.model.C @ self._ekf.x_hat)
 
     def update(self, y: ArrayLike, u: ArrayLike) -> FloatArray:
-        """Advance the estimate one step with measurement ``y`` and applied input ``u``."""
-        yv = as_vector(y, "y", self.model.n_outputs, finite=False)
-        uv = as_vector(u, "u", self.model.n_inputs)
-        if not np.all(np.isfinite(yv)):
-            self.rejected += 1
-        zeta = self.innovation(yv)
-        m = self.model
-        self.x_hat = m.A @ self.x_hat + m.B @ uv + m.k + self.gain @ zeta
-        return self.x_hat
+        """Advance the estimate one step with measurement ``y`` and applied input ``u``;
+        returns x̂[n+1] (a copy)."""
+        x_next, _ = self._ekf.update(y, u)
+        return x_next

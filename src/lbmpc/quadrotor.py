@@ -238,15 +238,20 @@ CEILING_STOPPING: tuple[float, float] = (2.0, 2.5)
 #: The price: set points must keep (0.01 λ + 0.1)/λ ≈ 0.16 m above the floor of X ⊖ D
 #: (one step of D's velocity error must not break the row), i.e. heights ≥ 0.29 m.
 FLOOR_STOPPING: tuple[float, float] = (1.0, 1.5)
-#: Further bounds of the safe state set: |ẋ3| ≤ 2.5 m/s, |θ1|, |θ2| ≤ 30°, |w1|, |w2| ≤ 6
-#: rad/s. The attitude loop cannot reach beyond 26.7° and 5 rad/s under the ±35° commands
-#: of U (bang-bang from rest, lbmpc.model_check.attitude_reach); the facts' X allows 90°
-#: and 4π rad/s, where the nominal model's one-step error leaves D. Measured with
-#: ``lbmpc check-model`` (200 000 samples, default truth): on this set with the thrust
-#: command in [SAFE_THRUST_MIN, 18] N every component of the error stays inside D (largest
-#: ẋ1, 0.95 of D's half-width), while on the facts' X × U ẋ1 reaches 5.2 and ẋ3 3.8 of it.
-SAFE_BOUNDS: dict[int, float] = {9: 2.5, 2: float(np.deg2rad(30.0)), 6: float(np.deg2rad(30.0)),
-                                 3: 6.0, 7: 6.0}
+#: Bounds of the safe state set (state index → (lower, upper)), where the facts' X is
+#: wider: the speed caps of the stopping limits (|ẋ1|, |ẋ2| ≤ 2 m/s; ẋ3 from −1.5 to
+#: 2.5 m/s), |θ1|, |θ2| ≤ 30°, |w1|, |w2| ≤ 6 rad/s. The attitude loop cannot reach beyond
+#: 26.7° and 5 rad/s under the ±35° commands of U (bang-bang from rest,
+#: lbmpc.model_check.attitude_reach); the facts' X allows 90° and 4π rad/s, where the
+#: nominal model's one-step error leaves D. Measured with ``lbmpc check-model --box safe``
+#: (200 000 samples, default truth): on this set with the thrust command in
+#: [SAFE_THRUST_MIN, 18] N every component of the error stays inside D (largest ẋ1, 0.95 of
+#: D's half-width), while on the facts' X × U ẋ1 reaches 5.2 and ẋ3 3.8 of it.
+SAFE_BOUNDS: dict[int, tuple[float, float]] = {
+    1: (-2.0, 2.0), 5: (-2.0, 2.0), 9: (-1.5, 2.5),
+    2: (-float(np.deg2rad(30.0)), float(np.deg2rad(30.0))),
+    6: (-float(np.deg2rad(30.0)), float(np.deg2rad(30.0))),
+    3: (-6.0, 6.0), 7: (-6.0, 6.0)}
 #: Smallest thrust command of the safe input set [N]: with the tilt the MPC may command,
 #: the nominal lateral rows (ẍ = g θ, i.e. thrust = weight) are off by g θ (1 − T/mg); at 8 N
 #: and 30° that stays inside D (0.95 of it), at 0 N it is 1.3 × D.
@@ -264,8 +269,8 @@ def state_set(braking: bool = False) -> Any:
 
     lo, hi = np.array(X_LOWER), np.array(X_UPPER)
     if braking:
-        for i, b in SAFE_BOUNDS.items():
-            lo[i], hi[i] = max(lo[i], -b), min(hi[i], b)
+        for i, (a, b) in SAFE_BOUNDS.items():
+            lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
     return Polytope.from_bounds(lo, hi)
 
 
@@ -288,6 +293,7 @@ def stopping_set() -> Any:
     vert = stopping_constraints(10, 8, 9, float(X_LOWER[8]), float(X_UPPER[8]),
                                 (FLOOR_STOPPING[0], CEILING_STOPPING[0]),
                                 (FLOOR_STOPPING[1], CEILING_STOPPING[1]))
+    # (The speed caps of these rows are box bounds of state_set(braking=True).)
     F = np.vstack([*(r.F[:2] for r in rows), vert.F[:2]])
     h = np.concatenate([*(r.h[:2] for r in rows), vert.h[:2]])
     return Polytope(F, h)
@@ -461,7 +467,9 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
         For ``"lbmpc"`` and ``"linear"``, the options of
         :func:`lbmpc.lbmpc.make_quadrotor_controller` (``horizon``, ``solver``,
         ``terminal_set``, ``tightening``, ``upsilon_scale``, ``learning``, ...).
-        ``"lqr"`` takes ``multiplier`` (of R, default 8).
+        ``"lqr"`` takes ``multiplier`` (of R, default 8) and ``robust_estimator``
+        (default True: the observer screens the measurements with
+        :func:`measurement_screen`; False: only non-finite channels are rejected).
 
     Returns
     -------
@@ -470,13 +478,15 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
     if kind == "lqr":
         from lbmpc.control import LQRController
 
-        unknown = set(options) - {"multiplier"}
+        unknown = set(options) - {"multiplier", "robust_estimator"}
         if unknown:
             raise TypeError(f"unknown options for kind='lqr': {sorted(unknown)}")
         mult = float(options.get("multiplier", MULT_PREDICTION))
         model = nominal_model()
         K, _ = dlqr(model.A, model.B, Q, mult * R)
-        return LQRController(model, steady_state(), K, observer_gain_quadrotor(), U_LOWER, U_UPPER)
+        screen = measurement_screen() if options.get("robust_estimator", True) else None
+        return LQRController(model, steady_state(), K, observer_gain_quadrotor(), U_LOWER, U_UPPER,
+                             screen=screen, channel_names=OUTPUT_NAMES)
     if kind in ("lbmpc", "linear"):
         from lbmpc.lbmpc import make_quadrotor_controller
 

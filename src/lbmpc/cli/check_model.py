@@ -62,6 +62,11 @@ def register(subparsers: Any) -> None:
                         "(n0, d1, d0 together) or drag_scale (both drag terms) (repeatable)")
     p.add_argument("--n-truths", type=int, default=200,
                    help="truths drawn with --range, the samples split among them (default 200)")
+    p.add_argument("--box", choices=("facts", "safe"), default="facts",
+                   help="the X × U to sample: the facts' (default) or the safe configuration "
+                        "of the controller's default preset (the boxes of "
+                        "lbmpc.quadrotor.state_set and input_set); the restrictions below "
+                        "narrow it further")
     p.add_argument("--tilt-max", type=float, default=None, metavar="DEG",
                    help="restrict |θ1|, |θ2| of the sampled states [deg]")
     p.add_argument("--rate-max", type=float, default=None, metavar="RAD_S",
@@ -181,6 +186,13 @@ def run(args: argparse.Namespace) -> int:
             rate_max=args.rate_max, speed_max=args.speed_max, vz_max=args.vz_max,
             thrust_min=args.thrust_min, thrust_max=args.thrust_max,
             angle_cmd_max=None if args.angle_cmd_max is None else deg(args.angle_cmd_max))
+        if args.box == "safe":
+            from lbmpc import quadrotor as quad
+
+            xs = quad.state_set(braking=True).bounding_box()
+            us = quad.input_set(safe=True).bounding_box()
+            xl, xu = np.maximum(xl, xs.lower), np.minimum(xu, xs.upper)
+            ul, uu = np.maximum(ul, us.lower), np.minimum(uu, us.upper)
         n_samples = min(args.samples, QUICK_SAMPLES) if args.quick else args.samples
         n_truths = min(args.n_truths, QUICK_TRUTHS) if args.quick else args.n_truths
         figure = args.out is not None and not args.no_figure
@@ -273,7 +285,10 @@ def _box_label(args: argparse.Namespace) -> str:
         lo = "0" if args.thrust_min is None else f"{args.thrust_min:g}"
         hi = "18" if args.thrust_max is None else f"{args.thrust_max:g}"
         parts.append(f"thrust cmd ∈ [{lo}, {hi}] N")
-    return "X × U of the facts" + (" ∩ " + ", ".join(parts) if parts else "")
+    base = ("the safe X × U (|ẋ1|,|ẋ2| ≤ 2, ẋ3 ∈ [−1.5, 2.5] m/s, |θ| ≤ 30°, |w| ≤ 6 rad/s, "
+            "thrust cmd ≥ 8 N)" if getattr(args, "box", "facts") == "safe"
+            else "X × U of the facts")
+    return base + (" ∩ " + ", ".join(parts) if parts else "")
 
 
 def _where_for(param_names: Sequence[str]) -> Callable[[Any], str]:
