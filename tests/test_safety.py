@@ -62,6 +62,33 @@ def test_large_descending_move_with_nominal_physics(kind, start, end) -> None:
     assert np.linalg.norm(xs[-1, [0, 4, 8]] - np.array(end)) < 0.05
 
 
+def test_the_paper_step_manoeuvre_needs_no_fallback() -> None:
+    """The safe sets must not cost feasibility on the paper's own manoeuvre: with the
+    stopping limits on the first predicted state, 10–14 % of its steps were infeasible
+    (a plan riding the limit at x̄_2, then estimation noise on x̄_1, which no input
+    moves)."""
+    from lbmpc.closed_loop import step_manoeuvre
+
+    sim = QuadrotorSimulator(seed=0)
+    xs, infos, _ = fly("linear", sim, hover(-1.0), step_manoeuvre(repeats=1), 14.0)
+    assert {i.status.value for i in infos} == {"optimal"}
+    assert excursion(xs) <= 0.0
+
+
+def test_a_long_fast_move_keeps_its_speeds_where_the_model_is_valid() -> None:
+    """Across the whole room at the speed caps: the speeds stay within 10 % of the caps
+    (``lbmpc check-model`` keeps the error inside D to 2.2 m/s) and the QP is feasible
+    in at least 98 % of the steps."""
+    start, end = (-1.8, 2.8, 2.5), (1.8, -2.8, 0.3)
+    sim = QuadrotorSimulator(QuadrotorTruth.nominal(), seed=0)
+    sched = SetpointSchedule(np.array([0.0, 0.5]), np.array([start, end]))
+    xs, infos, _ = fly("linear", sim, hover(*start), sched, 8.0)
+    assert np.max(np.abs(xs[:, [1, 5]])) <= 2.2 and np.max(xs[:, 9]) <= 1.1 * 2.5
+    assert np.max(-xs[:, 9]) <= 1.1 * 1.5
+    assert sum(i.status.value == "optimal" for i in infos) >= 0.98 * len(infos)
+    assert np.linalg.norm(xs[-1, [0, 4, 8]] - np.array(end)) < 0.05
+
+
 class _Drop:
     """A fault that deletes one sample of one channel (NaN): what a rejection must equal."""
 

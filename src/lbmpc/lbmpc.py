@@ -217,13 +217,16 @@ class LBMPCParameters:
         upper)`` of the input box (:func:`input_box_shift`): set for ω when U is a box,
         None (the terminal set does not move) otherwise.
     viability : Polytope or None
-        A viable subset S of X applied to the first and the last predicted state
-        (``x̄_1 ∈ S``, ``x̄_N ∈ S``), e.g. the stopping limits of
-        :func:`lbmpc.invariant.stopping_constraints`: the speed toward a wall limited by
-        the distance to it. S is invariant under a re-planning controller, so rows on
-        x̄_1 keep the state inside, and rows on x̄_N make the plan start braking early
-        enough for the dynamics' lag (an attitude loop); every stage would add rows,
-        not safety. Not tightened by D (X ⊖ D on x̄_1 carries the robustness).
+        A viable subset S of X applied to the last predicted states (``x̄_i ∈ S`` for
+        i ≥ ``viability_from``), e.g. the stopping limits of
+        :func:`lbmpc.invariant.stopping_constraints` (the speed toward a wall limited by
+        the distance to it) and speed caps. Every plan ends where the vehicle can still
+        stop inside X, so it starts braking early enough for the dynamics' lag (an
+        attitude loop). Not on the first stages, whose states no input of this step can
+        move (measured: on x̄_1, a plan riding S at x̄_2 made 10 % of the steps of the
+        paper's step manoeuvre infeasible by estimation noise alone). Not tightened by D.
+    viability_from : int or None
+        First stage with the viability rows (None: N, the last only).
     """
 
     model: LinearAffineModel
@@ -243,6 +246,7 @@ class LBMPCParameters:
     theta_weight: float = 1e-3
     terminal_shift: FloatArray | None = None
     viability: Polytope | None = None
+    viability_from: int | None = None
 
     def __post_init__(self) -> None:
         n, m = self.model.n_states, self.model.n_inputs
@@ -267,6 +271,11 @@ class LBMPCParameters:
         set_(self, "horizon", int(self.horizon))
         if self.tightening not in TIGHTENINGS:
             raise ValueError(f"tightening must be one of {TIGHTENINGS}, got {self.tightening!r}")
+        if self.viability_from is not None and not (
+                isinstance(self.viability_from, (int, np.integer))
+                and 1 <= int(self.viability_from) <= self.horizon):
+            raise ValueError(f"viability_from must be None or an integer in [1, horizon="
+                             f"{self.horizon}], got {self.viability_from!r}")
         set_(self, "theta_weight", check_positive(self.theta_weight, "theta_weight"))
 
 
@@ -290,6 +299,7 @@ def lbmpc_parameters(
     omega_max_seconds: float = 60.0,
     omega_kwargs: dict[str, Any] | None = None,
     viability: Polytope | None = None,
+    viability_from: int | None = None,
 ) -> LBMPCParameters:
     """Build :class:`LBMPCParameters` for any linear affine model, computing what is not given.
 
@@ -320,7 +330,9 @@ def lbmpc_parameters(
     omega_kwargs : dict, optional
         Extra arguments for :func:`lbmpc.invariant.maximal_invariant_set`.
     viability : Polytope, optional
-        A viable set on the first and last predicted states (:class:`LBMPCParameters`).
+        A viable set on the last predicted states (:class:`LBMPCParameters`).
+    viability_from : int, optional
+        First stage with the viability rows (default N: the last only).
     """
     from lbmpc import invariant
 
@@ -362,6 +374,7 @@ def lbmpc_parameters(
         K=np.asarray(Km), K_bar=np.asarray(K_bar), X=X, U=U, D=D, terminal=T,
         terminal_name=name, horizon=horizon, tightening=tightening, theta_weight=theta_weight,
         terminal_shift=T_shift, viability=viability,
+        viability_from=None if viability_from is None else int(viability_from),
     )
 
 
@@ -503,7 +516,8 @@ def _build_constraints(params: LBMPCParameters) -> Any:
     if params.viability is not None:
         V = params.viability
         Gs, los, his, _, _ = _two_sided(V.F, V.h)
-        for i in sorted({1, N}):
+        first = N if params.viability_from is None else params.viability_from
+        for i in range(first, N + 1):
             b.state(i, Gs, los, his, "viability")
     return b.build()
 
@@ -847,13 +861,13 @@ class LBMPCController:
         if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
             self._dq = _decoupled_qp(self._qp, params, oracle)
         # Admissible set points: θ whose nominal steady state satisfies x_s ∈ X ⊖ D ⊖ D
-        # (and S ⊖ D for a viability set S) and u_s ∈ U: sitting at x_s, the first
-        # predicted state x̄_1 deviates from x_s by about one step of model error (D) and
-        # must still lie in X ⊖ D (15) and S. A set point outside is replaced by its
-        # projection (see :meth:`admissible_setpoint`).
+        # (and S ⊖ D for a viability set S) and u_s ∈ U: sitting at x_s, the predicted
+        # states deviate from x_s by about one step of model error (D) and must still
+        # lie in X ⊖ D (15) and S. A set point outside is replaced by its projection
+        # (see :meth:`admissible_setpoint`).
         st = params.steady
         XmD = params.X.pontryagin_difference(params.D).pontryagin_difference(params.D)
-        if params.viability is not None:  # x̄_1 ∈ S, about one step of D from x_s
+        if params.viability is not None:  # x̄_N ∈ S, about one step of D from x_s
             XmD = XmD.intersect(params.viability.pontryagin_difference(params.D))
         self._theta_F = np.vstack([XmD.F @ st.Lambda, params.U.F @ st.Psi])
         self._theta_h = np.concatenate([XmD.h - XmD.F @ st.x0, params.U.h - params.U.F @ st.u0])
@@ -1619,7 +1633,7 @@ def make_quadrotor_controller(
         Extra keyword arguments for :func:`lbmpc.dual_ekf.quadrotor_ekf_tuning`
         (e.g. ``delta``).
     preset : {"safe", "paper"}
-        Defaults of the four safety options below: all on (``"safe"``, the default) or
+        Defaults of the five safety options below: all on (``"safe"``, the default) or
         all off (``"paper"``: the paper's formulation, as the reproduction runs it).
     robust_estimator : bool, optional
         The dual EKF screens the measurements with the motion-capture noise
@@ -1641,9 +1655,9 @@ def make_quadrotor_controller(
     braking_limits : bool, optional
         The safe state and input sets (:func:`lbmpc.quadrotor.state_set`,
         :func:`lbmpc.quadrotor.input_set`): the speed toward each wall limited by the
-        distance to it, so that the vehicle can stop inside X; the tilt, attitude rate,
-        vertical speed and thrust command limited to where the nominal model's one-step
-        error stays inside D (measured with ``lbmpc check-model``).
+        distance to it at the end of every plan, so that the vehicle can stop inside X;
+        the speeds, tilt, attitude rate and thrust command limited to where the nominal
+        model's one-step error stays inside D (measured with ``lbmpc check-model``).
 
     Returns
     -------
@@ -1691,6 +1705,7 @@ def make_quadrotor_controller(
         model, steady, Q=quad.Q, R=quad.MULT_PREDICTION * quad.R, X=X, U=U, D=D, horizon=N,
         K=g.K, P=g.P, K_bar=g.K_bar, terminal_set=T, tightening=tightening,
         theta_weight=theta_weight, viability=S,
+        viability_from=max(1, N - quad.STOPPING_LAST_STAGES + 1) if S is not None else None,
     )
     if isinstance(T, Polytope):
         object.__setattr__(params, "terminal_name", terminal_set)

@@ -48,6 +48,8 @@ __all__ = [
     "OUTPUT_STATES",
     "ROTOR_DIAMETER",
     "SAFE_BOUNDS",
+    "STOPPING_LAST_STAGES",
+    "safe_state_bounds",
     "SAFE_THRUST_MIN",
     "THRUST_DISTURBANCE_BOUND",
     "THRUST_RATIO",
@@ -261,17 +263,44 @@ SAFE_THRUST_MIN: float = 8.0
 def state_set(braking: bool = False) -> Any:
     """The state constraint set X of the facts, or its safe subset.
 
-    With ``braking``, the bounds of :data:`SAFE_BOUNDS` (where the nominal model's
-    one-step error stays inside D) replace the facts' wider ones. The stopping limits
-    that go with them are :func:`stopping_set` (first predicted state only).
+    With ``braking``, the tilt and attitude-rate bounds of :data:`SAFE_BOUNDS` (where
+    the nominal model's one-step error stays inside D) replace the facts' wider ones.
+    The speed caps and stopping limits that go with them are :func:`stopping_set`
+    (the ends of the plans).
     """
     from lbmpc.sets import Polytope
 
     lo, hi = np.array(X_LOWER), np.array(X_UPPER)
     if braking:
         for i, (a, b) in SAFE_BOUNDS.items():
+            if i in _SPEEDS:  # limits of the plans' ends: stopping_set()
+                continue
             lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
     return Polytope.from_bounds(lo, hi)
+
+
+_SPEEDS = (1, 5, 9)
+
+
+def safe_state_bounds() -> tuple[FloatArray, FloatArray]:
+    """Lower and upper bounds of the whole safe state box (the facts' X with every bound
+    of :data:`SAFE_BOUNDS`, the speed caps included): where ``lbmpc check-model --box
+    safe`` samples."""
+    lo, hi = np.array(X_LOWER), np.array(X_UPPER)
+    for i, (a, b) in SAFE_BOUNDS.items():
+        lo[i], hi[i] = max(lo[i], a), min(hi[i], b)
+    return lo, hi
+
+
+#: The stopping limits (and speed caps) of :func:`stopping_set` hold on the last this
+#: many predicted states (stages 10–15 of N = 15). Measured on four large moves and the
+#: paper's step manoeuvre (nominal truth, linear MPC, 3400 steps): on the last stage
+#: only, the plans' middle stages overshoot the caps (2.29 m/s on a 2 m/s cap) while 3
+#: steps were infeasible; on the last 6, 4 infeasible steps and at most 2.16 m/s (the
+#: nominal model's one-step error stays inside D up to 2.2 m/s, 0.96 of it); on the
+#: last 10, 56 infeasible steps: the early stages of a plan cannot be moved by this
+#: step's input (attitude lag), so estimation noise makes them infeasible.
+STOPPING_LAST_STAGES: int = 6
 
 
 def stopping_set() -> Any:
@@ -280,9 +309,11 @@ def stopping_set() -> Any:
     On (x1, ẋ1) and (x2, ẋ2) both walls (:data:`LATERAL_STOPPING`), on (x3, ẋ3) the
     ceiling (:data:`CEILING_STOPPING`) and the floor (:data:`FLOOR_STOPPING`): with a
     horizon of 0.375 s the MPC does not see a wall in time to stop from a few m/s, so
-    the speed toward each wall is limited by the distance to it. The controller applies
-    them to the first and the last predicted state
-    (:attr:`lbmpc.lbmpc.LBMPCParameters.viability`).
+    the speed toward each wall is limited by the distance to it; and the speeds are
+    capped where the nominal model stays valid (:data:`SAFE_BOUNDS`). The controller
+    applies them to the last :data:`STOPPING_LAST_STAGES` predicted states
+    (:attr:`lbmpc.lbmpc.LBMPCParameters.viability`): every plan ends where the vehicle
+    can still stop inside X.
     """
     from lbmpc.invariant import stopping_constraints
     from lbmpc.sets import Polytope
@@ -293,9 +324,8 @@ def stopping_set() -> Any:
     vert = stopping_constraints(10, 8, 9, float(X_LOWER[8]), float(X_UPPER[8]),
                                 (FLOOR_STOPPING[0], CEILING_STOPPING[0]),
                                 (FLOOR_STOPPING[1], CEILING_STOPPING[1]))
-    # (The speed caps of these rows are box bounds of state_set(braking=True).)
-    F = np.vstack([*(r.F[:2] for r in rows), vert.F[:2]])
-    h = np.concatenate([*(r.h[:2] for r in rows), vert.h[:2]])
+    F = np.vstack([*(r.F for r in rows), vert.F])
+    h = np.concatenate([*(r.h for r in rows), vert.h])
     return Polytope(F, h)
 
 

@@ -64,9 +64,9 @@ def register(subparsers: Any) -> None:
                    help="truths drawn with --range, the samples split among them (default 200)")
     p.add_argument("--box", choices=("facts", "safe"), default="facts",
                    help="the X × U to sample: the facts' (default) or the safe configuration "
-                        "of the controller's default preset (the boxes of "
-                        "lbmpc.quadrotor.state_set and input_set); the restrictions below "
-                        "narrow it further")
+                        "of the controller's default preset "
+                        "(lbmpc.quadrotor.safe_state_bounds and input_set); the restrictions "
+                        "below narrow it further")
     p.add_argument("--tilt-max", type=float, default=None, metavar="DEG",
                    help="restrict |θ1|, |θ2| of the sampled states [deg]")
     p.add_argument("--rate-max", type=float, default=None, metavar="RAD_S",
@@ -189,9 +189,9 @@ def run(args: argparse.Namespace) -> int:
         if args.box == "safe":
             from lbmpc import quadrotor as quad
 
-            xs = quad.state_set(braking=True).bounding_box()
+            xs_lo, xs_hi = quad.safe_state_bounds()
             us = quad.input_set(safe=True).bounding_box()
-            xl, xu = np.maximum(xl, xs.lower), np.minimum(xu, xs.upper)
+            xl, xu = np.maximum(xl, xs_lo), np.minimum(xu, xs_hi)
             ul, uu = np.maximum(ul, us.lower), np.minimum(uu, us.upper)
         n_samples = min(args.samples, QUICK_SAMPLES) if args.quick else args.samples
         n_truths = min(args.n_truths, QUICK_TRUTHS) if args.quick else args.n_truths
