@@ -494,7 +494,14 @@ class WindField:
         t = np.asarray(times, dtype=np.float64)
         out = np.empty((t.size, 3))
         out[:] = self.mean
+        if not self.gusts or t.size == 0:
+            return out
+        # The simulator asks for a few substeps per period: skip the inactive gusts
+        # with two scalar comparisons (most of them, most of the time).
+        t_lo, t_hi = float(t.min()), float(t.max())
         for g in self.gusts:
+            if t_hi < g.start or t_lo > g.start + g.duration:
+                continue
             phase = (t - g.start) / g.duration
             on = (phase >= 0.0) & (phase <= 1.0)
             if np.any(on):

@@ -480,15 +480,30 @@ def _build_constraints(params: LBMPCParameters) -> Any:
     q = 2 * m if S_U is not None else 0
     b = ConstraintBuilder(n, m, nt, N, n_shift=q)
     S_T = params.terminal_shift if q else None
+    V = params.viability
+    first_v = N if params.viability_from is None else params.viability_from
     if params.tightening == "first_step":
         XD = invariant.tighten_by_disturbance(X, D)
         # X ⊖ D ⊆ X row by row when h_D(F_i) ≥ 0 (D ∋ 0): then x̄_1 ∈ X is implied.
         skip_x1 = bool(np.all(support(D, X.F) >= 0.0)) if X.n_rows else True
-        Gd, lod, hid, _, _ = _two_sided(XD.F, XD.h)
+
+        def with_viability(P: Polytope, i: int) -> Polytope:
+            # On the stages of S, one set of rows: a row of S parallel to one of X
+            # (a speed cap) tightens it instead of adding a row (_two_sided merges).
+            if V is None or i < first_v:
+                return P
+            return Polytope(np.vstack([P.F, V.F]), np.concatenate([P.h, V.h]))
+
+        Gd, lod, hid, _, _ = _two_sided(*_fh(with_viability(XD, 1)))
         b.state(1, Gd, lod, hid, "X-D")
         Gx, lox, hix, _, _ = _two_sided(X.F, X.h)
+        if V is not None:
+            Gv, lov, hiv, _, _ = _two_sided(*_fh(with_viability(X, N)))
         for i in range(1 if skip_x1 else 0, N):
-            b.state(i + 1, Gx, lox, hix, "X")
+            if V is not None and i + 1 >= first_v:
+                b.state(i + 1, Gv, lov, hiv, "X")
+            else:
+                b.state(i + 1, Gx, lox, hix, "X")
         Gu, lou, hiu, slu, shu = _two_sided(U.F, U.h, S_U)
         for j in range(N):
             b.input(j, Gu, lou, hiu, "U", S_lo=slu if q else None, S_hi=shu if q else None)
@@ -513,13 +528,15 @@ def _build_constraints(params: LBMPCParameters) -> Any:
         Gt, lot, hit, slt, sht = _two_sided(T.F, tt.hx[N], S_T, q)
         b.state(N, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:],
                 S_lo=slt if q else None, S_hi=sht if q else None)
-    if params.viability is not None:
-        V = params.viability
+    if V is not None and params.tightening != "first_step":
         Gs, los, his, _, _ = _two_sided(V.F, V.h)
-        first = N if params.viability_from is None else params.viability_from
-        for i in range(first, N + 1):
+        for i in range(first_v, N + 1):
             b.state(i, Gs, los, his, "viability")
     return b.build()
+
+
+def _fh(P: Polytope) -> tuple[FloatArray, FloatArray]:
+    return P.F, P.h
 
 
 # --------------------------------------------------------------------------- target
