@@ -182,6 +182,9 @@ def test_local_cluster_matches_in_process_and_cleans_up(capsys):
     report = run_batches(noisy_square, 7, batches, on_result=parallel,
                          settings=ExecutorSettings(workers=2, description="squares"))
     assert report.workers == 2 and report.n_done == len(batches) and report.ok
+    # The cluster's start and stop are timed, and are parts of the call's wall time.
+    assert report.cluster_start_s > 0.0 and report.cluster_stop_s > 0.0
+    assert report.cluster_start_s + report.cluster_stop_s < report.wall_time_s
     assert sorted(i for i, _ in parallel.calls) == list(range(len(batches)))  # each batch exactly once
     assert parallel.by_index() == serial.by_index()
     n_items = sum(map(len, batches))
@@ -232,6 +235,17 @@ def test_existing_cluster_keeps_a_warm_cache_per_worker(cluster):
     with Client(cluster.scheduler_address, set_as_default=False) as client:
         plugins = client.run(lambda dask_worker: list(dask_worker.plugins))
     assert not any(name.startswith("lbmpc-") for names in plugins.values() for name in names)
+
+
+def test_cluster_times_are_zero_when_no_cluster_is_started(cluster):
+    in_process = run_batches(noisy_square, 0, [[1], [2]], on_result=Collector(),
+                             settings=ExecutorSettings(workers=0, progress=False))
+    existing = run_batches(noisy_square, 0, [[1], [2]], on_result=Collector(), settings=on_cluster(cluster))
+    none = run_batches(noisy_square, 0, [], on_result=Collector(),
+                       settings=ExecutorSettings(workers=2, progress=False))
+    for report in (in_process, existing, none):
+        assert (report.cluster_start_s, report.cluster_stop_s) == (0.0, 0.0)
+    assert existing.workers == 2 and existing.n_done == 2
 
 
 def test_existing_cluster_reports_a_raising_batch_and_goes_on(cluster):

@@ -68,6 +68,29 @@ def test_dropout_and_frozen_sensor_windows() -> None:
     assert y[5, 4] < y[4, 4]  # then it moves again
 
 
+def test_a_user_fault_acts_whenever_it_likes() -> None:
+    """Regression: the wrapper skips the library's faults outside their windows; a
+    subclass (or a hook assigned to an instance) must still be called at every sample."""
+    from lbmpc.faults import Fault
+
+    class LateSpike(Fault):
+        kind = "outlier"
+
+        def measure(self, t, y, last):
+            if abs(t - 0.2) < 1e-9:
+                y[0] += 1.0
+
+    clean = fly(FaultyPlant(quiet(), []), 10)
+    diff = fly(FaultyPlant(quiet(), [LateSpike()]), 10) - clean
+    assert np.count_nonzero(diff) == 1 and diff[8, 0] == pytest.approx(1.0)
+
+    hooked = Fault.__new__(Fault)
+    hooked.kind = "dropout"  # type: ignore[misc]
+    hooked.measure = lambda t, y, last: y.__setitem__(1, np.nan) if t > 0.1 else None  # type: ignore[method-assign]
+    y = fly(FaultyPlant(quiet(), [hooked]), 10)
+    assert np.all(np.isnan(y[5:, 1])) and np.all(np.isfinite(y[:5, 1]))
+
+
 def test_command_delay() -> None:
     sim = quiet()
     plant = FaultyPlant(sim, [CommandDelay(samples=2)])

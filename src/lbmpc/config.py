@@ -213,7 +213,7 @@ def plant_options_from_mapping(data: Mapping[str, Any], *, where: str = "[plant]
 def controller_option_names(kind: str) -> frozenset[str]:
     """Options ``make_controller(kind, ...)`` accepts."""
     if kind == "lqr":
-        return frozenset({"multiplier"})
+        return frozenset({"multiplier", "robust_estimator"})
     if kind not in CONTROLLER_KINDS:
         raise ConfigError(f"unknown controller kind {kind!r}; allowed: {', '.join(CONTROLLER_KINDS)}")
     from lbmpc.lbmpc import make_quadrotor_controller

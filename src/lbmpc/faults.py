@@ -43,7 +43,7 @@ import math
 from collections import deque
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, ClassVar
+from typing import Any, ClassVar, TypeGuard
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -320,6 +320,45 @@ def fault_from_dict(data: Mapping[str, Any]) -> Fault:
     return cls(**d)
 
 
+#: Margin [s] by which :func:`_measure_window` widens a fault's window (the fault's
+#: own test, with its 1e-9 s tolerances, decides inside it).
+_WINDOW_MARGIN = 1e-6
+
+
+def _measure_window(f: Fault) -> tuple[float, float]:
+    """Times ``[lo, hi)`` outside which ``f.measure`` does nothing (a little wider).
+
+    Known for the library's own measurement faults; the whole time axis for a subclass
+    (it may act whenever it likes).
+    """
+    cls = type(f)
+    if "measure" in getattr(f, "__dict__", {}):  # a hook assigned to the instance
+        return -math.inf, math.inf
+    if (cls is Dropout or cls is FrozenSensor) and isinstance(f, Dropout | FrozenSensor):
+        return f.start - _WINDOW_MARGIN, f.start + f.duration + _WINDOW_MARGIN
+    if cls is Outlier and isinstance(f, Outlier):
+        return f.time - 0.0125 - _WINDOW_MARGIN, f.time + 0.0125 + _WINDOW_MARGIN
+    return -math.inf, math.inf
+
+
+def _measures(f: Fault) -> bool:
+    """Whether ``f`` has a measurement hook other than the base class's no-op (also one
+    assigned to the instance)."""
+    hook = f.measure
+    return getattr(hook, "__func__", hook) is not Fault.measure
+
+
+#: The float64 dtype (a singleton: an identity test is cheaper than ``==``).
+_FLOAT64 = np.dtype(np.float64)
+
+
+def _finite_vector(u: object) -> TypeGuard[FloatArray]:
+    """Whether ``u`` is a finite float64 vector, i.e. ``as_vector(u)`` is ``u`` itself
+    (Python scalars: cheaper than numpy for a 3-entry command)."""
+    return (type(u) is np.ndarray and u.dtype is _FLOAT64 and u.ndim == 1
+            and all(map(math.isfinite, u.tolist())))
+
+
 class FaultyPlant:
     """A plant with faults injected at their times (the :class:`~lbmpc.closed_loop.Plant` protocol).
 
@@ -361,6 +400,18 @@ class FaultyPlant:
         self._i = 0
         self._last_y: FloatArray | None = None
         self.applied_command: FloatArray | None = None
+        # What lets step() skip the hooks that cannot act at t (the faults themselves still
+        # decide, with their exact tests, whenever they might act): the measurement faults
+        # with the times they can act in, whether one needs the last delivered measurement,
+        # and the first times the delays, the thrust losses and the mass changes act from.
+        self._windows = tuple((f, *_measure_window(f)) for f in self._measuring
+                              if _measures(f))
+        self._keep_last = any(type(f) not in (Dropout, Outlier) for f, _, _ in self._windows)
+        self._delay_from = min((f.start - 1e-9 for f in self._delays), default=math.inf)
+        self._delay_all = max((f.start - 1e-9 for f in self._delays), default=math.inf)
+        self._delay_max = max((f.samples for f in self._delays), default=0)
+        self._loss_from = min((f.start - 1e-9 for f in self._losses), default=math.inf)
+        self._mass_next = self._next_mass_change()
 
     # -- the protocol -----------------------------------------------------------
     @property
@@ -390,6 +441,7 @@ class FaultyPlant:
         if self._masses and self._truth0 is not None:
             self.plant.set_truth(self._truth0)
         self._mass_done = set()
+        self._mass_next = self._next_mass_change()
         self._queue = deque()
         self._i = 0
         y = np.array(self.plant.reset(x0, seed=seed), dtype=np.float64)
@@ -398,28 +450,42 @@ class FaultyPlant:
     def step(self, u: ArrayLike) -> FloatArray:
         """Apply the faults of this period, step the plant, corrupt its measurement."""
         t = self._i * self.dt
-        uv = as_vector(u, "u", None)
+        uv = u if _finite_vector(u) else as_vector(u, "u", None)
         applied = self._delayed(t, uv)
         if self._losses:
             scale = self._scale0
-            for loss in self._losses:
-                scale *= loss.scale_at(t)
-            self.plant.thrust_scale = scale
-        for k, change in enumerate(self._masses):
-            if k not in self._mass_done and t >= change.start - 1e-9:
-                base = self.plant.truth
-                self.plant.set_truth(dataclasses.replace(base,
-                                                         mass=base.mass * (1.0 + change.fraction)))
-                self._mass_done.add(k)
+            if t >= self._loss_from:  # before, every loss gives 1
+                for loss in self._losses:
+                    scale *= loss.scale_at(t)
+            if self.plant.thrust_scale != scale:  # the same value needs no write
+                self.plant.thrust_scale = scale
+        if t >= self._mass_next:
+            for k, change in enumerate(self._masses):
+                if k not in self._mass_done and t >= change.start - 1e-9:
+                    base = self.plant.truth
+                    self.plant.set_truth(dataclasses.replace(
+                        base, mass=base.mass * (1.0 + change.fraction)))
+                    self._mass_done.add(k)
+            self._mass_next = self._next_mass_change()
         self.applied_command = applied
         y = np.array(self.plant.step(applied), dtype=np.float64)
         self._i += 1
         return self._deliver(self._i * self.dt, y)
 
+    def _next_mass_change(self) -> float:
+        """The earliest time a mass change not yet applied acts from (inf if none)."""
+        return min((f.start - 1e-9 for k, f in enumerate(self._masses) if k not in self._mass_done),
+                   default=math.inf)
+
     def _delayed(self, t: float, u: FloatArray) -> FloatArray:
         if not self._delays:
             return u
-        n = max((f.samples for f in self._delays if t >= f.start - 1e-9), default=0)
+        if t < self._delay_from:
+            n = 0
+        elif t >= self._delay_all:  # every delay has started
+            n = self._delay_max
+        else:
+            n = max((f.samples for f in self._delays if t >= f.start - 1e-9), default=0)
         if n == 0:
             self._queue.clear()
             self._queue.append(u.copy())
@@ -431,9 +497,12 @@ class FaultyPlant:
         return self._queue[0].copy()
 
     def _deliver(self, t: float, y: FloatArray) -> FloatArray:
-        for f in self._measuring:
-            f.measure(t, y, self._last_y)
-        self._last_y = y.copy()
+        last = self._last_y
+        for f, lo, hi in self._windows:
+            if lo <= t < hi:
+                f.measure(t, y, last)
+        if self._keep_last:  # only a frozen sensor (or an unknown fault) repeats it
+            self._last_y = y.copy()
         return y
 
     def __repr__(self) -> str:

@@ -168,6 +168,13 @@ class ExecutionReport:
         Worker processes used: those started, or those of the existing cluster
         when it was connected; 0 when the batches ran in this process or there
         were none.
+    cluster_start_s : float, default 0.0
+        Part of ``wall_time_s`` spent starting the local cluster: from creating it to
+        its workers being up and the client connected [s]. 0.0 when no cluster was
+        started (``workers=0``, an existing ``scheduler``, no batches).
+    cluster_stop_s : float, default 0.0
+        Part of ``wall_time_s`` spent closing the client and stopping that cluster
+        [s]; 0.0 when no cluster was started.
     """
 
     n_batches: int
@@ -176,6 +183,8 @@ class ExecutionReport:
     failures: tuple[tuple[int, str], ...]
     wall_time_s: float
     workers: int
+    cluster_start_s: float = 0.0
+    cluster_stop_s: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -362,12 +371,26 @@ def _sigint_deferred() -> Iterator[None]:
         raise KeyboardInterrupt
 
 
+class _ClusterTimes:
+    """How long the local cluster took to start and to stop [s] (0.0: not started)."""
+
+    __slots__ = ("start_s", "stop_s")
+
+    def __init__(self) -> None:
+        self.start_s = 0.0
+        self.stop_s = 0.0
+
+
 @contextmanager
-def _local_client(n_workers: int) -> Iterator[Client]:
-    """A client of a fresh LocalCluster of ``n_workers`` single-threaded processes, closed afterwards."""
+def _local_client(n_workers: int, times: _ClusterTimes) -> Iterator[Client]:
+    """A client of a fresh LocalCluster of ``n_workers`` single-threaded processes, closed afterwards.
+
+    ``times`` gets the seconds the start (cluster and client) and the stop took.
+    """
     import dask
     from distributed import Client, LocalCluster
 
+    t_start = time.perf_counter()
     pre_spawn = {**dask.config.get("distributed.nanny.pre-spawn-environ", {}), **WORKER_ENV}
     preload = [*dask.config.get("distributed.worker.preload", []), _IGNORE_SIGINT]
     with _saved_environ([*pre_spawn, "PYTHONHASHSEED"]):
@@ -389,13 +412,16 @@ def _local_client(n_workers: int) -> Iterator[Client]:
                     preload=preload,
                 )
                 client = Client(cluster, set_as_default=False)
+            times.start_s = time.perf_counter() - t_start
             yield client
         finally:
+            t_stop = time.perf_counter()
             with _sigint_deferred():
                 if client is not None:
                     client.close()
                 if cluster is not None:
                     cluster.close()
+            times.stop_s = time.perf_counter() - t_stop
 
 
 def _probe(address: str, timeout: float, deadline: float) -> None:
@@ -474,8 +500,9 @@ def _run_on_dask(
     batches: Sequence[Any],
     tally: _Tally,
     settings: ExecutorSettings,
+    times: _ClusterTimes,
 ) -> int:
-    """Run every batch on Dask; return the number of workers used."""
+    """Run every batch on Dask; return the number of workers used (``times``: the local cluster's)."""
     deadline = time.monotonic() + settings.connect_timeout
     if settings.scheduler is not None:  # fail fast, before importing distributed
         _probe(settings.scheduler, settings.connect_timeout, deadline)
@@ -494,7 +521,7 @@ def _run_on_dask(
         connection = _remote_client(settings.scheduler, settings.connect_timeout, deadline)
     else:
         requested = settings.workers if settings.workers is not None else _usable_cores()
-        connection = _local_client(min(requested, len(batches)))
+        connection = _local_client(min(requested, len(batches)), times)
     with connection as client:
         where = settings.scheduler or str(getattr(client.scheduler, "address", "the local cluster"))
         nthreads = client.nthreads()
@@ -596,7 +623,8 @@ def run_batches(
     Returns
     -------
     ExecutionReport
-        Counts of done and failed batches, the failures' tracebacks, wall time.
+        Counts of done and failed batches, the failures' tracebacks, wall time (and the
+        local cluster's start and stop times).
 
     Raises
     ------
@@ -661,6 +689,7 @@ def run_batches(
     tally = _Tally(on_result, sizes, bar)
     state = _WorkerState(task, context, warmup)
     workers = 0
+    times = _ClusterTimes()
     try:
         if not batches:
             pass
@@ -669,7 +698,7 @@ def run_batches(
             for index, batch in enumerate(batches):
                 tally.record(index, *state.run(index, batch, where))
         else:
-            workers = _run_on_dask(state, batches, tally, settings)
+            workers = _run_on_dask(state, batches, tally, settings, times)
     finally:
         bar.close()
     failures = tuple(sorted(tally.failures))
@@ -680,4 +709,6 @@ def run_batches(
         failures=failures,
         wall_time_s=time.perf_counter() - t0,
         workers=workers,
+        cluster_start_s=times.start_s,
+        cluster_stop_s=times.stop_s,
     )

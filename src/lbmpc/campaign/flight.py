@@ -100,6 +100,30 @@ def make_plant(draw: Draw) -> FaultyPlant:
     return FaultyPlant(sim, draw.faults)
 
 
+def _state_metrics(xs: np.ndarray, last_twice: bool) -> tuple[int, float, str, float]:
+    """Samples outside X, the largest excess of a position over X and its coordinate, the
+    lowest height, of the true states ``xs`` in time order (``last_twice``: the last one
+    counts twice, checked in the loop and as the final state).
+
+    Equal, bit for bit, to running counters over the samples: a state with a NaN is not
+    outside X, the first sample and coordinate of the largest excess win, NaN heights are
+    passed over.
+    """
+    excess = np.maximum(xs - quad.X_UPPER, quad.X_LOWER - xs)
+    outside = excess.max(axis=1) > 0.0  # False for a NaN anywhere in the state
+    n_out = int(np.count_nonzero(outside)) + int(last_twice and bool(outside[-1]))
+    worst, worst_state = 0.0, ""
+    if n_out:
+        pos = excess[outside][:, _POSITIONS]
+        best = pos.max(axis=1)
+        r = int(np.argmax(best))
+        if best[r] > 0.0:
+            worst = float(best[r])
+            worst_state = _STATE_NAMES[_POSITIONS[int(np.argmax(pos[r]))]]
+    min_h = min([math.inf, *xs[:, 8].tolist()])  # NaN never wins, as in a running min
+    return n_out, worst, worst_state, min_h
+
+
 def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -> FlightRecord:
     """Fly ``draw`` with ``controller`` (reset here) and measure it.
 
@@ -113,30 +137,33 @@ def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -
     keep_arrays : bool
         Also return the trajectory arrays (for NPZ files and replays).
     """
-    wall0 = time.perf_counter()
+    perf = time.perf_counter
+    wall0 = perf()
     plant = make_plant(draw)
     dt = plant.dt
     steps = round(draw.duration / dt)
-    times = draw.schedule.times
+    times = draw.schedule.times.tolist()  # Python floats: the set-point search is scalar
     values = np.ascontiguousarray(draw.schedule.values, dtype=np.float64)
-    x_lo, x_hi = quad.X_LOWER, quad.X_UPPER
-    u_lo, u_hi = quad.U_LOWER, quad.U_UPPER
+    isfinite = math.isfinite
     counts = {"optimal": 0, "fallback_shifted": 0, "fallback_recovery": 0,
               "fallback_feedback": 0}
     n_rej_steps = n_rej_ch = n_reinit = n_est_failed = 0
-    n_out_x = n_u_out = n_nonfinite = 0
-    worst = 0.0
-    worst_state = ""
-    min_h = math.inf
-    max_tilt = 0.0
+    n_u_out = n_nonfinite = 0
     exception = ""
     step_times = np.empty(max(steps, 1))
+    # Per period only what the loop needs is done; the metrics of the true states and of
+    # the commands are computed from these arrays at the end.
     x_hist = np.empty((steps + 1, 10))
+    u_hist = np.empty((max(steps, 1), 3))  # the finite commands of shape (3,), in order
+    n_cmd = 0
     keep: dict[str, list[Any]] = {k: [] for k in ("t", "x_true", "y", "x_hat", "u", "setpoint",
                                                   "status", "estimate_status")}
     y = plant.reset(draw.x0)
     k_sp = 0
+    sp = values[0]
+    t_next = times[1] if len(times) > 1 else math.inf  # when the next set point starts
     n = 0  # periods flown
+    n_seen = 0  # states checked in the loop (n, or n + 1 when the controller raised)
     try:
         controller.reset(y)
     except Exception as exc:  # a controller that cannot start is an exception too
@@ -144,33 +171,34 @@ def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -
         steps = 0
     for i in range(steps):
         t = i * dt
-        while k_sp + 1 < times.size and times[k_sp + 1] <= t + 1e-9:
-            k_sp += 1
-        sp = values[k_sp]
+        if t_next <= t + 1e-9:
+            while k_sp + 1 < len(times) and times[k_sp + 1] <= t + 1e-9:
+                k_sp += 1
+            t_next = times[k_sp + 1] if k_sp + 1 < len(times) else math.inf
+            sp = values[k_sp]
         x = plant.state
         x_hist[i] = x
-        excess = np.maximum(x - x_hi, x_lo - x)
-        if excess.max() > 0.0:
-            n_out_x += 1
-            pos = excess[_POSITIONS]
-            j = int(np.argmax(pos))
-            if pos[j] > worst:
-                worst = float(pos[j])
-                worst_state = _STATE_NAMES[_POSITIONS[j]]
-        min_h = min(min_h, float(x[8]))
-        max_tilt = max(max_tilt, abs(float(x[2])), abs(float(x[6])))
-        t0 = time.perf_counter()
+        n_seen = i + 1
+        t0 = perf()
         try:
             u = controller.step(y, sp)
         except Exception as exc:  # the campaign measures it; the flight cannot go on
             exception = f"{type(exc).__name__}: {exc}"
             break
-        step_times[i] = time.perf_counter() - t0
+        step_times[i] = perf() - t0
         u = np.asarray(u, dtype=np.float64)
-        if not np.all(np.isfinite(u)):
+        if u.shape == (3,):
+            cmd = u.tolist()
+            if isfinite(cmd[0]) and isfinite(cmd[1]) and isfinite(cmd[2]):
+                u_hist[n_cmd] = u  # checked against U at the end
+                n_cmd += 1
+            else:
+                n_nonfinite += 1
+                u = np.where(np.isfinite(u), u, 0.0)
+        elif not np.all(np.isfinite(u)):  # another shape: the plant will refuse it
             n_nonfinite += 1
             u = np.where(np.isfinite(u), u, 0.0)
-        elif np.any(u < u_lo - _U_TOL) or np.any(u > u_hi + _U_TOL):
+        elif np.any(u < quad.U_LOWER - _U_TOL) or np.any(u > quad.U_UPPER + _U_TOL):
             n_u_out += 1
         info = controller.last
         status = str(getattr(getattr(info, "status", None), "value", "optimal"))
@@ -197,15 +225,13 @@ def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -
         if plant.done:
             break
     x_end = plant.state
-    x_hist[n] = x_end
-    min_h = min(min_h, float(x_end[8]))
-    excess = np.maximum(x_end - x_hi, x_lo - x_end)
-    if excess.max() > 0.0:  # the final state (e.g. clamped on the ground) counts too
-        n_out_x += 1
-        pos = excess[_POSITIONS]
-        j = int(np.argmax(pos))
-        if pos[j] > worst:
-            worst, worst_state = float(pos[j]), _STATE_NAMES[_POSITIONS[j]]
+    x_hist[n] = x_end  # the final state (e.g. clamped on the ground) counts too
+    n_out_x, worst, worst_state, min_h = _state_metrics(x_hist[: n + 1], n_seen > n)
+    tilt = np.abs(x_hist[:n_seen, 2:7:4]).ravel().tolist()  # θ1, θ2 of each state checked
+    max_tilt = max([0.0, *tilt])  # NaN never wins, as in a running max
+    cmds = u_hist[:n_cmd]
+    n_u_out += int(np.count_nonzero(np.any(cmds < quad.U_LOWER - _U_TOL, axis=1)
+                                    | np.any(cmds > quad.U_UPPER + _U_TOL, axis=1)))
     status_txt = status_name(plant.status)
     final_sp = values[k_sp]
     err = float(np.linalg.norm(x_end[_POSITIONS] - final_sp))
@@ -242,7 +268,7 @@ def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -
         "settled": bool(settled),
         "step_us_median": float(np.median(st)),
         "step_us_max": float(np.max(st)),
-        "wall_s": time.perf_counter() - wall0,
+        "wall_s": perf() - wall0,
     }
     arrays = None
     if keep_arrays:

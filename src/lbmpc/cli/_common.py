@@ -1,4 +1,5 @@
-"""Helpers shared by the subcommands: options, progress bar, tables, output folders."""
+"""Helpers shared by the subcommands: options, progress bar, tables, output folders,
+seed sweeps (``--seeds N``) on the campaign executor."""
 
 from __future__ import annotations
 
@@ -7,27 +8,39 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
+    from lbmpc.campaign.executor import ExecutorSettings
     from lbmpc.config import ExperimentConfig
     from lbmpc.scenarios import ScenarioResult
 
 __all__ = [
     "ProgressBar",
+    "SeedFn",
+    "SeedSweepError",
+    "SweepJob",
     "add_run_options",
     "add_scenario_options",
+    "add_sweep_options",
+    "command_name",
     "controller_options",
     "experiment_config",
     "figure_formats",
     "fly_scenario",
+    "fly_seeds",
     "format_table",
+    "interrupted",
     "output_dir",
     "progress_factory",
     "run_scenario_command",
+    "scenario_summary",
     "seed_list",
-    "seed_summaries",
+    "sweep_failed",
+    "sweep_seeds",
+    "sweep_settings",
     "write_json",
     "write_scenario_files",
     "write_seed_sweep",
@@ -135,6 +148,19 @@ _CONTROLLER_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...]
     ("--target", "target", str, ("learned", "paper", "nominal"), "steady-state target"),
     ("--theta-weight", "theta_weight", float, None, "weight of the theta regulariser"),
     ("--disturbance-scale", "disturbance_scale", float, None, "multiplier of the box D"),
+    ("--preset", "preset", str, ("safe", "paper"),
+     "safety features all on (safe) or off (paper); the paper's experiments default to "
+     "paper, every other command to safe"),
+)
+#: The safety options of make_quadrotor_controller (on/off flags; None: the preset's).
+_SAFETY_FLAGS: tuple[tuple[str, str, str], ...] = (
+    ("--robust-estimator", "robust_estimator",
+     "screen the measurements (per-channel gate, stale and implausible values)"),
+    ("--offset-free", "offset_free", "estimate a thrust disturbance (offset-free height)"),
+    ("--recovery", "recovery", "recovery QP when the QP is infeasible"),
+    ("--tilt-limit", "tilt_limit", "limit the tilt when the thrust margin is short"),
+    ("--braking-limits", "braking_limits",
+     "the safe X and U, speed caps and stopping limits at the end of every plan"),
 )
 #: Options that only LBMPC takes (linear MPC is LBMPC with learning off).
 _LBMPC_ONLY_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
@@ -146,9 +172,10 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
                          duration: float | None) -> None:
     """Options every scenario subcommand takes.
 
-    ``--seed``, ``--duration``, ``--seeds``, ``--config``, ``--out``, ``--pdf``,
-    ``--no-progress`` and the controller options. Defaults are None so that a value
-    from the TOML file is only overridden by a flag that was actually given.
+    ``--seed``, ``--duration``, ``--seeds`` (with ``--workers`` and ``--scheduler``),
+    ``--config``, ``--out``, ``--pdf``, ``--no-progress`` and the controller options.
+    Defaults are None so that a value from the TOML file is only overridden by a flag
+    that was actually given.
     """
     parser.add_argument("--config", metavar="TOML", default=None,
                         help="read scenario, controller, plant and [truth] options from a "
@@ -157,15 +184,19 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
     if duration is not None:
         parser.add_argument("--duration", type=float, default=None,
                             help=f"length of the run in seconds (default {duration:g})")
-    parser.add_argument("--seeds", type=int, default=1, metavar="N",
+    parser.add_argument("--seeds", type=positive_int, default=1, metavar="N",
                         help="also run N consecutive seeds from --seed and count, claim by "
                         "claim, on how many the paper's claims hold (default 1)")
+    add_sweep_options(parser)
     parser.add_argument("--out", default=out, help=f"output folder (default {out})")
     parser.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
     parser.add_argument("--no-progress", action="store_true", help="do not draw a progress bar")
     group = parser.add_argument_group("controller options (both MPCs unless noted)")
     for flag, _name, typ, choices, help_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS:
         group.add_argument(flag, type=typ, choices=choices, default=None, help=help_)
+    for flag, _name, help_ in _SAFETY_FLAGS:
+        group.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
+                           help=f"{help_} (default: as --preset)")
 
 
 def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
@@ -182,10 +213,11 @@ def controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
                        kinds: Sequence[str] = ("lbmpc", "linear")) -> dict[str, dict[str, Any]]:
     """Options per controller kind: the config's, overridden by the flags given."""
     common = {name: getattr(args, name, None) for _f, name, *_ in _CONTROLLER_FLAGS}
+    common.update({name: getattr(args, name, None) for _f, name, _h in _SAFETY_FLAGS})
     only = {name: getattr(args, name, None) for _f, name, *_ in _LBMPC_ONLY_FLAGS}
     out: dict[str, dict[str, Any]] = {}
     for kind in kinds:
-        over = dict(common) if kind != "lqr" else {}
+        over = dict(common)  # options_for keeps the ones this kind takes
         if kind == "lbmpc":
             over.update(only)
         out[kind] = cfg.options_for(kind, **over)
@@ -241,13 +273,150 @@ def fly_scenario(run: Callable[..., ScenarioResult], sc: Any,
                **kw)
 
 
-def seed_summaries(key: str, run: Callable[..., ScenarioResult], sc: Any, seeds: Sequence[int],
-                   opts: dict[str, dict[str, Any]], cfg: Any, **kw: Any) -> list[dict[str, Any]]:
-    """``{key: summary}`` of :func:`fly_scenario` for each seed, nothing written."""
+def scenario_summary(key: str, run: Callable[..., ScenarioResult], sc: Any,
+                     opts: dict[str, dict[str, Any]], cfg: Any, **kw: Any) -> dict[str, Any]:
+    """``{key: summary}`` of :func:`fly_scenario` for the scenario as given (its seed), nothing written."""
+    return {key: fly_scenario(run, sc, opts, cfg, **kw).summary}
+
+
+# ----------------------------------------------------------------------------- seed sweeps
+
+#: ``summarise(sc, opts, cfg) -> {summary key: summary}`` of one seed (``sc.seed``).
+SeedFn = Callable[[Any, dict[str, dict[str, Any]], Any], dict[str, Any]]
+
+
+@dataclass(frozen=True)
+class SweepJob:
+    """One scenario of a seed sweep: what :func:`sweep_seeds` flies on every seed.
+
+    ``summarise`` must be a top-level function of an importable module (the Dask
+    workers import it by name) and deterministic: its result may depend only on the
+    scenario (seed included), the options and the config.
+    """
+
+    name: str
+    summarise: SeedFn
+    scenario: Any
+    opts: dict[str, dict[str, Any]]
+    cfg: Any
+
+
+class SeedSweepError(RuntimeError):
+    """Some seeds of a sweep failed; ``failures`` holds ``(scenario, seed, last traceback line)``."""
+
+    def __init__(self, failures: Sequence[tuple[str, int, str]], n_runs: int) -> None:
+        self.failures = list(failures)
+        lines = [f"{len(self.failures)} of {n_runs} seed runs failed:"]
+        lines += [f"  {name} seed {seed}: {last}" for name, seed, last in self.failures]
+        super().__init__("\n".join(lines))
+
+
+def fly_seeds(context: Sequence[SweepJob], batch: Sequence[tuple[int, int]],
+              cache: dict[Any, Any]) -> list[dict[str, Any]]:
+    """The task of :func:`sweep_seeds`: the summaries of each ``(job index, seed)`` of the batch."""
     from dataclasses import replace
 
-    return [{key: fly_scenario(run, replace(sc, seed=seed), opts, cfg, **kw).summary}
-            for seed in seeds]
+    out = []
+    for job_index, seed in batch:
+        job = context[job_index]
+        out.append(job.summarise(replace(job.scenario, seed=seed), job.opts, job.cfg))
+    return out
+
+
+def _last_line(text: str) -> str:
+    lines = [ln for ln in text.strip().splitlines() if ln.strip()]
+    return lines[-1].strip() if lines else "(no traceback)"
+
+
+def sweep_seeds(jobs: Sequence[SweepJob], seeds: Sequence[int],
+                settings: ExecutorSettings | None = None) -> list[dict[str, Any]]:
+    """Every job on every seed with :func:`lbmpc.campaign.executor.run_batches`.
+
+    One batch per ``(job, seed)``. Returns, for each seed in the order given, the
+    summaries of every job merged in job order: the same whatever the number of
+    workers. ``settings`` default to this process, without a progress bar.
+
+    Raises
+    ------
+    SeedSweepError
+        If a seed's run failed (after the others have run).
+    KeyboardInterrupt
+        On Ctrl-C (the executor has stopped its cluster).
+    """
+    from lbmpc.campaign.executor import ExecutorSettings, run_batches
+
+    if settings is None:
+        settings = ExecutorSettings(workers=0, progress=False, description="seeds")
+    jobs = list(jobs)
+    seeds = [int(s) for s in seeds]
+    # Job-major: the longest scenario (step) comes first in the report, which helps balance.
+    places = [(j, k) for j in range(len(jobs)) for k in range(len(seeds))]
+    batches = [[(j, seeds[k])] for j, k in places]
+    results: dict[int, list[dict[str, Any]]] = {}
+    report = run_batches(fly_seeds, tuple(jobs), batches, on_result=results.__setitem__,
+                         settings=settings)
+    if report.failures:
+        failed = []
+        for index, text in report.failures:
+            ((j, seed),) = batches[index]
+            failed.append((jobs[j].name, seed, _last_line(text)))
+        raise SeedSweepError(failed, len(batches))
+    per_seed: list[dict[str, Any]] = [{} for _ in seeds]
+    for index, (_j, k) in enumerate(places):  # job order within each seed
+        (summaries,) = results[index]
+        per_seed[k].update(summaries)
+    return per_seed
+
+
+def positive_int(text: str) -> int:
+    """argparse type: an integer ≥ 1 (``--seeds 0`` is an error, not one seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {value}")
+    return value
+
+
+def add_sweep_options(parser: argparse.ArgumentParser) -> None:
+    """``--workers`` and ``--scheduler`` of the seed sweep (``--seeds N``)."""
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="with --seeds N: worker processes of the local Dask cluster that "
+                        "flies the seeds (default: one per core; 0: no cluster, in this process)")
+    parser.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
+                        help="with --seeds N: fly the seeds on an existing Dask cluster (start "
+                        "it with `dask scheduler` and `dask worker tcp://HOST:PORT` in this "
+                        "environment)")
+
+
+def sweep_settings(args: argparse.Namespace) -> ExecutorSettings:
+    """Executor settings of ``--workers``, ``--scheduler`` and ``--no-progress`` (checked)."""
+    from lbmpc.campaign.executor import ExecutorSettings
+
+    workers = getattr(args, "workers", None)
+    if workers is not None and workers < 0:
+        raise ValueError(f"--workers must be >= 0, got {workers}")
+    return ExecutorSettings(workers=workers, scheduler=getattr(args, "scheduler", None),
+                            progress=not getattr(args, "no_progress", False),
+                            description="seeds")
+
+
+def command_name(args: argparse.Namespace) -> str:
+    """``lbmpc <command>`` for messages."""
+    return f"lbmpc {getattr(args, 'command', None) or ''}".strip()
+
+
+def sweep_failed(args: argparse.Namespace, exc: SeedSweepError, what: str) -> int:
+    """Print the failed seeds (``what`` was not written) on stderr; return exit code 1."""
+    print(f"{command_name(args)}: error: {exc}\n{what} not written", file=sys.stderr)
+    return 1
+
+
+def interrupted(args: argparse.Namespace) -> int:
+    """Print a one-line message for Ctrl-C on stderr; return exit code 130."""
+    print(f"\n{command_name(args)}: interrupted", file=sys.stderr)
+    return 130
 
 
 #: ``execute(sc, opts, cfg, out, formats=..., progress=...) -> (summaries, text lines)``.
@@ -258,7 +427,7 @@ def run_scenario_command(
     args: argparse.Namespace,
     scenario_from_args: Callable[[argparse.Namespace, Any], Any],
     execute: ExecuteFn,
-    sweep: Callable[[Any, Sequence[int], dict[str, dict[str, Any]], Any], list[dict[str, Any]]],
+    sweep: Callable[..., list[dict[str, Any]]],
     *,
     after: Callable[[argparse.Namespace, Path], None] | None = None,
 ) -> int:
@@ -266,19 +435,29 @@ def run_scenario_command(
 
     Read ``--config``, build the scenario and controller options, ``execute`` it into
     ``--out`` and print its text; then ``after(args, out)`` if given; with ``--seeds N``
-    (N > 1) ``sweep`` the seeds and write ``seeds.json``. Returns the exit code.
+    (N > 1) ``sweep(sc, seeds, opts, cfg, settings=...)`` the seeds (on Dask, per
+    ``--workers`` / ``--scheduler``) and write ``seeds.json``. Returns the exit code:
+    0, 1 if a seed failed (seeds.json is then not written), 130 on Ctrl-C.
     """
-    cfg = experiment_config(args)
-    sc = scenario_from_args(args, cfg)
-    opts = controller_options(args, cfg)
-    out = output_dir(args.out)
-    _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
-                      progress=progress_factory(args))
-    print("\n".join(text))
-    if after is not None:
-        after(args, out)
-    if args.seeds > 1:
-        seeds = seed_list(sc.seed, args.seeds)
-        print(write_seed_sweep(out, seeds, sweep(sc, seeds, opts, cfg)))
+    settings = sweep_settings(args)
+    try:
+        cfg = experiment_config(args)
+        sc = scenario_from_args(args, cfg)
+        opts = controller_options(args, cfg)
+        out = output_dir(args.out)
+        _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
+                          progress=progress_factory(args))
+        print("\n".join(text))
+        if after is not None:
+            after(args, out)
+        if args.seeds > 1:
+            seeds = seed_list(sc.seed, args.seeds)
+            try:
+                per_seed = sweep(sc, seeds, opts, cfg, settings=settings)
+            except SeedSweepError as exc:
+                return sweep_failed(args, exc, "seeds.json")
+            print(write_seed_sweep(out, seeds, per_seed))
+    except KeyboardInterrupt:
+        return interrupted(args)
     print(f"wrote results to {out}/")
     return 0

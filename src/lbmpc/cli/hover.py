@@ -5,20 +5,26 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lbmpc.cli._common import (
+    SweepJob,
     add_scenario_options,
     fly_scenario,
     format_table,
     run_scenario_command,
-    seed_summaries,
+    scenario_summary,
+    sweep_seeds,
     write_scenario_files,
 )
 from lbmpc.plotting import plot_hover, save_figure
 from lbmpc.scenarios import HoverScenario, run_hover_scenario
 
-__all__ = ["execute", "register", "run", "scenario_from_args", "sweep"]
+if TYPE_CHECKING:
+    from lbmpc.campaign.executor import ExecutorSettings
+
+
+__all__ = ["execute", "register", "run", "scenario_from_args", "seed_summary", "sweep"]
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -65,10 +71,16 @@ def execute(sc: HoverScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: P
     return {"hover": res.summary}, text
 
 
+def seed_summary(sc: HoverScenario, opts: dict[str, dict[str, Any]],
+                 cfg: Any) -> dict[str, Any]:
+    """Summaries of the scenario's seed, nothing written."""
+    return scenario_summary("hover", run_hover_scenario, sc, opts, cfg)
+
+
 def sweep(sc: HoverScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
-          cfg: Any) -> list[dict[str, Any]]:
-    """Summaries for each seed, nothing written."""
-    return seed_summaries("hover", run_hover_scenario, sc, seeds, opts, cfg)
+          cfg: Any, *, settings: ExecutorSettings | None = None) -> list[dict[str, Any]]:
+    """:func:`seed_summary` for each seed, in order, on Dask per ``settings`` (default: here)."""
+    return sweep_seeds([SweepJob("hover", seed_summary, sc, opts, cfg)], seeds, settings)
 
 
 def run(args: argparse.Namespace) -> int:

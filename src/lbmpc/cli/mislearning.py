@@ -5,19 +5,25 @@ from __future__ import annotations
 import argparse
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lbmpc.cli._common import (
+    SweepJob,
     add_scenario_options,
     fly_scenario,
     run_scenario_command,
-    seed_summaries,
+    scenario_summary,
+    sweep_seeds,
     write_scenario_files,
 )
 from lbmpc.plotting import plot_mislearning, save_figure
 from lbmpc.scenarios import MislearningScenario, run_mislearning_scenario
 
-__all__ = ["execute", "register", "run", "scenario_from_args", "sweep"]
+if TYPE_CHECKING:
+    from lbmpc.campaign.executor import ExecutorSettings
+
+
+__all__ = ["execute", "register", "run", "scenario_from_args", "seed_summary", "sweep"]
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -72,11 +78,17 @@ def execute(sc: MislearningScenario, opts: dict[str, dict[str, Any]], cfg: Any, 
     return {"mislearning": s}, text
 
 
+def seed_summary(sc: MislearningScenario, opts: dict[str, dict[str, Any]],
+                 cfg: Any) -> dict[str, Any]:
+    """Summaries of the scenario's seed, nothing written."""
+    return scenario_summary("mislearning", run_mislearning_scenario, sc, opts, cfg,
+                        with_linear=False)
+
+
 def sweep(sc: MislearningScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
-          cfg: Any) -> list[dict[str, Any]]:
-    """Summaries for each seed, nothing written."""
-    return seed_summaries("mislearning", run_mislearning_scenario, sc, seeds, opts, cfg,
-                          with_linear=False)
+          cfg: Any, *, settings: ExecutorSettings | None = None) -> list[dict[str, Any]]:
+    """:func:`seed_summary` for each seed, in order, on Dask per ``settings`` (default: here)."""
+    return sweep_seeds([SweepJob("mislearning", seed_summary, sc, opts, cfg)], seeds, settings)
 
 
 def run(args: argparse.Namespace) -> int:

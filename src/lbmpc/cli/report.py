@@ -6,18 +6,26 @@ import argparse
 import json
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lbmpc.cli import ground_effect as ge_cli
 from lbmpc.cli import hover as hover_cli
 from lbmpc.cli import mislearning as mis_cli
 from lbmpc.cli import step as step_cli
 from lbmpc.cli._common import (
+    SeedSweepError,
+    SweepJob,
+    add_sweep_options,
     controller_options,
     figure_formats,
+    interrupted,
     output_dir,
+    positive_int,
     progress_factory,
     seed_list,
+    sweep_failed,
+    sweep_seeds,
+    sweep_settings,
     write_json,
 )
 from lbmpc.config import ExperimentConfig, load_experiment_config
@@ -31,7 +39,10 @@ from lbmpc.report import (
     render_markdown,
 )
 
-__all__ = ["SCENARIO_DIRS", "build_blocks", "register", "run"]
+if TYPE_CHECKING:
+    from lbmpc.campaign.executor import ExecutorSettings
+
+__all__ = ["SCENARIO_DIRS", "build_blocks", "register", "run", "scenario_jobs"]
 
 #: Scenario key -> (CLI module, folder under --out, summary keys it produces).
 SCENARIO_DIRS: dict[str, tuple[Any, str, tuple[str, ...]]] = {
@@ -75,8 +86,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--out", default="results", help="results folder (default results)")
     p.add_argument("--from-results", action="store_true",
                    help="do not run: read the scenarios' metrics.json (and seeds) under --out")
-    p.add_argument("--seeds", type=int, default=1, metavar="N",
+    p.add_argument("--seeds", type=positive_int, default=1, metavar="N",
                    help="also check the claims on N consecutive seeds (default 1)")
+    add_sweep_options(p)
     p.add_argument("--seed", type=int, default=0, help="first seed (default 0)")
     p.add_argument("--config-dir", default=None,
                    help="folder with <scenario>.toml files (step.toml, mislearning.toml, "
@@ -102,6 +114,18 @@ def _scenario(args: argparse.Namespace, name: str, cfg: ExperimentConfig) -> Any
     if args.quick:
         sc = replace(sc, **_QUICK[name])
     return sc
+
+
+def scenario_jobs(args: argparse.Namespace) -> list[SweepJob]:
+    """Each scenario of the report (``args``: ``seed``, ``quick``, ``config_dir``) with its
+    options and config, in :data:`SCENARIO_DIRS` order; what ``--seeds N`` sweeps."""
+    jobs = []
+    for name, (module, _folder, _keys) in SCENARIO_DIRS.items():
+        cfg = _config_for(args, name)
+        sc = _scenario(args, name, cfg)
+        opts = controller_options(argparse.Namespace(), cfg)
+        jobs.append(SweepJob(name, module.seed_summary, sc, opts, cfg))
+    return jobs
 
 
 def _load_saved(out: Path) -> tuple[dict[str, Any], list[dict[str, Any]] | None]:
@@ -185,6 +209,18 @@ def _short(data: Any) -> Any:
 
 
 def run(args: argparse.Namespace) -> int:
+    """Exit code 0; 1 if a seed of ``--seeds N`` failed (nothing more is then written);
+    130 on Ctrl-C."""
+    settings = sweep_settings(args)
+    try:
+        return _run(args, settings)
+    except SeedSweepError as exc:
+        return sweep_failed(args, exc, "report_seeds.json, claims.json and the report")
+    except KeyboardInterrupt:
+        return interrupted(args)
+
+
+def _run(args: argparse.Namespace, settings: ExecutorSettings) -> int:
     out = output_dir(args.out)
     configs: dict[str, str] = {}
     if args.from_results:
@@ -194,26 +230,23 @@ def run(args: argparse.Namespace) -> int:
                                     "--from-results first)")
     else:
         summaries = {}
-        per_seed_parts: list[list[dict[str, Any]]] = []
-        for name, (module, folder, _keys) in SCENARIO_DIRS.items():
-            cfg = _config_for(args, name)
-            if cfg.source:
-                configs[name] = cfg.source
-            sc = _scenario(args, name, cfg)
-            opts = controller_options(argparse.Namespace(), cfg)
+        jobs = scenario_jobs(args)
+        for job in jobs:
+            module, folder, _keys = SCENARIO_DIRS[job.name]
+            if job.cfg.source:
+                configs[job.name] = job.cfg.source
             where = output_dir(out / folder)
-            s, text = module.execute(sc, opts, cfg, where, formats=figure_formats(args),
-                                     progress=progress_factory(args))
+            s, text = module.execute(job.scenario, job.opts, job.cfg, where,
+                                     formats=figure_formats(args), progress=progress_factory(args))
             summaries.update(s)
-            print(f"== {name}\n" + "\n".join(text))
-            if args.seeds > 1:
-                per_seed_parts.append(module.sweep(sc, seed_list(sc.seed, args.seeds), opts, cfg))
+            print(f"== {job.name}\n" + "\n".join(text))
         per_seed = None
-        if per_seed_parts:
-            per_seed = [dict(kv for part in parts for kv in part.items())
-                        for parts in zip(*per_seed_parts, strict=True)]
+        if args.seeds > 1:
+            # Every scenario on every seed, one task each, in parallel (--workers, --scheduler).
+            seeds = seed_list(args.seed, args.seeds)
+            per_seed = sweep_seeds(jobs, seeds, settings)
             write_json(out / "report_seeds.json",
-                       {"seeds": seed_list(args.seed, args.seeds), "summaries": per_seed,
+                       {"seeds": seeds, "summaries": per_seed,
                         "claims": claims_across_seeds(per_seed)})
     claims = evaluate_claims(summaries)
     write_json(out / "claims.json", [c.to_dict() for c in claims])

@@ -6,21 +6,26 @@ import argparse
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from lbmpc.cli._common import (
+    SweepJob,
     add_scenario_options,
     fly_scenario,
     format_table,
     output_dir,
     run_scenario_command,
+    sweep_seeds,
     write_scenario_files,
 )
 from lbmpc.plotting import plot_step_overshoot, plot_step_response, save_figure
 from lbmpc.scenarios import MPC_CONTROLLERS, ScenarioResult, StepScenario, run_step_scenario
 
-__all__ = ["comparison_rows", "execute", "register", "run", "scenario_from_args", "sweep",
-           "write_step_outputs"]
+if TYPE_CHECKING:
+    from lbmpc.campaign.executor import ExecutorSettings
+
+__all__ = ["comparison_rows", "execute", "register", "run", "scenario_from_args", "seed_summary",
+           "sweep", "write_step_outputs"]
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -114,20 +119,19 @@ def execute(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Pa
     return summaries, text
 
 
-def sweep(sc: StepScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
-          cfg: Any) -> list[dict[str, Any]]:
-    """Summaries (main and close variant) for each seed, nothing written."""
-    from dataclasses import replace
+def seed_summary(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any) -> dict[str, Any]:
+    """Summaries (main and close variant) of the scenario's seed, nothing written."""
+    entry = {"step": fly_scenario(run_step_scenario, sc, opts, cfg).summary}
+    close = sc.close_variant()
+    if close is not None:
+        entry["step_close"] = fly_scenario(run_step_scenario, close, opts, cfg).summary
+    return entry
 
-    per_seed = []
-    for seed in seeds:
-        s = replace(sc, seed=seed)
-        entry = {"step": fly_scenario(run_step_scenario, s, opts, cfg).summary}
-        close = s.close_variant()
-        if close is not None:
-            entry["step_close"] = fly_scenario(run_step_scenario, close, opts, cfg).summary
-        per_seed.append(entry)
-    return per_seed
+
+def sweep(sc: StepScenario, seeds: Sequence[int], opts: dict[str, dict[str, Any]],
+          cfg: Any, *, settings: ExecutorSettings | None = None) -> list[dict[str, Any]]:
+    """:func:`seed_summary` for each seed, in order, on Dask per ``settings`` (default: here)."""
+    return sweep_seeds([SweepJob("step", seed_summary, sc, opts, cfg)], seeds, settings)
 
 
 def _copy_figure(args: argparse.Namespace, out: Path) -> None:
