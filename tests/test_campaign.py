@@ -53,6 +53,27 @@ def test_spec_defaults_and_json_round_trip_give_the_same_draws() -> None:
         assert make_draw(back, i).to_dict() == make_draw(spec, i).to_dict()
 
 
+CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+
+
+@pytest.mark.parametrize("name", ["campaign-safety.toml", "campaign-quick.toml",
+                                  "campaign-paper.toml"])
+def test_shipped_campaign_configs_load_and_say_what_they_claim(name) -> None:
+    spec = load_spec(CONFIGS / name)
+    assert [c.label for c in spec.controllers] == ["lbmpc", "linear"]
+    if name == "campaign-safety.toml":
+        # Every value spelled out equals the default (the file says so).
+        assert dataclasses.replace(spec, source="") == dataclasses.replace(
+            CampaignSpec(), controllers=spec.controllers)
+        assert spec.draws == 1000 and spec.duration == 20.0
+    if name == "campaign-paper.toml":
+        # The "before" picture: the first draws of the acceptance campaign, exactly.
+        acceptance = load_spec(CONFIGS / "campaign-safety.toml")
+        assert spec.draws == 200
+        for i in (0, 17, 199):
+            assert make_draw(spec, i).to_row() == make_draw(acceptance, i).to_row()
+
+
 def test_toml_errors_name_the_key(tmp_path: Path) -> None:
     cases = {
         "[campaign]\ndraws = 0\n": r"\[campaign\] draws: must lie in \[1",

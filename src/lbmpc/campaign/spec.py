@@ -303,7 +303,7 @@ FAULT_PARAMS: dict[str, dict[str, tuple[Any, float, float]]] = {
                     "ramp_probability": (0.5, 0.0, 1.0),
                     "ramp": ({"uniform": [2.0, 10.0]}, 0.0, 600.0)},
     "mass_change": {"fraction": ({"uniform": [-0.13, 0.13]}, -0.9, 2.0)},
-    "delay": {"samples": ({"integers": [1, 1]}, 1.0, 40.0)},
+    "delay": {"samples": (1, 1.0, 40.0)},
 }
 #: Default probability of each fault type per draw.
 FAULT_PROBABILITY: dict[str, float] = {"dropout": 0.12, "outlier": 0.12, "frozen": 0.12,
