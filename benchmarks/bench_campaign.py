@@ -58,10 +58,8 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import datetime as _dt
 import json
 import os
-import platform
 import statistics
 import sys
 import tempfile
@@ -70,7 +68,8 @@ from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
-BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+from _machine import BLAS_VARS, loadavg, machine_info  # this folder (on sys.path when run as a script)
+
 KINDS = ("lbmpc", "linear")
 #: "default": ``make_controller(kind)`` (the campaign's default, preset "safe");
 #: "paper": ``make_controller(kind, preset="paper")``.
@@ -132,42 +131,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 # ----------------------------------------------------------------------------- machine
-def loadavg() -> list[float]:
-    return [round(x, 2) for x in os.getloadavg()] if hasattr(os, "getloadavg") else []
-
-
-def machine_info() -> dict[str, Any]:
-    """CPU model, core count, load, versions: the context of the numbers."""
-    import numpy as np
-
-    cpu = platform.processor() or "unknown"
-    with contextlib.suppress(OSError), open("/proc/cpuinfo", encoding="utf-8") as fh:
-        for line in fh:
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    versions: dict[str, str] = {"python": platform.python_version(), "numpy": np.__version__}
-    from importlib.metadata import version
-
-    for mod in ("lbmpc", "scipy", "numba", "daqp", "dask", "distributed"):
-        with contextlib.suppress(Exception):
-            versions[mod] = version(mod)
-    try:
-        usable = len(os.sched_getaffinity(0))
-    except AttributeError:  # not Linux
-        usable = os.cpu_count() or 1
-    return {
-        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "cpu": cpu,
-        "nproc": os.cpu_count(),
-        "usable_cores": usable,
-        "platform": platform.platform(),
-        "blas_threads": {v: os.environ.get(v, "") for v in BLAS_VARS},
-        "loadavg": {"start": loadavg()},
-        "versions": versions,
-    }
-
-
 def cpu_busy_s() -> float:
     """CPU seconds the whole machine has been busy (all processes; /proc/stat), NaN elsewhere."""
     try:
@@ -945,7 +908,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         os.environ[var] = str(args.blas_threads)
     if "numpy" in sys.modules:  # pragma: no cover - e.g. imported as a module
         print("warning: numpy was imported before the BLAS thread count was set", file=sys.stderr)
-    info = machine_info()
+    info = machine_info(("lbmpc", "scipy", "numba", "daqp", "dask", "distributed"))
+    info["loadavg"] = {"start": info.pop("loadavg_start")}
     meter = OthersMeter()
     time.sleep(1.0)
     info["other_cores"] = {"before (1 s)": meter.cores()}

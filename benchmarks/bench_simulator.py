@@ -37,18 +37,16 @@ its load (both reported in the header).
 from __future__ import annotations
 
 import argparse
-import contextlib
-import datetime as _dt
 import gc
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Sequence
 from typing import Any
 
-BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+from _machine import BLAS_VARS, machine_info  # this folder (on sys.path when run as a script)
+
 TARGET_MEDIAN_US = 20.0
 
 
@@ -67,36 +65,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
                    help="value for OPENBLAS/OMP/MKL_NUM_THREADS (default 1)")
     p.add_argument("--json", metavar="PATH", default=None, help="write the results as JSON")
     return p.parse_args(argv)
-
-
-def machine_info() -> dict[str, Any]:
-    """CPU model, core count, load, versions: the context of the numbers."""
-    import numpy as np
-
-    cpu = platform.processor() or "unknown"
-    with contextlib.suppress(OSError), open("/proc/cpuinfo", encoding="utf-8") as fh:
-        for line in fh:
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    versions: dict[str, str] = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("numba", "llvmlite"):
-        try:
-            from importlib.metadata import version
-
-            versions[mod] = version(mod)
-        except Exception:
-            continue
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return {
-        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "cpu": cpu,
-        "nproc": os.cpu_count(),
-        "platform": platform.platform(),
-        "blas_threads": {v: os.environ.get(v, "") for v in BLAS_VARS},
-        "loadavg_start": [round(x, 2) for x in load],
-        "versions": versions,
-    }
 
 
 def summary_us(values: Sequence[float]) -> dict[str, float]:
@@ -230,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if "numpy" in sys.modules:  # pragma: no cover - only when imported as a module
         print("warning: numpy was imported before the BLAS thread variables were set",
               file=sys.stderr)
-    info = machine_info()
+    info = machine_info(("numba", "llvmlite"))
     steps = [time_steps(kind, args.periods, args.warmup)
              for kind in ("constant", "callable", "sampled")]
     prop = time_propagate(args.samples, args.repeats)

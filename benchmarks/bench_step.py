@@ -35,18 +35,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import datetime as _dt
 import gc
 import json
 import os
-import platform
 import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-BLAS_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+from _machine import BLAS_VARS, machine_info  # this folder (on sys.path when run as a script)
+
 KINDS = ("lbmpc", "linear")
 FORMS = ("qp", "lsq")
 HORIZONS = (5, 10, 15, 30, 60)
@@ -82,36 +81,6 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
 
 
 # ----------------------------------------------------------------------------- machine
-def machine_info() -> dict[str, Any]:
-    """CPU model, core count, load, versions: the context of the numbers."""
-    import numpy as np
-
-    cpu = platform.processor() or "unknown"
-    with contextlib.suppress(OSError), open("/proc/cpuinfo", encoding="utf-8") as fh:
-        for line in fh:
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    versions: dict[str, str] = {"python": platform.python_version(), "numpy": np.__version__}
-    for mod in ("scipy", "numba", "daqp", "quadprog", "osqp", "clarabel", "cvxpy"):
-        try:
-            from importlib.metadata import version
-
-            versions[mod] = version(mod)
-        except Exception:
-            continue
-    load = os.getloadavg() if hasattr(os, "getloadavg") else (float("nan"),) * 3
-    return {
-        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
-        "cpu": cpu,
-        "nproc": os.cpu_count(),
-        "platform": platform.platform(),
-        "blas_threads": {v: os.environ.get(v, "") for v in BLAS_VARS},
-        "loadavg_start": [round(x, 2) for x in load],
-        "versions": versions,
-    }
-
-
 @contextlib.contextmanager
 def quiet_c_stdout() -> Iterator[None]:
     """Silence output written by C code to fd 1 (OSQP prints "Polishing not needed")."""
@@ -411,7 +380,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     warmup = min(args.warmup, steps // 4)
     solvers = available_solvers() if args.solvers is None else tuple(
         s.strip() for s in args.solvers.split(",") if s.strip())
-    info = machine_info()
+    info = machine_info(("scipy", "numba", "daqp", "quadprog", "osqp", "clarabel", "cvxpy"))
     t_wall = time.perf_counter()
     runs: list[RunResult] = []
     scaling: list[RunResult] = []

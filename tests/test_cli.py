@@ -92,21 +92,13 @@ def _fake(monkeypatch, module, fail_at=None, error=ValueError):
 
     monkeypatch.setattr(module, "execute", execute)
     monkeypatch.setattr(module, "seed_summary", summarise)
-    seen = []
-    real = executor.run_batches
-
-    def spy(task, context, batches, *, settings=None, **kw):
-        seen.append((settings, len(batches)))
-        return real(task, context, batches,
-                    settings=dataclasses.replace(settings, workers=0, scheduler=None), **kw)
-
-    monkeypatch.setattr(executor, "run_batches", spy)
-    return seen
 
 
 @pytest.mark.parametrize("module", list(_SCENARIO_KEYS), ids=lambda m: m.__name__.rsplit(".")[-1])
-def test_scenario_seeds_go_through_the_executor(module, tmp_path, monkeypatch, capsys):
-    seen = _fake(monkeypatch, module)
+def test_scenario_seeds_go_through_the_executor(module, tmp_path, monkeypatch, capsys,
+                                               batches_in_process):
+    _fake(monkeypatch, module)
+    seen = batches_in_process
     command = module.__name__.rsplit(".")[-1].replace("_", "-")
     code = main([command, "--seed", "4", "--seeds", "3", "--workers", "2", "--scheduler",
                  "tcp://127.0.0.1:8786", "--out", str(tmp_path), "--no-progress"])

@@ -62,23 +62,10 @@ def _fake_scenarios(monkeypatch, fail_at=None, error=ValueError):
         monkeypatch.setattr(module, "seed_summary", summarise_for(name))
 
 
-def _record_settings(monkeypatch):
-    """Record the settings run_batches gets, then run in this process."""
-    seen = []
-    real = executor.run_batches
-
-    def spy(task, context, batches, *, settings=None, **kw):
-        seen.append((settings, len(batches)))
-        return real(task, context, batches,
-                    settings=dataclasses.replace(settings, workers=0, scheduler=None), **kw)
-
-    monkeypatch.setattr(executor, "run_batches", spy)
-    return seen
-
-
-def test_report_seeds_go_through_the_executor_with_the_cli_settings(tmp_path, monkeypatch, capsys):
+def test_report_seeds_go_through_the_executor_with_the_cli_settings(tmp_path, monkeypatch, capsys,
+                                                                    batches_in_process):
     _fake_scenarios(monkeypatch)
-    seen = _record_settings(monkeypatch)
+    seen = batches_in_process
     code = main(["report", "--out", str(tmp_path), "--seeds", "3", "--seed", "0", "--workers", "3",
                  "--scheduler", "tcp://127.0.0.1:8786", "--no-progress"])
     assert code == 0

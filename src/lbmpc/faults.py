@@ -111,7 +111,25 @@ class Fault:
 
 
 @dataclass(frozen=True)
-class Dropout(Fault):
+class _ChannelWindow(Fault):
+    """A measurement fault on some channels during ``[start, start + duration)``."""
+
+    start: float
+    duration: float
+    channels: tuple[int, ...] | None = None
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start", _time(self.start, "start"))
+        object.__setattr__(self, "duration", check_positive(self.duration, "duration"))
+        object.__setattr__(self, "channels", _channels(self.channels, "channels"))
+
+    def _active(self, t: float) -> bool:
+        """Whether the sample taken at ``t`` lies in the window (1 ns of tolerance)."""
+        return self.start - 1e-9 <= t < self.start + self.duration - 1e-9
+
+
+@dataclass(frozen=True)
+class Dropout(_ChannelWindow):
     """The channels read NaN (no measurement) during ``[start, start + duration)``.
 
     Parameters
@@ -123,17 +141,9 @@ class Dropout(Fault):
     """
 
     kind: ClassVar[str] = "dropout"
-    start: float
-    duration: float
-    channels: tuple[int, ...] | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "start", _time(self.start, "start"))
-        object.__setattr__(self, "duration", check_positive(self.duration, "duration"))
-        object.__setattr__(self, "channels", _channels(self.channels, "channels"))
 
     def measure(self, t: float, y: FloatArray, last: FloatArray | None) -> None:
-        if self.start - 1e-9 <= t < self.start + self.duration - 1e-9:
+        if self._active(t):
             if self.channels is None:
                 y[:] = np.nan
             else:
@@ -175,7 +185,7 @@ class Outlier(Fault):
 
 
 @dataclass(frozen=True)
-class FrozenSensor(Fault):
+class FrozenSensor(_ChannelWindow):
     """The channels repeat the last delivered value during ``[start, start + duration)``.
 
     Parameters
@@ -187,17 +197,9 @@ class FrozenSensor(Fault):
     """
 
     kind: ClassVar[str] = "frozen"
-    start: float
-    duration: float
-    channels: tuple[int, ...] | None = None
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "start", _time(self.start, "start"))
-        object.__setattr__(self, "duration", check_positive(self.duration, "duration"))
-        object.__setattr__(self, "channels", _channels(self.channels, "channels"))
 
     def measure(self, t: float, y: FloatArray, last: FloatArray | None) -> None:
-        if last is None or not self.start - 1e-9 <= t < self.start + self.duration - 1e-9:
+        if last is None or not self._active(t):
             return
         if self.channels is None:
             y[:] = last
