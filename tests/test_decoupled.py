@@ -291,3 +291,37 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
         ua, ub = a.step(ys[0], [1.0]), b.step(ys[1], [1.0])
         np.testing.assert_allclose(ua, ub, atol=1e-8, rtol=0)
         ys = [plants[0].step(ua), plants[1].step(ub)]
+
+
+def test_an_axis_whose_learned_model_did_not_move_is_not_refreshed() -> None:
+    """Regression for the skip in refresh_groups: a learned model that moves one axis
+    recomputes (and hands DAQP) only that axis's QP, and every group's data equal those
+    of a QP refreshed from scratch with the same model. (The closed loop against the
+    full QP, with the vertical axis never moving in the safe preset, is
+    test_closed_loop_commands_equal_the_full_qp.)"""
+    md = quad.nominal_model()
+    o = quadrotor_oracle()
+    rng = np.random.default_rng(5)
+    F, H, z = o.matrices(rng.uniform(o.beta_min, o.beta_max))
+    ABk0 = np.concatenate((md.A + F, md.B + H, (md.k + z)[:, None]), axis=1)
+    dq = make_quadrotor_controller("lbmpc")._dq
+    dq.set_learned_block(ABk0)
+    v0 = np.array(dq.hessian_versions)
+    ABk1 = ABk0.copy()
+    ABk1[1, 2] *= 1.01  # only the x1 axis (group 0) moves
+    dq.set_learned_block(ABk1)
+    assert (np.array(dq.hessian_versions) - v0).tolist() == [1, 0, 0]
+    dq.set_learned_block(ABk1)  # the same model again: nothing to do
+    assert (np.array(dq.hessian_versions) - v0).tolist() == [1, 0, 0]
+    fresh = make_quadrotor_controller("lbmpc")._dq
+    fresh.set_learned_block(ABk1)
+    np.testing.assert_array_equal(dq.hessians, fresh.hessians)
+    x_hat, _beta, sp = _random_case(rng)
+    staged = []
+    for q in (dq, fresh):
+        v = np.zeros((q.G, q.n_var_a))
+        bl, bu = np.zeros((q.G, q.r_max)), np.zeros((q.G, q.r_max))
+        q.stage(x_hat, np.r_[sp, np.zeros(7)], np.zeros(3), sp, v, bl, bu, 1e-9)
+        staged.append((v, bl, bu))
+    for a, b in zip(*staged, strict=True):
+        np.testing.assert_array_equal(a, b)

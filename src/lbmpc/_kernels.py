@@ -636,6 +636,7 @@ def _clip_states(Z: FloatArray, x_bounds: FloatArray) -> int:
 def refresh_groups(
     ABk: FloatArray, S_idx: np.ndarray, I_idx: np.ndarray, Gr: FloatArray, SQ: FloatArray,
     SP: FloatArray, H_const: FloatArray, H_out: FloatArray, SG: FloatArray, NV: FloatArray,
+    blocks: FloatArray, versions: np.ndarray,
 ) -> None:
     """The β-dependent part of the per-group condensed QPs for a learned model.
 
@@ -663,6 +664,14 @@ def refresh_groups(
         Written: the same rows of −√2 V on ``(x̂_g, 1, x_s,g)``,
         ``[S_j Tx_j | S_j t_j | −S_j]``, so that the residual of stage j is
         ``(Σ_i S_j g_{j−i} c_i + NV_j e)/√2``.
+    blocks : (G, n_p, n_p + m_a + 1)
+        Read and written: each group's learned ``[A_g | B_g | k_g]`` of the last refresh
+        (NaN before the first). A group whose block is unchanged, bit for bit, is not
+        recomputed: its outputs are still those of that block (a β that moves only
+        another axis's parameters leaves this axis's QP as it is).
+    versions : (G,) int64
+        Incremented for every group recomputed (a solver pushes a Hessian to its QP
+        only when the version moved).
 
     Notes
     -----
@@ -697,6 +706,22 @@ def refresh_groups(
             for c in range(ma):
                 Bl[r, c] = ABk[i, n + I_idx[a, c]]
             kl[r] = ABk[i, n + m]
+        same = True  # NaN (no refresh yet) never compares equal
+        for r in range(npd):
+            for c in range(npd):
+                same = same and blocks[a, r, c] == Al[r, c]
+            for c in range(ma):
+                same = same and blocks[a, r, npd + c] == Bl[r, c]
+            same = same and blocks[a, r, npd + ma] == kl[r]
+        if same:
+            continue
+        for r in range(npd):
+            for c in range(npd):
+                blocks[a, r, c] = Al[r, c]
+            for c in range(ma):
+                blocks[a, r, npd + c] = Bl[r, c]
+            blocks[a, r, npd + ma] = kl[r]
+        versions[a] += 1
         # T_j: map of x̃_j on (x̂_g, c_0, 1); T_0 = [I 0 0] (eq. 13, 14).
         T[0, :, :] = 0.0
         for r in range(npd):

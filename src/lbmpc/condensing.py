@@ -546,6 +546,8 @@ class CondensedLBMPC:
         self._k_SG = self._k_SG_flat[:size].reshape(1, 2, N + 1, m, n)
         self._k_NV = np.zeros((1, N, n, 2 * n + 1))
         self._k_H = np.zeros((1, self.n_var, self.n_var))
+        self._k_blocks = np.full((1, n, n + m + 1), np.nan)  # the kernel's last model
+        self._k_versions = np.zeros(1, dtype=np.int64)
         # W₁ state block [(j−1) n + r, i m + c] = (S_j g_{j−i})[r, c] for i < j, else 0,
         # with S_j = S_Q, and S_P on the last stage: SG[0, which, j − i, c, r].
         J = np.arange(1, N + 1)[:, None, None, None]
@@ -574,7 +576,8 @@ class CondensedLBMPC:
         if self._toeplitz:
             ABk = np.concatenate((A_l, B_l, k_l[:, None]), axis=1)
             _kernels.refresh_groups(ABk, self._k_S, self._k_I, self._k_Gr, self._k_SQ,
-                                    self._k_SP, self._k_Hc, self._k_H, self._k_SG, self._k_NV)
+                                    self._k_SP, self._k_Hc, self._k_H, self._k_SG, self._k_NV,
+                                    self._k_blocks, self._k_versions)
             np.copyto(self._H, self._k_H[0])
             Wx = self._Wx_buf
             np.take(self._k_SG_flat, self._idx_W, out=Wx, mode="clip")

@@ -199,6 +199,10 @@ class DecoupledQP:
         # State rows of √2 W₁ and of −√2 V on (x̂_g, 1, x_s,g), per stage (refreshed).
         self._SG = np.zeros((G, 2, N + 1, ma, npd))
         self._NV = np.zeros((G, N, npd, 2 * npd + 1))
+        # Each group's learned block of the last refresh (NaN: none yet), and how often
+        # each group's Hessian changed: a solver pushes H only for the groups that moved.
+        self._blocks = np.full((G, npd, npd + ma + 1), np.nan)
+        self._hessian_versions = np.zeros(G, dtype=np.int64)
         S_idx = np.full((G, npd), -1, dtype=np.int64)
         I_idx = np.empty((G, ma), dtype=np.int64)
         T_idx = np.empty((G, nta), dtype=np.int64)
@@ -277,13 +281,22 @@ class DecoupledQP:
         """
         self._ABk = np.ascontiguousarray(ABk, dtype=np.float64)
         _k.refresh_groups(self._ABk, self._S_idx, self._I_idx, self._Gr, self._SQ, self._SP,
-                          self._H_const, self._H, self._SG, self._NV)
+                          self._H_const, self._H, self._SG, self._NV, self._blocks,
+                          self._hessian_versions)
         self.have_model = True
 
     @property
     def hessians(self) -> FloatArray:
         """Per-group Hessians, (G, nv, nv)."""
         return self._H
+
+    @property
+    def hessian_versions(self) -> np.ndarray:
+        """How many times each group's Hessian was recomputed (G,), a read-only view:
+        a solver that saw version v of group g need not take its Hessian again."""
+        view = self._hessian_versions.view()
+        view.setflags(write=False)
+        return view
 
     # ------------------------------------------------------------------ per step
     def stage(
@@ -339,6 +352,8 @@ class DecoupledDAQP:
             self._views.append((dq.hessians[a], self.v[a], np.ascontiguousarray(dq.U_b[a, :ra]),
                                 self.bupper[a, :ra], self.blower[a, :ra]))
         self._models: list[Any] = []
+        # The Hessian versions the models were set up with (update() pushes newer ones).
+        self._hessian_seen = np.array(dq.hessian_versions)
         for H, v, U, bu, bl in self._views:
             mdl = daqp.Model()
             if self._settings:
@@ -359,10 +374,20 @@ class DecoupledDAQP:
         self._y_inv = y_inv
 
     def update(self, hessian: bool) -> None:
-        """Push :attr:`v`, the bounds and (if ``hessian``) the Hessians to DAQP."""
-        for mdl, (H, vg, _U, bu, bl) in zip(self._models, self._views, strict=True):
-            if hessian:
+        """Push :attr:`v`, the bounds and (if ``hessian``) the Hessians to DAQP.
+
+        A group's Hessian is pushed only if it changed since this solver last took it
+        (:attr:`DecoupledQP.hessian_versions`): DAQP refactors the group's QP on every
+        new Hessian, and a learned model that moves one axis leaves the others as
+        they are.
+        """
+        versions = self.dq.hessian_versions
+        seen = self._hessian_seen
+        for a, (mdl, (H, vg, _U, bu, bl)) in enumerate(zip(self._models, self._views,
+                                                            strict=True)):
+            if hessian and versions[a] != seen[a]:
                 flag = mdl.update(H=H, f=vg, bupper=bu, blower=bl)
+                seen[a] = versions[a]
             else:
                 flag = mdl.update(f=vg, bupper=bu, blower=bl)
             if flag is not None and flag < 0:

@@ -444,6 +444,9 @@ class DualEKF:
         self._oracle = oracle
         self._tuning = tuning
         self._disturbance = disturbance
+        # Where d̂ sits in the input vector (input_disturbance runs every period).
+        self._disturbance_inputs = (np.zeros(0, dtype=np.intp) if disturbance is None
+                                    else np.array(disturbance.inputs, dtype=np.intp))
         aug = model if disturbance is None else disturbance.augment(model)
         self._K = frozen_array(as_matrix(K_hat, "K_hat", na, ny))
         if tuning.Xi.shape != (ny, ny):
@@ -566,7 +569,7 @@ class DualEKF:
         """The disturbance estimate as an input-space vector (m,): ``u_eff = u + this``."""
         out = np.zeros(self._m)
         if self._disturbance is not None:
-            out[list(self._disturbance.inputs)] = self._Z[self._n : self._na, 0]
+            out[self._disturbance_inputs] = self._Z[self._n : self._na, 0]
         return out
 
     @property

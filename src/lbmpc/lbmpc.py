@@ -1166,8 +1166,7 @@ class LBMPCController:
             return np.zeros(self.m)
         try:
             d = self.estimator.input_disturbance  # type: ignore[attr-defined]
-            if not (isinstance(d, np.ndarray) and d.dtype == np.float64 and d.flags.writeable
-                    and d.flags.c_contiguous) or not self._trusted_beta:
+            if not (self._trusted_beta and type(d) is np.ndarray and d.dtype == np.float64):
                 d = np.array(d, dtype=np.float64)  # a private copy (DualEKF's is fresh)
         except Exception:
             return np.zeros(self.m)
@@ -1189,8 +1188,9 @@ class LBMPCController:
         if self._input_limits is not None and _all_finite(x_hat):
             try:
                 a, b = self._input_limits(x_hat, d)
-                a = np.array(a, dtype=np.float64)  # fresh C arrays: one kernel specialisation
-                b = np.array(b, dtype=np.float64)
+                # C float arrays (one kernel specialisation); only read, so not copied.
+                a = np.ascontiguousarray(a, dtype=np.float64)
+                b = np.ascontiguousarray(b, dtype=np.float64)
                 if a.shape == (self.m,) and b.shape == (self.m,):
                     llo, lhi = a, b
             except Exception:  # a failing limit policy must not stop the loop: U's box
