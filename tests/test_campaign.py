@@ -23,6 +23,7 @@ from lbmpc.campaign.engine import (
     trajectory_path,
 )
 from lbmpc.campaign.executor import ExecutorSettings
+from lbmpc.campaign.flight import DRAW_COLUMNS as DRAW_COLUMNS_FOR_TEST
 from lbmpc.campaign.flight import RESULT_COLUMNS, TIMING_COLUMNS, fly
 from lbmpc.campaign.report import summarise, wilson_interval, write_report
 from lbmpc.campaign.spec import CampaignSpec, load_spec
@@ -351,4 +352,86 @@ def test_unreachable_scheduler_is_a_clear_error_within_seconds(tmp_path: Path) -
     t0 = time.monotonic()
     code = main(["campaign", "run", str(cfg), "--out", str(tmp_path / "s"), "--scheduler",
                  f"tcp://127.0.0.1:{port}", "--no-progress"])
-    assert code == 2 and time.monotonic() - t0 < 15
+    # The command first builds the controllers (a bad option is an error before anything
+    # runs; ~1-2 s), then gives up on the scheduler after 10 s.
+    assert code == 2 and time.monotonic() - t0 < 20
+    # Nothing was flown: no store is left behind, the same command can run again.
+    assert not (tmp_path / "s" / "campaign.sqlite").exists()
+
+
+FAILING = """[campaign]
+draws = 1
+duration = 8.0
+controllers = ["linear"]
+[controllers.linear]
+kind = "linear"
+preset = "paper"
+[setpoints]
+patterns = {diagonal = 1.0}
+[faults]
+window = [2.0, 6.0]
+[faults.outlier]
+probability = 1.0
+size = 1.0
+[faults.frozen]
+probability = 1.0
+duration = 0.5
+"""
+
+
+def test_run_and_report_exit_1_when_a_safety_criterion_fails(tmp_path: Path, capsys) -> None:
+    """Regression: `campaign run` exited 0 on a campaign whose criteria failed (the paper's
+    formulation under a 1 m outlier and a frozen sensor touches the ground)."""
+    from lbmpc.cli import main
+
+    cfg = tmp_path / "f.toml"
+    cfg.write_text(FAILING)
+    out = tmp_path / "f"
+    assert main(["campaign", "run", str(cfg), "--out", str(out), "--workers", "0",
+                 "--no-progress"]) == 1
+    captured = capsys.readouterr()
+    assert "FAIL" in captured.out and "a safety criterion failed" in captured.err
+    assert main(["campaign", "report", str(out)]) == 1
+
+
+def test_a_bad_controller_option_is_refused_before_anything_runs(tmp_path: Path, capsys) -> None:
+    from lbmpc.cli import main
+
+    for bad in ('preset = "bogus"', "horizon = -3"):
+        cfg = tmp_path / "c.toml"
+        cfg.write_text(f'[campaign]\ndraws = 1\nduration = 1.0\n[controllers.lbmpc]\n'
+                       f'kind = "lbmpc"\n{bad}\n')
+        out = tmp_path / "c"
+        assert main(["campaign", "run", str(cfg), "--out", str(out), "--workers", "0",
+                     "--no-progress"]) == 2
+        err = capsys.readouterr().err
+        assert "controllers.lbmpc" in err and "Traceback" not in err
+        assert not (out / "campaign.sqlite").exists()
+
+
+def test_an_out_that_is_a_file_and_an_empty_store_are_clear(tmp_path: Path, capsys) -> None:
+    from lbmpc.cli import main
+
+    cfg = tmp_path / "q.toml"
+    cfg.write_text("[campaign]\ndraws = 1\nduration = 1.0\n")
+    (tmp_path / "file").write_text("not a folder")
+    assert main(["campaign", "run", str(cfg), "--out", str(tmp_path / "file"), "--workers",
+                 "0", "--no-progress"]) == 2
+    assert "is a file" in capsys.readouterr().err
+    # A store with no flight yet (Ctrl-C before the first batch): a report, not a crash,
+    # and not a verdict.
+    spec = load_spec(cfg)
+    CampaignStore.create(tmp_path / "e", spec_json=spec.to_json(), spec_hash=spec.digest,
+                         meta={}, draw_columns=DRAW_COLUMNS_FOR_TEST,
+                         result_columns=RESULT_COLUMNS).close()
+    assert main(["campaign", "report", str(tmp_path / "e")]) == 1
+    assert "incomplete: 0 of 2 flights" in capsys.readouterr().out
+    assert (tmp_path / "e" / "report.md").is_file()
+
+
+@pytest.mark.parametrize(("field", "value"), [("duration", float("nan")), ("duration", -1.0),
+                                              ("batch_size", 0), ("draws", "x"),
+                                              ("draws", 2.5), ("controllers", ("lbmpc",))])
+def test_a_spec_built_in_python_is_checked_like_a_toml_file(field, value) -> None:
+    with pytest.raises(ConfigError, match=field):
+        CampaignSpec(**{field: value})

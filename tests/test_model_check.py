@@ -326,6 +326,14 @@ def test_cli_bad_arguments_exit_2(argv, capsys):
     assert "error" in capsys.readouterr().err
 
 
+def test_cli_out_that_is_a_file_is_refused_before_sampling(tmp_path, capsys, monkeypatch):
+    (tmp_path / "f").write_text("x")
+    monkeypatch.setattr("lbmpc.model_check.quadrotor_model_check",
+                        lambda *a, **k: pytest.fail("sampled before checking --out"))
+    assert cli.main(["check-model", "--quick", "--out", str(tmp_path / "f")]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
 def test_cli_unparsable_number_exits_2():
     with pytest.raises(SystemExit) as exc:
         cli.main(["check-model", "--samples", "many"])

@@ -86,6 +86,20 @@ def build_controller(spec: CampaignSpec, label: str) -> Any:
     return make_controller(c.kind, **c.options)
 
 
+def check_controllers(spec: CampaignSpec) -> None:
+    """Build every controller of ``spec`` once: a bad option value (``preset = "bogus"``,
+    ``horizon = -3``) is a :class:`~lbmpc.config.ConfigError` naming its TOML key here,
+    before a store exists or a worker starts, instead of a failure in every batch."""
+    from lbmpc.config import ConfigError
+
+    for c in spec.controllers:
+        try:
+            build_controller(spec, c.label)
+        except Exception as exc:  # whatever the factory refuses, named by its key
+            raise ConfigError(f"{spec.source or 'campaign'}: controllers.{c.label}: "
+                              f"{type(exc).__name__}: {exc}") from exc
+
+
 def _controller(spec: CampaignSpec, label: str, cache: dict[Any, Any]) -> Any:
     key = ("controller", label)
     if key not in cache:
@@ -211,6 +225,8 @@ def run_campaign(spec: CampaignSpec, folder: str | Path, *,
     """
     folder = Path(folder)
     settings = settings or ExecutorSettings()
+    if folder.exists() and not folder.is_dir():
+        raise NotADirectoryError(f"the campaign folder {folder} is a file: choose another --out")
     if (folder / STORE_FILENAME).exists() and not overwrite:
         try:
             with CampaignStore.open(folder) as old:
@@ -231,6 +247,7 @@ def run_campaign(spec: CampaignSpec, folder: str | Path, *,
         shutil.rmtree(folder / TRAJECTORY_DIR)
     from lbmpc import __version__
 
+    check_controllers(spec)
     meta = {"lbmpc_version": __version__, "created": _dt.datetime.now(_dt.UTC).isoformat(),
             "command": command, "source": spec.source}
     store = CampaignStore.create(folder, spec_json=spec.to_json(), spec_hash=spec.digest,
@@ -239,6 +256,15 @@ def run_campaign(spec: CampaignSpec, folder: str | Path, *,
     try:
         before, report = _execute(store, spec, settings, on_batch)
         n_done = len(store.done())
+    except Exception:
+        # Nothing flown (e.g. the scheduler is unreachable): leave no store behind, so
+        # that the same command can simply be run again. Ctrl-C keeps it (resume).
+        empty = not store.closed and not store.done()
+        store.close()
+        if empty:
+            for suffix in ("", "-wal", "-shm", "-journal"):
+                (folder / (STORE_FILENAME + suffix)).unlink(missing_ok=True)
+        raise
     finally:
         store.close()
     return CampaignRun(folder, spec.draws * len(spec.labels), before, n_done, report)
@@ -257,7 +283,9 @@ def resume_campaign(folder: str | Path, *, settings: ExecutorSettings | None = N
     try:
         if spec is not None and spec.digest != stored.digest:
             raise ValueError(f"the spec given differs from the one of {folder} (a resumed "
-                             "campaign must fly the same draws); start a new campaign instead")
+                             "campaign must fly the same draws; one started with --quick "
+                             "keeps only its quick draws: resume it without --config); start "
+                             "a new campaign instead")
         before, report = _execute(store, stored, settings or ExecutorSettings(), on_batch)
         n_done = len(store.done())
     finally:

@@ -278,7 +278,8 @@ def _figures(s: CampaignSummary) -> dict[str, bytes]:
         allv = allv[np.isfinite(allv)]
         if log:
             lo = max(float(np.min(allv[allv > 0])) if np.any(allv > 0) else 1e-4, 1e-5)
-            bins = np.logspace(np.log10(lo), np.log10(max(float(allv.max()), lo * 10)), 40)
+            top = float(allv.max()) if allv.size else 0.0  # no flight yet: empty axes
+            bins = np.logspace(np.log10(lo), np.log10(max(top, lo * 10)), 40)
             ax.set_xscale("log")
         else:
             bins = np.linspace(float(allv.min()) if allv.size else 0.0,

@@ -336,8 +336,23 @@ class CampaignSpec:
     source: str = ""
 
     def __post_init__(self) -> None:
-        if self.draws < 1:
-            raise ConfigError(f"{self.source or 'campaign'}: draws must be >= 1, got {self.draws}")
+        where = self.source or "campaign"
+
+        def integer(name: str, value: Any, low: int) -> None:
+            if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < low:
+                raise ConfigError(f"{where}: {name} must be an integer >= {low}, got {value!r}")
+
+        integer("draws", self.draws, 1)
+        integer("batch_size", self.batch_size, 1)
+        integer("seed", self.seed, 0)
+        if (isinstance(self.duration, bool) or not isinstance(self.duration, int | float)
+                or not math.isfinite(self.duration) or self.duration <= 0):
+            raise ConfigError(f"{where}: duration must be a finite number of seconds > 0, "
+                              f"got {self.duration!r}")
+        if not isinstance(self.controllers, tuple) or not all(
+                isinstance(c, ControllerSpec) for c in self.controllers):
+            raise ConfigError(f"{where}: controllers must be a tuple of ControllerSpec, got "
+                              f"{self.controllers!r}")
         if not self.controllers:
             raise ConfigError(f"{self.source or 'campaign'}: no controllers to fly")
         labels = [c.label for c in self.controllers]

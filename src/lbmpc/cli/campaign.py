@@ -1,10 +1,10 @@
 """``lbmpc campaign``: randomised Monte-Carlo campaigns on Dask, stored in SQLite.
 
 Subcommands: ``run CONFIG.toml --out DIR``, ``resume DIR``, ``report DIR``,
-``replay DIR RUN_ID --controller LABEL``. Exit codes: 0 done (and, for ``run`` and
-``resume``, every flight stored), 1 some batches failed (resume to retry them) or,
-for ``report``, a safety criterion failed, 2 bad input, 130 interrupted (Ctrl-C;
-what finished is stored).
+``replay DIR RUN_ID --controller LABEL``. Exit codes: 0 done, every flight stored and
+every safety criterion holding; 1 some batches failed (resume to retry them), a safety
+criterion failed, or (``report``) the campaign is incomplete; 2 bad input; 130
+interrupted (Ctrl-C; what finished is stored).
 """
 
 from __future__ import annotations
@@ -107,6 +107,7 @@ def _finish(run_: Any) -> int:
     if ex.n_failed:
         print(f"{ex.n_failed} batch(es) failed; the first:\n{ex.failures[0][1]}", file=sys.stderr)
         print(f"retry them with `lbmpc campaign resume {run_.folder}`", file=sys.stderr)
+    criteria_ok = True
     if run_.complete:
         from lbmpc.campaign.report import summarise, write_report
 
@@ -114,7 +115,14 @@ def _finish(run_: Any) -> int:
         written = write_report(summary)
         _print_criteria(summary)
         print(f"report: {[str(p) for p in written if p.suffix in ('.md', '.html')]}")
-    return 0 if run_.complete and not ex.n_failed else 1
+        criteria_ok = _criteria_hold(summary)
+        if not criteria_ok:
+            print("a safety criterion failed (see the report)", file=sys.stderr)
+    return 0 if run_.complete and not ex.n_failed and criteria_ok else 1
+
+
+def _criteria_hold(summary: Any) -> bool:
+    return all(all(c.passed.values()) for c in summary.criteria)
 
 
 def _interrupted(folder: Path) -> int:
@@ -170,10 +178,10 @@ def _report(args: argparse.Namespace) -> int:
     _print_criteria(summary)
     if not summary.complete:
         print(f"(incomplete: {summary.n_flights_done} of "
-              f"{summary.n_draws_total * len(summary.controllers)} flights)")
+              f"{summary.n_draws_total * len(summary.controllers)} flights; the criteria "
+              "are not a verdict until every flight is stored)")
     print(f"wrote {', '.join(str(p) for p in written if p.suffix in ('.md', '.html', '.json'))}")
-    ok = all(all(c.passed.values()) for c in summary.criteria)
-    return 0 if ok else 1
+    return 0 if _criteria_hold(summary) and summary.complete else 1
 
 
 def _replay(args: argparse.Namespace) -> int:

@@ -164,6 +164,14 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
     if args.n_truths < 1:
         raise ValueError(f"--n-truths must be >= 1, got {args.n_truths}")
+    if args.out is not None:  # before the sampling, which takes a while
+        out = Path(args.out)
+        if out.exists() and not out.is_dir():
+            raise ValueError(f"--out {out} is a file, expected a folder")
+        try:
+            out.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ValueError(f"--out {out}: cannot create the folder ({exc.strerror})") from exc
 
 
 # --------------------------------------------------------------------------------- run

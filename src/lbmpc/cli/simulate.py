@@ -25,6 +25,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--scenario", default="hover", choices=("hover", "step"))
     p.add_argument("--setpoint", nargs=3, type=float, default=(0.0, 0.0, 1.0),
                    metavar=("X1", "X2", "X3"), help="hover set point [m] (hover scenario)")
+    p.add_argument("--preset", default="safe", choices=("safe", "paper"),
+                   help="safe (default): the project's safety features; paper: the paper's "
+                   "formulation (for lqr: no measurement screen beyond non-finite values)")
     p.set_defaults(func=run)
 
 
@@ -36,7 +39,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         schedule = step_manoeuvre(repeats=max(1, int((duration - 3.0) // 7.0)))
         x0 = hover_state(-1.0, 0.0, 1.0)
-    ctrl = quad.make_controller(args.controller)
+    if args.controller == "lqr":
+        ctrl = quad.make_controller("lqr", robust_estimator=args.preset == "safe")
+    else:
+        ctrl = quad.make_controller(args.controller, preset=args.preset)
     runs = run_runs({args.controller: ctrl}, schedule, duration, x0, seed=args.seed,
                     progress=lambda label: ProgressBar(label, enabled=not args.no_progress))
     traj = runs[args.controller]
