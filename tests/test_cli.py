@@ -164,3 +164,12 @@ def test_seeds_must_be_a_positive_integer(value, capsys) -> None:
         main(["hover", "--seeds", value])
     assert exc.value.code == 2
     assert "--seeds" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("command", [["simulate"], ["step"]])
+def test_a_run_shorter_than_one_period_is_a_clear_error(command, tmp_path, capsys):
+    """Regression: `lbmpc simulate --duration 0.01` ended in an IndexError traceback."""
+    assert main([*command, "--duration", "0.01", "--out", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "at least one control period" in err or "duration" in err
+    assert "Traceback" not in err

@@ -362,6 +362,9 @@ def run_closed_loop(
     check_positive(duration, "duration")
     dt = float(plant.dt)
     steps = round(duration / dt)
+    if steps < 1:  # an empty trajectory has nothing to save, plot or summarise
+        raise ValueError(f"duration must be at least one control period ({dt:g} s), "
+                         f"got {duration!r}")
     y = plant.reset(x0, seed=seed)
     controller.reset(y)
     n_sp = schedule.values.shape[1]
