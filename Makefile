@@ -1,31 +1,77 @@
 # Two entry points: `make demo` and `make test`. Each creates .venv if missing.
-PYTHON ?= python3.11
+# `make demo` installs what the demo needs (the base dependencies, `pip install -e .`);
+# `make test` also the extras (`pip install -e ".[solvers,dev]"`). One stamp file each.
+#
+# The interpreter that creates .venv: PYTHON=/path/to/python to choose it, else the first
+# of python3.13, python3.12, python3.11, python3 that is Python >= 3.11.
+PYTHON_CANDIDATES := python3.13 python3.12 python3.11 python3
+ifndef PYTHON
+PYTHON := $(shell for p in $(PYTHON_CANDIDATES); do \
+	if command -v $$p >/dev/null 2>&1 && \
+		$$p -c 'import sys; raise SystemExit(sys.version_info < (3, 11))' 2>/dev/null; then \
+		echo $$p; break; fi; done)
+endif
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
+BASE_STAMP := $(VENV)/.installed-base
+DEV_STAMP := $(VENV)/.installed-dev
 
-.PHONY: demo test lint bench clean figures
+.PHONY: demo test lint bench clean figures screenshot
 
 $(BIN)/python:
+	@if [ -z "$(PYTHON)" ]; then \
+		echo "make: no Python >= 3.11 found (tried $(PYTHON_CANDIDATES)); install one, or pass PYTHON=/path/to/python3.11" >&2; \
+		exit 1; fi
+	@$(PYTHON) -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "make: PYTHON=$(PYTHON) is Python %d.%d; lbmpc needs 3.11 or newer" % sys.version_info[:2])'
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 
-$(STAMP): $(BIN)/python pyproject.toml
+$(BASE_STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e .
+	touch $(BASE_STAMP)
+
+$(DEV_STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[solvers,dev]"
-	touch $(STAMP)
+	touch $(DEV_STAMP) $(BASE_STAMP)
 
-demo: $(STAMP)
-	$(BIN)/lbmpc demo
+# --overwrite: `make demo` again replaces results/demo (a plain `lbmpc demo` refuses to).
+demo: $(BASE_STAMP)
+	$(BIN)/lbmpc demo --overwrite
 
-lint: $(STAMP)
+lint: $(DEV_STAMP)
 	$(BIN)/ruff check src tests benchmarks
 	$(BIN)/mypy
 
 test: lint
 	$(BIN)/python -m pytest -n 2 -q
 
-bench: $(STAMP)
+bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/bench_step.py
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache
+
+# Screenshot of the report in headless Chromium (REPORT=... SHOT=... to choose the files);
+# without Chromium it says so and does nothing.
+screenshot:
+	@report="$(or $(REPORT),results/report/report.html)"; \
+	shot="$(or $(SHOT),$$(dirname "$$report")/report.png)"; \
+	chrome=""; \
+	if [ -x /usr/bin/chromium ]; then chrome=/usr/bin/chromium; \
+	else chrome="$$(command -v chromium || true)"; fi; \
+	if [ -z "$$chrome" ]; then \
+		echo "make screenshot: Chromium is not installed (no /usr/bin/chromium, no chromium on PATH); no screenshot taken"; \
+		exit 0; \
+	fi; \
+	if [ ! -f "$$report" ]; then \
+		echo "make screenshot: $$report not found; write it first (lbmpc report) or pass REPORT=path/to/report.html" >&2; \
+		exit 1; \
+	fi; \
+	profile="$$(mktemp -d)"; \
+	"$$chrome" --headless --no-sandbox --disable-gpu --disable-background-networking \
+		--disable-component-update --no-first-run --disable-sync --user-data-dir="$$profile" \
+		--screenshot="$$(realpath -m "$$shot")" --window-size=1280,4000 \
+		"file://$$(realpath "$$report")"; \
+	status=$$?; rm -rf "$$profile"; \
+	if [ $$status -ne 0 ]; then echo "make screenshot: Chromium failed (exit $$status)" >&2; exit $$status; fi; \
+	echo "make screenshot: wrote $$shot"

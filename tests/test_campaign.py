@@ -329,6 +329,10 @@ def test_report_and_cli(tmp_path: Path) -> None:
     assert {r["class"] for r in s.table} >= {"all", "none"}
     write_report(s, tmp_path / "elsewhere")
     assert (tmp_path / "elsewhere" / "report.html").is_file()
+    # Regression: the HTML template (report.html.j2) was not autoescaped.
+    odd = dataclasses.replace(s, folder=tmp_path / "<b>odd</b>")
+    page = (write_report(odd, tmp_path / "escaped") and tmp_path / "escaped" / "report.html")
+    assert "&lt;b&gt;odd&lt;/b&gt;" in page.read_text() and "<b>odd</b>" not in page.read_text()
     assert main(["campaign", "run", str(cfg), "--out", str(out), "--workers", "0"]) == 2
     assert main(["campaign", "replay", str(out), "1", "--controller", "linear"]) == 0
     assert (out / "replay" / "draw_000001_linear" / "trajectory.csv").is_file()

@@ -43,7 +43,7 @@ def test_simulate_hover(tmp_path, capsys):
     code = main(["simulate", "--duration", "2", "--out", str(tmp_path), "--no-progress",
                  "--setpoint", "0.5", "0", "1.2"])
     assert code == 0
-    traj = Trajectory.load_npz(tmp_path / "trajectory.npz")
+    traj = Trajectory.load_npz(tmp_path / "trajectory_lqr.npz")  # the same name in every command
     assert len(traj) == 80
     np.testing.assert_allclose(traj.setpoint[0], [0.5, 0.0, 1.2])
 
@@ -51,7 +51,7 @@ def test_simulate_hover(tmp_path, capsys):
 def test_bad_option_value_is_a_clean_error(tmp_path, capsys):
     code = main(["simulate", "--duration", "-1", "--out", str(tmp_path), "--no-progress"])
     assert code == 2
-    assert "duration must be finite and > 0" in capsys.readouterr().err
+    assert "--duration must be at least one control period" in capsys.readouterr().err
 
 
 # ----------------------------------------------------------------------------- --seeds N

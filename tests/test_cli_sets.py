@@ -34,6 +34,9 @@ def test_sets_cli_reports_rows_and_emptiness(tmp_path, capsys):
     assert "status: empty" in out  # Ω(D) at α = 1
     assert "x1: F∞ ±3.321" in out and "> X" in out and "> U" in out
     assert "iteration cap" in out  # the capped Ω(0.2 D)
+    from lbmpc.outputs import read_manifest
+
+    assert read_manifest(tmp_path).status == "complete"
     data = np.load(tmp_path / "sets.npz")
     assert data["X_minus_D_F"].shape == (20, 10)
     assert data["omega_F"].shape == (72, 13)
@@ -44,4 +47,12 @@ def test_sets_cli_reports_rows_and_emptiness(tmp_path, capsys):
 def test_sets_cli_rejects_bad_options(capsys):
     assert run_cli(["--lam", "1.5"]) == 2
     assert run_cli(["--alpha", "0"]) == 2
-    assert "error" in capsys.readouterr().out
+    err = capsys.readouterr().err  # errors go to stderr, one line each, naming the flag
+    assert "lbmpc sets: error: --lam must lie in (0, 1]" in err
+    assert "lbmpc sets: error: --alpha must lie in (0, 1]" in err
+
+
+def test_sets_cli_checks_out_before_computing(tmp_path, capsys):
+    (tmp_path / "f").write_text("x")
+    assert run_cli(["--save", "--out", str(tmp_path / "f")]) == 2
+    assert "is a file, not a folder" in capsys.readouterr().err

@@ -13,14 +13,14 @@ from lbmpc.condensing import (
     nominal_prediction,
     psd_sqrt,
 )
-from lbmpc.model import dlqr
+from lbmpc.model import dlqr_paper
 
 
 def _random_system(rng: np.random.Generator, n: int = 4, m: int = 2):
     A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
     B = rng.standard_normal((n, m))
     k = 0.1 * rng.standard_normal(n)
-    K, P = dlqr(A, B, np.eye(n), np.eye(m))
+    K, P = dlqr_paper(A, B, np.eye(n), np.eye(m))
     return A, B, k, K, P
 
 
@@ -96,8 +96,8 @@ def _condensed(rng: np.random.Generator, N: int = 6, eps: float = 1e-2):
     A, B, k, K, P = _random_system(rng, n, m)
     Q = np.diag(rng.uniform(0.5, 2.0, n))
     R = np.diag(rng.uniform(0.5, 2.0, m))
-    _, P = dlqr(A, B, Q, R)
-    K, _ = dlqr(A, B, Q, R)
+    _, P = dlqr_paper(A, B, Q, R)
+    K, _ = dlqr_paper(A, B, Q, R)
     b = ConstraintBuilder(n, m, nt, N)
     for i in range(1, N + 1):
         b.state(i, np.eye(n), -5 * np.ones(n), 5 * np.ones(n), "X")

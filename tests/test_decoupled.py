@@ -174,7 +174,7 @@ def _two_axis_controller() -> LBMPCController:
 
     from lbmpc.dual_ekf import DualEKF, EKFTuning
     from lbmpc.lbmpc import lbmpc_parameters
-    from lbmpc.model import LinearAffineModel, dlqr, steady_state_parametrization
+    from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
     from lbmpc.observer import observer_gain
     from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.sets import Box, Polytope
@@ -187,7 +187,7 @@ def _two_axis_controller() -> LBMPCController:
     model = LinearAffineModel(A, B, C, np.array([0.0, 0.01, 0.0, -0.02]), dt)
     steady = steady_state_parametrization(model, theta_outputs=(0, 1))
     Qs, Rs = [np.diag([1.0, 0.1]), np.diag([2.0, 0.3])], [np.eye(1), 3.0 * np.eye(1)]
-    gains = [dlqr(A1, B1, q, r) for q, r in zip(Qs, Rs, strict=True)]
+    gains = [dlqr_paper(A1, B1, q, r) for q, r in zip(Qs, Rs, strict=True)]
     K = block_diag(*[g[0] for g in gains])
     P = block_diag(*[g[1] for g in gains])
     params = lbmpc_parameters(
@@ -240,7 +240,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     full QP solved through numpy and DAQPSolver."""
     from lbmpc.dual_ekf import DualEKF, EKFTuning
     from lbmpc.lbmpc import lbmpc_parameters
-    from lbmpc.model import LinearAffineModel, dlqr, steady_state_parametrization
+    from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
     from lbmpc.observer import observer_gain
     from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.plants import LinearAffinePlant
@@ -253,7 +253,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
                                   np.zeros(2), dt)
         steady = steady_state_parametrization(model, theta_outputs=(0,))
         Q, R = np.diag([10.0, 1.0]), np.array([[0.1]])
-        K, P = dlqr(model.A, model.B, Q, R)
+        K, P = dlqr_paper(model.A, model.B, Q, R)
         params = lbmpc_parameters(
             model, steady, Q=Q, R=R, K=K, P=P, K_bar=K, horizon=horizon,
             X=Polytope.from_bounds([-2.0, -1.5], [2.0, 1.5]),

@@ -15,7 +15,7 @@ from lbmpc.dual_ekf import (
     observer_gain,
     quadrotor_ekf_tuning,
 )
-from lbmpc.model import LinearAffineModel, dlqr
+from lbmpc.model import LinearAffineModel, dlqr_paper
 from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter, quadrotor_oracle
 from lbmpc.quadrotor import HOVER_THRUST, MULT_PREDICTION, Q, R, nominal_model, observer_gain_quadrotor
 
@@ -39,7 +39,7 @@ def simulate(ekf: DualEKF, beta_true: np.ndarray, n_steps: int, noise: float,
     Returns the β estimates, the state estimation errors and the true states.
     """
     rng = np.random.default_rng(seed)
-    K, _ = dlqr(MODEL.A, MODEL.B, Q, MULT_PREDICTION * R)
+    K, _ = dlqr_paper(MODEL.A, MODEL.B, Q, MULT_PREDICTION * R)
     F, H, z = ORACLE.matrices(beta_true)
     x = np.zeros(10)
     x[8] = 1.0

@@ -22,7 +22,7 @@ from lbmpc.invariant import (
     tighten_by_disturbance,
     tube_tightening,
 )
-from lbmpc.model import dlqr
+from lbmpc.model import dlqr_paper
 from lbmpc.sets import Box, EmptySetError, Polytope, support
 
 # --------------------------------------------------------------------------- fixtures
@@ -44,7 +44,7 @@ def double_integrator():
     A = np.array([[1.0, 1.0], [0.0, 1.0]])
     B = np.array([[0.5], [1.0]])
     model = SimpleNamespace(A=A, B=B, k=np.zeros(2))
-    K, _ = dlqr(A, B, np.eye(2), np.array([[10.0]]))
+    K, _ = dlqr_paper(A, B, np.eye(2), np.array([[10.0]]))
     steady = SimpleNamespace(
         Lambda=np.array([[1.0], [0.0]]), Psi=np.zeros((1, 1)), x0=np.zeros(2), u0=np.zeros(1)
     )
@@ -369,8 +369,9 @@ def test_quadrotor_vertical_axis_invariance():
     Uv = Polytope.from_bounds(quad.U_LOWER[[2]], quad.U_UPPER[[2]])
     Dv_set = Box(Da.lower[s], Da.upper[s])
     Kv = Kb[np.ix_([2], s)]
-    # It converges in about 190 iterations (~40 s); a loaded CI machine must not turn the
-    # default 120 s wall-clock cap into a failure (the iteration cap still holds).
+    # It converges in about 190 iterations (~1 s; ~40 s with method="reference"); a loaded
+    # CI machine must not turn the default 120 s wall-clock cap into a failure (the
+    # iteration cap still holds).
     res = maximal_invariant_set(sub, Kv, Xv, Uv, Dv_set, sst, max_seconds=3600.0)
     assert res.status is InvariantSetStatus.CONVERGED
     vert = res.polytope
@@ -379,3 +380,65 @@ def test_quadrotor_vertical_axis_invariance():
     assert pts.shape[0] > 20
     assert_successors_inside(vert, dyn, Dv_set, pts)
     assert vert.is_subset(outer_approximation(sub, Kv, Xv, Uv, Dv_set, sst))
+
+
+# --------------------------------------------------------------------------- lazy vs reference
+
+
+def quad_axis(k: int):
+    """The sets of quadrotor axis ``k`` alone (k = 0, 1: horizontal, 5-D; k = 2: vertical, 3-D)."""
+    model, Kb, _, _, D, steady = quad_sets()
+    s, i, t = list(quad.AXES[k]), [quad.AXIS_INPUTS[k]], [k]
+    sub = SimpleNamespace(A=model.A[np.ix_(s, s)], B=model.B[np.ix_(s, i)], k=model.k[s])
+    sst = SimpleNamespace(
+        Lambda=steady.Lambda[np.ix_(s, t)], Psi=steady.Psi[np.ix_(i, t)], x0=steady.x0[s],
+        u0=steady.u0[i],
+    )
+    X = Polytope.from_bounds(quad.X_LOWER[s], quad.X_UPPER[s])
+    U = Polytope.from_bounds(quad.U_LOWER[i], quad.U_UPPER[i])
+    return sub, Kb[np.ix_(i, s)], X, U, Box(D.lower[s], D.upper[s]), sst
+
+
+@pytest.mark.parametrize(("axis", "alpha", "lam"), [(1, 0.2, 0.8), (2, 0.1, 0.8)])
+def test_lazy_omega_is_the_reference_omega(axis, alpha, lam):
+    """The fast recursion (the default) and the original one give the same Ω.
+
+    Real quadrotor axes, smaller λ than the CLI's 0.99 so that the reference runs in
+    seconds (47 and 121 iterations, 156 and 246 rows); benchmarks/bench_sets.py makes
+    the same comparison on the full problem at α*.
+    """
+    model, Kb, X, U, D, steady = quad_axis(axis)
+    Da = scale_set(D, alpha)
+    kw = dict(lam=lam, max_seconds=3600.0)
+    fast = maximal_invariant_set(model, Kb, X, U, Da, steady, method="lazy", **kw)
+    ref = maximal_invariant_set(model, Kb, X, U, Da, steady, method="reference", **kw)
+    assert fast.status is ref.status is InvariantSetStatus.CONVERGED
+    assert fast.iterations == ref.iterations > 40
+    assert fast.rows == ref.rows > 150  # both redundancy-free: the same facets
+    assert fast.polytope.is_subset(ref.polytope, tol=1e-9)
+    assert ref.polytope.is_subset(fast.polytope, tol=1e-9)
+
+
+def test_lazy_matches_reference_on_caps_empty_and_without_highspy(monkeypatch):
+    """Iteration cap, EMPTY and the linprog fallback (no highspy) agree with the reference."""
+    import lbmpc.sets as sets_mod
+
+    model, K, X, U, D, steady = double_integrator()
+    for cap in (2, 1000):
+        fast = maximal_invariant_set(model, K, X, U, D, steady, lam=0.95, max_iterations=cap)
+        ref = maximal_invariant_set(
+            model, K, X, U, D, steady, lam=0.95, max_iterations=cap, method="reference"
+        )
+        assert fast.status is ref.status and fast.iterations == ref.iterations
+        assert fast.rows == ref.rows
+        assert fast.polytope.equals(ref.polytope, tol=1e-9)
+    for method in ("lazy", "reference"):
+        empty = maximal_invariant_set(model, K, X, U, scale_set(D, 40.0), steady, lam=0.95,
+                                      method=method)
+        assert empty.status is InvariantSetStatus.EMPTY
+    monkeypatch.setattr(sets_mod, "_highspy", None)
+    no_hs = maximal_invariant_set(model, K, X, U, D, steady, lam=0.95)
+    assert no_hs.status is InvariantSetStatus.CONVERGED and no_hs.iterations == ref.iterations
+    assert no_hs.polytope.equals(ref.polytope, tol=1e-9)
+    with pytest.raises(ValueError, match="method"):
+        maximal_invariant_set(model, K, X, U, D, steady, method="eager")

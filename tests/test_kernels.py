@@ -13,7 +13,7 @@ from scipy.linalg import block_diag
 from lbmpc import _kernels as K
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
 from lbmpc.decoupled import DecoupledQP
-from lbmpc.model import dlqr
+from lbmpc.model import dlqr_paper
 from lbmpc.oracle import quadrotor_oracle
 
 
@@ -27,7 +27,7 @@ def _two_group_qp(N: int, seed: int = 0):
         B[0] = 0.0  # an unactuated state: its x̄_1 rows are fixed (μ cannot move them)
         Q = np.diag(rng.uniform(0.5, 2.0, n_a))
         R = np.diag(rng.uniform(0.5, 2.0, 2))
-        Kg, Pg = dlqr(A, B, Q, R)
+        Kg, Pg = dlqr_paper(A, B, Q, R)
         blocks.append((A, B, Q, R, Kg, Pg))
     A, B, Q, R, Kf, P = (block_diag(*[b[i] for b in blocks]) for i in range(6))
     k = 0.01 * rng.standard_normal(5)

@@ -8,6 +8,7 @@ from lbmpc.model import (
     LinearAffineModel,
     SteadyStateError,
     dlqr,
+    dlqr_paper,
     steady_state_parametrization,
     zoh_discretize,
 )
@@ -21,11 +22,11 @@ def double_integrator(dt=0.1):
 
 def test_shape_errors_name_argument_and_shapes():
     A = np.eye(10)
-    with pytest.raises(ValueError, match=r"B must have shape \(10, n\), got \(9, 2\)"):
+    with pytest.raises(ValueError, match=r"B must have shape \(10, m\), got \(9, 2\): one row per state"):
         LinearAffineModel(A, np.zeros((9, 2)), np.zeros((5, 10)), np.zeros(10), 0.025)
     with pytest.raises(ValueError, match=r"k must have shape \(10,\), got \(9,\)"):
         LinearAffineModel(A, np.zeros((10, 3)), np.zeros((5, 10)), np.zeros(9), 0.025)
-    with pytest.raises(ValueError, match=r"C must have shape \(n, 10\), got \(5, 9\)"):
+    with pytest.raises(ValueError, match=r"C must have shape \(p, 10\), got \(5, 9\): one column per state"):
         LinearAffineModel(A, np.zeros((10, 3)), np.zeros((5, 9)), np.zeros(10), 0.025)
     with pytest.raises(ValueError, match="A must be finite"):
         bad = A.copy()
@@ -106,7 +107,7 @@ def test_dlqr_satisfies_eq16_and_is_stabilising():
         B = rng.normal(size=(4, 2))
         Q = np.diag(rng.uniform(0.1, 2, 4))
         R = np.diag(rng.uniform(0.1, 2, 2))
-        K, P = dlqr(A, B, Q, R)
+        K, P = dlqr_paper(A, B, Q, R)
         Acl = A + B @ K
         np.testing.assert_allclose(Acl.T @ P @ Acl - P, -(Q + K.T @ R @ K), atol=1e-8)
         assert np.max(np.abs(np.linalg.eigvals(Acl))) < 1
@@ -114,14 +115,19 @@ def test_dlqr_satisfies_eq16_and_is_stabilising():
 
 def test_dlqr_scalar_reference_value():
     # x+ = x + u, Q = R = 1: P = (1 + √5)/2, K = −P/(1+P).
-    K, P = dlqr([[1.0]], [[1.0]], [[1.0]], [[1.0]])
+    K, P = dlqr_paper([[1.0]], [[1.0]], [[1.0]], [[1.0]])
     p = (1 + np.sqrt(5)) / 2
     np.testing.assert_allclose(P, [[p]])
     np.testing.assert_allclose(K, [[-p / (1 + p)]])
+    # python-control's sign: u = −K x, the same K negated (exactly), S = P, E = eig(A − BK).
+    Kc, S, E = dlqr([[1.0]], [[1.0]], [[1.0]], [[1.0]])
+    np.testing.assert_array_equal(Kc, -K)
+    np.testing.assert_array_equal(S, P)
+    np.testing.assert_allclose(E, [1 - p / (1 + p)])
 
 
 def test_dlqr_rejects_bad_weights():
     with pytest.raises(ValueError, match="R must be symmetric positive definite"):
-        dlqr(np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))
+        dlqr_paper(np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))
     with pytest.raises(ValueError, match=r"Q must have shape \(2, 2\)"):
         dlqr(np.eye(2), np.eye(2), np.eye(3), np.eye(2))

@@ -297,7 +297,8 @@ def test_cli_passes_near_hover_and_writes_files(tmp_path, capsys):
     assert data["result"]["passes"] is True and data["result"]["n_samples"] == 3000
     assert data["truth"]["base"] == "nominal"
     assert (tmp_path / "model_check.png").stat().st_size > 10_000
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["model_check.json", "model_check.png"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["manifest.json", "model_check.json",
+                                                          "model_check.png"]  # no temp file left
 
 
 def test_cli_fails_on_the_full_box(capsys):

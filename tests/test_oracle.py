@@ -112,12 +112,22 @@ def test_arrays_read_only(oracle: AffineOracle) -> None:
         ((OracleParameter("a", (OracleEntry("F", 0, 0),), -1, 1),
           OracleParameter("a", (OracleEntry("F", 1, 1),), -1, 1)), "unique"),
         ((OracleParameter("", (OracleEntry("F", 0, 0),), -1, 1),), "non-empty name"),
-        ((), "at least one"),
     ],
 )
 def test_validation(params: tuple, match: str) -> None:
     with pytest.raises(ValueError, match=match):
         AffineOracle(2, 1, params)
+
+
+def test_an_oracle_without_parameters_is_zero() -> None:
+    """No parameters: F = H = z = 0, nothing to learn (the linear-MPC oracle)."""
+    o = AffineOracle(2, 1, [])
+    assert o.n_params == 0 and o.names == ()
+    F, H, z = o.matrices([])
+    assert not (F.any() or H.any() or z.any()) and F.shape == (2, 2) and H.shape == (2, 1)
+    assert o.jacobian([1.0, 2.0], [3.0]).shape == (2, 0)
+    with pytest.raises(TypeError, match="OracleParameter"):
+        AffineOracle(2, 1, ["beta1"])  # type: ignore[list-item]
 
 
 def test_bounds_need_not_contain_zero() -> None:

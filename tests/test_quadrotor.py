@@ -1,4 +1,4 @@
-"""The quadrotor's numbers reproduce the reference values of quadrotor-facts.md."""
+"""The quadrotor's numbers reproduce the reference values of docs/quadrotor-numbers.md."""
 
 import numpy as np
 import pytest
@@ -73,9 +73,9 @@ def test_make_controller_rejects_unknown_kind():
 
 
 def test_decoupled_gains_equal_full_dare():
-    from lbmpc.model import dlqr
+    from lbmpc.model import dlqr_paper
 
     m = q.nominal_model()
-    K, P = dlqr(m.A, m.B, q.Q, q.MULT_PREDICTION * q.R)
+    K, P = dlqr_paper(m.A, m.B, q.Q, q.MULT_PREDICTION * q.R)
     np.testing.assert_allclose(q.gains().K, K, atol=1e-9)
     np.testing.assert_allclose(q.gains().P, P, rtol=1e-9, atol=1e-7)

@@ -10,7 +10,7 @@ from lbmpc.campaign import executor
 from lbmpc.campaign.executor import ExecutorSettings
 from lbmpc.cli import main
 from lbmpc.cli import report as report_cli
-from lbmpc.cli._common import SweepJob, sweep_seeds
+from lbmpc.cli._common import HEALTH_PREFIX, SweepJob, sweep_seeds
 
 #: Shorter still than ``--quick``, to keep the cluster test short.
 _SHORT = {"mislearning": {"duration": 8.0, "learn_on": 2.0, "final_window": 2.0},
@@ -27,7 +27,9 @@ def test_two_worker_cluster_gives_the_in_process_summaries():
     jobs = _quick_jobs(("mislearning", "hover"))
     here = sweep_seeds(jobs, [0, 1], ExecutorSettings(workers=0, progress=False))
     there = sweep_seeds(jobs, [0, 1], ExecutorSettings(workers=2, progress=False))
-    assert [list(s) for s in here] == [["mislearning", "hover"]] * 2
+    # The scenarios' summaries in job order (each followed by its flights' health).
+    assert [[k for k in s if not k.startswith(HEALTH_PREFIX)] for s in here] == [
+        ["mislearning", "hover"]] * 2
     # Bit for bit (NaN included), in seed order.
     assert json.dumps(there) == json.dumps(here)
     assert here[0] != here[1]

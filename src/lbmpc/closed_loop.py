@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -24,7 +24,9 @@ from lbmpc.control import Controller
 __all__ = [
     "Plant",
     "SetpointSchedule",
+    "SignalNames",
     "Trajectory",
+    "TrajectoryColumn",
     "flatten_info",
     "run_closed_loop",
     "status_name",
@@ -32,32 +34,47 @@ __all__ = [
 ]
 
 
+@runtime_checkable
 class Plant(Protocol):
-    """What the runner needs of a plant (e.g. :class:`lbmpc.simulator.QuadrotorSimulator`)."""
+    """What the runner needs of a plant: ``dt``, ``reset`` and ``step``.
+
+    ``reset(x0=None, *, seed=None)`` starts a run and returns the first measurement (the
+    runner passes ``x0`` and ``seed`` only when they are given, so a plant may take
+    neither); ``step(u)`` applies ``u`` for one period ``dt`` [s] and returns the next
+    measurement. :class:`lbmpc.simulator.QuadrotorSimulator` and
+    :class:`lbmpc.plants.LinearAffinePlant` fit, as does any object with these three.
+
+    Optional members :func:`run_closed_loop` reads when they are there:
+
+    * ``state``: the true state (recorded as ``x_true``; NaN without it);
+    * ``done``: True once the run has ended (ground contact, out of bounds, non-finite);
+      the run stops (never without it);
+    * ``status``: why, an Enum such as :class:`lbmpc.simulator.SimStatus` (``"ok"``
+      without it);
+    * ``signals``: the :class:`SignalNames` of its files.
+
+    Examples
+    --------
+    >>> class Integrator:
+    ...     dt = 0.1
+    ...     def reset(self):
+    ...         self.x = 0.0
+    ...         return [self.x]
+    ...     def step(self, u):
+    ...         self.x += self.dt * float(u[0])
+    ...         return [self.x]
+    >>> isinstance(Integrator(), Plant)
+    True
+    """
 
     dt: float
 
-    def reset(self, x0: ArrayLike | None = None, *, seed: int | None = None) -> FloatArray:
+    def reset(self, x0: ArrayLike | None = None, *, seed: int | None = None) -> ArrayLike:
         """Start a run and return the first measurement."""
         ...
 
-    def step(self, u: ArrayLike) -> FloatArray:
+    def step(self, u: ArrayLike) -> ArrayLike:
         """Apply ``u`` for one period and return the next measurement."""
-        ...
-
-    @property
-    def state(self) -> FloatArray:
-        """True state in the nominal model's ordering."""
-        ...
-
-    @property
-    def done(self) -> bool:
-        """True once the run has ended (ground contact, out of bounds, non-finite)."""
-        ...
-
-    @property
-    def status(self) -> Any:
-        """The plant's status, an Enum such as :class:`lbmpc.simulator.SimStatus`."""
         ...
 
 
@@ -180,9 +197,101 @@ def flatten_info(info: Any) -> dict[str, Any]:
     return out
 
 
+@dataclass(frozen=True)
+class SignalNames:
+    """Names and units of a run's signals: the columns of its CSV and NPZ files.
+
+    Parameters
+    ----------
+    state, output, input, setpoint : sequence of str
+        One name per coordinate of x, y, u and the set point (file columns: the true
+        state as named, the estimate as ``<name>_hat``, the measurement as
+        ``<name>_meas``, the set point as named).
+    units : mapping of str to str
+        Unit of each name (``""`` where none is given).
+
+    Examples
+    --------
+    >>> names = SignalNames.generic(n=2, p=1, m=1, q=1)
+    >>> names.state, names.output, names.input, names.setpoint
+    (('x1', 'x2'), ('y1',), ('u1',), ('r1',))
+    """
+
+    state: tuple[str, ...]
+    output: tuple[str, ...]
+    input: tuple[str, ...]
+    setpoint: tuple[str, ...]
+    units: Mapping[str, str] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("state", "output", "input", "setpoint"):
+            object.__setattr__(self, name, tuple(str(v) for v in getattr(self, name)))
+        object.__setattr__(self, "units", dict(self.units))
+
+    @classmethod
+    def generic(cls, n: int, p: int, m: int, q: int) -> SignalNames:
+        """``x1…xn``, ``y1…yp``, ``u1…um`` and ``r1…rq``, without units."""
+        return cls(tuple(f"x{j + 1}" for j in range(n)), tuple(f"y{j + 1}" for j in range(p)),
+                   tuple(f"u{j + 1}" for j in range(m)), tuple(f"r{j + 1}" for j in range(q)))
+
+    def fits(self, n: int, p: int, m: int, q: int) -> bool:
+        """Whether there is one name per coordinate of x (n), y (p), u (m), set point (q)."""
+        return (len(self.state), len(self.output), len(self.input), len(self.setpoint)) == (
+            n, p, m, q)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-able form (:meth:`from_dict` reads it)."""
+        return {"state": list(self.state), "output": list(self.output), "input": list(self.input),
+                "setpoint": list(self.setpoint), "units": dict(self.units)}
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> SignalNames:
+        """The inverse of :meth:`to_dict`."""
+        return cls(data["state"], data["output"], data["input"], data["setpoint"],
+                   data.get("units", {}))
+
+
+@dataclass(frozen=True)
+class TrajectoryColumn:
+    """One column of a trajectory file.
+
+    Attributes
+    ----------
+    name : str
+        The column's header.
+    source : str
+        ``"t"``, a block (``"x_true"``, ``"y"``, ``"x_hat"``, ``"u"``, ``"setpoint"``) or
+        ``"info:<key>"``.
+    index : int or None
+        Coordinate in the block or info vector (None for ``t`` and scalar info).
+    unit : str
+        Unit (``""`` if none or unknown).
+    """
+
+    name: str
+    source: str
+    index: int | None
+    unit: str
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"source": self.source, "index": self.index, "unit": self.unit}
+
+
+#: Units of the per-step info fields the controllers of this package report.
+_INFO_UNITS = {"t_estimate": "s", "t_build": "s", "t_solve": "s", "t_total": "s",
+               "t_control": "s"}
+
+
 @dataclass
 class Trajectory:
     """A closed-loop run, one row per control period.
+
+    Saved and loaded as CSV (:meth:`save_csv`, with its metadata in a ``.meta.json``
+    file beside it) or NPZ (:meth:`save_npz`), from one table of columns
+    (:meth:`columns`): one column per quantity, named after the signals
+    (:class:`SignalNames` in ``meta["signals"]``; ``x1``, ``x1_hat``, ``x1_meas``,
+    ``u1``, ... by default). Both files are written atomically and record their row
+    count, so that a loader refuses a truncated file.
 
     Attributes
     ----------
@@ -201,7 +310,9 @@ class Trajectory:
     info : dict[str, ndarray]
         Per-step controller info (status strings, timings, β, ...).
     meta : dict
-        Run description: plant status, controller, seed, schedule, wall time.
+        Run description: plant status, the final state (``x_final``, the state after the
+        last command, e.g. on the ground), controller, seed, schedule, signal names,
+        wall time.
     """
 
     t: FloatArray
@@ -223,103 +334,191 @@ class Trajectory:
         """Control period [s]."""
         return float(self.t[1] - self.t[0]) if self.t.size > 1 else float(self.meta.get("dt", 0.0))
 
-    # --- NPZ ---------------------------------------------------------------------------------
-    def save_npz(self, path: str | Path) -> Path:
-        """Write all arrays and the metadata (as JSON) to ``path``."""
-        p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        arrays: dict[str, np.ndarray] = {"t": self.t}
-        for name in self._BLOCKS:
-            arrays[name] = getattr(self, name)
-        for key, value in self.info.items():
-            arrays[f"info__{key}"] = value
-        arrays["meta_json"] = np.array(json.dumps(self.meta, default=str))
-        np.savez_compressed(p, **arrays)  # type: ignore[arg-type]
-        return p
+    @property
+    def signals(self) -> SignalNames:
+        """Names and units of the signals (``meta["signals"]``, generic names if absent)."""
+        dims = (self.x_true.shape[1], self.y.shape[1], self.u.shape[1], self.setpoint.shape[1])
+        data = self.meta.get("signals")
+        if data:
+            names = SignalNames.from_dict(data)
+            if names.fits(*dims):
+                return names
+        return SignalNames.generic(*dims)
 
-    @classmethod
-    def load_npz(cls, path: str | Path) -> Trajectory:
-        """Read a trajectory written by :meth:`save_npz`."""
-        with np.load(Path(path), allow_pickle=False) as data:
-            info = {k[len("info__") :]: data[k] for k in data.files if k.startswith("info__")}
-            meta = json.loads(str(data["meta_json"]))
-            blocks = {name: np.asarray(data[name]) for name in cls._BLOCKS}
-            return cls(t=np.asarray(data["t"]), info=info, meta=meta, **blocks)
+    @property
+    def x_final(self) -> FloatArray | None:
+        """The true state after the last command (``meta["x_final"]``), or None."""
+        v = self.meta.get("x_final")
+        return None if v is None else np.array(v, dtype=float)
 
-    # --- CSV ---------------------------------------------------------------------------------
-    def _columns(self) -> list[tuple[str, np.ndarray]]:
-        cols: list[tuple[str, np.ndarray]] = [("t", self.t)]
-        for name in self._BLOCKS:
-            block = getattr(self, name)
-            cols.extend((f"{name}_{j}", block[:, j]) for j in range(block.shape[1]))
+    # --- one table of columns for both formats -------------------------------------------------
+    def columns(self) -> list[TrajectoryColumn]:
+        """The columns of the trajectory files, in file order, with their units."""
+        sig = self.signals
+        units = sig.units
+        cols = [TrajectoryColumn("t", "t", None, "s")]
+        blocks = (("x_true", sig.state, ""), ("x_hat", sig.state, "_hat"),
+                  ("y", sig.output, "_meas"), ("u", sig.input, ""), ("setpoint", sig.setpoint, ""))
+        for block, names, suffix in blocks:
+            cols.extend(TrajectoryColumn(f"{name}{suffix}", block, j, units.get(name, ""))
+                        for j, name in enumerate(names))
+        taken = {c.name for c in cols}
         for key, value in self.info.items():
+            if key in self._BLOCKS:  # the same quantity as a block: one column per quantity
+                continue
+            unit = units.get(key, _INFO_UNITS.get(key, ""))
             if value.ndim == 1:
-                cols.append((f"info_{key}", value))
+                names_idx: list[tuple[str, int | None]] = [(key, None)]
             else:
-                cols.extend((f"info_{key}_{j}", value[:, j]) for j in range(value.shape[1]))
+                names_idx = [(f"{key}_{j + 1}", j) for j in range(value.shape[1])]
+            for name, j in names_idx:
+                header = name if name not in taken else f"info_{name}"
+                taken.add(header)
+                cols.append(TrajectoryColumn(header, f"info:{key}", j, unit))
         return cols
 
-    def save_csv(self, path: str | Path) -> Path:
-        """Write one row per step; metadata goes to a ``.json`` file beside it."""
+    def _column_values(self, col: TrajectoryColumn) -> np.ndarray:
+        if col.source == "t":
+            return self.t
+        if col.source.startswith("info:"):
+            arr = self.info[col.source[len("info:"):]]
+        else:
+            arr = getattr(self, col.source)
+        return arr if col.index is None else arr[:, col.index]
+
+    def _file_meta(self, cols: Sequence[TrajectoryColumn]) -> dict[str, Any]:
+        meta = dict(self.meta)
+        meta["rows"] = len(self)
+        meta["columns"] = {c.name: c.to_dict() for c in cols}
+        return meta
+
+    # --- NPZ ---------------------------------------------------------------------------------
+    def save_npz(self, path: str | Path) -> Path:
+        """Write every column (by name) and the metadata (as JSON) to ``path``, atomically."""
+        from lbmpc.outputs import atomic_open
+
+        cols = self.columns()
+        arrays = {c.name: np.asarray(self._column_values(c)) for c in cols}
+        arrays["meta_json"] = np.array(json.dumps(self._file_meta(cols), default=str))
+        with atomic_open(path, "wb") as fh:
+            np.savez_compressed(fh, **arrays)  # type: ignore[arg-type]
+        return Path(path)
+
+    @classmethod
+    def load_npz(cls, path: str | Path, *, check: bool = True) -> Trajectory:
+        """Read a trajectory written by :meth:`save_npz`.
+
+        Parameters
+        ----------
+        path : path
+        check : bool
+            Refuse a file its folder's manifest does not vouch for (when the folder has
+            one) or whose row count differs from the one recorded.
+
+        Raises
+        ------
+        lbmpc.outputs.IncompleteOutputError
+            A truncated, unlisted or unfinished file (with ``check``).
+        """
         p = Path(path)
-        p.parent.mkdir(parents=True, exist_ok=True)
-        cols = self._columns()
-        with p.open("w", newline="") as fh:
+        with np.load(p, allow_pickle=False) as data:
+            meta = json.loads(str(data["meta_json"]))
+            columns = {name: np.asarray(data[name]) for name in meta.get("columns", {})}
+        return cls._from_columns(p, columns, meta, check=check)
+
+    # --- CSV ---------------------------------------------------------------------------------
+    def save_csv(self, path: str | Path) -> Path:
+        """Write one row per step atomically; the metadata (row count, columns with
+        their units) goes to a ``.meta.json`` file beside it, written after it."""
+        from lbmpc.outputs import atomic_open, atomic_write
+
+        p = Path(path)
+        cols = self.columns()
+        values = [self._column_values(c) for c in cols]
+        with atomic_open(p, "w", newline="") as fh:
             writer = csv.writer(fh)
-            writer.writerow([name for name, _ in cols])
+            writer.writerow([c.name for c in cols])
             for i in range(len(self)):
-                writer.writerow(
-                    [v[i] if v.dtype.kind in "US" else repr(float(v[i])) for _, v in cols]
-                )
-        p.with_suffix(".meta.json").write_text(json.dumps(self.meta, indent=2, default=str))
+                writer.writerow([v[i] if v.dtype.kind in "US" else repr(float(v[i])) for v in values])
+        atomic_write(p.with_suffix(".meta.json"),
+                     json.dumps(self._file_meta(cols), indent=2, default=str) + "\n")
         return p
 
     @classmethod
-    def load_csv(cls, path: str | Path) -> Trajectory:
-        """Read a trajectory written by :meth:`save_csv`."""
+    def load_csv(cls, path: str | Path, *, check: bool = True) -> Trajectory:
+        """Read a trajectory written by :meth:`save_csv` (``check`` as in :meth:`load_npz`)."""
+        from lbmpc.outputs import IncompleteOutputError
+
         p = Path(path)
+        meta_path = p.with_suffix(".meta.json")
+        if not meta_path.is_file():
+            raise IncompleteOutputError(f"{p}: its metadata {meta_path.name} is missing")
+        meta = json.loads(meta_path.read_text())
         with p.open(newline="") as fh:
             reader = csv.reader(fh)
-            header = next(reader)
+            header = next(reader, None)
             rows = list(reader)
-        raw = {name: [row[i] for row in rows] for i, name in enumerate(header)}
-        meta_path = p.with_suffix(".meta.json")
-        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        if header is None:
+            raise IncompleteOutputError(f"{p} is empty")
+        if check and any(len(r) != len(header) for r in rows):
+            raise IncompleteOutputError(f"{p}: a row has fewer cells than the header (truncated)")
+        spec = meta.get("columns", {})
+        columns: dict[str, np.ndarray] = {}
+        for i, name in enumerate(header):
+            cells = [r[i] if i < len(r) else "nan" for r in rows]
+            kind = spec.get(name, {}).get("source", "")
+            status_like = kind.startswith("info:") and not _all_numbers(cells)
+            columns[name] = np.array(cells) if status_like else np.array(
+                [float(v) for v in cells])
+        return cls._from_columns(p, columns, meta, check=check)
 
-        def block(prefix: str) -> np.ndarray:
-            names = [h for h in header if h.startswith(prefix + "_") and h[len(prefix) + 1 :].isdigit()]
-            names.sort(key=lambda h: int(h[len(prefix) + 1 :]))
-            return np.array([[float(v) for v in raw[h]] for h in names]).T.reshape(len(rows), -1)
+    @classmethod
+    def _from_columns(cls, path: Path, columns: Mapping[str, np.ndarray], meta: dict[str, Any],
+                      *, check: bool) -> Trajectory:
+        from lbmpc.outputs import IncompleteOutputError, check_file, find_manifest
 
-        info: dict[str, np.ndarray] = {}
-        info_names = [h[len("info_") :] for h in header if h.startswith("info_")]
-        groups: dict[str, list[tuple[int, str]]] = {}
-        for name in info_names:
-            base, _, idx = name.rpartition("_")
-            if idx.isdigit() and base:
-                groups.setdefault(base, []).append((int(idx), "info_" + name))
+        spec: dict[str, Any] = meta.pop("columns", {})
+        rows = meta.pop("rows", None)
+        n_rows = len(columns["t"]) if "t" in columns else 0
+        if check:
+            if rows is None or n_rows != rows:
+                raise IncompleteOutputError(
+                    f"{path}: {n_rows} rows, {rows} were written; the file is truncated or "
+                    "not from this writer")
+            if find_manifest(path) is not None:
+                check_file(path)
+        missing = [name for name in spec if name not in columns]
+        if missing:
+            raise IncompleteOutputError(f"{path}: columns {missing[:3]} are missing")
+        blocks: dict[str, dict[int, np.ndarray]] = {b: {} for b in cls._BLOCKS}
+        info_parts: dict[str, dict[int | None, np.ndarray]] = {}
+        for name, c in spec.items():
+            source, index = c["source"], c.get("index")
+            if source == "t":
+                continue
+            if source.startswith("info:"):
+                info_parts.setdefault(source[len("info:"):], {})[index] = columns[name]
             else:
-                groups.setdefault(name, []).append((-1, "info_" + name))
-        for base, members in groups.items():
-            if len(members) == 1 and members[0][0] == -1:
-                values = raw[members[0][1]]
-                try:
-                    info[base] = np.array([float(v) for v in values])
-                except ValueError:
-                    info[base] = np.array(values)
-            else:
-                members.sort()
-                info[base] = np.array([[float(v) for v in raw[h]] for _, h in members]).T
-        return cls(
-            t=np.array([float(v) for v in raw["t"]]),
-            x_true=block("x_true"),
-            y=block("y"),
-            x_hat=block("x_hat"),
-            u=block("u"),
-            setpoint=block("setpoint"),
-            info=info,
-            meta=meta,
-        )
+                blocks[source][int(index)] = columns[name]
+
+        def stack(parts: Mapping[Any, np.ndarray]) -> np.ndarray:
+            if not parts:
+                return np.empty((n_rows, 0))
+            return np.column_stack([parts[j] for j in sorted(parts)]).reshape(n_rows, -1)
+
+        info = {key: parts[None] if None in parts else stack(parts)
+                for key, parts in info_parts.items()}
+        return cls(t=np.asarray(columns["t"], dtype=float),
+                   info=info, meta=meta, **{b: stack(blocks[b]).astype(float) for b in cls._BLOCKS})
+
+
+def _all_numbers(cells: Sequence[str]) -> bool:
+    try:
+        for v in cells:
+            float(v)
+    except ValueError:
+        return False
+    return True
 
 
 def run_closed_loop(
@@ -332,6 +531,7 @@ def run_closed_loop(
     seed: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     meta: Mapping[str, Any] | None = None,
+    signals: SignalNames | None = None,
 ) -> Trajectory:
     """Fly ``controller`` on ``plant`` for ``duration`` seconds.
 
@@ -343,7 +543,8 @@ def run_closed_loop(
     Parameters
     ----------
     plant : Plant
-        The plant (true system).
+        The plant (true system): ``dt``, ``reset`` and ``step``; its ``state``, ``done``
+        and ``status`` are read when it has them (see :class:`Plant`).
     controller : Controller
         Any object with ``reset(y0)``, ``step(y, setpoint)`` and ``last``.
     schedule : SetpointSchedule
@@ -358,6 +559,9 @@ def run_closed_loop(
         Called every period (the CLI draws a progress bar with it).
     meta : mapping, optional
         Extra metadata stored in the trajectory.
+    signals : SignalNames, optional
+        Names and units of x, y, u and the set point for the trajectory's files
+        (default: the plant's ``signals`` attribute if it has one, else ``x1…``, ``y1…``).
     """
     check_positive(duration, "duration")
     dt = float(plant.dt)
@@ -365,8 +569,15 @@ def run_closed_loop(
     if steps < 1:  # an empty trajectory has nothing to save, plot or summarise
         raise ValueError(f"duration must be at least one control period ({dt:g} s), "
                          f"got {duration!r}")
-    y = plant.reset(x0, seed=seed)
+    # Only what is given: a minimal plant's reset() may take no x0 and no seed.
+    reset_kw: dict[str, Any] = {} if seed is None else {"seed": seed}
+    y = plant.reset(x0, **reset_kw) if x0 is not None else plant.reset(**reset_kw)
     controller.reset(y)
+    # Optional members (Plant notes): without state the true state is NaN, without
+    # done a run never ends early, without status it is "ok".
+    pl: Any = plant
+    has_state = hasattr(pl, "state")
+    has_done = hasattr(pl, "done")
     n_sp = schedule.values.shape[1]
     ts, xs, ys, xhats, us, sps = [], [], [], [], [], []
     infos: list[dict[str, Any]] = []
@@ -374,11 +585,15 @@ def run_closed_loop(
     for i in range(steps):
         t = i * dt
         sp = schedule.at(t)
-        x_true = np.array(plant.state, dtype=float)
+        x_true = np.array(pl.state, dtype=float) if has_state else None
         u = np.asarray(controller.step(y, sp), dtype=float)
         last = controller.last
         info = flatten_info(last)
-        x_hat = np.asarray(getattr(last, "x_hat", np.full_like(x_true, np.nan)), dtype=float)
+        x_hat_raw = getattr(last, "x_hat", None)
+        if x_true is None:
+            x_true = np.full(_state_dim(plant, x_hat_raw, x0), np.nan)
+        x_hat = (np.full_like(x_true, np.nan) if x_hat_raw is None
+                 else np.asarray(x_hat_raw, dtype=float))
         ts.append(t)
         xs.append(x_true)
         ys.append(np.array(y, dtype=float))
@@ -389,8 +604,10 @@ def run_closed_loop(
         y = plant.step(u)
         if progress is not None:
             progress(i + 1, steps)
-        if plant.done:
+        if has_done and pl.done:
             break
+    # The state after the last command: where a run that ended on the ground ended.
+    x_final = np.array(pl.state, dtype=float) if ts and has_state else None
     keys: list[str] = []
     for d in infos:
         keys.extend(k for k in d if k not in keys)
@@ -410,11 +627,16 @@ def run_closed_loop(
         "duration": duration,
         "steps_requested": steps,
         "steps_run": len(ts),
-        "plant_status": status_name(plant.status),
+        "plant_status": status_name(getattr(plant, "status", "ok")),
+        "x_final": None if x_final is None else x_final.tolist(),
         "seed": seed,
         "schedule": schedule.to_dict(),
         "wall_time_s": time.perf_counter() - wall0,
     }
+    if signals is None:
+        signals = getattr(plant, "signals", None)
+    if isinstance(signals, SignalNames):
+        run_meta["signals"] = signals.to_dict()
     run_meta.update(dict(meta or {}))
     return Trajectory(
         t=np.array(ts),
@@ -426,6 +648,16 @@ def run_closed_loop(
         info=info_arrays,
         meta=run_meta,
     )
+
+
+def _state_dim(plant: Any, x_hat: Any, x0: ArrayLike | None) -> int:
+    """The state dimension of a plant without ``state``: the estimate's, ``x0``'s, the
+    plant's model's, else 1 (one NaN column)."""
+    for v in (x_hat, x0):
+        if v is not None and np.ndim(v) == 1:
+            return int(np.size(v))
+    n = getattr(getattr(plant, "model", None), "n_states", None)
+    return int(n) if n is not None else 1
 
 
 def as_schedule(value: SetpointSchedule | Sequence[float]) -> SetpointSchedule:

@@ -14,7 +14,7 @@ parameters (:class:`lbmpc.simulator.QuadrotorTruth`). Every table is optional::
     solver = "daqp"
 
     [controller.lbmpc]    # options for one controller kind only (override the above)
-    upsilon_scale = 1.0
+    upsilon_scale = 1.0   # the EKF's Υ multiplier: here only (also for mislearning)
 
     [plant]               # simulator options
     noise_std = [0.002, 0.003, 0.002, 0.003, 0.002]
@@ -25,7 +25,19 @@ parameters (:class:`lbmpc.simulator.QuadrotorTruth`). Every table is optional::
 
 Unknown tables or keys and values of the wrong type raise :class:`ConfigError` (a
 :class:`ValueError`) naming the file, the table and the key, so that a typo never
-silently falls back to a default.
+silently falls back to a default. A value given as a command-line flag that a scenario
+rejects is reported as that flag (``--repeats must be >= 1``), see
+:meth:`ExperimentConfig.scenario_as`.
+
+Spellings:
+
+* ``terminal_set`` is ``"outer"`` (ω of eq. 11, the default) or ``"exact"`` (Ω); the
+  earlier spellings ``"omega"`` and ``"Omega"`` are still accepted and read as
+  ``"outer"`` and ``"exact"`` (:data:`lbmpc.lbmpc.TERMINAL_SET_ALIASES`).
+* ``upsilon_scale`` (the dual EKF's Υ multiplier, LBMPC only) lives in
+  ``[controller.lbmpc]`` for every scenario; the mis-learning scenario takes its value
+  from there. ``[scenario] upsilon_scale`` (an earlier layout) is an error that says
+  where to move it.
 """
 
 from __future__ import annotations
@@ -33,6 +45,7 @@ from __future__ import annotations
 import dataclasses
 import inspect
 import math
+import re
 import tomllib
 import types
 import typing
@@ -59,6 +72,13 @@ CONTROLLER_KINDS: tuple[str, ...] = ("lbmpc", "linear", "lqr")
 
 #: Top-level tables a configuration file may have.
 _TABLES: tuple[str, ...] = ("scenario", "controller", "plant", "truth")
+
+#: Keys that older files put under ``[scenario]`` and that now live elsewhere.
+_MOVED_SCENARIO_KEYS: dict[str, str] = {"upsilon_scale": "controller.lbmpc"}
+
+#: Scenario fields that take the value of an LBMPC controller option when ``[scenario]``
+#: and the flags do not give one (the mis-learning scenario's ``upsilon_scale``).
+_SCENARIO_FROM_LBMPC: tuple[str, ...] = ("upsilon_scale",)
 
 #: Simulator options settable from ``[plant]`` (constant vectors only for wind/force:
 #: a TOML file cannot hold a function of time).
@@ -174,7 +194,10 @@ def dataclass_from_mapping(cls: type[T], data: Mapping[str, Any], *, where: str 
             return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
         return cls(**kwargs)
     except (ValueError, TypeError) as exc:
-        raise ConfigError(f"{where}: {exc}") from exc
+        # Name the key when the message names exactly one of the keys given.
+        named = [k for k in data if re.search(rf"(?<![\w-]){re.escape(k)}(?!\w)", str(exc))]
+        loc = f"{where} {named[0]}".strip() if len(named) == 1 else where
+        raise ConfigError(f"{loc}: {exc}") from exc
 
 
 def truth_from_mapping(data: Mapping[str, Any], *, where: str = "[truth]") -> Any:
@@ -223,8 +246,13 @@ def controller_option_names(kind: str) -> frozenset[str]:
     return frozenset(p for p in params if p not in ("kind", "estimator"))
 
 
-def _controller_tables(data: Mapping[str, Any], where: str) -> dict[str, dict[str, Any]]:
-    """``[controller]`` (common) and ``[controller.<kind>]`` tables, merged per kind."""
+def _controller_tables(data: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
+    """``[controller]`` (common) and ``[controller.<kind>]`` tables, merged per kind.
+
+    A bad value is reported where it was written: ``[controller] key`` for a common
+    option, ``[controller.<kind>] key`` for one of a kind's table.
+    """
+    where = _where(source, "controller")
     common = {k: v for k, v in data.items() if not isinstance(v, dict)}
     per_kind = {k: v for k, v in data.items() if isinstance(v, dict)}
     bad = sorted(set(per_kind) - set(CONTROLLER_KINDS))
@@ -241,18 +269,20 @@ def _controller_tables(data: Mapping[str, Any], where: str) -> dict[str, dict[st
     if unknown:
         raise ConfigError(f"{where}: unknown controller option(s) {', '.join(unknown)}; "
                           f"allowed: {', '.join(sorted(mpc_names))}")
+    checked_common = _check_controller_types(dict(common), where)
     out: dict[str, dict[str, Any]] = {}
     for kind in CONTROLLER_KINDS:
         own = dict(per_kind.get(kind, {}))
         allowed = controller_option_names(kind)
+        kind_where = _where(source, f"controller.{kind}")
         unknown = sorted(set(own) - allowed)
         if unknown:
-            raise ConfigError(f"{where}.{kind}: unknown option(s) {', '.join(unknown)}; "
+            raise ConfigError(f"{kind_where}: unknown option(s) {', '.join(unknown)}; "
                               f"allowed: {', '.join(sorted(allowed))}")
         # The common options are MPC options: they do not apply to the LQR.
-        merged = {} if kind == "lqr" else dict(common)
-        merged.update(own)
-        out[kind] = _check_controller_types(merged, f"{where}.{kind}")
+        merged = {} if kind == "lqr" else dict(checked_common)
+        merged.update(_check_controller_types(own, kind_where))
+        out[kind] = merged
     return out
 
 
@@ -295,6 +325,34 @@ def check_controller_options(kind: str, options: Mapping[str, Any], where: str) 
     return _check_controller_types(dict(options), where)
 
 
+def _controller_choices() -> dict[str, tuple[str, ...]]:
+    """The allowed values of the string-valued controller options."""
+    from lbmpc.lbmpc import QP_FORMS, QUADROTOR_PRESETS, TARGETS, TERMINAL_SETS, TIGHTENINGS
+    from lbmpc.solvers import available_solvers
+
+    return {"terminal_set": TERMINAL_SETS, "tightening": TIGHTENINGS, "qp_form": QP_FORMS,
+            "target": TARGETS, "preset": tuple(QUADROTOR_PRESETS), "solver": available_solvers()}
+
+
+def _check_choice(key: str, value: str, where: str) -> str:
+    from lbmpc.lbmpc import TERMINAL_SET_ALIASES
+
+    if key == "terminal_set" and value in TERMINAL_SET_ALIASES:
+        return TERMINAL_SET_ALIASES[value]  # the earlier spellings omega / Omega
+    allowed = _controller_choices()[key]
+    if value not in allowed:
+        extra = ""
+        if key == "solver":
+            extra = " (installed backends; pip install -e \".[solvers]\" adds quadprog, osqp, clarabel)"
+        raise ConfigError(f"{where} {key}: expected one of "
+                          f"{', '.join(repr(a) for a in allowed)}{extra}, got {value!r}")
+    return value
+
+
+_CHOICE_KEYS: frozenset[str] = frozenset(
+    {"terminal_set", "tightening", "qp_form", "target", "preset", "solver"})
+
+
 def _check_controller_types(options: dict[str, Any], where: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for key, value in options.items():
@@ -307,6 +365,8 @@ def _check_controller_types(options: dict[str, Any], where: str) -> dict[str, An
             out[key] = value
         else:
             out[key] = _coerce(value, ann, f"{where} {key}")
+            if key in _CHOICE_KEYS:
+                out[key] = _check_choice(key, out[key], where)
     return out
 
 
@@ -351,17 +411,52 @@ class ExperimentConfig:
             if name in data and not isinstance(data[name], dict):
                 raise ConfigError(f"{_where(source, name)}: expected a table, got "
                                   f"{_type_name(data[name])}")
-        ctrl = _controller_tables(data.get("controller", {}), _where(source, "controller"))
+        scenario = dict(data.get("scenario", {}))
+        for key, table in _MOVED_SCENARIO_KEYS.items():
+            if key in scenario:
+                raise ConfigError(
+                    f"{_where(source, 'scenario', key)}: {key} is a controller option now: move "
+                    f"the line to [{table}] ({key} = {scenario[key]!r}; the mis-learning "
+                    f"scenario reads it from there)")
+        ctrl = _controller_tables(data.get("controller", {}), source)
         plant = plant_options_from_mapping(data.get("plant", {}), where=_where(source, "plant"))
         truth = (truth_from_mapping(data["truth"], where=_where(source, "truth"))
                  if "truth" in data else None)
-        return cls(dict(data.get("scenario", {})), ctrl, plant, truth, source)
+        return cls(scenario, ctrl, plant, truth, source)
 
-    def scenario_as(self, cls: type[T], **overrides: Any) -> T:
-        """The ``[scenario]`` table as the dataclass ``cls``; ``overrides`` (not None) win."""
+    def scenario_as(self, cls: type[T], *, flag_names: Mapping[str, str] | None = None,
+                    **overrides: Any) -> T:
+        """The ``[scenario]`` table as the dataclass ``cls``; ``overrides`` (not None) win.
+
+        ``overrides`` are the command-line flags (None: not given). A value the file
+        sets wrongly is reported as its key (``file.toml: [scenario] repeats ...``); a
+        flag's value the scenario rejects as the flag (``--repeats must be >= 1``),
+        spelled ``--field-name`` unless ``flag_names`` maps the field to another flag.
+        A field that is also an LBMPC option (``upsilon_scale``) defaults to the
+        ``[controller.lbmpc]`` value.
+        """
+        where = _where(self.source, "scenario")
         values = dict(self.scenario)
-        values.update({k: v for k, v in overrides.items() if v is not None})
-        return dataclass_from_mapping(cls, values, where=_where(self.source, "scenario"))
+        fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        lbmpc_opts = self.controller_options.get("lbmpc", {})
+        for key in _SCENARIO_FROM_LBMPC:
+            if key in fields and key in lbmpc_opts:
+                values.setdefault(key, lbmpc_opts[key])
+        given = {k: v for k, v in overrides.items() if v is not None}
+        try:
+            return dataclass_from_mapping(cls, {**values, **given}, where=where)
+        except ConfigError:
+            if not given:
+                raise
+        # Which side is wrong: the file alone (its error, by key), or the flags.
+        base = dataclass_from_mapping(cls, values, where=where)
+        names = {k: (flag_names or {}).get(k, "--" + k.replace("_", "-")) for k in given}
+        hints = typing.get_type_hints(cls)
+        kwargs = {k: _coerce(v, hints.get(k, Any), names[k]) for k, v in given.items()}
+        try:
+            return dataclasses.replace(base, **kwargs)  # type: ignore[type-var]
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(_in_flag_terms(str(exc), names)) from exc
 
     def options_for(self, kind: str, **overrides: Any) -> dict[str, Any]:
         """Controller options of ``kind``, with ``overrides`` (not None) applied."""
@@ -369,6 +464,17 @@ class ExperimentConfig:
         allowed = controller_option_names(kind)
         out.update({k: v for k, v in overrides.items() if v is not None and k in allowed})
         return out
+
+
+def _in_flag_terms(message: str, names: Mapping[str, str]) -> str:
+    """``message`` with each field name replaced by its flag (``repeats`` → ``--repeats``)."""
+    out = message
+    for field_name, flag in sorted(names.items(), key=lambda kv: -len(kv[0])):
+        out = re.sub(rf"(?<![\w-]){re.escape(field_name)}(?!\w)", flag, out)
+    if out == message:
+        flags = ", ".join(dict.fromkeys(names.values()))
+        out = f"{flags}: {message}"
+    return out
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:

@@ -8,7 +8,9 @@ follows the same protocol:
 >>> ctrl.last                        # info of the last step  # doctest: +SKIP
 
 with ``y`` the measurement, ``setpoint`` the desired output (for the quadrotor the
-position ``(x1, x2, x3)`` in metres) and ``u`` the command.
+position ``(x1, x2, x3)`` in metres) and ``u`` the command. What a controller needs of
+its estimator is :class:`lbmpc.observer.Estimator`; gains are in the paper's sign,
+``u = K x`` (:func:`lbmpc.model.dlqr_paper`).
 """
 
 from __future__ import annotations
@@ -87,7 +89,8 @@ class LQRController:
     steady : SteadyState
         Steady-state parametrisation; ``θ`` is the set point.
     K : array_like, shape (m, n)
-        State feedback gain (``u = K x`` convention).
+        State feedback gain (``u = K x`` convention: :func:`lbmpc.model.dlqr_paper`, or
+        minus the gain of :func:`lbmpc.model.dlqr` / ``control.dlqr``).
     observer_gain : array_like, shape (n, p)
         Luenberger gain K̂.
     u_lower, u_upper : array_like, shape (m,)

@@ -18,7 +18,7 @@ Design helpers: :func:`observer_gain` (pole placement, re-exported from
 :mod:`lbmpc.observer`), :func:`check_observer_stability` (spectral radius of
 A + F(β) − K̂C over the β box and the Bauer–Fike bound, V-B),
 :func:`joint_observability` (the local rank test of the augmented system (18), V-A)
-and :func:`quadrotor_ekf_tuning` (the tuning of ``quadrotor-facts.md``).
+and :func:`quadrotor_ekf_tuning` (the tuning of ``docs/quadrotor-numbers.md``).
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ def _check_spd(M: FloatArray, name: str, *, strict: bool) -> None:
 
 def quadrotor_ekf_tuning(oracle: AffineOracle | None = None,
                          delta: float = DEFAULT_DELTA) -> EKFTuning:
-    """The quadrotor tuning of ``quadrotor-facts.md`` ("Dual EKF tuning").
+    """The quadrotor tuning of ``docs/quadrotor-numbers.md`` ("Dual EKF tuning").
 
     Ξ = diag(0.01, 0.01, 0.01, 0.01, 0.0075); P2[0] = 0;
     P3[0] = diag(0.001·(2, 4, 2, 2, 4, 2, 10, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3) ⊙ β_max)
@@ -415,6 +415,11 @@ class DualEKF:
 
     *Speed.* An update is one compiled call (:func:`lbmpc._kernels.dual_ekf_update`),
     loaded by the constructor.
+
+    *Protocol.* It is an :class:`lbmpc.observer.Estimator` (``x_hat``, ``reset``,
+    ``update``) with ``beta``: what :class:`lbmpc.lbmpc.LBMPCController` needs with an
+    oracle. An oracle without parameters (``AffineOracle(n, m, [])``, with ``P2_0`` of
+    shape (n, 0) and empty ``P3_0``, ``Upsilon``) makes it a screened state observer.
     """
 
     def __init__(

@@ -47,6 +47,7 @@ from lbmpc.sets import (
     EmptySetError,
     Polytope,
     Zonotope,
+    _IncrementalLP,
     _lp_max,
     support,
 )
@@ -576,14 +577,16 @@ def maximal_invariant_set(
     u_center: ArrayLike | None = None,
     tighten_steady_state: bool = True,
     tol: float = TOL,
+    method: str = "lazy",
 ) -> InvariantSetResult:
     """Ω of paper IV-A, (7) and (8), by the Kolmanovsky–Gilbert recursion.
 
     ``O_0 = Z`` (the λ-scaled constraints of (8), :func:`state_constraints`) and
     ``O_{k+1} = O_k ∩ Pre(O_k ⊖ (D, 0))``, where ``Pre(S) = {z : A z + b ∈ S}`` for the
     augmented dynamics. The recursion stops when every new row is redundant
-    (``O_{k+1} = O_k``: Ω found), when an iterate is empty, or at a cap. Redundant rows
-    are removed at every iteration.
+    (``O_{k+1} = O_k``: Ω found), when an iterate is empty, or at a cap. A new row is
+    kept only if it cuts the current iterate; the returned polytope is redundancy-free
+    (see ``method`` for when the older rows are pruned).
 
     Why λ < 1: θ is a pure integrator (``θ⁺ = θ``), so the closed loop is not
     asymptotically stable and the unscaled maximal set need not be finitely determined;
@@ -608,6 +611,14 @@ def maximal_invariant_set(
         approximation of the λ-scaled Ω that is empty at the same disturbance scaling.
     tol : float
         Tolerance of the redundancy and convergence LPs.
+    method : {"lazy", "reference"}
+        How the iterates are kept. ``"lazy"`` (default): a candidate row is kept iff
+        it cuts the current set (one warm-started LP), older rows are not re-tested,
+        and the result is made redundancy-free once, at the end (:class:`_LazyRowSet`).
+        ``"reference"``: the original algorithm, every iterate redundancy-free
+        (:class:`_RowSet`, with a bounding-box screen and LPs by ``linprog``); about
+        ten times slower, kept to check the fast one against (same set, same status
+        and iteration count, up to ``tol``).
 
     Returns
     -------
@@ -621,6 +632,8 @@ def maximal_invariant_set(
     if max_iterations < 0:
         raise ValueError(f"max_iterations must be >= 0, got {max_iterations}")
     max_seconds = check_positive(max_seconds, "max_seconds")
+    if method not in ("lazy", "reference"):
+        raise ValueError(f"method must be 'lazy' or 'reference', got {method!r}")
     Z = state_constraints(
         model, K_bar, X, U, steady, lam=lam, x_center=x_center, u_center=u_center,
         D=D if tighten_steady_state else None,
@@ -633,7 +646,11 @@ def maximal_invariant_set(
     O = Z.remove_redundant(tol)
     if O.is_empty():
         return done(Polytope.empty(O.dim), InvariantSetStatus.EMPTY, 0)
-    state = _RowSet(np.array(O.F), np.array(O.h), tol)
+    state: _RowSet | _LazyRowSet
+    if method == "lazy":
+        state = _LazyRowSet(np.array(O.F), np.array(O.h), tol)
+    else:
+        state = _RowSet(np.array(O.F), np.array(O.h), tol)
     fresh = np.ones(state.F.shape[0], dtype=bool)
     for it in range(1, max_iterations + 1):
         if time.perf_counter() - t0 > max_seconds:
@@ -732,6 +749,123 @@ class _RowSet:
         self.F, self.h, self.W = F[keep], h[keep], W[keep]
         self.fresh = is_new[keep]
         return True
+
+
+class _LazyRowSet:
+    """The same growing polytope as :class:`_RowSet`, with far fewer LPs.
+
+    What the recursion needs of a row set is the *set*: which candidate rows cut it
+    (one LP each: ``max G_i z`` over the current rows) and whether it is empty. Which
+    older rows a new row makes redundant does not change the set, and in the Ω
+    recursion almost none become so (for the quadrotor at α*, 16 of 1538 rows), so
+    older rows are not re-tested at every step, as :class:`_RowSet` does (for the
+    quadrotor that re-testing and its bounding-box screen took 14,000 of its 16,300
+    LPs). A minimal representation is computed once, by :meth:`polytope`. All LPs run
+    on one warm-started HiGHS model (:class:`lbmpc.sets._IncrementalLP`).
+
+    A candidate is kept iff ``max G_i z > g_i + tol`` over the current rows, as in
+    :class:`_RowSet` (whose bounding-box screen only drops rows that fail this test
+    too); candidates are tested one after the other, each against the rows kept
+    before it. The set after each call, and so the recursion, its iteration count and
+    its result, are the same up to the tolerance.
+    """
+
+    def __init__(self, F: FloatArray, h: FloatArray, tol: float) -> None:
+        self.tol = tol
+        self.lp = _IncrementalLP(F.shape[1])
+        # Per row: the argmax that showed it cuts the set (a point violating it), or NaN.
+        self.W: FloatArray = np.zeros((0, F.shape[1]))
+        self.fresh = np.zeros(0, dtype=bool)
+        self.anchor: FloatArray | None = None  # a point of the current set, if known
+        self._pruned: Polytope | None = None
+        self.lp_count = 0
+        G, g, ok = self._normalise(F, h)
+        if not ok:
+            raise EmptySetError("the constraint set of (8) is empty")
+        self.lp.add_rows(G, g)
+        self.W = np.full(G.shape, np.nan)
+        if not self._nonempty():
+            raise EmptySetError("the constraint set of (8) is empty")
+        self.fresh = np.ones(G.shape[0], dtype=bool)
+
+    @property
+    def F(self) -> FloatArray:
+        return self.lp.F
+
+    @property
+    def h(self) -> FloatArray:
+        return self.lp.h
+
+    def _normalise(self, G: FloatArray, g: FloatArray) -> tuple[FloatArray, FloatArray, bool]:
+        norms = np.linalg.norm(G, axis=1)
+        zero = norms <= 1e-12 * max(1.0, float(norms.max(initial=0.0)))
+        if np.any(g[zero] < -self.tol):
+            return G, g, False
+        return G[~zero] / norms[~zero, None], g[~zero] / norms[~zero], True
+
+    def _nonempty(self) -> bool:
+        """Is the current set non-empty? Free if the anchor point survived, else one LP."""
+        if self.anchor is not None and np.all(self.F @ self.anchor <= self.h):
+            return True
+        self.lp_count += 1
+        status, _, x = self.lp.maximize(np.zeros(self.lp.dim))
+        if status == "infeasible":
+            return False
+        self.anchor = x
+        return True
+
+    def add(self, G: FloatArray, g: FloatArray) -> bool:
+        """Intersect with ``{G z ≤ g}``; return False if the result is empty.
+
+        Sets ``self.fresh`` to mark the rows that were kept from ``G``.
+        """
+        G, g, ok = self._normalise(G, g)
+        if not ok:
+            return False
+        self._pruned = None
+        n0 = self.lp.n_rows
+        wit = []
+        for i in range(G.shape[0]):
+            self.lp_count += 1
+            status, val, x = self.lp.maximize(G[i])
+            if status == "infeasible":
+                return False
+            if status == "optimal" and val <= g[i] + self.tol:
+                continue  # implied by the current set
+            self.lp.add_rows(G[i : i + 1], g[i : i + 1])
+            wit.append(x if x is not None else np.full(G.shape[1], np.nan))
+        k = self.lp.n_rows - n0
+        if k:
+            self.W = np.vstack([self.W, np.array(wit)])
+        self.fresh = np.concatenate([np.zeros(n0, dtype=bool), np.ones(k, dtype=bool)])
+        return k == 0 or self._nonempty()
+
+    def polytope(self) -> Polytope:
+        """The current set, redundancy-free (rows tested as in :class:`_RowSet`)."""
+        if self._pruned is not None:
+            return self._pruned
+        F, h, W, tol = self.F, self.h.copy(), self.W, self.tol
+        L = F.shape[0]
+        keep = np.ones(L, dtype=bool)
+        # A stored argmax still certifies its row if every other row holds there.
+        good = np.all(np.isfinite(W), axis=1)
+        if np.any(good):
+            V = h[:, None] + tol >= F @ W[good].T  # (rows, witnesses)
+            V[np.flatnonzero(good), np.arange(V.shape[1])] = True
+            good[np.flatnonzero(good)] = np.all(V, axis=0)
+        for i in range(L):
+            if good[i]:
+                continue
+            self.lp.set_rhs(i, h[i] + 1.0)
+            self.lp_count += 1
+            status, val, _ = self.lp.maximize(F[i])
+            if status == "optimal" and val <= h[i] + tol:
+                keep[i] = False
+                self.lp.set_rhs(i, np.inf)
+            else:
+                self.lp.set_rhs(i, h[i])
+        self._pruned = Polytope(F[keep], h[keep])
+        return self._pruned
 
 
 # --------------------------------------------------------------------------- decoupled Ω
@@ -856,6 +990,7 @@ def maximal_invariant_set_decoupled(
     u_center: ArrayLike | None = None,
     tighten_steady_state: bool = True,
     tol: float = TOL,
+    method: str = "lazy",
 ) -> DecoupledInvariantSetResult:
     """Ω as the product of per-axis Ω's, when every ingredient decouples.
 
@@ -870,8 +1005,8 @@ def maximal_invariant_set_decoupled(
         Axis ``i`` owns states ``states[i]``, inputs ``inputs[i]`` and steady-state
         parameters ``thetas[i]``; each must partition its index range.
     Other parameters
-        As for :func:`maximal_invariant_set` (the caps apply per axis; ``max_seconds``
-        is the total budget, shared out as the axes run).
+        As for :func:`maximal_invariant_set`, including ``method`` (the caps apply per
+        axis; ``max_seconds`` is the total budget, shared out as the axes run).
 
     Raises
     ------
@@ -912,7 +1047,7 @@ def maximal_invariant_set_decoupled(
                 sub, Kb[np.ix_(il, sl)], Xi, Ui, Di, ss, lam=lam,
                 max_iterations=max_iterations, max_seconds=remaining,
                 x_center=cx[sl], u_center=cu[il],
-                tighten_steady_state=tighten_steady_state, tol=tol,
+                tighten_steady_state=tighten_steady_state, tol=tol, method=method,
             )
         )
     # Embed the factors into z = (x, θ).
@@ -1071,6 +1206,18 @@ def _contains_origin(D: ConvexSet) -> bool:
     return bool(np.all(support(D, np.vstack([e, -e])) >= -1e-12))
 
 
+def _support_rows(D: ConvexSet) -> Callable[[FloatArray], FloatArray]:
+    """``h_D`` on the rows of a (k, n) array: :func:`lbmpc.sets.support` without its
+    argument checks (the same formulas), for loops over thousands of terms."""
+    if isinstance(D, Box):
+        c, w = np.asarray(D.center), np.asarray(D.half_widths)
+        return lambda M: np.asarray(M @ c + np.abs(M) @ w)
+    if isinstance(D, Zonotope):
+        cz, G = np.asarray(D.center), np.asarray(D.generators)
+        return lambda M: np.asarray(M @ cz + np.abs(M @ G).sum(axis=1))
+    return lambda M: support(D, M)
+
+
 def minimal_rpi_bounds(
     A_K: ArrayLike,
     D: ConvexSet,
@@ -1114,18 +1261,21 @@ def minimal_rpi_bounds(
     Aj = np.eye(n)  # A_K^j
     norm_sum = 0.0  # Σ_{j<s} ‖A_K^j‖
     AdD = np.asarray(Dp.F).copy() if rakovic and Dp is not None else None
+    hD = np.asarray(Dp.h) if Dp is not None else None
+    h_D = _support_rows(D)
     alpha = np.inf
     s = 0
     while s < max_terms:
         if dirs.shape[0]:
-            acc += support(D, Ad)
-        norm_sum += float(np.linalg.norm(Aj, 2))
+            acc += h_D(Ad)
+        if not rakovic:  # the norms are only needed for the "norm" bound
+            norm_sum += float(np.linalg.norm(Aj, 2))
         Ad = Ad @ AK
         Aj = Aj @ AK
         s += 1
-        if AdD is not None and Dp is not None:
+        if AdD is not None and hD is not None:
             AdD = AdD @ AK
-            alpha = float(np.max(support(D, AdD) / Dp.h))
+            alpha = float(np.max(h_D(AdD) / hD))
         else:
             alpha = float(np.linalg.norm(Aj, 2))
         if alpha <= eps:

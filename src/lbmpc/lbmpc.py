@@ -58,13 +58,32 @@ Failures at run time never raise out of :meth:`LBMPCController.step`.
     which (``status``) and why (``qp_status``, ``message``). Non-finite
     measurements are passed to the estimator, which rejects them (prediction-only
     step, see :mod:`lbmpc.dual_ekf`). Wrong shapes and non-finite set points raise.
+    A fallback or a projected set point warns once per cause and controller
+    (:class:`LBMPCFallbackWarning`, :class:`SetpointProjectionWarning`); with
+    ``strict=True`` (opt-in, for development) the step raises instead
+    (:class:`LBMPCFallbackError`, :class:`SetpointProjectionError`).
+
+BLAS threads.
+    The step's matrices are small: BLAS threads only fight for the cores (measured on a
+    2-core machine with one core busy: the LSQ-form quadrotor step at a median of
+    0.5–12 ms with two threads, against ~0.3 ms with one; ``benchmarks/bench_threads.py``).
+    :meth:`LBMPCController.step` therefore runs with one BLAS thread, whatever the
+    environment variables were when numpy was imported: it reads the thread count of
+    each BLAS library ``threadpoolctl`` finds (~1.5 µs per step in a control loop for
+    numpy's and scipy's OpenBLAS) and, where it is above 1, sets it to 1 for the step and
+    restores it after (~3 µs in all). ``limit_blas_threads=False`` leaves BLAS alone.
 """
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import enum
+import functools
 import math
 import time
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -76,8 +95,9 @@ from lbmpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
 from lbmpc.control import initial_estimate
-from lbmpc.model import LinearAffineModel, SteadyState, dlqr
-from lbmpc.sets import Box, ConvexSet, Polytope, support
+from lbmpc.model import LinearAffineModel, SteadyState, dlqr_paper
+from lbmpc.observer import Estimator, check_estimator
+from lbmpc.sets import Box, ConvexSet, Polytope, as_convex_set, as_polytope, support
 from lbmpc.solvers import (
     DEFAULT_SOLVER,
     QPResult,
@@ -93,17 +113,205 @@ __all__ = [
     "Estimator",
     "InputLimits",
     "LBMPCController",
+    "LBMPCFallbackError",
+    "LBMPCFallbackWarning",
     "LBMPCParameters",
     "LBMPCStepInfo",
+    "LBMPCStrictError",
+    "LBMPCWarning",
     "Oracle",
+    "SetpointProjectionError",
+    "SetpointProjectionWarning",
     "StepStatus",
+    "TerminalSetError",
     "input_box_shift",
     "lbmpc_parameters",
     "learned_steady_state",
     "make_quadrotor_controller",
+    "terminal_set_name",
 ]
 
-TERMINAL_SETS = ("omega", "Omega")
+#: Terminal sets by name: ``"outer"``, the outer approximation ω of eq. (11), and
+#: ``"exact"``, the maximal output-admissible disturbance-invariant set Ω (IV-A).
+TERMINAL_SETS = ("outer", "exact")
+#: The earlier spellings, still accepted everywhere (Python, TOML): ``"omega"`` is
+#: ``"outer"`` and ``"Omega"`` is ``"exact"``.
+TERMINAL_SET_ALIASES: dict[str, str] = {"omega": "outer", "Omega": "exact"}
+
+
+def terminal_set_name(value: str) -> str:
+    """The name in :data:`TERMINAL_SETS` of a terminal-set spelling (old ones included).
+
+    Raises
+    ------
+    ValueError
+        For any other value; the message lists the names.
+    """
+    if isinstance(value, str):
+        if value in TERMINAL_SETS:
+            return value
+        if value in TERMINAL_SET_ALIASES:
+            return TERMINAL_SET_ALIASES[value]
+    raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)} (or the earlier "
+                     f"spellings {', '.join(TERMINAL_SET_ALIASES)}), got {value!r}")
+
+
+class TerminalSetError(ValueError):
+    """The exact terminal set Ω (``terminal_set="exact"``) is empty or was not found.
+
+    Attributes
+    ----------
+    status : str
+        Status of the Ω computation (``"empty"``, ``"time cap"``, ...).
+    disturbance_scale : float
+        The multiplier of D it was computed for.
+    max_disturbance_scale : float or None
+        The largest multiplier of D for which Ω is not empty (one LP; None if not known).
+        Computing Ω near it takes a while (about 1.5 min for the quadrotor at 0.28).
+    """
+
+    def __init__(self, message: str, *, status: str, disturbance_scale: float,
+                 max_disturbance_scale: float | None) -> None:
+        super().__init__(message)
+        self.status = status
+        self.disturbance_scale = disturbance_scale
+        self.max_disturbance_scale = max_disturbance_scale
+
+
+class LBMPCWarning(UserWarning):
+    """Base class of the controller's run-time warnings (filter them all with it)."""
+
+
+class LBMPCFallbackWarning(LBMPCWarning):
+    """A step did not apply the QP's optimum: a fallback (shifted plan, recovery QP or
+    feedback law) was taken. Warned once per cause (``status`` and ``qp_status``) per
+    controller; ``ctrl.last`` has the details of every step.
+
+    Examples
+    --------
+    >>> import warnings
+    >>> warnings.simplefilter("ignore", LBMPCFallbackWarning)  # fallbacks are expected here
+    """
+
+
+class SetpointProjectionWarning(LBMPCWarning):
+    """A set point is not an admissible steady state: its projection is tracked
+    (:meth:`LBMPCController.admissible_setpoint`). Warned once per controller."""
+
+
+class LBMPCStrictError(RuntimeError):
+    """Raised by :meth:`LBMPCController.step` with ``strict=True`` instead of a warning.
+
+    The step has completed (the estimator was updated, ``ctrl.last`` holds its info):
+    the loop may go on after catching it.
+
+    Attributes
+    ----------
+    cause : str
+        What happened, e.g. ``"fallback_feedback (qp_status infeasible)"`` or
+        ``"setpoint_projection"``.
+    info : LBMPCStepInfo
+        The step's info (its ``u`` is the command the step would have returned).
+    """
+
+    def __init__(self, message: str, *, cause: str, info: Any) -> None:
+        super().__init__(message)
+        self.cause = cause
+        self.info = info
+
+
+class LBMPCFallbackError(LBMPCStrictError):
+    """``strict=True``: a step fell back (see :class:`LBMPCFallbackWarning`)."""
+
+
+class SetpointProjectionError(LBMPCStrictError):
+    """``strict=True``: a set point was projected (see :class:`SetpointProjectionWarning`)."""
+
+
+#: (get, set) of the thread count of each BLAS library in the process (filled on first use).
+_BLAS_SWITCHES: tuple[tuple[Callable[[], Any], Callable[[int], Any]], ...] | None = None
+
+
+def _lib_threads(lib: Any) -> int:
+    """Thread count of a threadpoolctl library controller (1 when it does not say)."""
+    return int(lib.get_num_threads() or 1)
+
+
+def _blas_switches() -> tuple[tuple[Callable[[], Any], Callable[[int], Any]], ...]:
+    """``(get_num_threads, set_num_threads)`` of every BLAS library threadpoolctl finds,
+    looked up once per process (~20 ms): OpenBLAS (pthreads) through its own C functions
+    (~0.1 µs a call warm, ~0.7 µs in a control loop), any other through threadpoolctl's
+    controller. Empty when threadpoolctl is missing or fails."""
+    global _BLAS_SWITCHES
+    if _BLAS_SWITCHES is not None:
+        return _BLAS_SWITCHES
+    switches: list[tuple[Callable[[], Any], Callable[[int], Any]]] = []
+    try:
+        from threadpoolctl import ThreadpoolController  # type: ignore[import-untyped]
+
+        for lib in ThreadpoolController().lib_controllers:
+            if lib.user_api != "blas":
+                continue
+            symbol = getattr(lib, "_get_symbol", None)
+            get = put = None
+            if (lib.internal_api == "openblas" and symbol is not None
+                    and getattr(lib, "threading_layer", "") != "openmp"):
+                get = symbol("openblas_get_num_threads")
+                put = symbol("openblas_set_num_threads")
+                with contextlib.suppress(Exception):
+                    # The same functions called without releasing the GIL (they only read
+                    # or set a counter): ~0.3 µs less per call in the step.
+                    dll = ctypes.PyDLL(lib.filepath)
+                    get, put = getattr(dll, get.__name__), getattr(dll, put.__name__)
+            if get is None or put is None:
+                get = functools.partial(_lib_threads, lib)
+                put = lib.set_num_threads
+            if int(get()) >= 1:  # callable and answering
+                switches.append((get, put))
+    except Exception:  # BLAS threads are an optimisation: never fail for them
+        switches = []
+    _BLAS_SWITCHES = tuple(switches)
+    return _BLAS_SWITCHES
+
+
+def _largest_exact_scale(model: Any, K_bar: ArrayLike, X: Polytope, U: Polytope, D: ConvexSet,
+                         steady: Any, lam: float = 0.99) -> float:
+    """Largest α with Ω(αD) ≠ ∅: the tightened steady-state set of (8) is affine in α.
+
+    :func:`lbmpc.invariant.state_constraints` without D and with D give the right-hand
+    sides at α = 0 and α = 1 (F∞(αD) = αF∞(D)); one LP in (x, θ, α) maximises α.
+    """
+    from scipy.optimize import linprog
+
+    from lbmpc import invariant
+
+    P0 = invariant.state_constraints(model, K_bar, X, U, steady, lam=lam)
+    P1 = invariant.state_constraints(model, K_bar, X, U, steady, lam=lam, D=D)
+    if P0.F.shape != P1.F.shape or not np.allclose(P0.F, P1.F):
+        raise ValueError("state_constraints changed shape with D")  # pragma: no cover
+    slope = P1.h - P0.h
+    n = P0.F.shape[1]
+    c = np.zeros(n + 1)
+    c[-1] = -1.0
+    res = linprog(c, A_ub=np.hstack([P0.F, -slope[:, None]]), b_ub=P0.h,
+                  bounds=[(None, None)] * n + [(0.0, 1e6)], method="highs")
+    return float(res.x[-1]) if res.status == 0 else 0.0
+
+
+def _exact_terminal_error(status: str, scale: float, max_scale: float | None,
+                          what: str = "for this model") -> TerminalSetError:
+    if max_scale is not None and max_scale < scale:
+        why = (f"it is empty at disturbance_scale {scale:g} and exists only for "
+               f"disturbance_scale <= {math.floor(max_scale * 1000) / 1000:.3f}")
+    else:
+        why = f"status: {status}"
+    return TerminalSetError(
+        f"the exact terminal set Ω {what} could not be computed ({why}); use "
+        "terminal_set 'outer' (the outer approximation ω of eq. 11, the default) or a "
+        "smaller disturbance_scale", status=status, disturbance_scale=scale,
+        max_disturbance_scale=max_scale)
+
+
 TIGHTENINGS = ("first_step", "tube")
 QP_FORMS = ("qp", "lsq")
 TARGETS = ("learned", "paper", "nominal")
@@ -148,31 +356,8 @@ class Oracle(Protocol):
         ...
 
 
-class Estimator(Protocol):
-    """What the controller needs of a state/parameter estimator (:class:`lbmpc.dual_ekf.DualEKF`).
-
-    ``x_hat`` and ``beta`` are the *predicted* values for the current period (eq. 19,
-    25); ``update(y, u)`` advances them with the measurement of this period and the
-    command applied in it.
-    """
-
-    @property
-    def x_hat(self) -> FloatArray:
-        """x̂[n]."""
-        ...
-
-    @property
-    def beta(self) -> FloatArray:
-        """β[n]."""
-        ...
-
-    def reset(self, x_hat0: ArrayLike, beta0: ArrayLike | None = None) -> None:
-        """Restart from ``x̂[0] = x_hat0`` (and β[0])."""
-        ...
-
-    def update(self, y: ArrayLike, u: ArrayLike) -> Any:
-        """Advance with the measurement ``y[n]`` and the applied ``u[n]``."""
-        ...
+# The estimator protocol (x_hat, reset, update; β optional) is lbmpc.observer.Estimator,
+# re-exported here.
 
 
 # --------------------------------------------------------------------------- parameters
@@ -199,13 +384,18 @@ class LBMPCParameters:
     K_bar : ndarray (m, n)
         Terminal-set gain of ω / Ω (used only there and in the feedback fallback).
     X, U : Polytope
-        State and input constraint sets.
+        State and input constraint sets. A :class:`~lbmpc.sets.Box` or a pair
+        ``(lower, upper)`` of vectors is accepted and converted
+        (:func:`lbmpc.sets.as_polytope`; an infinite bound of X adds no row, U's must be
+        finite).
     D : ConvexSet
-        One-step disturbance set (a :class:`~lbmpc.sets.Box` for the quadrotor).
+        One-step disturbance set (a :class:`~lbmpc.sets.Box` for the quadrotor; a pair
+        ``(lower, upper)`` is converted to one).
     terminal : Polytope
         Terminal set on ``(x, θ)``: ω of eq. (11) or Ω.
     terminal_name : str
-        ``"omega"``, ``"Omega"`` or ``"custom"``.
+        The set's name: ``"omega"`` (ω, ``terminal_set="outer"``), ``"Omega"`` (Ω,
+        ``terminal_set="exact"``) or ``"custom"``.
     horizon : int
         N.
     tightening : str
@@ -252,6 +442,9 @@ class LBMPCParameters:
         n, m = self.model.n_states, self.model.n_inputs
         nt = self.steady.n_theta
         set_ = object.__setattr__
+        set_(self, "X", as_polytope(self.X, "X", n))
+        set_(self, "U", as_polytope(self.U, "U", m, finite=True))
+        set_(self, "D", as_convex_set(self.D, "D", n))
         if self.terminal_shift is not None:
             set_(self, "terminal_shift", frozen_array(as_matrix(
                 self.terminal_shift, "terminal_shift", self.terminal.n_rows, 2 * m)))
@@ -285,15 +478,15 @@ def lbmpc_parameters(
     *,
     Q: ArrayLike,
     R: ArrayLike,
-    X: Polytope,
-    U: Polytope,
-    D: ConvexSet,
+    X: Polytope | Box | tuple[ArrayLike, ArrayLike],
+    U: Polytope | Box | tuple[ArrayLike, ArrayLike],
+    D: ConvexSet | tuple[ArrayLike, ArrayLike],
     horizon: int,
     K: ArrayLike | None = None,
     P: ArrayLike | None = None,
     K_bar: ArrayLike | None = None,
     R_terminal: ArrayLike | None = None,
-    terminal_set: str | Polytope = "omega",
+    terminal_set: str | Polytope = "outer",
     tightening: str = "first_step",
     theta_weight: float = 1e-3,
     omega_max_seconds: float = 60.0,
@@ -309,19 +502,24 @@ def lbmpc_parameters(
         Nominal model and its steady-state parametrisation (eq. 6).
     Q, R : array_like
         Stage weights of (12) (R as used in the cost).
-    X, U : Polytope
-        Constraint sets. ``D`` : one-step disturbance set.
+    X, U : Polytope, Box or (array_like, array_like)
+        Constraint sets; a pair ``(lower, upper)`` of vectors is the box between them
+        (:func:`lbmpc.sets.as_polytope`: an infinite bound of X adds no row, U's bounds
+        must be finite).
+    D : ConvexSet or (array_like, array_like)
+        One-step disturbance set; a pair ``(lower, upper)`` is a :class:`~lbmpc.sets.Box`.
     horizon : int
         N.
     K, P : array_like, optional
-        Default: ``dlqr(A, B, Q, R)``, i.e. K from the DARE and P from eq. (16).
+        Default: ``dlqr_paper(A, B, Q, R)`` (u = K x), i.e. K from the DARE and P from eq. (16).
     K_bar : array_like, optional
         Terminal-set gain; default LQR for (A, B, Q, R_terminal).
     R_terminal : array_like, optional
         Input weight for K̄ (default R: then K̄ = K).
-    terminal_set : {"omega", "Omega"} or Polytope
-        ω of eq. (11) (default), the exact Ω (raises if it cannot be computed), or a
-        polytope on (x, θ) given by the user.
+    terminal_set : {"outer", "exact"} or Polytope
+        ω of eq. (11) (``"outer"``, the default), the exact Ω (``"exact"``; raises
+        :class:`TerminalSetError` if it cannot be computed), or a polytope on (x, θ)
+        given by the user. The earlier spellings ``"omega"`` and ``"Omega"`` are accepted.
     tightening : {"first_step", "tube"}
     theta_weight : float
         ε of the θ regulariser.
@@ -333,20 +531,42 @@ def lbmpc_parameters(
         A viable set on the last predicted states (:class:`LBMPCParameters`).
     viability_from : int, optional
         First stage with the viability rows (default N: the last only).
+
+    Raises
+    ------
+    TypeError, ValueError
+        A set of the wrong kind or dimension (the message names it).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> params.X.n_rows, params.U.n_rows, params.terminal_name
+    (4, 2, 'omega')
     """
     from lbmpc import invariant
 
-    Km, Pm = dlqr(model.A, model.B, Q, R) if (K is None or P is None) else (K, P)
+    X = as_polytope(X, "X", model.n_states)
+    U = as_polytope(U, "U", model.n_inputs, finite=True)
+    D = as_convex_set(D, "D", model.n_states)
+
+    Km, Pm = dlqr_paper(model.A, model.B, Q, R) if (K is None or P is None) else (K, P)
     if K is not None:
         Km = as_matrix(K, "K", model.n_inputs, model.n_states)
     if P is not None:
         Pm = as_square(P, "P", model.n_states)
     if K_bar is None:
-        K_bar, _ = dlqr(model.A, model.B, Q, R if R_terminal is None else R_terminal)
+        K_bar, _ = dlqr_paper(model.A, model.B, Q, R if R_terminal is None else R_terminal)
     T_shift: FloatArray | None = None
-    if isinstance(terminal_set, Polytope):
-        T, name = terminal_set, "custom"
-    elif terminal_set == "omega":
+    chosen_set = terminal_set if isinstance(terminal_set, Polytope) else terminal_set_name(terminal_set)
+    if isinstance(chosen_set, Polytope):
+        T, name = chosen_set, "custom"
+    elif chosen_set == "outer":
         S_U = input_box_shift(U)
         if S_U is None:
             T = invariant.outer_approximation(model, K_bar, X, U, D, steady,
@@ -355,20 +575,14 @@ def lbmpc_parameters(
             T, T_shift = invariant.outer_approximation_with_shift(
                 model, K_bar, X, U, D, steady, S_U, remove_redundant=True)
         name = "omega"
-    elif terminal_set == "Omega":
+    else:
         res = invariant.maximal_invariant_set(
             model, K_bar, X, U, D, steady, max_seconds=omega_max_seconds,
             **(omega_kwargs or {}),
         )
         if not res.converged or res.is_empty:
-            raise ValueError(
-                f"the exact Ω does not exist or was not found for this model "
-                f"(status: {res.status.value}); use terminal_set='omega'"
-            )
+            raise _exact_terminal_error(res.status.value, 1.0, None)
         T, name = res.polytope, "Omega"
-    else:
-        raise ValueError(f"terminal_set must be one of {TERMINAL_SETS} or a Polytope, "
-                         f"got {terminal_set!r}")
     return LBMPCParameters(
         model=model, steady=steady, Q=np.asarray(Q), R=np.asarray(R), P=np.asarray(Pm),
         K=np.asarray(Km), K_bar=np.asarray(K_bar), X=X, U=U, D=D, terminal=T,
@@ -754,14 +968,19 @@ class LBMPCController:
     params : LBMPCParameters
         The optimisation problem.
     estimator : Estimator
-        Gives x̂[n], β[n]; updated after each command (eq. 19). If it has an
-        ``input_disturbance`` (e.g. :class:`lbmpc.dual_ekf.DualEKF` with an
+        Any :class:`lbmpc.observer.Estimator` (``x_hat``, ``reset(x_hat0)``,
+        ``update(y, u)``): :class:`lbmpc.dual_ekf.DualEKF`,
+        :class:`lbmpc.observer.LuenbergerObserver` or one's own. Gives x̂[n] (and β[n]
+        with an oracle, then it needs ``beta``); updated after each command (eq. 19).
+        If it has an ``input_disturbance`` (e.g. a DualEKF with an
         :class:`~lbmpc.dual_ekf.InputDisturbance`), the controller is offset-free: it
         plans the effective input ``u + d̂`` and sends ``u``, within U (the input rows of
-        (15) and of ω move with d̂; U must be a box).
+        (15) and of ω move with d̂; U must be a box). Checked here: a TypeError names
+        what is missing.
     oracle : Oracle, optional
-        Maps β to (F, H, z). ``None`` (or ``learning=False`` with β frozen at 0 in the
-        estimator) gives linear MPC: F = H = z = 0.
+        Maps β to (F, H, z). ``None`` or an oracle without parameters
+        (``AffineOracle(n, m, [])``) gives linear MPC: F = H = z = 0, no β (as does
+        ``learning=False`` with β frozen at 0 in the estimator).
     solver : str
         QP backend name (:func:`lbmpc.solvers.available_solvers`); default DAQP.
     qp_form : {"qp", "lsq"}
@@ -784,6 +1003,17 @@ class LBMPCController:
     recovery_priority : array_like (n,), optional
         Weight of each state's rows in the recovery (default ones), e.g. more on the
         height of a quadrotor.
+    strict : bool, default False
+        Raise instead of warning: a step that falls back raises
+        :class:`LBMPCFallbackError`, one whose set point is projected
+        :class:`SetpointProjectionError`, after the step has completed (estimator
+        updated, ``last`` set). For development; by default ``step`` never raises at
+        run time and warns once per cause (:class:`LBMPCFallbackWarning`,
+        :class:`SetpointProjectionWarning`).
+    limit_blas_threads : bool, default True
+        Run each step with one BLAS thread (restored after the step; see the module
+        docstring). Process-wide for OpenBLAS: BLAS work of other Python threads during
+        a step is single-threaded too.
 
     Notes
     -----
@@ -809,6 +1039,25 @@ class LBMPCController:
     measurement, as ``reset(y)`` would, and says so in the info
     (``estimate_status == "initialised"``); a first measurement that is not finite
     raises RuntimeError.
+
+    Examples
+    --------
+    Linear MPC of a double integrator with a Luenberger observer (no oracle):
+
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)
+    >>> ctrl.reset([0.0])
+    >>> u = ctrl.step([0.0], [1.0])
+    >>> ctrl.last.status.value, bool(0 < u[0] <= 1)
+    ('optimal', True)
     """
 
     def __init__(
@@ -825,6 +1074,8 @@ class LBMPCController:
         input_limits: InputLimits | None = None,
         recovery: bool = True,
         recovery_priority: ArrayLike | None = None,
+        strict: bool = False,
+        limit_blas_threads: bool = True,
     ) -> None:
         if solver not in available_solvers():
             raise ValueError(
@@ -832,21 +1083,37 @@ class LBMPCController:
             )
         if qp_form not in QP_FORMS:
             raise ValueError(f"qp_form must be one of {QP_FORMS}, got {qp_form!r}")
+        if not isinstance(params, LBMPCParameters):
+            raise TypeError(f"params must be LBMPCParameters (see lbmpc_parameters), got "
+                            f"{type(params).__name__}")
         self.params = params
         self.estimator = estimator
         self.oracle = oracle
+        # An oracle without parameters is no oracle: linear MPC, no β to read.
+        learned = oracle if oracle is not None and int(oracle.n_params) > 0 else None
+        self._oracle: Oracle | None = learned
+        check_estimator(estimator, "estimator", needs_beta=learned is not None)
+        if learned is not None:
+            dims = (params.model.n_states, params.model.n_inputs)
+            o_dims = (getattr(learned, "n_states", dims[0]), getattr(learned, "n_inputs", dims[1]))
+            if o_dims != dims:
+                raise ValueError(f"oracle is for {o_dims[0]} states and {o_dims[1]} inputs, the "
+                                 f"model has {dims[0]} and {dims[1]}")
+        self.strict = bool(strict)
+        self._warned: set[str] = set()
+        self.limit_blas_threads = limit_blas_threads
         self.solver_name = solver
         self.qp_form = qp_form
         self.feasibility_tol = check_positive(feasibility_tol, "feasibility_tol")
         md = params.model
         n, m, nt, N = md.n_states, md.n_inputs, params.steady.n_theta, params.horizon
         self.n, self.m, self.n_theta, self.N = n, m, nt, N
-        self._n_beta = oracle.n_params if oracle is not None else 0
+        self._n_beta = learned.n_params if learned is not None else 0
         from lbmpc.dual_ekf import DualEKF
         from lbmpc.oracle import AffineOracle
 
-        self._trusted_beta = (isinstance(oracle, AffineOracle) and isinstance(estimator, DualEKF)
-                              and estimator.oracle.n_params == oracle.n_params)
+        self._trusted_beta = (isinstance(learned, AffineOracle) and isinstance(estimator, DualEKF)
+                              and estimator.oracle.n_params == learned.n_params)
         self._target = _Target(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
         constraints = _build_constraints(params)
@@ -876,7 +1143,7 @@ class LBMPCController:
         self._dq: Any = None
         self._qp_stale = False
         if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
-            self._dq = _decoupled_qp(self._qp, params, oracle)
+            self._dq = _decoupled_qp(self._qp, params, learned)
         # Admissible set points: θ whose nominal steady state satisfies x_s ∈ X ⊖ D ⊖ D
         # (and S ⊖ D for a viability set S) and u_s ∈ U: sitting at x_s, the predicted
         # states deviate from x_s by about one step of model error (D) and must still
@@ -912,7 +1179,7 @@ class LBMPCController:
                            float(params.theta_weight))
         self._oracle_args: tuple[np.ndarray, ...] | None = None
         if self._trusted_beta:
-            o: Any = oracle
+            o: Any = learned
             self._oracle_args = (own(o._param, np.int64), own(o._row, np.int64),
                                  own(o._col, np.int64), own(o._scale))
         self._nan_target = (np.full(n, np.nan), np.full(m, np.nan))
@@ -1002,6 +1269,17 @@ class LBMPCController:
         return "per_group" if self._dq.G > 1 else "one_group"
 
     @property
+    def limit_blas_threads(self) -> bool:
+        """Whether :meth:`step` runs with one BLAS thread (settable; see the class)."""
+        return bool(self._blas_gets)
+
+    @limit_blas_threads.setter
+    def limit_blas_threads(self, on: bool) -> None:
+        switches = _blas_switches() if on else ()
+        self._blas_gets = tuple(get for get, _ in switches)
+        self._blas_puts = tuple(put for _, put in switches)
+
+    @property
     def decoupled(self) -> bool:
         """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.decoupled`)."""
         return self._dq is not None and self._dq.G > 1
@@ -1013,10 +1291,11 @@ class LBMPCController:
 
     @property
     def beta(self) -> FloatArray:
-        """Current β (the estimator's, zeros without an oracle)."""
-        if self.oracle is None:
+        """Current β (the estimator's; empty without an oracle or with one without parameters)."""
+        if self._oracle is None:
             return np.zeros(0)
-        return np.array(self.estimator.beta, dtype=np.float64)
+        est: Any = self.estimator  # has beta (checked at construction)
+        return np.array(est.beta, dtype=np.float64)
 
     @property
     def x_hat(self) -> FloatArray:
@@ -1051,7 +1330,11 @@ class LBMPCController:
         y = as_vector(y0, "y0", md.n_outputs)
         x0 = initial_estimate(md, y)
         b0 = None if beta0 is None else as_vector(beta0, "beta0", self._n_beta)
-        self.estimator.reset(x0, b0)
+        if b0 is None or self._oracle is None:
+            self.estimator.reset(x0)
+        else:
+            est: Any = self.estimator  # has beta (checked): reset(x_hat0, beta0)
+            est.reset(x0, b0)
         self._prev_mu = None
         self._theta_last = None
         self._beta_used.fill(np.nan)
@@ -1088,8 +1371,35 @@ class LBMPCController:
         (wrong shapes, non-finite set point, ``step`` before ``reset`` with a
         non-finite first measurement); non-finite or implausible channels of ``y`` are
         left out by the estimator; solver failures fall back to a safe command (class
-        notes).
+        notes), with a warning the first time for each cause (or an
+        :class:`LBMPCStrictError` with ``strict=True``). Runs with one BLAS thread
+        (``limit_blas_threads``).
         """
+        # One BLAS thread for the step, whatever the environment said at numpy's import:
+        # a read per library (~0.7 µs each in the loop); a set and a restore only where it
+        # is > 1.
+        for get in self._blas_gets:
+            if get() > 1:
+                return self._step_one_thread(y, setpoint)
+        return self._step(y, setpoint)
+
+    def _step_one_thread(self, y: ArrayLike, setpoint: ArrayLike) -> FloatArray:
+        """:meth:`_step` with every BLAS library at one thread, restored after it."""
+        puts = self._blas_puts
+        saved = [int(get()) for get in self._blas_gets]
+        for put, k in zip(puts, saved, strict=True):
+            if k > 1:
+                put(1)
+        try:
+            return self._step(y, setpoint, 5)
+        finally:
+            for put, k in zip(puts, saved, strict=True):
+                if k > 1:
+                    put(k)
+
+    def _step(self, y: ArrayLike, setpoint: ArrayLike, stacklevel: int = 4) -> FloatArray:
+        """:meth:`step` without the BLAS thread limit (``stacklevel``: of the warnings, so
+        that they point at the caller of :meth:`step`)."""
         t_start = time.perf_counter()
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
@@ -1130,7 +1440,33 @@ class LBMPCController:
         info.t_estimate = t_end - t_est0
         info.t_total = t_end - t_start
         self._last = info
+        if info.status is not StepStatus.OPTIMAL or sp_used is not sp:
+            self._report(info, sp, sp_used, stacklevel)
         return info.u.copy()
+
+    def _report(self, info: LBMPCStepInfo, sp: FloatArray, sp_used: FloatArray,
+                stacklevel: int) -> None:
+        """Warn (once per cause) or, with ``strict``, raise for a fallback or a projected
+        set point. Off the hot path: called only when one of them happened."""
+        if info.status is not StepStatus.OPTIMAL:
+            cause = f"{info.status.value} (qp_status {info.qp_status})"
+            text = (f"LBMPC step fell back: {cause}: {info.message or 'no message'}")
+            if self.strict:
+                raise LBMPCFallbackError(text, cause=cause, info=info)
+            if cause not in self._warned:
+                self._warned.add(cause)
+                warnings.warn(f"{text} (warned once per cause and controller; ctrl.last has "
+                              "every step's status)", LBMPCFallbackWarning, stacklevel=stacklevel)
+        if sp_used is not sp:
+            cause = "setpoint_projection"
+            text = (f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
+                    f"tracking its projection {np.round(sp_used, 4).tolist()}")
+            if self.strict:
+                raise SetpointProjectionError(text, cause=cause, info=info)
+            if cause not in self._warned:
+                self._warned.add(cause)
+                warnings.warn(f"{text} (warned once per controller)", SetpointProjectionWarning,
+                              stacklevel=stacklevel)
 
     def _estimate(self) -> tuple[FloatArray, FloatArray, str]:
         """The estimator's x̂ and β as fresh float vectors, and a note if they were bad.
@@ -1146,10 +1482,11 @@ class LBMPCController:
         except Exception as exc:
             x_hat = np.full(self.n, np.nan)
             note = f"the estimator's x̂ could not be read ({type(exc).__name__}: {exc})"
-        if self.oracle is None:
+        if self._oracle is None:
             return x_hat, np.zeros(0), note
+        est: Any = self.estimator  # has beta (checked at construction)
         try:
-            beta = np.array(self.estimator.beta, dtype=np.float64)
+            beta = np.array(est.beta, dtype=np.float64)
             bad = "" if beta.shape == (self._n_beta,) and _all_finite(beta) else (
                 f"has shape {beta.shape} or is not finite")
         except Exception as exc:
@@ -1491,10 +1828,10 @@ class LBMPCController:
             return
         if np.array_equal(beta, self._beta_used):
             return
-        if self.oracle is None:
+        if self._oracle is None:
             F, H, z = self._zeros
         else:
-            F, H, z = (frozen_array(a) for a in self.oracle.matrices(beta))
+            F, H, z = (frozen_array(a) for a in self._oracle.matrices(beta))
         self._oracle_zero = not (F.any() or H.any() or z.any())
         self._FHz = (F, H, z)
         self._set_model(F, H, z)
@@ -1598,7 +1935,7 @@ def make_quadrotor_controller(
     *,
     horizon: int | None = None,
     solver: str = DEFAULT_SOLVER,
-    terminal_set: str = "omega",
+    terminal_set: str = "outer",
     tightening: str = "first_step",
     upsilon_scale: float = 1.0,
     learning: bool | None = None,
@@ -1616,7 +1953,7 @@ def make_quadrotor_controller(
     tilt_limit: bool | None = None,
     braking_limits: bool | None = None,
 ) -> LBMPCController:
-    """A ready LBMPC or linear MPC for the quadrotor of ``quadrotor-facts.md``.
+    """A ready LBMPC or linear MPC for the quadrotor of ``docs/quadrotor-numbers.md``.
 
     Parameters
     ----------
@@ -1627,8 +1964,12 @@ def make_quadrotor_controller(
         N (default :data:`lbmpc.quadrotor.HORIZON` = 15).
     solver : str
         QP backend (default DAQP).
-    terminal_set : {"omega", "Omega"}
-        ω of eq. (11) or the exact Ω (per-axis computation; raises if it is empty).
+    terminal_set : {"outer", "exact"}
+        ω of eq. (11) (``"outer"``) or the exact Ω (``"exact"``, per-axis computation);
+        the earlier spellings ``"omega"`` and ``"Omega"`` are accepted. Ω is empty at
+        the full D (it exists for ``disturbance_scale`` up to about 0.285, see
+        ``lbmpc sets``): then :class:`TerminalSetError` is raised after one LP, before
+        the recursion, naming the largest ``disturbance_scale`` that works.
     tightening : {"first_step", "tube"}
     upsilon_scale : float
         Multiplies Υ of the dual EKF (mis-learning experiment: ≫ 1).
@@ -1686,8 +2027,7 @@ def make_quadrotor_controller(
 
     if kind not in ("lbmpc", "linear"):
         raise ValueError(f"kind must be 'lbmpc' or 'linear', got {kind!r}")
-    if terminal_set not in TERMINAL_SETS:
-        raise ValueError(f"terminal_set must be one of {TERMINAL_SETS}, got {terminal_set!r}")
+    terminal = terminal_set_name(terminal_set)
     if preset not in QUADROTOR_PRESETS:
         raise ValueError(f"preset must be one of {tuple(QUADROTOR_PRESETS)}, got {preset!r}")
     chosen = dict(QUADROTOR_PRESETS[preset])
@@ -1706,17 +2046,19 @@ def make_quadrotor_controller(
     U = quad.input_set(safe=chosen["braking_limits"])
     S = quad.stopping_set() if chosen["braking_limits"] else None
     D = Box.symmetric(check_positive(disturbance_scale, "disturbance_scale") * quad.D_BOUND)
-    T: str | Polytope = terminal_set
-    if terminal_set == "Omega":
+    T: str | Polytope = terminal
+    if terminal == "exact":
+        scale = float(disturbance_scale)
+        # One LP first: Ω ≠ ∅ exactly when the tightened steady-state set is not empty.
+        if not invariant.steady_state_feasible(model, g.K_bar, X, U, D, steady):
+            max_scale = scale * _largest_exact_scale(model, g.K_bar, X, U, D, steady)
+            raise _exact_terminal_error("empty", scale, max_scale, "of the quadrotor")
         res = invariant.maximal_invariant_set_decoupled(
             model, g.K_bar, X, U, D, steady, states=quad.AXES,
             inputs=[[i] for i in quad.AXIS_INPUTS], thetas=[[0], [1], [2]],
         )
         if not res.converged or res.is_empty:
-            raise ValueError(
-                f"the exact Ω of the quadrotor could not be computed (status: "
-                f"{res.status.value}); use terminal_set='omega'"
-            )
+            raise _exact_terminal_error(res.status.value, scale, None, "of the quadrotor")
         T = res.polytope
     params = lbmpc_parameters(
         model, steady, Q=quad.Q, R=quad.MULT_PREDICTION * quad.R, X=X, U=U, D=D, horizon=N,
@@ -1725,7 +2067,7 @@ def make_quadrotor_controller(
         viability_from=max(1, N - quad.STOPPING_LAST_STAGES + 1) if S is not None else None,
     )
     if isinstance(T, Polytope):
-        object.__setattr__(params, "terminal_name", terminal_set)
+        object.__setattr__(params, "terminal_name", "Omega")
     # Linear MPC is the same controller with β frozen at 0 (F = H = z = 0): the oracle
     # stays attached so the estimator and the info are the same for both kinds.
     oracle = quadrotor_oracle()

@@ -5,19 +5,29 @@ The nominal model of the paper is the discrete-time linear affine system
     x[n+1] = A x[n] + B u[n] + k,     y[n] = C x[n].
 
 Everything in this module is a pure function of its arguments.
+
+Sign convention of the LQR gains
+--------------------------------
+:func:`dlqr` follows python-control (and MATLAB): it returns ``(K, S, E)`` for the
+control law ``u = −K x``. The paper writes its gains as ``u = K x`` (``A + BK`` stable,
+eq. 16); :func:`dlqr_paper` returns that gain, ``−K``, with the DARE solution. Every gain
+this package stores (:func:`lbmpc.quadrotor.gains`, :class:`lbmpc.lbmpc.LBMPCParameters`,
+:class:`lbmpc.control.LQRController`) is in the paper's convention.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import scipy.linalg as sla
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from lbmpc._validation import (
     FloatArray,
+    as_array,
     as_matrix,
     as_square,
     as_vector,
@@ -30,12 +40,19 @@ __all__ = [
     "SteadyState",
     "SteadyStateError",
     "dlqr",
+    "dlqr_paper",
     "steady_state_parametrization",
     "zoh_discretize",
 ]
 
 
-@dataclass(frozen=True, eq=False)
+def _is_statespace(value: Any) -> bool:
+    """Whether ``value`` looks like a python-control ``StateSpace`` (A, B, C, D and dt)."""
+    return all(hasattr(value, name) for name in ("A", "B", "C", "D", "dt")) and not isinstance(
+        value, np.ndarray)
+
+
+@dataclass(frozen=True, eq=False, init=False)
 class LinearAffineModel:
     """Discrete-time linear affine model ``x+ = A x + B u + k``, ``y = C x`` (eq. 2 without h).
 
@@ -47,32 +64,72 @@ class LinearAffineModel:
         Input matrix.
     C : array_like, shape (p, n)
         Output (read-out) matrix.
-    k : array_like, shape (n,)
-        Affine term, e.g. gravity (units of the state per step).
-    dt : float
-        Sampling period in seconds (> 0).
+    k : array_like, shape (n,), optional
+        Affine term, e.g. gravity (units of the state per step). Default zeros: a
+        linear model.
+    dt : float, optional
+        Sampling period in seconds (> 0). Only what needs a time scale uses it: a plant
+        (:class:`lbmpc.plants.LinearAffinePlant`, whose period sets the closed-loop
+        runner's clock) and :meth:`from_continuous`. ``None`` (the default) for a model
+        given in discrete time without a period; those then ask for one.
+
+    Raises
+    ------
+    ValueError
+        A matrix of the wrong shape, naming it and the expected shape.
+    TypeError
+        For a python-control ``StateSpace`` passed as ``A``: use :meth:`from_statespace`.
 
     Notes
     -----
     Arrays are copied and made read-only, so a model is a value.
+
+    Examples
+    --------
+    >>> m = LinearAffineModel([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], [[1.0, 0.0]])
+    >>> m.k, m.dt
+    (array([0., 0.]), None)
+    >>> m.step([0.0, 1.0], [2.0])
+    array([0.11, 1.2 ])
     """
 
     A: FloatArray
     B: FloatArray
     C: FloatArray
     k: FloatArray
-    dt: float
+    dt: float | None
 
-    def __post_init__(self) -> None:
-        A = as_square(self.A, "A")
-        n = A.shape[0]
-        B = as_matrix(self.B, "B", n, None)
-        C = as_matrix(self.C, "C", None, n)
-        k = as_vector(self.k, "k", n)
-        dt = check_positive(self.dt, "dt")
-        for name, value in (("A", A), ("B", B), ("C", C), ("k", k)):
+    def __init__(self, A: ArrayLike, B: ArrayLike | None = None, C: ArrayLike | None = None,
+                 k: ArrayLike | None = None, dt: float | None = None) -> None:
+        if _is_statespace(A):
+            raise TypeError(
+                "A is a state-space system (python-control StateSpace): use "
+                "LinearAffineModel.from_statespace(sys), or pass its A, B, C matrices")
+        if B is None or C is None:
+            raise TypeError(f"LinearAffineModel needs A, B and C; {'B' if B is None else 'C'} is "
+                            "missing")
+        Am = as_square(A, "A")
+        n = Am.shape[0]
+        Bm = _as_model_matrix(B, "B", n, rows=True)
+        Cm = _as_model_matrix(C, "C", n, rows=False)
+        km = np.zeros(n) if k is None else as_vector(k, "k", n)
+        period = None if dt is None else check_positive(dt, "dt")
+        for name, value in (("A", Am), ("B", Bm), ("C", Cm), ("k", km)):
             object.__setattr__(self, name, frozen_array(value))
-        object.__setattr__(self, "dt", dt)
+        object.__setattr__(self, "dt", period)
+
+    def require_dt(self, what: str = "this") -> float:
+        """The sampling period, or a ValueError saying that ``what`` needs one.
+
+        Examples
+        --------
+        >>> LinearAffineModel([[1.0]], [[1.0]], [[1.0]], dt=0.1).require_dt()
+        0.1
+        """
+        if self.dt is None:
+            raise ValueError(f"{what} needs the sampling period: the model has dt=None (build it "
+                             f"with LinearAffineModel(A, B, C, k, dt=...))")
+        return self.dt
 
     @property
     def n_states(self) -> int:
@@ -95,12 +152,94 @@ class LinearAffineModel:
         A: ArrayLike,
         B: ArrayLike,
         C: ArrayLike,
-        k: ArrayLike,
-        dt: float,
+        k: ArrayLike | None = None,
+        dt: float | None = None,
     ) -> LinearAffineModel:
-        """Discretise ``ẋ = A x + B u + k`` by zero-order hold (see :func:`zoh_discretize`)."""
-        Ad, Bd, kd = zoh_discretize(A, B, k, dt)
-        return cls(Ad, Bd, as_matrix(C, "C", None, Ad.shape[0]), kd, dt)
+        """Discretise ``ẋ = A x + B u + k`` by zero-order hold (see :func:`zoh_discretize`).
+
+        ``k`` defaults to zeros; ``dt`` is required (a ValueError names it otherwise).
+        """
+        if dt is None:
+            raise ValueError("dt is required to discretise a continuous-time model (the sampling "
+                             "period in seconds)")
+        Am = as_square(A, "A")
+        n = Am.shape[0]
+        Bm = _as_model_matrix(B, "B", n, rows=True)
+        Cm = _as_model_matrix(C, "C", n, rows=False)
+        Ad, Bd, kd = zoh_discretize(Am, Bm, np.zeros(n) if k is None else k, dt)
+        return cls(Ad, Bd, Cm, kd, dt)
+
+    @classmethod
+    def from_statespace(cls, sys: Any, *, dt: float | None = None,
+                        k: ArrayLike | None = None) -> LinearAffineModel:
+        """A model from a python-control ``StateSpace`` (``pip install lbmpc[control]``).
+
+        Parameters
+        ----------
+        sys : control.StateSpace
+            Any object with ``A``, ``B``, ``C``, ``D`` and ``dt`` (python-control's
+            convention: ``dt == 0`` continuous time, ``dt > 0`` or ``True`` discrete).
+            ``D`` must be zero: the model has no direct feedthrough.
+        dt : float, optional
+            Continuous-time ``sys``: the sampling period, required; the model is the
+            zero-order-hold discretisation (:meth:`from_continuous`). Discrete-time
+            ``sys``: its own period is used; ``dt`` may give one when ``sys.dt`` is
+            ``True`` (discrete, period unspecified) and must otherwise equal ``sys.dt``.
+        k : array_like, shape (n,), optional
+            Affine term (default zeros), in the time base of ``sys``: a continuous-time
+            constant (discretised with the model) or a per-step one.
+
+        Returns
+        -------
+        LinearAffineModel
+
+        Raises
+        ------
+        TypeError
+            ``sys`` lacks one of ``A``, ``B``, ``C``, ``D``, ``dt``.
+        ValueError
+            Non-zero ``D``; a continuous ``sys`` without ``dt``; a ``dt`` that contradicts
+            ``sys.dt``; an unspecified time base (``sys.dt is None``); bad shapes.
+
+        Examples
+        --------
+        With python-control installed (the ``control`` extra):
+
+        >>> import control as ct
+        >>> cart = ct.ss([[0, 1], [0, -0.5]], [[0], [1]], [[1, 0]], 0)  # continuous
+        >>> LinearAffineModel.from_statespace(cart, dt=0.05)
+        LinearAffineModel(n_states=2, n_inputs=1, n_outputs=1, dt=0.05)
+        >>> LinearAffineModel.from_statespace(ct.c2d(cart, 0.05)).dt
+        0.05
+        """
+        missing = [name for name in ("A", "B", "C", "D", "dt") if not hasattr(sys, name)]
+        if missing:
+            raise TypeError(f"sys must be a state-space system (python-control StateSpace) with "
+                            f"A, B, C, D and dt; {type(sys).__name__} has no {', '.join(missing)}")
+        A = as_square(sys.A, "sys.A")
+        n = A.shape[0]
+        B = _as_model_matrix(sys.B, "sys.B", n, rows=True)
+        C = _as_model_matrix(sys.C, "sys.C", n, rows=False)
+        D = as_matrix(sys.D, "sys.D", C.shape[0], B.shape[1])
+        if np.any(D != 0.0):
+            raise ValueError(f"sys.D must be zero (LinearAffineModel has no direct feedthrough "
+                             f"y = C x), got max |D| = {float(np.max(np.abs(D))):.3g}")
+        sys_dt = sys.dt
+        if sys_dt is None:
+            raise ValueError("sys has an unspecified time base (sys.dt is None): build it with "
+                             "dt=0 (continuous time) or its sampling period")
+        if sys_dt is True:  # discrete time, period not given
+            return cls(A, B, C, k, dt)
+        period = float(sys_dt)
+        if period == 0.0:
+            if dt is None:
+                raise ValueError("sys is continuous-time (sys.dt = 0): give dt=... (seconds) to "
+                                 "discretise it by zero-order hold")
+            return cls.from_continuous(A, B, C, k, dt)
+        if dt is not None and not np.isclose(float(dt), period, rtol=1e-12, atol=0.0):
+            raise ValueError(f"dt={dt!r} contradicts the discrete-time sys.dt = {period!r} (leave "
+                             f"dt out, or discretise the continuous system instead)")
+        return cls(A, B, C, k, period)
 
     def step(self, x: ArrayLike, u: ArrayLike) -> FloatArray:
         """One step of the nominal dynamics, ``A x + B u + k``."""
@@ -117,6 +256,17 @@ class LinearAffineModel:
             f"LinearAffineModel(n_states={self.n_states}, n_inputs={self.n_inputs}, "
             f"n_outputs={self.n_outputs}, dt={self.dt})"
         )
+
+
+def _as_model_matrix(value: ArrayLike, name: str, n: int, *, rows: bool) -> FloatArray:
+    """B (``rows``: n rows) or C (n columns) of a model, with a message naming the
+    expected shape, as python-control words it."""
+    arr = as_array(value, name)
+    if arr.ndim != 2 or (arr.shape[0] if rows else arr.shape[1]) != n:
+        want, why = ((f"({n}, m)", "one row") if rows else (f"(p, {n})", "one column"))
+        raise ValueError(f"{name} must have shape {want}, got {arr.shape}: {why} per state of A "
+                         f"(n = {n})")
+    return arr
 
 
 def zoh_discretize(
@@ -287,14 +437,91 @@ def steady_state_parametrization(
     )
 
 
+def _dare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
+          N: ArrayLike | None = None) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """``(K, S, A − BK)`` of the DARE for (A, B, Q, R, N), python-control sign (u = −Kx)."""
+    Am = as_square(A, "A")
+    n = Am.shape[0]
+    Bm = as_matrix(B, "B", n, None)
+    m = Bm.shape[1]
+    Qm = as_square(Q, "Q", n)
+    Rm = as_square(R, "R", m)
+    Nm = None if N is None else as_matrix(N, "N", n, m)
+    if not np.allclose(Qm, Qm.T, atol=1e-12) or np.min(np.linalg.eigvalsh(0.5 * (Qm + Qm.T))) < -1e-12:
+        raise ValueError("Q must be symmetric positive semi-definite")
+    if not np.allclose(Rm, Rm.T, atol=1e-12) or np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
+        raise ValueError("R must be symmetric positive definite")
+    try:
+        S = sla.solve_discrete_are(Am, Bm, Qm, Rm, s=Nm)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise ValueError(f"the DARE has no stabilising solution for (A, B, Q, R): {exc}") from exc
+    S = 0.5 * (S + S.T)
+    rhs = Bm.T @ S @ Am if Nm is None else Bm.T @ S @ Am + Nm.T
+    K = np.linalg.solve(Rm + Bm.T @ S @ Bm, rhs)
+    Acl = Am - Bm @ K
+    if np.max(np.abs(np.linalg.eigvals(Acl))) >= 1.0:
+        raise ValueError("the LQR gain does not stabilise (A, B): is the pair stabilisable?")
+    return K, S, Acl
+
+
 def dlqr(
+    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | None = None
+) -> tuple[FloatArray, FloatArray, NDArray[np.complex128]]:
+    """Discrete-time LQR, python-control's convention: ``(K, S, E)`` for ``u = −K x``.
+
+    Minimises ``Σ x'Qx + u'Ru + 2x'Nu`` for ``x+ = A x + B u``: ``S`` solves the DARE
+    ``S = A'SA − (A'SB + N)(R + B'SB)⁻¹(B'SA + N') + Q``,
+    ``K = (R + B'SB)⁻¹(B'SA + N')`` and ``E`` are the eigenvalues of ``A − BK``. The
+    same as ``control.dlqr(A, B, Q, R[, N])``. For the paper's sign (``u = K x``, the
+    gains of eq. 16 and of :class:`lbmpc.lbmpc.LBMPCParameters`) use :func:`dlqr_paper`.
+
+    Parameters
+    ----------
+    A, B : array_like
+        Shapes (n, n) and (n, m).
+    Q : array_like, shape (n, n)
+        Symmetric positive semi-definite state weight.
+    R : array_like, shape (m, m)
+        Symmetric positive definite input weight.
+    N : array_like, shape (n, m), optional
+        Cross weight (default zero).
+
+    Returns
+    -------
+    K : ndarray, shape (m, n)
+        The gain of ``u = −K x``.
+    S : ndarray, shape (n, n)
+        The stabilising DARE solution.
+    E : ndarray, shape (n,)
+        Closed-loop eigenvalues (complex).
+
+    Raises
+    ------
+    ValueError
+        On bad shapes, a non-symmetric or indefinite weight, or when the DARE has no
+        stabilising solution.
+
+    Examples
+    --------
+    >>> K, S, E = dlqr([[1.0]], [[1.0]], [[1.0]], [[1.0]])
+    >>> round(float(K[0, 0]), 6), round(float(S[0, 0]), 6)  # S = golden ratio
+    (0.618034, 1.618034)
+    >>> bool(abs(E[0]) < 1)
+    True
+    """
+    K, S, Acl = _dare(A, B, Q, R, N)
+    return K, S, np.asarray(np.linalg.eigvals(Acl), dtype=np.complex128)
+
+
+def dlqr_paper(
     A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike
 ) -> tuple[FloatArray, FloatArray]:
-    """Discrete-time LQR gain and DARE solution, paper sign convention ``u = K x``.
+    """LQR gain and DARE solution in the paper's sign convention ``u = K x``.
 
-    Solves ``P = A'PA − A'PB (R + B'PB)⁻¹ B'PA + Q`` and returns
-    ``K = −(R + B'PB)⁻¹ B'PA`` so that ``A + BK`` is Schur stable and eq. (16),
-    ``(A+BK)'P(A+BK) − P = −(Q + K'RK)``, holds.
+    The gain of the paper (IV-C, eq. 16) and of every gain this package stores:
+    ``K = −(R + B'PB)⁻¹ B'PA``, so that ``A + BK`` is Schur stable and eq. (16),
+    ``(A+BK)'P(A+BK) − P = −(Q + K'RK)``, holds. It is ``−K`` of :func:`dlqr` (exactly:
+    the same computation, negated), and ``P`` its ``S``.
 
     Parameters
     ----------
@@ -308,30 +535,20 @@ def dlqr(
     Returns
     -------
     K : ndarray, shape (m, n)
+        The gain of ``u = K x``.
     P : ndarray, shape (n, n)
+        The DARE solution (the terminal weight of eq. 16).
 
     Raises
     ------
     ValueError
-        On bad shapes, a non-symmetric or indefinite weight, or when the DARE has no
-        stabilising solution.
+        As :func:`dlqr`.
+
+    Examples
+    --------
+    >>> K, P = dlqr_paper([[1.0]], [[1.0]], [[1.0]], [[1.0]])
+    >>> round(float(K[0, 0]), 6)  # u = K x: negative feedback, negative gain
+    -0.618034
     """
-    Am = as_square(A, "A")
-    n = Am.shape[0]
-    Bm = as_matrix(B, "B", n, None)
-    m = Bm.shape[1]
-    Qm = as_square(Q, "Q", n)
-    Rm = as_square(R, "R", m)
-    if not np.allclose(Qm, Qm.T, atol=1e-12) or np.min(np.linalg.eigvalsh(0.5 * (Qm + Qm.T))) < -1e-12:
-        raise ValueError("Q must be symmetric positive semi-definite")
-    if not np.allclose(Rm, Rm.T, atol=1e-12) or np.min(np.linalg.eigvalsh(0.5 * (Rm + Rm.T))) <= 0:
-        raise ValueError("R must be symmetric positive definite")
-    try:
-        P = sla.solve_discrete_are(Am, Bm, Qm, Rm)
-    except (np.linalg.LinAlgError, ValueError) as exc:
-        raise ValueError(f"the DARE has no stabilising solution for (A, B, Q, R): {exc}") from exc
-    P = 0.5 * (P + P.T)
-    K = -np.linalg.solve(Rm + Bm.T @ P @ Bm, Bm.T @ P @ Am)
-    if np.max(np.abs(np.linalg.eigvals(Am + Bm @ K))) >= 1.0:
-        raise ValueError("the LQR gain does not stabilise (A, B): is the pair stabilisable?")
-    return K, P
+    K, S, _ = _dare(A, B, Q, R)
+    return -K, S

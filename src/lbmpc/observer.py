@@ -1,9 +1,11 @@
-"""Luenberger state observer (paper eq. 19–20 with the oracle switched off)."""
+"""Luenberger state observer (paper eq. 19–20 with the oracle switched off) and the
+:class:`Estimator` protocol every estimator of the package fits."""
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -12,7 +14,113 @@ from scipy.signal import place_poles
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector
 from lbmpc.model import LinearAffineModel
 
-__all__ = ["LuenbergerObserver", "observer_gain"]
+__all__ = ["Estimator", "LuenbergerObserver", "check_estimator", "observer_gain"]
+
+
+@runtime_checkable
+class Estimator(Protocol):
+    """What a controller needs of a state estimator: ``x_hat``, ``reset`` and ``update``.
+
+    :class:`lbmpc.dual_ekf.DualEKF`, :class:`LuenbergerObserver` and any object with
+    these three members fit (``isinstance(obj, Estimator)``). ``x_hat`` is the
+    *predicted* state for the current period (eq. 19); ``update(y, u)`` advances it
+    with this period's measurement and the command applied in it; ``reset(x_hat0)``
+    restarts from an initial estimate.
+
+    Optional members a controller uses when they are there:
+
+    * ``beta`` and ``reset(x_hat0, beta0)``: the learned parameters β (eq. 25), needed
+      by :class:`lbmpc.lbmpc.LBMPCController` with an oracle that has parameters;
+    * ``learning`` (a settable bool), ``input_disturbance`` (offset-free control);
+    * ``last_rejected``, ``last_n_rejected``, ``last_message``, ``last_reinitialised``:
+      what the last update did with the measurement, for the step's info.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> class Copy:  # a "perfect" estimator for a plant that measures its state
+    ...     x_hat = np.zeros(2)
+    ...     def reset(self, x_hat0): self.x_hat = np.array(x_hat0, dtype=float)
+    ...     def update(self, y, u): self.x_hat = np.array(y, dtype=float)
+    >>> isinstance(Copy(), Estimator), isinstance(object(), Estimator)
+    (True, False)
+    """
+
+    @property
+    def x_hat(self) -> FloatArray:
+        """x̂[n], the predicted state of the current period."""
+        ...
+
+    def reset(self, x_hat0: ArrayLike) -> None:
+        """Restart from ``x̂[0] = x_hat0``."""
+        ...
+
+    def update(self, y: ArrayLike, u: ArrayLike) -> Any:
+        """Advance with the measurement ``y[n]`` and the applied ``u[n]``."""
+        ...
+
+
+_ESTIMATOR_MEMBERS = ("x_hat", "reset", "update")
+
+
+def _has_member(obj: Any, name: str, *, method: bool) -> bool:
+    """Whether ``obj`` has ``name`` (a callable one if ``method``), without evaluating a
+    property (``isinstance`` with a runtime protocol reads them on Python 3.11)."""
+    try:
+        attr = inspect.getattr_static(obj, name)
+    except AttributeError:
+        try:  # served dynamically (__getattr__, a proxy): ask for it
+            attr = getattr(obj, name)
+        except AttributeError:
+            return False
+        except Exception:  # it exists but raised: present
+            return True
+    if method:
+        if isinstance(attr, staticmethod | classmethod):
+            return True
+        return callable(attr)
+    return True
+
+
+def check_estimator(obj: Any, name: str = "estimator", *, needs_beta: bool = False) -> None:
+    """Raise a TypeError naming what ``obj`` lacks to be an :class:`Estimator`.
+
+    The same test as ``isinstance(obj, Estimator)``, made without reading ``obj``'s
+    properties (an estimator may compute ``x_hat`` only after ``reset``).
+
+    Parameters
+    ----------
+    obj : object
+        The candidate estimator.
+    name : str
+        The argument's name for the message.
+    needs_beta : bool
+        Also require ``beta`` (an estimator of the oracle's parameters).
+
+    Raises
+    ------
+    TypeError
+        If a member is missing (or a method is not callable).
+
+    Examples
+    --------
+    >>> class NoUpdate:
+    ...     x_hat = None
+    ...     def reset(self, x_hat0): pass
+    >>> check_estimator(NoUpdate())
+    Traceback (most recent call last):
+    ...
+    TypeError: estimator must be an Estimator (x_hat, reset(x_hat0), update(y, u)): NoUpdate has no update
+    """
+    missing = [m for m in _ESTIMATOR_MEMBERS if not _has_member(obj, m, method=m != "x_hat")]
+    if missing:
+        raise TypeError(f"{name} must be an Estimator (x_hat, reset(x_hat0), update(y, u)): "
+                        f"{type(obj).__name__} has no {', '.join(missing)}")
+    if needs_beta and not _has_member(obj, "beta", method=False):
+        raise TypeError(
+            f"{name} {type(obj).__name__} has no beta: an oracle with parameters needs an "
+            "estimator of β (e.g. lbmpc.dual_ekf.DualEKF); without one, pass oracle=None "
+            "(linear MPC)")
 
 
 def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> FloatArray:
@@ -72,6 +180,9 @@ class LuenbergerObserver:
     the updates with at least one rejected channel and :attr:`last_message` says which
     and why. This is the state part of :class:`lbmpc.dual_ekf.DualEKF` with nothing to
     learn (one frozen zero parameter), so both screen measurements the same way.
+
+    It is an :class:`Estimator`: :class:`lbmpc.lbmpc.LBMPCController` with it and no
+    oracle is linear MPC with this observer.
 
     Examples
     --------
@@ -135,6 +246,21 @@ class LuenbergerObserver:
     def last_message(self) -> str:
         """What the last update rejected or did and why (empty when every channel was used)."""
         return self._ekf.last_message
+
+    @property
+    def last_rejected(self) -> bool:
+        """Whether the last update left out at least one channel."""
+        return self._ekf.last_rejected
+
+    @property
+    def last_n_rejected(self) -> int:
+        """Channels the last update left out."""
+        return self._ekf.last_n_rejected
+
+    @property
+    def last_reinitialised(self) -> bool:
+        """Whether the last update re-initialised the state from the measurements."""
+        return self._ekf.last_reinitialised
 
     @property
     def channel_counts(self) -> dict[str, int]:

@@ -8,7 +8,7 @@ that :meth:`AffineOracle.matrices` and :meth:`AffineOracle.jacobian` (eq. 24) ru
 without Python loops over the entries.
 
 :func:`quadrotor_oracle` is the 12-parameter pattern of the quadrotor
-(``quadrotor-facts.md``, "The oracle").
+(``docs/quadrotor-numbers.md``, "The oracle").
 """
 
 from __future__ import annotations
@@ -90,19 +90,30 @@ class AffineOracle:
     n_inputs : int
         Input dimension m (H is n × m).
     parameters : sequence of OracleParameter
-        β_1 … β_p in order.
+        β_1 … β_p in order. Empty (p = 0): the oracle is identically zero, nothing is
+        learned, and a controller with it is linear MPC (as with ``oracle=None``).
 
     Raises
     ------
     ValueError
         If an index is out of range, a scale is zero or non-finite, bounds are
-        non-finite or crossed, a name is empty or repeated, or there are no parameters.
+        non-finite or crossed, or a name is empty or repeated.
 
     Notes
     -----
     Internally the oracle is the n × (n + m + 1) block ``T = [F | H | z]`` with
     ``vec(T) = G β``; ``G`` is stored as coordinate arrays (entry → flat index,
     parameter, scale), so both ``T(β)`` and the Jacobian (24) are one ``bincount``.
+
+    Examples
+    --------
+    >>> AffineOracle(2, 1, []).matrices([])  # no parameters: F = H = z = 0
+    (array([[0., 0.],
+           [0., 0.]]), array([[0.],
+           [0.]]), array([0., 0.]))
+    >>> o = AffineOracle(2, 1, [OracleParameter("dz", (OracleEntry("z", 1),), -0.1, 0.1)])
+    >>> o.n_params, o.evaluate([0.0, 0.0], [0.0], [0.05])
+    (1, array([0.  , 0.05]))
     """
 
     n_states: int
@@ -125,8 +136,9 @@ class AffineOracle:
         if n < 1 or m < 0:
             raise ValueError(f"n_states must be >= 1 and n_inputs >= 0, got {n}, {m}")
         params = tuple(self.parameters)
-        if not params:
-            raise ValueError("parameters must hold at least one OracleParameter")
+        bad = [type(p).__name__ for p in params if not isinstance(p, OracleParameter)]
+        if bad:
+            raise TypeError(f"parameters must hold OracleParameter values, got {bad[0]}")
         names = tuple(p.name for p in params)
         if any(not isinstance(s, str) or not s for s in names):
             raise ValueError("every parameter needs a non-empty name")
@@ -314,7 +326,7 @@ _Z_SMALL_BOUND = 3.125e-4
 
 
 def quadrotor_oracle(A: ArrayLike | None = None, B: ArrayLike | None = None) -> AffineOracle:
-    """The 12-parameter quadrotor oracle of ``quadrotor-facts.md`` ("The oracle").
+    """The 12-parameter quadrotor oracle of ``docs/quadrotor-numbers.md`` ("The oracle").
 
     Parameters
     ----------

@@ -12,7 +12,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_vector
+from lbmpc._validation import FloatArray, as_vector, check_positive
 from lbmpc.model import LinearAffineModel
 from lbmpc.simulator import SimStatus
 
@@ -34,6 +34,16 @@ class LinearAffinePlant:
         Standard deviation of the additive process noise w.
     state_lower, state_upper : array_like (n,), optional
         A box outside which the run ends with status ``"out_of_bounds"``.
+    dt : float, optional
+        Control period [s]; default ``model.dt`` (one of the two is required: the
+        closed-loop runner's clock).
+
+    Examples
+    --------
+    >>> from lbmpc.model import LinearAffineModel
+    >>> plant = LinearAffinePlant(LinearAffineModel([[1.0]], [[0.1]], [[1.0]], dt=0.1))
+    >>> plant.reset([1.0], seed=0), plant.step([2.0])
+    (array([1.]), array([1.2]))
     """
 
     def __init__(
@@ -45,10 +55,12 @@ class LinearAffinePlant:
         process_std: float | ArrayLike = 0.0,
         state_lower: ArrayLike | None = None,
         state_upper: ArrayLike | None = None,
+        dt: float | None = None,
     ) -> None:
         n, p = model.n_states, model.n_outputs
         self.model = model
-        self.dt = model.dt
+        self.dt: float = (check_positive(dt, "dt") if dt is not None
+                          else model.require_dt("LinearAffinePlant without dt=..."))
         self.h = h
         self.measurement_std = np.broadcast_to(
             np.asarray(measurement_std, dtype=float), (p,)

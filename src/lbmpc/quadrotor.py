@@ -1,6 +1,6 @@
 """The quadrotor of the paper: nominal model, constraint sets, weights and gains.
 
-All numbers come from ``shared/reference/quadrotor-facts.md`` (which collects them
+All numbers come from ``docs/quadrotor-numbers.md`` (which collects them
 from the companion ICRA 2012 paper, the Automatica paper and the authors' released
 design scripts). The frame is **z up**: ``x3`` is the height above the ground in metres.
 
@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from lbmpc._validation import FloatArray
-from lbmpc.model import LinearAffineModel, SteadyState, dlqr, steady_state_parametrization
+from lbmpc.model import LinearAffineModel, SteadyState, dlqr_paper, steady_state_parametrization
 
 __all__ = [
     "AXES",
@@ -39,16 +39,21 @@ __all__ = [
     "GRAVITY",
     "HORIZON",
     "HOVER_THRUST",
+    "INPUT_COLUMNS",
     "LATERAL_STOPPING",
     "MASS",
     "MOCAP_NOISE_STD",
     "MULT_PREDICTION",
     "MULT_TERMINAL",
+    "OUTPUT_COLUMNS",
     "OUTPUT_NAMES",
     "OUTPUT_STATES",
     "ROTOR_DIAMETER",
     "SAFE_BOUNDS",
     "SAFE_THRUST_MIN",
+    "SETPOINT_COLUMNS",
+    "SIGNAL_UNITS",
+    "STATE_COLUMNS",
     "STOPPING_LAST_STAGES",
     "THRUST_DISTURBANCE_BOUND",
     "THRUST_RATIO",
@@ -67,6 +72,7 @@ __all__ = [
     "nominal_model",
     "observer_gain_quadrotor",
     "safe_state_bounds",
+    "signal_names",
     "state_set",
     "steady_state",
     "stopping_set",
@@ -209,8 +215,8 @@ def _decoupled_dlqr(multiplier: float) -> tuple[FloatArray, FloatArray]:
     P = np.zeros((10, 10))
     for states, inp in zip(AXES, AXIS_INPUTS, strict=True):
         s = np.asarray(states)
-        Ka, Pa = dlqr(model.A[np.ix_(s, s)], model.B[s, inp : inp + 1], Q[np.ix_(s, s)],
-                      multiplier * R[inp : inp + 1, inp : inp + 1])
+        Ka, Pa = dlqr_paper(model.A[np.ix_(s, s)], model.B[s, inp : inp + 1], Q[np.ix_(s, s)],
+                            multiplier * R[inp : inp + 1, inp : inp + 1])
         K[inp, s] = Ka[0]
         P[np.ix_(s, s)] = Pa
     return K, P
@@ -367,6 +373,24 @@ THRUST_DISTURBANCE_BOUND: float = 6.0
 MOCAP_NOISE_STD: tuple[float, float, float, float, float] = (0.002, 0.003, 0.002, 0.003, 0.002)
 #: Names of the measured channels.
 OUTPUT_NAMES: tuple[str, ...] = ("x1", "θ1", "x2", "θ2", "x3")
+#: Names of the state coordinates in files (ASCII for the paper's x1, ẋ1, θ1, θ̇1, ...;
+#: the fourth and eighth are the attitude loop's second state, see the facts).
+STATE_COLUMNS: tuple[str, ...] = ("x1", "x1_dot", "theta1", "theta1_dot", "x2", "x2_dot",
+                                  "theta2", "theta2_dot", "x3", "x3_dot")
+#: Names of the measured channels in files (y = (x1, θ1, x2, θ2, x3) + ε).
+OUTPUT_COLUMNS: tuple[str, ...] = ("x1", "theta1", "x2", "theta2", "x3")
+#: Names of the inputs in files: u = (pitch command, roll command, thrust command).
+INPUT_COLUMNS: tuple[str, ...] = ("u1", "u2", "u3")
+#: Names of the set-point coordinates in files (positions x1, x2, x3).
+SETPOINT_COLUMNS: tuple[str, ...] = ("x1_ref", "x2_ref", "x3_ref")
+#: Units of the names above.
+SIGNAL_UNITS: dict[str, str] = {
+    "x1": "m", "x2": "m", "x3": "m", "x1_dot": "m/s", "x2_dot": "m/s", "x3_dot": "m/s",
+    "theta1": "rad", "theta2": "rad", "theta1_dot": "(attitude-loop state)",
+    "theta2_dot": "(attitude-loop state)", "u1": "rad (pitch command)",
+    "u2": "rad (roll command)", "u3": "N (thrust command)", "x1_ref": "m", "x2_ref": "m",
+    "x3_ref": "m", "beta": "(oracle parameter, see docs)", "disturbance": "N",
+}
 
 
 @lru_cache(maxsize=4)
@@ -513,7 +537,7 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
             raise TypeError(f"unknown options for kind='lqr': {sorted(unknown)}")
         mult = float(options.get("multiplier", MULT_PREDICTION))
         model = nominal_model()
-        K, _ = dlqr(model.A, model.B, Q, mult * R)
+        K, _ = dlqr_paper(model.A, model.B, Q, mult * R)
         screen = measurement_screen() if options.get("robust_estimator", True) else None
         return LQRController(model, steady_state(), K, observer_gain_quadrotor(), U_LOWER, U_UPPER,
                              screen=screen, channel_names=OUTPUT_NAMES)
@@ -522,3 +546,11 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
 
         return make_quadrotor_controller(kind=kind, **options)
     raise ValueError(f"kind must be one of 'lbmpc', 'linear', 'lqr', got {kind!r}")
+
+
+def signal_names() -> Any:
+    """The quadrotor's :class:`lbmpc.closed_loop.SignalNames` (file columns and units)."""
+    from lbmpc.closed_loop import SignalNames
+
+    return SignalNames(STATE_COLUMNS, OUTPUT_COLUMNS, INPUT_COLUMNS, SETPOINT_COLUMNS,
+                       SIGNAL_UNITS)

@@ -29,6 +29,7 @@ import numpy as np
 
 from lbmpc import quadrotor as quad
 from lbmpc.closed_loop import SetpointSchedule, Trajectory, run_closed_loop, step_manoeuvre
+from lbmpc.health import FlightHealth, flight_health
 from lbmpc.metrics import constraint_violation, rms_error, step_metrics
 
 __all__ = [
@@ -47,6 +48,7 @@ __all__ = [
     "mislearning_summary",
     "paper_options",
     "run_ground_effect_scenario",
+    "run_health",
     "run_hover_scenario",
     "run_mislearning_scenario",
     "run_runs",
@@ -108,6 +110,8 @@ class ScenarioResult:
         Everything needed to rerun it (scenario, controllers and options, truth, plant).
     summary : dict
         The scenario's own numbers (step comparison, fall markers, β7 timing, RMS).
+    health : dict[str, FlightHealth]
+        :func:`lbmpc.health.flight_health` of each run against the quadrotor's X.
     """
 
     name: str
@@ -115,19 +119,30 @@ class ScenarioResult:
     metrics: dict[str, dict[str, Any]]
     config: dict[str, Any] = field(default_factory=dict)
     summary: dict[str, Any] = field(default_factory=dict)
+    health: dict[str, FlightHealth] = field(default_factory=dict)
+
+
+def run_health(traj: Trajectory, label: str | None = None) -> FlightHealth:
+    """:func:`lbmpc.health.flight_health` of a quadrotor run against X."""
+    return flight_health(traj, quad.X_LOWER, quad.X_UPPER, controller=label)
 
 
 def summarise_run(traj: Trajectory, *, axis_state: int = 0) -> dict[str, Any]:
-    """Metrics of one run: per-step response on ``axis_state``, RMS errors, safety."""
+    """Metrics of one run: per-step response on ``axis_state``, RMS errors, safety.
+
+    The state-constraint counts include the final state after the last command (where
+    a run that ended in ground contact ended); ``health`` is :func:`run_health`.
+    """
     steps = step_metrics(traj.t, traj.x_true[:, axis_state], traj.setpoint[:, {0: 0, 4: 1, 8: 2}[
         axis_state]])
-    n_viol, worst = constraint_violation(traj.x_true, quad.X_LOWER, quad.X_UPPER)
+    states = traj.x_true if traj.x_final is None else np.vstack([traj.x_true, traj.x_final])
+    n_viol, worst = constraint_violation(states, quad.X_LOWER, quad.X_UPPER)
     pos = traj.x_true[:, [0, 4, 8]]
     out: dict[str, Any] = {
         "steps": [s.to_dict() for s in steps],
         "rms_error_m": {name: rms_error(pos[:, i], traj.setpoint[:, i])
                         for i, name in enumerate(("x1", "x2", "x3"))},
-        "min_height_m": float(np.min(traj.x_true[:, 8])),
+        "min_height_m": float(np.min(states[:, 8])),
         "state_constraint_violations": n_viol,
         "worst_state_violation": worst,
         "plant_status": traj.meta.get("plant_status"),
@@ -142,6 +157,7 @@ def summarise_run(traj: Trajectory, *, axis_state: int = 0) -> dict[str, Any]:
             arr = traj.info[key]
             out[f"{key}_median_us"] = float(np.median(arr) * 1e6)
             out[f"{key}_max_us"] = float(np.max(arr) * 1e6)
+    out["health"] = run_health(traj).to_dict()
     return out
 
 
@@ -162,7 +178,8 @@ def run_runs(
         plant = make_plant(truth, **dict(plant_options or {}))
         cb = progress(label) if progress is not None else None
         runs[label] = run_closed_loop(plant, ctrl, schedule, duration, x0=x0, seed=seed,
-                                      progress=cb, meta={"controller": label})
+                                      progress=cb, meta={"controller": label},
+                                      signals=quad.signal_names())
     return runs
 
 
@@ -220,7 +237,8 @@ def _fly(name: str, sc: Any, ctrls: Mapping[str, Any], schedule: SetpointSchedul
     metrics = {label: summarise_run(traj, axis_state=axis_state) for label, traj in runs.items()}
     summary = summarise(runs, metrics)
     config = _config(sc, kinds, options, truth, plant_options)
-    return ScenarioResult(name, runs, metrics, config, summary)
+    health = {label: run_health(traj, label) for label, traj in runs.items()}
+    return ScenarioResult(name, runs, metrics, config, summary, health)
 
 
 def _window(t: np.ndarray, start: float, end: float) -> np.ndarray:

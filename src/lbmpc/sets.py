@@ -30,12 +30,17 @@ from __future__ import annotations
 
 import itertools
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
+
+try:  # one warm-started HiGHS model for many LPs (_IncrementalLP); linprog without it
+    import highspy as _highspy
+except ImportError:  # pragma: no cover - then _IncrementalLP solves by linprog
+    _highspy = None  # type: ignore[assignment]
 
 from lbmpc._validation import (
     FloatArray,
@@ -53,6 +58,8 @@ __all__ = [
     "Polytope",
     "UnboundedSetError",
     "Zonotope",
+    "as_convex_set",
+    "as_polytope",
     "support",
 ]
 
@@ -123,6 +130,115 @@ def _lp_max(
         if feas.status == 0:
             return "unbounded", np.inf, None
     raise RuntimeError(f"linprog (HiGHS) failed: status {res.status}, {res.message}")
+
+
+class _IncrementalLP:
+    """``max c·x`` over ``{F x ≤ h}`` for many ``c`` and a changing row set, on one HiGHS model.
+
+    The Ω recursion and redundancy removal solve thousands of LPs over nearly the same
+    rows. :func:`_lp_max` builds a new model each time (``linprog``: checks, presolve, a
+    cold start); here rows are added to one model, right-hand sides changed in place,
+    and each solve starts from the previous optimal basis (presolve off), which takes a
+    few simplex iterations. Without :mod:`highspy` every solve falls back to
+    :func:`_lp_max` on the same rows, with the same results.
+
+    Results are those of :func:`_lp_max`: status ``"optimal"``, ``"unbounded"`` or
+    ``"infeasible"``, the value and a maximiser. A solve HiGHS does not finish (a
+    numerical failure, an unexpected status) is repeated by :func:`_lp_max`.
+
+    Parameters
+    ----------
+    dim : int
+        Number of variables ``n``.
+    use_highspy : bool
+        False forces the :func:`_lp_max` path (for tests).
+    """
+
+    def __init__(self, dim: int, *, use_highspy: bool = True) -> None:
+        self.dim = int(dim)
+        self._F = np.zeros((0, self.dim))
+        self._h = np.zeros(0)
+        self._n = 0
+        self._cols = np.arange(self.dim, dtype=np.int32)
+        self._hs: Any = None
+        if use_highspy and _highspy is not None:
+            hs = _highspy.Highs()
+            hs.setOptionValue("output_flag", False)
+            hs.setOptionValue("presolve", "off")
+            inf = _highspy.kHighsInf
+            hs.addVars(self.dim, np.full(self.dim, -inf), np.full(self.dim, inf))
+            hs.changeObjectiveSense(_highspy.ObjSense.kMaximize)
+            self._hs = hs
+
+    @property
+    def n_rows(self) -> int:
+        """Number of rows held (including relaxed ones)."""
+        return self._n
+
+    @property
+    def F(self) -> FloatArray:
+        """The rows (a view)."""
+        return self._F[: self._n]
+
+    @property
+    def h(self) -> FloatArray:
+        """The right-hand sides (a view; ``+inf`` for a relaxed row)."""
+        return self._h[: self._n]
+
+    def add_rows(self, F: FloatArray, h: FloatArray) -> None:
+        """Append the rows ``F x ≤ h``."""
+        F = np.ascontiguousarray(F, dtype=np.float64).reshape(-1, self.dim)
+        h = np.ascontiguousarray(h, dtype=np.float64).reshape(-1)
+        k = F.shape[0]
+        if k == 0:
+            return
+        if self._n + k > self._F.shape[0]:
+            cap = max(2 * self._F.shape[0], self._n + k, 16)
+            F_new = np.zeros((cap, self.dim))
+            h_new = np.zeros(cap)
+            F_new[: self._n], h_new[: self._n] = self.F, self.h
+            self._F, self._h = F_new, h_new
+        self._F[self._n : self._n + k] = F
+        self._h[self._n : self._n + k] = h
+        self._n += k
+        if self._hs is not None:
+            nz = F != 0.0
+            starts = np.concatenate([[0], np.cumsum(nz.sum(axis=1))[:-1]]).astype(np.int32)
+            idx = np.nonzero(nz)[1].astype(np.int32)
+            inf = _highspy.kHighsInf
+            self._hs.addRows(k, np.full(k, -inf), np.where(np.isfinite(h), h, inf),
+                             int(idx.size), starts, idx, F[nz])
+
+    def set_rhs(self, i: int, value: float) -> None:
+        """Set ``h_i`` (``+inf`` relaxes the row, i.e. removes it)."""
+        self._h[i] = value
+        if self._hs is not None:
+            inf = _highspy.kHighsInf
+            self._hs.changeRowBounds(int(i), -inf, float(value) if np.isfinite(value) else inf)
+
+    def maximize(self, c: FloatArray) -> tuple[str, float, FloatArray | None]:
+        """``max c·x`` over the current rows, as :func:`_lp_max`."""
+        c = np.asarray(c, dtype=np.float64)
+        if self._hs is None or self._n == 0:
+            return self._fallback(c)
+        hs = self._hs
+        hs.changeColsCost(self.dim, self._cols, c)
+        if hs.run() != _highspy.HighsStatus.kOk:
+            return self._fallback(c)
+        ms = hs.getModelStatus()
+        MS = _highspy.HighsModelStatus
+        if ms == MS.kOptimal:
+            x = np.array(hs.getSolution().col_value, dtype=np.float64)
+            return "optimal", float(hs.getInfo().objective_function_value), x
+        if ms == MS.kInfeasible:
+            return "infeasible", -np.inf, None
+        if ms == MS.kUnbounded:
+            return "unbounded", np.inf, None
+        return self._fallback(c)
+
+    def _fallback(self, c: FloatArray) -> tuple[str, float, FloatArray | None]:
+        live = np.isfinite(self.h)
+        return _lp_max(c, self.F[live], self.h[live])
 
 
 # --------------------------------------------------------------------------- Box
@@ -863,3 +979,108 @@ def _ccw_hull_2d(pts: FloatArray) -> FloatArray:
             upper.pop()
         upper.append(p)
     return np.array(lower[:-1] + upper[:-1])
+
+
+# --------------------------------------------------------------------------- conversions
+
+
+def _bounds_pair(value: Any, name: str, dim: int | None, *,
+                 finite: bool) -> tuple[FloatArray, FloatArray] | None:
+    """``(lower, upper)`` of a pair of array-likes, checked; None if ``value`` is no pair."""
+    if isinstance(value, np.ndarray) and (value.ndim != 2 or value.shape[0] != 2):
+        return None
+    if not isinstance(value, tuple | list | np.ndarray) or len(value) != 2:
+        return None
+    lo = as_vector(value[0], f"{name} lower bound", dim, finite=False)
+    hi = as_vector(value[1], f"{name} upper bound", lo.size if dim is None else dim, finite=False)
+    if np.any(np.isnan(lo)) or np.any(np.isnan(hi)):
+        raise ValueError(f"{name} bounds must not be NaN")
+    if finite and not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError(f"{name} bounds must be finite")
+    if np.any(lo > hi):
+        i = int(np.argmax(lo > hi))
+        raise EmptySetError(f"{name} is empty: lower[{i}] = {lo[i]!r} > upper[{i}] = {hi[i]!r}")
+    return lo, hi
+
+
+def _check_dim(S: Any, name: str, dim: int | None) -> None:
+    if dim is not None and S.dim != dim:
+        raise ValueError(f"{name} must have dimension {dim}, got {S.dim}")
+
+
+def as_polytope(value: Any, name: str, dim: int | None = None, *,
+                finite: bool = False) -> Polytope:
+    """A constraint set as a :class:`Polytope`: a polytope, a box, or ``(lower, upper)``.
+
+    Parameters
+    ----------
+    value : Polytope, Box, Zonotope or (array_like, array_like)
+        The set. A pair ``(lower, upper)`` of vectors is the box ``lower ≤ x ≤ upper``
+        (the rows of :meth:`Polytope.from_bounds`); an infinite bound adds no row.
+    name : str
+        The argument's name, for the messages (e.g. ``"X"``).
+    dim : int, optional
+        Required dimension.
+    finite : bool
+        Refuse infinite bounds in a pair (e.g. for an input set).
+
+    Returns
+    -------
+    Polytope
+
+    Raises
+    ------
+    TypeError
+        ``value`` is none of these.
+    ValueError
+        Wrong dimension or lengths, NaN (or infinite with ``finite``) bounds.
+    EmptySetError
+        A pair with ``lower > upper`` somewhere.
+
+    Examples
+    --------
+    >>> P = as_polytope(([-1.0, -2.0], [1.0, np.inf]), "X")
+    >>> P.n_rows, P.contains([0.5, 100.0])
+    (3, True)
+    >>> as_polytope(([-1.0], [1.0]), "U", dim=2)
+    Traceback (most recent call last):
+    ...
+    ValueError: U lower bound must have shape (2,), got (1,)
+    """
+    if isinstance(value, Polytope):
+        _check_dim(value, name, dim)
+        return value
+    if isinstance(value, Box | Zonotope):
+        _check_dim(value, name, dim)
+        return value.to_polytope()
+    pair = _bounds_pair(value, name, dim, finite=finite)
+    if pair is None:
+        raise TypeError(f"{name} must be a Polytope, a Box or a (lower, upper) pair of "
+                        f"vectors, got {type(value).__name__}"
+                        + (f" of length {len(value)}" if isinstance(value, tuple | list) else ""))
+    lo, hi = pair
+    n = lo.size
+    if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+        return Polytope.from_bounds(lo, hi)
+    eye = np.eye(n)
+    up, low = np.isfinite(hi), np.isfinite(lo)
+    return Polytope(np.vstack([eye[up], -eye[low]]), np.concatenate([hi[up], -lo[low]]))
+
+
+def as_convex_set(value: Any, name: str, dim: int | None = None) -> Any:
+    """A set given by its support function (:class:`ConvexSet`), or ``(lower, upper)``
+    as a :class:`Box` (finite bounds), e.g. the disturbance set D.
+
+    Examples
+    --------
+    >>> as_convex_set(([-0.1, -0.2], [0.1, 0.2]), "D").half_widths
+    array([0.1, 0.2])
+    """
+    if isinstance(value, ConvexSet) and not isinstance(value, tuple | list | np.ndarray):
+        _check_dim(value, name, dim)
+        return value
+    pair = _bounds_pair(value, name, dim, finite=True)
+    if pair is None:
+        raise TypeError(f"{name} must be a set (Box, Zonotope, Polytope) or a (lower, upper) "
+                        f"pair of vectors, got {type(value).__name__}")
+    return Box(*pair)

@@ -18,7 +18,7 @@ lateral axis, the second state ``w`` [rad/s] of the attitude-loop realisation
 
 i.e. ``G(s) = n0 / (s² + d1 s + d0)`` from commanded to actual angle. This is the
 realisation whose exact zero-order-hold discretisation reproduces the nominal
-attitude rows (quadrotor-facts.md: n0 = 40, d1 = 8, d0 = 80, DC gain 0.5), so the
+attitude rows (docs/quadrotor-numbers.md: n0 = 40, d1 = 8, d0 = 80, DC gain 0.5), so the
 simulator state *is* the model state; ``w = θ̇ + d1 θ`` is a realisation state, not
 literally θ̇. :func:`to_model_state` exists so callers do not depend on that.
 

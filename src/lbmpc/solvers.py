@@ -28,9 +28,13 @@ previous solution. :func:`make_solver` picks a backend by name from the registry
 
 from __future__ import annotations
 
+import contextlib
+import io
+import os
+import sys
 import time
 from abc import ABC, abstractmethod
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any, ClassVar
@@ -714,13 +718,47 @@ class QuadprogSolver(QPSolver):
 
 
 # ---------------------------------------------------------------------------- OSQP
+def _flush_c_stdio() -> None:
+    """Flush the C library's stdout buffer (what OSQP's ``printf`` wrote)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # pragma: no cover - no libc to flush
+        pass
+
+
+@contextlib.contextmanager
+def _stdout_silenced() -> Iterator[None]:
+    """Nothing reaches stdout inside: ``sys.stdout`` is swapped for a sink (OSQP's Python
+    binding prints through it) and file descriptor 1 points to ``os.devnull`` (for C-level
+    ``printf``); both are restored after."""
+    sys.stdout.flush()
+    _flush_c_stdio()
+    saved = os.dup(1)
+    try:
+        with open(os.devnull, "wb") as null:
+            os.dup2(null.fileno(), 1)
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        _flush_c_stdio()  # what the C code buffered goes to os.devnull, not to stdout later
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
 class OSQPSolver(QPSolver):
     """OSQP (ADMM, sparse) on the dense data, warm-started from the previous x and y.
 
     ``P`` and ``A = [U; I]`` are stored with a full (dense) pattern so that any
     update of ``W`` or ``U`` is a value update (``Px``/``Ax``) without a new set-up.
-    Default settings are tightened (``eps_abs = eps_rel = 1e-7``, polishing on) so
-    its answers agree with the active-set backends; pass others as keywords.
+    Default settings are tightened (``eps_abs = eps_rel = 1e-7``) so its answers agree
+    with the active-set backends; pass others as keywords. Polishing is off by default:
+    OSQP's C library prints "Polishing not needed - no active set detected at optimal
+    point" to the process's stdout whenever no constraint is active, whatever
+    ``verbose`` says. With ``polishing=True`` the solve runs with file descriptor 1
+    redirected to ``os.devnull`` so that nothing is printed (any other thread writing
+    to stdout during that solve is silenced too).
     """
 
     name = "osqp"
@@ -729,7 +767,7 @@ class OSQPSolver(QPSolver):
         "verbose": False,
         "eps_abs": 1e-7,
         "eps_rel": 1e-7,
-        "polishing": True,
+        "polishing": False,
         "max_iter": 20000,
         "warm_starting": True,
     }
@@ -771,6 +809,7 @@ class OSQPSolver(QPSolver):
         self._osqp = osqp.OSQP()
         self._osqp.setup(P, self._v, A, self._l, self._u, **settings)
         self._osqp_status = osqp.SolverStatus
+        self._polishing = bool(settings.get("polishing", False))
 
     def _fill_bounds(self) -> None:
         m = self._m
@@ -804,7 +843,11 @@ class OSQPSolver(QPSolver):
     ) -> tuple[QPStatus, FloatArray | None, int, float, FloatArray | None, FloatArray | None]:
         S = self._osqp_status
         t0 = time.perf_counter()
-        res = self._osqp.solve(raise_error=False)
+        if self._polishing:
+            with _stdout_silenced():
+                res = self._osqp.solve(raise_error=False)
+        else:
+            res = self._osqp.solve(raise_error=False)
         elapsed = time.perf_counter() - t0
         code = res.info.status_val
         mapping = {

@@ -17,8 +17,6 @@ building a controller is paid once per worker, not per flight.
 from __future__ import annotations
 
 import datetime as _dt
-import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -119,21 +117,15 @@ def trajectory_path(folder: str | Path, draw_id: int, label: str) -> Path:
 
 
 def _save_npz(path: Path, arrays: dict[str, np.ndarray], row: dict[str, Any]) -> None:
-    """Write atomically: a temporary file in the same folder, then a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    os.close(fd)
-    try:
-        import json
+    """Write atomically (:func:`lbmpc.outputs.atomic_open`)."""
+    import json
 
-        payload: dict[str, Any] = dict(arrays)
-        payload["metrics_json"] = np.array(json.dumps(row))
-        with open(tmp, "wb") as fh:
-            np.savez_compressed(fh, **payload)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+    from lbmpc.outputs import atomic_open
+
+    payload: dict[str, Any] = dict(arrays)
+    payload["metrics_json"] = np.array(json.dumps(row))
+    with atomic_open(path, "wb") as fh:
+        np.savez_compressed(fh, **payload)
 
 
 def fly_batch(context: tuple[CampaignSpec, str | None], batch: Sequence[tuple[int, tuple[str, ...]]],

@@ -1,14 +1,33 @@
-"""The ``lbmpc`` command line: one module per subcommand, each with ``register(subparsers)``."""
+"""The ``lbmpc`` command line: one module per subcommand, each with ``register(subparsers)``.
+
+Conventions every subcommand follows:
+
+* ``--help`` shows each option's default and its choices (:class:`HelpFormatter`);
+  ``lbmpc --version`` prints the version.
+* One spelling per option across commands and TOML files: a flag ``--some-name`` is the
+  TOML key ``some_name``. ``--controller`` names the one controller a command flies
+  (``simulate``, ``campaign replay``); ``--controllers`` the several that ``demo`` flies
+  (as the campaign spec's ``controllers = [...]``).
+* A bad flag value is reported as the flag (``--repeats must be >= 1``), a bad TOML value
+  as its file, table and key; both exit with status 2 before anything is flown.
+* Progress bars (tqdm) and notices go to stderr, results to stdout; ``--no-progress``
+  turns the bars off. The first run after an install compiles the numba kernels: a
+  one-line notice on stderr says so when (and only when) that happens.
+"""
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
+import math
 import os
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from typing import Any, TextIO
 
-__all__ = ["SUBCOMMANDS", "build_parser", "main"]
+__all__ = ["COMPILE_NOTICE", "SUBCOMMANDS", "HelpFormatter", "build_parser", "compile_notice",
+           "main", "terminal_set_advice"]
 
 #: Subcommand modules under :mod:`lbmpc.cli`, in the order ``--help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
@@ -17,18 +36,103 @@ SUBCOMMANDS: tuple[str, ...] = (
 )
 
 
+#: The line printed on stderr when the numba kernels compile (not when they load from cache).
+COMPILE_NOTICE = "lbmpc: compiling the controller kernels (first run after an install, ~10 s)…"
+
+
+class HelpFormatter(argparse.HelpFormatter):
+    """Appends ``(default: X)`` to an option's help unless the help already states it.
+
+    Options without a value (flags), without a default (None: "not given", the TOML's
+    or the library's value applies, which their help then names) and positionals are
+    left alone.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if action.help is argparse.SUPPRESS or "default" in text:
+            return action.help
+        default = action.default
+        if (not action.option_strings or action.nargs == 0 or default is None
+                or default is argparse.SUPPRESS or default == []):
+            return action.help
+        if isinstance(default, list | tuple):
+            shown = " ".join(f"{v:g}" if isinstance(v, float) else str(v) for v in default)
+        else:
+            shown = f"{default:g}" if isinstance(default, float) else str(default)
+        shown = shown.replace("%", "%%")
+        return f"{text} (default: {shown})" if text else f"default: {shown}"
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose help uses :class:`HelpFormatter` unless told otherwise."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
-    parser = argparse.ArgumentParser(
+    from lbmpc import __version__
+
+    parser = _Parser(
         prog="lbmpc",
         description="Learning-based MPC for a quadrotor (Aswani, Bouffard, Tomlin): "
         "fly it in simulation, compute its sets, reproduce the paper.",
     )
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"lbmpc.cli.{name}")
         module.register(sub)
     return parser
+
+
+@contextlib.contextmanager
+def compile_notice(stream: TextIO | None = None) -> Iterator[None]:
+    """Print :data:`COMPILE_NOTICE` once on ``stream`` (stderr) if numba compiles inside.
+
+    A listener on numba's ``numba:compile`` event, which fires for a real compilation
+    only: kernels loaded from numba's on-disk cache print nothing.
+    """
+    try:
+        from numba.core import event
+    except ImportError:  # pragma: no cover - numba is a dependency
+        yield
+        return
+
+    class _Notice(event.Listener):
+        said = False
+
+        def on_start(self, ev: Any) -> None:
+            if not self.said:
+                self.said = True
+                out = stream if stream is not None else sys.stderr
+                print(COMPILE_NOTICE, file=out, flush=True)
+
+        def on_end(self, ev: Any) -> None:
+            pass
+
+    with event.install_listener("numba:compile", _Notice()):
+        yield
+
+
+def terminal_set_advice(exc: Any) -> str:
+    """The error of an empty exact terminal set (:class:`lbmpc.lbmpc.TerminalSetError`) in
+    the command line's and the TOML file's terms."""
+    scale = float(exc.disturbance_scale)
+    top = exc.max_disturbance_scale
+    outer = '--terminal-set outer (TOML: terminal_set = "outer")'
+    if top is not None and top < scale:
+        suggest = math.floor(top * 100) / 100
+        return (f"--terminal-set exact: the exact terminal set Ω is empty at --disturbance-scale "
+                f"{scale:g}; it exists only for --disturbance-scale <= "
+                f"{math.floor(top * 1000) / 1000:.3f} (and takes about 1.5 min to compute). Use "
+                f"{outer}, or --disturbance-scale {suggest:.2f} (TOML: disturbance_scale = "
+                f"{suggest:.2f})")
+    return (f"--terminal-set exact: the exact terminal set Ω could not be computed (status: "
+            f"{exc.status}); use {outer}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -43,12 +147,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        return int(args.func(args))
+        with compile_notice():
+            return int(args.func(args))
+    except KeyboardInterrupt:  # the output folder's manifest says "interrupted"
+        print(f"\nlbmpc {args.command}: interrupted", file=sys.stderr)
+        return 130
     except (ValueError, TypeError, FileNotFoundError, FileExistsError, NotADirectoryError,
-            IsADirectoryError, KeyError, ConnectionError) as exc:
+            IsADirectoryError, PermissionError, KeyError, ConnectionError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
+        lbmpc_module = sys.modules.get("lbmpc.lbmpc")  # loaded if it raised the error
+        if lbmpc_module is not None and isinstance(exc, lbmpc_module.TerminalSetError):
+            msg = terminal_set_advice(exc)
         print(f"lbmpc {args.command}: error: {msg}", file=sys.stderr)
         return 2
+    except OSError as exc:  # a full disk, a folder removed under the run, ...
+        print(f"lbmpc {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -4,61 +4,82 @@ seed sweeps (``--seeds N``) on the campaign executor."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
-import time
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings
+    from lbmpc.closed_loop import Trajectory
     from lbmpc.config import ExperimentConfig
+    from lbmpc.health import FlightHealth, HealthLimits
+    from lbmpc.outputs import OutputFolder
     from lbmpc.scenarios import ScenarioResult
 
 __all__ = [
+    "HEALTH_PREFIX",
     "ProgressBar",
     "SeedFn",
     "SeedSweepError",
     "SweepJob",
+    "add_health_options",
+    "add_output_options",
     "add_run_options",
     "add_scenario_options",
     "add_sweep_options",
+    "check_duration",
     "command_name",
     "controller_options",
     "experiment_config",
     "figure_formats",
+    "flight_healths",
     "fly_scenario",
     "fly_seeds",
     "format_table",
+    "health_limits",
+    "health_report",
     "interrupted",
+    "open_output",
     "output_dir",
     "progress_factory",
     "run_scenario_command",
+    "scenario_entry",
     "scenario_summary",
     "seed_list",
     "sweep_failed",
     "sweep_seeds",
     "sweep_settings",
     "write_json",
+    "write_run_files",
     "write_scenario_files",
     "write_seed_sweep",
 ]
 
 
 def add_run_options(
-    parser: argparse.ArgumentParser, *, duration: float | None, out: str, seed: int = 0
+    parser: argparse.ArgumentParser, *, duration: float | None, out: str, seed: int = 0,
+    from_config: bool = False,
 ) -> None:
-    """``--seed``, ``--duration`` (if the scenario has one), ``--out``, ``--no-progress``."""
-    parser.add_argument("--seed", type=int, default=seed, help=f"noise seed (default {seed})")
+    """``--seed``, ``--duration`` (if the scenario has one), ``--out``, ``--no-progress``.
+
+    The same spellings and help texts as :func:`add_scenario_options`. With
+    ``from_config`` (a command with ``--config``) ``--seed`` defaults to None, so that a
+    TOML seed is only overridden by a flag given.
+    """
+    parser.add_argument("--seed", type=int, default=None if from_config else seed,
+                        help=f"noise seed (default {seed})")
     if duration is not None:
         parser.add_argument(
-            "--duration", type=float, default=None,
+            "--duration", type=float, default=None, metavar="SECONDS",
             help=f"length of the run in seconds (default {duration:g})",
         )
-    parser.add_argument("--out", default=out, help=f"output folder (default {out})")
-    parser.add_argument("--no-progress", action="store_true", help="do not draw a progress bar")
+    parser.add_argument("--out", default=out, metavar="DIR", help="output folder (default %(default)s)")
+    add_output_options(parser)
+    add_health_options(parser)
+    parser.add_argument("--no-progress", action="store_true",
+                        help="do not draw progress bars (on stderr)")
 
 
 def output_dir(path: str | Path) -> Path:
@@ -69,19 +90,126 @@ def output_dir(path: str | Path) -> Path:
 
 
 def write_json(path: Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON; NaN is written as null."""
+    """Write ``data`` as indented JSON atomically; NaN is written as null."""
+    from lbmpc.outputs import atomic_write, json_text
 
-    def clean(v: Any) -> Any:
-        if isinstance(v, float) and v != v:
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        return v
+    return atomic_write(path, json_text(data))
 
-    path.write_text(json.dumps(clean(data), indent=2, default=str) + "\n")
-    return path
+
+# ----------------------------------------------------------------------------- output folders
+
+
+def add_output_options(parser: argparse.ArgumentParser) -> None:
+    """``--overwrite`` (beside ``--out``)."""
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace the results already in --out (the folder is cleared "
+                        "first; only a folder lbmpc wrote, with its manifest.json)")
+
+
+def _options_of(args: argparse.Namespace) -> dict[str, Any]:
+    return {k: v for k, v in vars(args).items() if k != "func" and not callable(v)}
+
+
+def _config_record(args: argparse.Namespace) -> Any:
+    """The ``--config`` file (path and content) for the manifest, or None."""
+    path = getattr(args, "config", None)
+    if not path or not Path(path).is_file():
+        return None
+    return {"path": str(path), "content": Path(path).read_text()}
+
+
+def open_output(args: argparse.Namespace, *, path: str | Path | None = None,
+                config: Any = None) -> OutputFolder:
+    """The command's output folder (``--out``), validated and with its manifest started.
+
+    Called before anything is flown: a ``--out`` that is a file, under a file, not
+    writable, or already holding results (without ``--overwrite``) is an error here.
+    """
+    from lbmpc.outputs import OutputFolder
+
+    return OutputFolder.create(
+        path if path is not None else args.out, command=None, options=_options_of(args),
+        config=config if config is not None else _config_record(args),
+        overwrite=bool(getattr(args, "overwrite", False)))
+
+
+# ----------------------------------------------------------------------------- flight health
+
+#: Key prefix of the flight-health entries in a command's summaries (``health:step``).
+HEALTH_PREFIX = "health:"
+
+
+def add_health_options(parser: argparse.ArgumentParser) -> None:
+    """``--max-fallback-share`` and ``--allow-unsafe``."""
+    from lbmpc.health import DEFAULT_MAX_FALLBACK_SHARE
+
+    group = parser.add_argument_group("flight checks (the command exits 1 when a flight fails one)")
+    group.add_argument("--max-fallback-share", type=float, default=DEFAULT_MAX_FALLBACK_SHARE,
+                       metavar="FRACTION",
+                       help="largest share of a flight's steps in fallback, in [0, 1] "
+                       "(default %(default)s; 1 accepts any)")
+    group.add_argument("--allow-unsafe", action="store_true",
+                       help="exit 0 even when a flight ends in ground contact or leaves X "
+                       "(still reported)")
+
+
+def check_duration(args: argparse.Namespace, dt: float = 0.025) -> None:
+    """``--duration`` (if given) must be at least one control period ``dt`` [s]."""
+    duration = getattr(args, "duration", None)
+    if duration is not None and not duration >= dt:  # NaN fails too
+        raise ValueError(f"--duration must be at least one control period ({dt:g} s), "
+                         f"got {duration:g}")
+
+
+def health_limits(args: argparse.Namespace) -> HealthLimits:
+    """The :class:`~lbmpc.health.HealthLimits` of ``--max-fallback-share`` / ``--allow-unsafe``."""
+    from lbmpc.health import DEFAULT_MAX_FALLBACK_SHARE, HealthLimits
+
+    share = getattr(args, "max_fallback_share", DEFAULT_MAX_FALLBACK_SHARE)
+    if not 0.0 <= share <= 1.0:
+        raise ValueError(f"--max-fallback-share must be in [0, 1], got {share}")
+    return HealthLimits(share, bool(getattr(args, "allow_unsafe", False)))
+
+
+def scenario_entry(key: str, result: ScenarioResult) -> dict[str, Any]:
+    """``{key: summary, "health:<key>": {label: health}}`` of a scenario result."""
+    return {key: result.summary,
+            HEALTH_PREFIX + key: {label: h.to_dict() for label, h in result.health.items()}}
+
+
+def flight_healths(summaries: Mapping[str, Any]) -> list[FlightHealth]:
+    """The flights' health in ``summaries`` (entries of :func:`scenario_entry`), labelled
+    ``<scenario>/<controller>``."""
+    from lbmpc.health import FlightHealth
+
+    out = []
+    for key, entry in summaries.items():
+        if key.startswith(HEALTH_PREFIX):
+            name = key[len(HEALTH_PREFIX):]
+            for label, data in entry.items():
+                out.append(replace(FlightHealth.from_dict(data), controller=f"{name}/{label}"))
+    return out
+
+
+def health_report(args: argparse.Namespace, healths: Sequence[FlightHealth],
+                  limits: HealthLimits, *, out: OutputFolder | None = None,
+                  print_lines: bool = True) -> int:
+    """Print each flight's health line; on a problem print one line why on stderr.
+
+    Records the flights' health and problems in the manifest of ``out``. Returns 1 if a
+    flight fails ``limits``, else 0.
+    """
+    problems = [p for h in healths for p in h.problems(limits)]
+    if print_lines:
+        for h in healths:
+            print(h.summary_line())
+    if out is not None:
+        out.update(health={h.controller: h.to_dict() for h in healths}, problems=problems)
+    if not problems:
+        return 0
+    more = f" (and {len(problems) - 1} more; see manifest.json)" if len(problems) > 1 else ""
+    print(f"{command_name(args)}: error: {problems[0]}{more}", file=sys.stderr)
+    return 1
 
 
 def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
@@ -103,54 +231,100 @@ def format_table(headers: Sequence[str], rows: Sequence[Sequence[Any]]) -> str:
 
 
 class ProgressBar:
-    """A one-line progress bar on stderr, redrawn at most ten times a second."""
+    """A tqdm progress bar on stderr with the callback interface of ``run_closed_loop``.
+
+    ``bar(done, total)`` moves it to ``done`` of ``total``. The tqdm bar is created at
+    the first call, so a factory may make one per run without drawing anything; it
+    closes itself when ``done >= total``, and :meth:`close` ends it early (a run that
+    stopped on the ground). With ``enabled=False`` (``--no-progress``) nothing is drawn.
+
+    Parameters
+    ----------
+    label : str
+        Shown before the bar (the controller's name).
+    enabled : bool
+        Draw the bar at all.
+    stream : text stream, optional
+        Where to draw it (default: ``sys.stderr`` at the first call).
+    """
 
     def __init__(self, label: str, *, enabled: bool = True, stream: TextIO | None = None) -> None:
         self.label = label
         self.enabled = enabled
-        self.stream = stream if stream is not None else sys.stderr
-        self._last = 0.0
-        self._t0 = time.perf_counter()
+        self.stream = stream
+        self._bar: Any = None
+        self._closed = False
 
     def __call__(self, done: int, total: int) -> None:
-        if not self.enabled:
+        if not self.enabled or self._closed:
             return
-        now = time.perf_counter()
-        if done < total and now - self._last < 0.1:
-            return
-        self._last = now
-        frac = done / max(total, 1)
-        bar = "#" * int(30 * frac)
-        self.stream.write(
-            f"\r{self.label:<14} [{bar:<30}] {100 * frac:5.1f}%  {now - self._t0:5.1f}s"
-        )
+        if self._bar is None:
+            from tqdm import tqdm
+
+            self._bar = tqdm(total=total, desc=self.label, unit="step", mininterval=0.1,
+                             file=self.stream if self.stream is not None else sys.stderr,
+                             dynamic_ncols=True, leave=True)
+        if self._bar.total != total:
+            self._bar.total = total
+        self._bar.update(done - self._bar.n)
         if done >= total:
-            self.stream.write("\n")
-        self.stream.flush()
+            self.close()
 
     def close(self) -> None:
-        """End the line if the run stopped early."""
-        if self.enabled:
-            self.stream.write("\n")
-            self.stream.flush()
+        """End the bar; later calls draw nothing (idempotent)."""
+        self._closed = True
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
 
 
 # ----------------------------------------------------------------------------- scenarios
 
+def _terminal_set_arg(text: str) -> str:
+    """argparse type of ``--terminal-set``: an earlier spelling gets a pointer to the new one."""
+    from lbmpc.lbmpc import TERMINAL_SET_ALIASES
+
+    if text in TERMINAL_SET_ALIASES:
+        new = TERMINAL_SET_ALIASES[text]
+        raise argparse.ArgumentTypeError(f"{text!r} is now spelled {new!r}: --terminal-set {new}")
+    return text
+
+
+def _solver_choices() -> tuple[str, ...]:
+    """The installed QP backends (the solver registry), the default first."""
+    from lbmpc.solvers import available_solvers
+
+    return available_solvers()
+
+
 #: Controller options of the controller issue, as CLI flags: (flag, option, type, choices, help).
+#: Their defaults are None (a TOML value is only overridden by a flag given), so each help
+#: states the default. ``--solver``'s choices are the installed backends and
+#: ``--horizon`` takes an integer >= 1 (both filled in by :func:`add_scenario_options`).
 _CONTROLLER_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
     ("--horizon", "horizon", int, None, "MPC horizon N (default 15)"),
-    ("--solver", "solver", str, None, "QP solver backend (default daqp)"),
-    ("--terminal-set", "terminal_set", str, ("omega", "Omega"),
-     "terminal set: the outer approximation omega (default) or the exact Omega"),
-    ("--tightening", "tightening", str, ("first_step", "tube"), "constraint tightening"),
-    ("--qp-form", "qp_form", str, ("qp", "lsq"), "QP (29) or least-squares (27) form"),
-    ("--target", "target", str, ("learned", "paper", "nominal"), "steady-state target"),
-    ("--theta-weight", "theta_weight", float, None, "weight of the theta regulariser"),
-    ("--disturbance-scale", "disturbance_scale", float, None, "multiplier of the box D"),
+    ("--solver", "solver", str, None,
+     "QP solver backend, one of the installed ones (default daqp; pip install -e \".[solvers]\" "
+     "adds quadprog, osqp and clarabel)"),
+    ("--terminal-set", "terminal_set", _terminal_set_arg, ("outer", "exact"),
+     "terminal set: outer, the outer approximation ω of eq. 11 (default), or exact, the "
+     "maximal invariant set Ω, which is empty at the full D: it needs --disturbance-scale "
+     "0.28 or less and takes about 1.5 min to compute. TOML: terminal_set = \"outer\" (the "
+     "earlier \"omega\" and \"Omega\" are read as outer and exact)"),
+    ("--tightening", "tightening", str, ("first_step", "tube"),
+     "constraint tightening: the paper's first step (eq. 15, default) or the tubes of the "
+     "original LBMPC"),
+    ("--qp-form", "qp_form", str, ("qp", "lsq"),
+     "QP (29, default) or least-squares (27) form"),
+    ("--target", "target", str, ("learned", "paper", "nominal"),
+     "steady-state target (default learned)"),
+    ("--theta-weight", "theta_weight", float, None,
+     "weight ε of the θ regulariser (default 0.001)"),
+    ("--disturbance-scale", "disturbance_scale", float, None,
+     "multiplier of the disturbance box D (default 1)"),
     ("--preset", "preset", str, ("safe", "paper"),
-     "safety features all on (safe) or off (paper); the paper's experiments default to "
-     "paper, every other command to safe"),
+     "safety features all on (safe) or off (paper); default paper for the paper's "
+     "experiments (step, mislearning, ground-effect, hover, report), safe elsewhere"),
 )
 #: The safety options of make_quadrotor_controller (on/off flags; None: the preset's).
 _SAFETY_FLAGS: tuple[tuple[str, str, str], ...] = (
@@ -164,7 +338,9 @@ _SAFETY_FLAGS: tuple[tuple[str, str, str], ...] = (
 )
 #: Options that only LBMPC takes (linear MPC is LBMPC with learning off).
 _LBMPC_ONLY_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
-    ("--upsilon-scale", "upsilon_scale", float, None, "multiplier of the EKF's Upsilon"),
+    ("--upsilon-scale", "upsilon_scale", float, None,
+     "multiplier of the dual EKF's Υ (default 1; mislearning 1e4); TOML: [controller.lbmpc] "
+     "upsilon_scale"),
 )
 
 
@@ -179,21 +355,28 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
     """
     parser.add_argument("--config", metavar="TOML", default=None,
                         help="read scenario, controller, plant and [truth] options from a "
-                        "TOML file (flags override it)")
+                        "TOML file (flags override it; examples in configs/; default: none, "
+                        "the built-in defaults)")
     parser.add_argument("--seed", type=int, default=None, help="noise seed (default 0)")
     if duration is not None:
-        parser.add_argument("--duration", type=float, default=None,
+        parser.add_argument("--duration", type=float, default=None, metavar="SECONDS",
                             help=f"length of the run in seconds (default {duration:g})")
     parser.add_argument("--seeds", type=positive_int, default=1, metavar="N",
                         help="also run N consecutive seeds from --seed and count, claim by "
-                        "claim, on how many the paper's claims hold (default 1)")
+                        "claim, on how many the paper's claims hold (default %(default)s)")
     add_sweep_options(parser)
-    parser.add_argument("--out", default=out, help=f"output folder (default {out})")
+    parser.add_argument("--out", default=out, metavar="DIR", help="output folder (default %(default)s)")
+    add_output_options(parser)
+    add_health_options(parser)
     parser.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
-    parser.add_argument("--no-progress", action="store_true", help="do not draw a progress bar")
+    parser.add_argument("--no-progress", action="store_true",
+                        help="do not draw progress bars (on stderr)")
     group = parser.add_argument_group("controller options (both MPCs unless noted)")
-    for flag, _name, typ, choices, help_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS:
-        group.add_argument(flag, type=typ, choices=choices, default=None, help=help_)
+    for flag, name, typ, choices, help_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS:
+        if name == "solver":
+            choices = _solver_choices()
+        group.add_argument(flag, type=positive_int if name == "horizon" else typ,
+                           choices=choices, default=None, help=help_)
     for flag, _name, help_ in _SAFETY_FLAGS:
         group.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
                            help=f"{help_} (default: as --preset)")
@@ -251,17 +434,25 @@ def write_seed_sweep(out: Path, seeds: Sequence[int],
     verdicts = [{c.key: c.verdict for c in evaluate_claims(s)} for s in per_seed]
     write_json(out / "seeds.json", {"seeds": list(seeds), "summaries": list(per_seed),
                                     "verdicts": verdicts, "claims": counts})
-    rows = [[c["claim"], f"{c['reproduced']}/{c['evaluated']}"] for c in counts]
+    rows = [[c["claim"], c["text"]] for c in counts]  # "not evaluated" when no seed could be
     return format_table(["claim", f"reproduced on (of {len(seeds)} seeds)"], rows)
 
 
+def write_run_files(traj: Trajectory, out: Path, stem: str) -> list[Path]:
+    """``<stem>.csv`` (with its ``.meta.json``) and ``<stem>.npz`` of one run: the same
+    columns, from one writer (:meth:`lbmpc.closed_loop.Trajectory.columns`)."""
+    return [traj.save_csv(out / f"{stem}.csv"), traj.save_npz(out / f"{stem}.npz")]
+
+
 def write_scenario_files(result: ScenarioResult, out: Path) -> list[Path]:
-    """``trajectory_<label>.csv`` of each run and ``metrics.json`` (config, metrics, summary)."""
-    files = [traj.save_csv(out / f"trajectory_{label}.csv")
-             for label, traj in result.trajectories.items()]
-    files.append(write_json(out / "metrics.json", {"config": result.config,
-                                                   "metrics": result.metrics,
-                                                   "summary": result.summary}))
+    """``trajectory_<label>.csv``/``.npz`` of each run and ``metrics.json`` (config, metrics,
+    summary, health)."""
+    files: list[Path] = []
+    for label, traj in result.trajectories.items():
+        files += write_run_files(traj, out, f"trajectory_{label}")
+    files.append(write_json(out / "metrics.json", {
+        "config": result.config, "metrics": result.metrics, "summary": result.summary,
+        "health": {label: h.to_dict() for label, h in result.health.items()}}))
     return files
 
 
@@ -275,8 +466,9 @@ def fly_scenario(run: Callable[..., ScenarioResult], sc: Any,
 
 def scenario_summary(key: str, run: Callable[..., ScenarioResult], sc: Any,
                      opts: dict[str, dict[str, Any]], cfg: Any, **kw: Any) -> dict[str, Any]:
-    """``{key: summary}`` of :func:`fly_scenario` for the scenario as given (its seed), nothing written."""
-    return {key: fly_scenario(run, sc, opts, cfg, **kw).summary}
+    """:func:`scenario_entry` (summary and flight health) of :func:`fly_scenario` for the
+    scenario as given (its seed), nothing written."""
+    return scenario_entry(key, fly_scenario(run, sc, opts, cfg, **kw))
 
 
 # ----------------------------------------------------------------------------- seed sweeps
@@ -314,8 +506,6 @@ class SeedSweepError(RuntimeError):
 def fly_seeds(context: Sequence[SweepJob], batch: Sequence[tuple[int, int]],
               cache: dict[Any, Any]) -> list[dict[str, Any]]:
     """The task of :func:`sweep_seeds`: the summaries of each ``(job index, seed)`` of the batch."""
-    from dataclasses import replace
-
     out = []
     for job_index, seed in batch:
         job = context[job_index]
@@ -369,7 +559,11 @@ def sweep_seeds(jobs: Sequence[SweepJob], seeds: Sequence[int],
 
 
 def positive_int(text: str) -> int:
-    """argparse type: an integer ≥ 1 (``--seeds 0`` is an error, not one seed)."""
+    """argparse type: an integer ≥ 1 (``--seeds 0`` is an error, not one seed).
+
+    argparse reports a bad value as the flag: ``argument --repeats: expected an integer
+    >= 1, got 0`` (exit 2).
+    """
     try:
         value = int(text)
     except ValueError:
@@ -433,31 +627,43 @@ def run_scenario_command(
 ) -> int:
     """The ``run`` of a scenario subcommand (step, mislearning, ground-effect, hover).
 
-    Read ``--config``, build the scenario and controller options, ``execute`` it into
-    ``--out`` and print its text; then ``after(args, out)`` if given; with ``--seeds N``
-    (N > 1) ``sweep(sc, seeds, opts, cfg, settings=...)`` the seeds (on Dask, per
-    ``--workers`` / ``--scheduler``) and write ``seeds.json``. Returns the exit code:
-    0, 1 if a seed failed (seeds.json is then not written), 130 on Ctrl-C.
+    Read ``--config``, build the scenario and controller options, check ``--out`` (and
+    start its manifest) before anything flies, ``execute`` it into ``--out`` and print
+    its text and each flight's health; then ``after(args, out)`` if given; with
+    ``--seeds N`` (N > 1) ``sweep(sc, seeds, opts, cfg, settings=...)`` the seeds (on
+    Dask, per ``--workers`` / ``--scheduler``) and write ``seeds.json``.
+
+    Returns the exit code: 0; 1 if a flight (of any seed) ended in ground contact, left
+    X or spent more than ``--max-fallback-share`` of its steps in fallback (per
+    ``--allow-unsafe``), or if a seed failed (``seeds.json`` is then not written). Ctrl-C
+    propagates (the folder is marked ``interrupted``; :func:`lbmpc.cli.main` exits 130).
     """
     settings = sweep_settings(args)
-    try:
-        cfg = experiment_config(args)
-        sc = scenario_from_args(args, cfg)
-        opts = controller_options(args, cfg)
-        out = output_dir(args.out)
-        _, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
-                          progress=progress_factory(args))
+    limits = health_limits(args)
+    check_duration(args)
+    cfg = experiment_config(args)
+    sc = scenario_from_args(args, cfg)
+    opts = controller_options(args, cfg)
+    if getattr(args, "seeds", 1) > 1:
+        seeds = seed_list(sc.seed, args.seeds)
+    with open_output(args) as folder:
+        out = folder.path
+        summaries, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
+                                  progress=progress_factory(args))
         print("\n".join(text))
+        code = health_report(args, flight_healths(summaries), limits, out=folder)
         if after is not None:
             after(args, out)
-        if args.seeds > 1:
-            seeds = seed_list(sc.seed, args.seeds)
+        if getattr(args, "seeds", 1) > 1:
             try:
                 per_seed = sweep(sc, seeds, opts, cfg, settings=settings)
             except SeedSweepError as exc:
+                folder.finish("incomplete", f"seed runs failed; seeds.json not written: {exc}")
                 return sweep_failed(args, exc, "seeds.json")
             print(write_seed_sweep(out, seeds, per_seed))
-    except KeyboardInterrupt:
-        return interrupted(args)
+            seed_healths = [replace(h, controller=f"seed {seed} {h.controller}")
+                            for seed, summ in zip(seeds[1:], per_seed[1:], strict=True)
+                            for h in flight_healths(summ)]
+            code = max(code, health_report(args, seed_healths, limits, print_lines=False))
     print(f"wrote results to {out}/")
-    return 0
+    return code

@@ -16,6 +16,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from lbmpc.cli._common import positive_int
+
 __all__ = ["register", "run"]
 
 #: ``--quick``: a smoke test of the whole pipeline (a few short draws).
@@ -65,7 +67,8 @@ def register(subparsers: Any) -> None:
                        "into DIR (or --out) and print the safety criteria.")
     t.add_argument("folder", metavar="DIR")
     t.add_argument("--out", default=None, metavar="DIR2", help="write the report there instead")
-    t.add_argument("--worst", type=int, default=10, help="how many worst flights to list")
+    t.add_argument("--worst", type=positive_int, default=10,
+                   help="how many worst flights to list (default %(default)s)")
     t.set_defaults(func=_report)
     y = sub.add_parser("replay", help="re-fly one draw and keep its trajectory",
                        description="Re-fly draw RUN_ID of DIR with one controller, in this "
@@ -75,7 +78,8 @@ def register(subparsers: Any) -> None:
     y.add_argument("run_id", type=int, metavar="RUN_ID", help="the draw number")
     y.add_argument("--controller", required=True, metavar="LABEL")
     y.add_argument("--out", default=None, metavar="DIR2",
-                   help="output folder (default DIR/replay/draw_RUN_ID_LABEL)")
+                   help="output folder (default DIR/replay/draw_RUN_ID_LABEL, replaced if there)")
+    y.add_argument("--overwrite", action="store_true", help="replace what --out DIR2 holds")
     y.set_defaults(func=_replay)
     p.set_defaults(func=lambda args: _help(p))
 
@@ -184,31 +188,37 @@ def _report(args: argparse.Namespace) -> int:
     return 0 if _criteria_hold(summary) and summary.complete else 1
 
 
-def _replay(args: argparse.Namespace) -> int:
-    import json
+def _options(args: argparse.Namespace) -> dict[str, Any]:
+    return {k: v for k, v in vars(args).items() if not callable(v)}
 
+
+def _replay(args: argparse.Namespace) -> int:
+    from lbmpc import quadrotor as quad
     from lbmpc.campaign.engine import replay, replay_mismatch
     from lbmpc.closed_loop import Trajectory
+    from lbmpc.outputs import OutputFolder
     from lbmpc.plotting import plot_flight, save_figure
 
     draw, rec, stored = replay(Path(args.folder), args.run_id, args.controller)
     out = Path(args.out) if args.out else (Path(args.folder) / "replay"
                                            / f"draw_{args.run_id:06d}_{args.controller}")
-    out.mkdir(parents=True, exist_ok=True)
     assert rec.arrays is not None
     a = rec.arrays
     traj = Trajectory(t=a["t"], x_true=a["x_true"], y=a["y"], x_hat=a["x_hat"], u=a["u"],
                       setpoint=a["setpoint"],
                       info={"status": a["status"], "estimate_status": a["estimate_status"]},
                       meta={"draw": draw.to_dict(), "controller": args.controller,
-                            "plant_status": rec.row["plant_status"]})
-    files = [traj.save_csv(out / "trajectory.csv"), traj.save_npz(out / "trajectory.npz")]
-    metrics = {"replayed": rec.row, "stored": stored, "draw": draw.to_dict()}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=1, default=str) + "\n")
-    files.append(out / "metrics.json")
-    files.extend(save_figure(plot_flight(traj, title=(
-        f"draw {args.run_id} ({draw.pattern}, faults: {draw.fault_class}), {args.controller}")),
-        out / "flight.png", ("png",)))
+                            "plant_status": rec.row["plant_status"],
+                            "signals": quad.signal_names().to_dict()})
+    # A replay is deterministic: its own default folder is simply written again.
+    with OutputFolder.create(out, overwrite=args.overwrite or args.out is None,
+                             options=_options(args)) as folder:
+        files = [traj.save_csv(out / "trajectory.csv"), traj.save_npz(out / "trajectory.npz")]
+        metrics = {"replayed": rec.row, "stored": stored, "draw": draw.to_dict()}
+        files.append(folder.write_json("metrics.json", metrics))
+        files.extend(save_figure(plot_flight(traj, title=(
+            f"draw {args.run_id} ({draw.pattern}, faults: {draw.fault_class}), {args.controller}")),
+            out / "flight.png", ("png",)))
     print(f"draw {args.run_id}, {args.controller}: {rec.row['plant_status']}, min height "
           f"{rec.row['min_height_m']:.3f} m, excursion {100 * rec.row['max_excursion_m']:.2f} cm, "
           f"final error {100 * rec.row['final_error_m']:.2f} cm")

@@ -20,14 +20,15 @@ import argparse
 import dataclasses
 import json
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from lbmpc.cli._common import add_output_options, open_output
+from lbmpc.outputs import check_output_dir
 
 __all__ = ["parse_ranges", "parse_sets", "plot_model_check", "register", "run"]
 
@@ -86,6 +87,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="sampling seed (default 0)")
     p.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="write DIR/model_check.json and DIR/model_check.png")
+    add_output_options(p)
     p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     p.add_argument("--quick", action="store_true",
                    help=f"{QUICK_SAMPLES} samples ({QUICK_TRUTHS} truths with --range), for tests")
@@ -165,13 +167,7 @@ def _check_args(args: argparse.Namespace) -> None:
     if args.n_truths < 1:
         raise ValueError(f"--n-truths must be >= 1, got {args.n_truths}")
     if args.out is not None:  # before the sampling, which takes a while
-        out = Path(args.out)
-        if out.exists() and not out.is_dir():
-            raise ValueError(f"--out {out} is a file, expected a folder")
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-        except OSError as exc:
-            raise ValueError(f"--out {out}: cannot create the folder ({exc.strerror})") from exc
+        check_output_dir(args.out, overwrite=args.overwrite)
 
 
 # --------------------------------------------------------------------------------- run
@@ -182,6 +178,7 @@ def run(args: argparse.Namespace) -> int:
     from lbmpc.model_check import attitude_reach, quadrotor_boxes, quadrotor_model_check
     from lbmpc.simulator import QuadrotorTruth
 
+    folder = None
     try:
         _check_args(args)
         base = QuadrotorTruth.nominal() if args.truth == "nominal" else QuadrotorTruth()
@@ -208,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
             truth, ranges or None, state_lower=xl, state_upper=xu, input_lower=ul,
             input_upper=uu, n_samples=n_samples, seed=args.seed, n_truths=n_truths,
             keep_samples=figure)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OSError) as exc:
         print(f"lbmpc check-model: error: {exc}", file=sys.stderr)
         return 2
 
@@ -238,43 +235,28 @@ def run(args: argparse.Namespace) -> int:
             for c in result.failing))
 
     if args.out is not None:
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        data = {
-            "truth": {"base": args.truth, **dataclasses.asdict(truth)},
-            "truth_ranges": {k: list(v) for k, v in ranges.items()},
-            "n_truths": n_truths if ranges else None,
-            "box": box_label,
-            "seed": args.seed,
-            "attitude_reach": dataclasses.asdict(reach),
-            "result": result.to_dict(),
-        }
-        path = out / "model_check.json"
-        _atomic_write(path, lambda f: f.write(
-            (json.dumps(data, indent=2, ensure_ascii=False) + "\n").encode()))
-        print(f"wrote {path}")
-        if figure:
-            fig = plot_model_check(result, title=f"{truth_label}"
-                                   + (f"; {range_label}" if ranges else "") + f"\n{box_label}")
-            path = out / "model_check.png"
-            _atomic_write(path, lambda f: fig.savefig(f, format="png", dpi=130))
+        from lbmpc.plotting import save_figure
+
+        with open_output(args) as folder:
+            data = {
+                "truth": {"base": args.truth, **dataclasses.asdict(truth)},
+                "truth_ranges": {k: list(v) for k, v in ranges.items()},
+                "n_truths": n_truths if ranges else None,
+                "box": box_label,
+                "seed": args.seed,
+                "attitude_reach": dataclasses.asdict(reach),
+                "result": result.to_dict(),
+            }
+            path = folder.write_text("model_check.json",
+                                     json.dumps(data, indent=2, ensure_ascii=False) + "\n")
             print(f"wrote {path}")
+            if figure:
+                fig = plot_model_check(result, title=f"{truth_label}"
+                                       + (f"; {range_label}" if ranges else "") + f"\n{box_label}")
+                (path,) = save_figure(fig, folder.path / "model_check.png", ("png",))
+                print(f"wrote {path}")
+            folder.update(passes=bool(result.passes))
     return 0 if result.passes else 1
-
-
-def _atomic_write(path: Path, write: Callable[[Any], Any]) -> None:
-    """Write through ``write(binary file)`` to a temp file beside ``path``, then rename.
-
-    ``os.replace`` is atomic on one file system, so a reader never sees half a file.
-    """
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def _box_label(args: argparse.Namespace) -> str:

@@ -7,11 +7,15 @@ from dataclasses import replace
 
 from lbmpc.cli._common import (
     add_run_options,
+    check_duration,
     controller_options,
     experiment_config,
     fly_scenario,
     format_table,
-    output_dir,
+    health_limits,
+    health_report,
+    open_output,
+    positive_int,
     progress_factory,
 )
 from lbmpc.cli.step import COMPARISON_HEADERS, comparison_rows, write_step_outputs
@@ -31,12 +35,18 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "repeated six times, on the nonlinear quadrotor simulator, with LBMPC and linear "
         "MPC (the `step` scenario without its closer-spaced variant; see `lbmpc step`).",
     )
-    add_run_options(p, duration=StepScenario().run_length(), out="results/demo")
-    p.add_argument("--repeats", type=int, default=StepScenario().repeats,
-                   help="number of up-and-down steps")
-    p.add_argument("--controllers", nargs="+", default=list(DEMO_CONTROLLERS),
-                   choices=("lbmpc", "linear", "lqr"), help="controllers to fly")
-    p.add_argument("--config", metavar="TOML", default=None, help="TOML configuration")
+    add_run_options(p, duration=StepScenario().run_length(), out="results/demo", from_config=True)
+    p.add_argument("--repeats", type=positive_int, default=None, metavar="N",
+                   help=f"number of up-and-down steps (default {StepScenario().repeats})")
+    p.add_argument("--controllers", nargs="+", default=list(DEMO_CONTROLLERS), metavar="KIND",
+                   choices=("lbmpc", "linear", "lqr"),
+                   help="one or more controllers to fly, each one of lbmpc, linear, lqr "
+                   f"(default: {' '.join(DEMO_CONTROLLERS)}); plural because it takes several, "
+                   "where `lbmpc simulate --controller` flies one")
+    p.add_argument("--config", metavar="TOML", default=None,
+                   help="read scenario, controller, plant and [truth] options from a TOML file "
+                   "(flags override it; examples in configs/; default: none, the built-in "
+                   "defaults)")
     p.set_defaults(func=run)
 
 
@@ -53,29 +63,32 @@ def summary_rows(result: object) -> list[list[object]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    limits = health_limits(args)
+    check_duration(args)
     cfg = experiment_config(args)
     sc = cfg.scenario_as(StepScenario, repeats=args.repeats, seed=args.seed,
                          duration=args.duration)
     sc = replace(sc, close_hold=0.0)
     opts = controller_options(args, cfg, kinds=args.controllers)
-    result = fly_scenario(run_step_scenario, sc, opts, cfg, controllers=args.controllers,
-                          progress=progress_factory(args))
-    out = output_dir(args.out)
-    files = write_step_outputs(result, out, title="Step response on the nonlinear simulator")
-    if result.summary:
-        print(format_table(COMPARISON_HEADERS, comparison_rows(result.summary)))
-        later = result.summary["later"]
-        if later:
-            print(f"\nsteps {result.summary['later_from'] + 1}+: mean overshoot LBMPC "
-                  f"{later['overshoot_pct_lbmpc']:.2f} %, linear MPC "
-                  f"{later['overshoot_pct_linear']:.2f} %")
-    else:
-        print(format_table(["controller", "step", "move", "overshoot %", "rise s", "settle s",
-                            "rms m"], summary_rows(result)))
-    print()
-    for label, m in result.metrics.items():
-        print(f"{label}: min height {m['min_height_m']:.3f} m, RMS error x1 "
-              f"{m['rms_error_m']['x1']:.3f} m, state-constraint violations "
-              f"{m['state_constraint_violations']}, plant {m['plant_status']}")
+    with open_output(args) as folder:
+        out = folder.path
+        result = fly_scenario(run_step_scenario, sc, opts, cfg, controllers=args.controllers,
+                              progress=progress_factory(args))
+        files = write_step_outputs(result, out, title="Step response on the nonlinear simulator")
+        if result.summary:
+            print(format_table(COMPARISON_HEADERS, comparison_rows(result.summary)))
+            later = result.summary["later"]
+            if later:
+                print(f"\nsteps {result.summary['later_from'] + 1}+: mean overshoot LBMPC "
+                      f"{later['overshoot_pct_lbmpc']:.2f} %, linear MPC "
+                      f"{later['overshoot_pct_linear']:.2f} %")
+        else:
+            print(format_table(["controller", "step", "move", "overshoot %", "rise s",
+                                "settle s", "rms m"], summary_rows(result)))
+        print()
+        for label, m in result.metrics.items():
+            print(f"{label}: min height {m['min_height_m']:.3f} m, RMS error x1 "
+                  f"{m['rms_error_m']['x1']:.3f} m")
+        code = health_report(args, list(result.health.values()), limits, out=folder)
     print(f"wrote {len(files)} files to {out}/")
-    return 0
+    return code

@@ -12,6 +12,7 @@ from lbmpc.cli._common import (
     add_scenario_options,
     fly_scenario,
     run_scenario_command,
+    scenario_entry,
     scenario_summary,
     sweep_seeds,
     write_scenario_files,
@@ -81,7 +82,7 @@ def execute(sc: GroundEffectScenario, opts: dict[str, dict[str, Any]], cfg: Any,
                     f"{f(100 * (s.get(f'{label}_low_height_error_m') or 0), '+.1f')} cm), "
                     f"min {f(s.get(f'{label}_min_height_m'), '.3f')} m, plant "
                     f"{s.get(f'{label}_plant_status')}")
-    return {"ground_effect": s}, text
+    return scenario_entry("ground_effect", res), text
 
 
 def seed_summary(sc: GroundEffectScenario, opts: dict[str, dict[str, Any]],

@@ -13,6 +13,7 @@ from lbmpc.cli._common import (
     fly_scenario,
     format_table,
     run_scenario_command,
+    scenario_entry,
     scenario_summary,
     sweep_seeds,
     write_scenario_files,
@@ -68,7 +69,7 @@ def execute(sc: HoverScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: P
             rows.append([label, axis, 100 * s["rms_error_m"][axis], 100 * s["mean_error_m"][axis],
                          100 * s["std_m"][axis]])
     text = [format_table(["controller", "axis", "RMS cm", "mean cm", "std cm"], rows)]
-    return {"hover": res.summary}, text
+    return scenario_entry("hover", res), text
 
 
 def seed_summary(sc: HoverScenario, opts: dict[str, dict[str, Any]],

@@ -12,6 +12,7 @@ from lbmpc.cli._common import (
     add_scenario_options,
     fly_scenario,
     run_scenario_command,
+    scenario_entry,
     scenario_summary,
     sweep_seeds,
     write_scenario_files,
@@ -75,7 +76,7 @@ def execute(sc: MislearningScenario, opts: dict[str, dict[str, Any]], cfg: Any, 
     ]
     if "linear_final_height_mean_m" in s:
         text.append(f"linear MPC (no learning) hovers at {s['linear_final_height_mean_m']:.3f} m")
-    return {"mislearning": s}, text
+    return scenario_entry("mislearning", res), text
 
 
 def seed_summary(sc: MislearningScenario, opts: dict[str, dict[str, Any]],

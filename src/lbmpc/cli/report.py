@@ -4,21 +4,29 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Mapping
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from lbmpc import outputs
 from lbmpc.cli import ground_effect as ge_cli
 from lbmpc.cli import hover as hover_cli
 from lbmpc.cli import mislearning as mis_cli
 from lbmpc.cli import step as step_cli
 from lbmpc.cli._common import (
+    HEALTH_PREFIX,
     SeedSweepError,
     SweepJob,
+    add_health_options,
+    add_output_options,
     add_sweep_options,
     controller_options,
     figure_formats,
-    interrupted,
+    flight_healths,
+    health_limits,
+    health_report,
+    open_output,
     output_dir,
     positive_int,
     progress_factory,
@@ -29,18 +37,24 @@ from lbmpc.cli._common import (
     write_json,
 )
 from lbmpc.config import ExperimentConfig, load_experiment_config
+from lbmpc.outputs import OutputFolder, atomic_write, check_file
 from lbmpc.report import (
     Claim,
     ReportBlock,
     claims_across_seeds,
+    claims_block,
     claims_table_markdown,
     evaluate_claims,
+    provenance_block,
     render_html,
     render_markdown,
+    seeds_block,
+    summary_blocks,
 )
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings
+    from lbmpc.health import HealthLimits
 
 __all__ = ["SCENARIO_DIRS", "build_blocks", "register", "run", "scenario_jobs"]
 
@@ -61,16 +75,24 @@ _QUICK: dict[str, dict[str, Any]] = {
 }
 
 _FIGURES: dict[str, tuple[tuple[str, str], ...]] = {
-    "step": (("step_response.png", "Fig. 1 reproduction: x1 steps every 3.5 s; reference "
-              "dotted, LBMPC dashed, linear MPC solid (lower panel: height)."),
-             ("step_overshoot.png", "Overshoot per step index and LBMPC's reduction "
-              "against linear MPC."),
-             ("close/step_response.png", "Closer-spaced variant of the step manoeuvre.")),
+    "step": (("step_response.png", "Fig. 1 reproduction: x1 steps; reference dotted, LBMPC "
+              "dashed, linear MPC solid. Middle panel: zoom on the overshoot of the later "
+              "steps, each step's excursion past its target against the time since the step "
+              "(thin: each step, thick: their mean). Lower panel: the height."),
+             ("step_overshoot.png", "Overshoot per step (step 1: the first set-point change; "
+              "LBMPC learns from t = 0) of LBMPC and linear MPC, and LBMPC's reduction "
+              "against linear MPC; shaded: the later steps the claim is about."),
+             ("close/step_response.png", "Closer-spaced variant of the step manoeuvre "
+              "(panels as above).")),
     "mislearning": (("mislearning.png", "Fig. 2 reproduction: height (top) and thrust "
-                     "command (bottom); dashed lines: start and end of the fall."),),
+                     "command (bottom: thin translucent lines each step's command, dark red "
+                     "LBMPC's 1 s mean); dashed lines: start and end of the fall, dash-dot: "
+                     "learning on."),),
     "ground-effect": (("ground_effect.png", "Companion-paper Fig. 1 reproduction: height "
-                       "of both controllers and LBMPC's β7 / B[10,3] in percent."),),
-    "hover": (("hover.png", "Hover: position error per axis."),),
+                       "of both controllers and LBMPC's β7 / B[10,3] in percent; dashed: "
+                       "entering and leaving ground effect."),),
+    "hover": (("hover.png", "Hover: position error per axis of LBMPC (dashed, on top) and "
+               "linear MPC (wide, translucent), RMS after the warm-up in the legend."),),
 }
 
 
@@ -83,7 +105,12 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "report: each claim of the paper, its reported value, ours, and whether it is "
         "reproduced.",
     )
-    p.add_argument("--out", default="results", help="results folder (default results)")
+    p.add_argument("--out", default="results/report",
+                   help="results folder (default results/report); with --from-results, the "
+                   "folder read (e.g. results, holding step/, mislearning/, ... of the "
+                   "scenario commands) and written to")
+    add_output_options(p)
+    add_health_options(p)
     p.add_argument("--from-results", action="store_true",
                    help="do not run: read the scenarios' metrics.json (and seeds) under --out")
     p.add_argument("--seeds", type=positive_int, default=1, metavar="N",
@@ -101,6 +128,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
 
 
 def _config_for(args: argparse.Namespace, name: str) -> ExperimentConfig:
+    """``<config-dir>/<name>.toml`` if there is one, else the defaults."""
     if args.config_dir is None:
         return ExperimentConfig()
     path = Path(args.config_dir) / f"{name}.toml"
@@ -128,22 +156,53 @@ def scenario_jobs(args: argparse.Namespace) -> list[SweepJob]:
     return jobs
 
 
+def _read_checked(path: Path) -> Any:
+    """A JSON file of a run, refused (IncompleteOutputError) unless its manifest vouches for it."""
+    check_file(path)
+    return json.loads(path.read_text())
+
+
 def _load_saved(out: Path) -> tuple[dict[str, Any], list[dict[str, Any]] | None]:
+    """The summaries (and flight health) saved under ``out`` by the scenario commands or an
+    earlier report, each file checked against its run's manifest."""
     summaries: dict[str, Any] = {}
     for _name, (_m, folder, keys) in SCENARIO_DIRS.items():
         for key, sub in zip(keys, ("", "close"), strict=False):
             f = out / folder / sub / "metrics.json"
             if f.is_file():
-                summaries[key] = json.loads(f.read_text()).get("summary", {})
+                data = _read_checked(f)
+                summaries[key] = data.get("summary", {})
+                if data.get("health"):
+                    summaries[HEALTH_PREFIX + key] = data["health"]
     seeds_file = out / "report_seeds.json"
-    per_seed = json.loads(seeds_file.read_text())["summaries"] if seeds_file.is_file() else None
+    per_seed = _read_checked(seeds_file)["summaries"] if seeds_file.is_file() else None
     return summaries, per_seed
 
 
 def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
                  per_seed: list[dict[str, Any]] | None, *, quick: bool = False,
-                 configs: dict[str, str] | None = None) -> list[ReportBlock]:
-    """The report's content (shared by the Markdown and the HTML rendering)."""
+                 configs: dict[str, str] | None = None,
+                 provenance: Mapping[str, Any] | None = None) -> list[ReportBlock]:
+    """The report's content (shared by the Markdown and the HTML rendering).
+
+    Parameters
+    ----------
+    out : Path
+        The results folder (figures are looked up under it).
+    claims : list of Claim
+        :func:`lbmpc.report.evaluate_claims` of the default seed.
+    summaries : dict
+        The scenario summaries (tables of each scenario's numbers).
+    per_seed : list of dict, optional
+        Summaries of every seed of ``--seeds N``.
+    quick : bool
+        Flag the report as a smoke test.
+    configs : dict, optional
+        Scenario -> configuration file used.
+    provenance : mapping, optional
+        :func:`lbmpc.outputs.provenance` of the command (computed here by default); the
+        footer of the report.
+    """
     n_ok = sum(c.reproduced is True for c in claims)
     n_no = sum(c.reproduced is False for c in claims)
     blocks = [
@@ -156,7 +215,9 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
                     "quadratic drag, ground effect +6 % at 3 cm clearance, 2 mm / 3 mrad "
                     "motion-capture noise). The truth parameters are physics, never tuned "
                     "toward a claim; where a claim does not come out, the table says so and "
-                    "why."),
+                    "why. Every comparison names who is compared: *LBMPC vs linear MPC* is "
+                    "the same controller with learning on and off, on the same plant, noise "
+                    "and seed. Steps are numbered from 1 (the first set-point change)."),
     ]
     if quick:
         blocks.append(ReportBlock("p", "**Shortened runs (`--quick`): a smoke test only; "
@@ -168,60 +229,61 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
         ReportBlock("h2", "Claims"),
         ReportBlock("p", f"{n_ok} reproduced, {n_no} not reproduced, "
                     f"{len(claims) - n_ok - n_no} not evaluated (default seed)."),
-        ReportBlock("table", headers=("claim", "paper", "ours", "verdict", "how judged / why"),
-                    rows=tuple((c.claim, c.paper, c.ours, f"**{c.verdict}**", c.why)
-                               for c in claims)),
+        claims_block(claims),
     ]
     if per_seed:
         counts = claims_across_seeds(per_seed)
         blocks += [
             ReportBlock("h2", f"Across {len(per_seed)} seeds"),
             ReportBlock("p", "The same claims judged on each noise seed (consecutive seeds "
-                        "from the default): on how many they hold."),
-            ReportBlock("table", headers=("claim", "reproduced on"),
-                        rows=tuple((c["claim"], f"{c['reproduced']} of {c['evaluated']}")
-                                   for c in counts)),
+                        "from the default): on how many they hold, of the seeds where the "
+                        "run had what the claim needs (*evaluated*)."),
+            seeds_block(counts),
         ]
-    for name, (_m, folder, _keys) in SCENARIO_DIRS.items():
+    for name, (_m, folder, keys) in SCENARIO_DIRS.items():
         figs = [(out / folder / f, cap) for f, cap in _FIGURES[name] if (out / folder / f).is_file()]
-        if not figs:
+        tables = [(k, summary_blocks(k, summaries[k])) for k in keys if summaries.get(k)]
+        if not figs and not tables:
             continue
         blocks.append(ReportBlock("h2", f"Scenario `{name}`"))
         for path, cap in figs:
             blocks.append(ReportBlock("img", cap, path=str(path)))
-        keys = SCENARIO_DIRS[name][2]
-        data = {k: summaries[k] for k in keys if k in summaries}
-        text = json.dumps(_short(data), indent=1, default=str)
-        blocks.append(ReportBlock("p", f"Numbers (`{folder}/metrics.json` has them all):"))
-        blocks.append(ReportBlock("pre", text))
+        if tables:
+            blocks.append(ReportBlock("h3", "Numbers"))
+            blocks.append(ReportBlock("p", f"`{folder}/metrics.json` has them all, with the "
+                                      "configuration and each run's metrics."))
+        for _key, tbl in tables:
+            blocks += tbl
+    blocks.append(provenance_block(provenance if provenance is not None
+                                   else outputs.provenance()))
     return blocks
 
 
-def _short(data: Any) -> Any:
-    """Summaries without the per-step rows (those are in the figures and metrics.json)."""
-    if isinstance(data, dict):
-        return {k: _short(v) for k, v in data.items() if k != "per_step"}
-    if isinstance(data, float):
-        return round(data, 4)
-    if isinstance(data, list):
-        return [_short(v) for v in data]
-    return data
-
-
 def run(args: argparse.Namespace) -> int:
-    """Exit code 0; 1 if a seed of ``--seeds N`` failed (nothing more is then written);
-    130 on Ctrl-C."""
+    """Exit code 0; 1 if a flight failed its checks (ground contact, outside X, more than
+    ``--max-fallback-share`` in fallback) or a seed of ``--seeds N`` failed (nothing more
+    is then written); Ctrl-C propagates (folder marked interrupted, exit 130)."""
     settings = sweep_settings(args)
-    try:
-        return _run(args, settings)
-    except SeedSweepError as exc:
-        return sweep_failed(args, exc, "report_seeds.json, claims.json and the report")
-    except KeyboardInterrupt:
-        return interrupted(args)
+    limits = health_limits(args)
+    if args.config_dir is not None and not Path(args.config_dir).is_dir():
+        raise FileNotFoundError(f"--config-dir {args.config_dir} is not a folder")
+    folder = (OutputFolder.reopen(args.out, options=_options(args)) if args.from_results
+              else open_output(args))
+    with folder:
+        try:
+            return _run(args, settings, limits, folder)
+        except SeedSweepError as exc:
+            folder.finish("incomplete", "seed runs failed; the report was not written")
+            return sweep_failed(args, exc, "report_seeds.json, claims.json and the report")
 
 
-def _run(args: argparse.Namespace, settings: ExecutorSettings) -> int:
-    out = output_dir(args.out)
+def _options(args: argparse.Namespace) -> dict[str, Any]:
+    return {k: v for k, v in vars(args).items() if not callable(v)}
+
+
+def _run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLimits,
+         folder: OutputFolder) -> int:
+    out = folder.path
     configs: dict[str, str] = {}
     if args.from_results:
         summaries, per_seed = _load_saved(out)
@@ -232,10 +294,10 @@ def _run(args: argparse.Namespace, settings: ExecutorSettings) -> int:
         summaries = {}
         jobs = scenario_jobs(args)
         for job in jobs:
-            module, folder, _keys = SCENARIO_DIRS[job.name]
+            module, sub, _keys = SCENARIO_DIRS[job.name]
             if job.cfg.source:
                 configs[job.name] = job.cfg.source
-            where = output_dir(out / folder)
+            where = output_dir(out / sub)
             s, text = module.execute(job.scenario, job.opts, job.cfg, where,
                                      formats=figure_formats(args), progress=progress_factory(args))
             summaries.update(s)
@@ -248,14 +310,15 @@ def _run(args: argparse.Namespace, settings: ExecutorSettings) -> int:
             write_json(out / "report_seeds.json",
                        {"seeds": seeds, "summaries": per_seed,
                         "claims": claims_across_seeds(per_seed)})
+    print()
+    healths = flight_healths(summaries)
+    code = health_report(args, healths, limits, out=folder)
     claims = evaluate_claims(summaries)
     write_json(out / "claims.json", [c.to_dict() for c in claims])
     blocks = build_blocks(out, claims, summaries, per_seed, quick=args.quick, configs=configs)
-    md = out / "report.md"
-    md.write_text(render_markdown(blocks, relative_to=out))
-    page = out / "report.html"
-    page.write_text(render_html(blocks, title="LBMPC reproduction report"))
+    md = atomic_write(out / "report.md", render_markdown(blocks, relative_to=out))
+    page = atomic_write(out / "report.html", render_html(blocks, title="LBMPC reproduction report"))
     print()
     print(claims_table_markdown(claims, with_why=False))
     print(f"\nwrote {md} and {page}")
-    return 0
+    return code

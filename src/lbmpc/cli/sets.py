@@ -10,11 +10,19 @@ plots 2-D projections (PNG).
 from __future__ import annotations
 
 import argparse
+import sys
+import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+from lbmpc.cli._common import add_output_options, open_output, positive_int
+from lbmpc.outputs import atomic_open
+
+if TYPE_CHECKING:
+    from lbmpc.outputs import OutputFolder
 
 __all__ = ["register", "run"]
 
@@ -26,30 +34,104 @@ def register(subparsers: Any) -> None:
         help="X ⊖ D, ω (eq. 11) and Ω (IV-A) for the quadrotor; does Ω exist?",
         description=(
             "Compute the constraint sets of the paper for the quadrotor with the sets of "
-            "quadrotor-facts.md: rows of X ⊖ D and ω, whether Ω exists (and why not), the "
-            "largest disturbance scaling α with Ω(αD) non-empty, and Ω's size and time."
+            "docs/quadrotor-numbers.md: rows of X ⊖ D and ω, whether Ω exists (and why not), "
+            "the largest disturbance scaling α with Ω(αD) non-empty, and Ω's size and time "
+            "(about 2 minutes; a progress bar on stderr says which phase runs)."
         ),
     )
     p.add_argument("--alpha", type=float, default=None,
-                   help="compute Ω for this scaling of D instead of bisecting for α*")
+                   help="compute Ω for this scaling of D, in (0, 1], instead of bisecting for α* "
+                   "(default: bisect)")
     p.add_argument("--lam", type=float, default=0.99,
                    help="scaling λ < 1 of the steady-state constraints (default 0.99)")
     p.add_argument("--bisect-tol", type=float, default=1e-3,
                    help="bisection tolerance on α (default 1e-3)")
-    p.add_argument("--max-iter", type=int, default=1000, help="iteration cap of the Ω recursion")
+    p.add_argument("--max-iter", type=positive_int, default=1000,
+                   help="iteration cap of the Ω recursion (default %(default)s)")
     p.add_argument("--max-seconds", type=float, default=600.0,
                    help="time cap of one Ω computation in seconds (default 600)")
     p.add_argument("--general", action="store_true",
                    help="run the joint (x, θ) recursion instead of the per-axis product (slow)")
     p.add_argument("--save", action="store_true", help="save the sets to OUT/sets.npz")
     p.add_argument("--plot", action="store_true", help="plot 2-D projections to OUT/sets.png")
-    p.add_argument("--out", type=Path, default=Path("results/sets"),
-                   help="output folder (default results/sets/)")
+    p.add_argument("--out", type=Path, default=Path("results/sets"), metavar="DIR",
+                   help="output folder of --save and --plot (default results/sets)")
+    add_output_options(p)
+    p.add_argument("--no-progress", action="store_true",
+                   help="do not draw progress bars (on stderr)")
     p.set_defaults(func=run)
+
+
+class _Phases:
+    """The progress of ``lbmpc sets`` on stderr: a tqdm bar of its phases.
+
+    The current phase is the bar's postfix; a ticker thread redraws the bar every
+    second, so that the elapsed time moves during a long Ω computation (one call,
+    nothing to count inside it). ``say`` prints a result line on stdout without
+    tearing the bar.
+    """
+
+    def __init__(self, total: int, *, enabled: bool) -> None:
+        from tqdm import tqdm
+
+        self._tqdm = tqdm
+        self.enabled = enabled
+        self.bar = tqdm(total=total, desc="lbmpc sets", unit="phase", file=sys.stderr,
+                        disable=not enabled, dynamic_ncols=True,
+                        bar_format="{desc}: phase {n_fmt}/{total_fmt} [{elapsed}]{postfix}")
+        self._stop = threading.Event()
+        self._ticker: threading.Thread | None = None
+        if enabled:
+            self._ticker = threading.Thread(target=self._tick, name="lbmpc-sets-progress",
+                                            daemon=True)
+            self._ticker.start()
+
+    def _tick(self) -> None:
+        while not self._stop.wait(1.0):
+            self.bar.refresh()
+
+    def start(self, what: str) -> None:
+        """Show ``what`` as the running phase."""
+        self.bar.set_postfix_str(what)
+
+    def done(self) -> None:
+        """One phase done."""
+        self.bar.update(1)
+
+    def say(self, text: str) -> None:
+        """Print a line on stdout (around the bar)."""
+        if self.enabled:
+            self._tqdm.write(text, file=sys.stdout)
+        else:
+            print(text)
+
+    def close(self) -> None:
+        """Stop the ticker and remove the bar."""
+        self._stop.set()
+        if self._ticker is not None:
+            self._ticker.join()
+        self.bar.close()
 
 
 def run(args: argparse.Namespace) -> int:
     """Run ``lbmpc sets``; returns the exit code."""
+    if not 0.0 < args.lam <= 1.0:
+        raise ValueError(f"--lam must lie in (0, 1], got {args.lam}")
+    if args.alpha is not None and not 0.0 < args.alpha <= 1.0:
+        raise ValueError(f"--alpha must lie in (0, 1], got {args.alpha}")
+    # --out is checked (and its manifest started) before the minutes of computation.
+    folder = open_output(args) if (args.save or args.plot) else None
+    ui = _Phases(4, enabled=not getattr(args, "no_progress", False))
+    try:
+        if folder is None:
+            return _run(args, ui, None)
+        with folder:
+            return _run(args, ui, folder)
+    finally:
+        ui.close()
+
+
+def _run(args: argparse.Namespace, ui: _Phases, folder: OutputFolder | None) -> int:
     from lbmpc import quadrotor as quad
     from lbmpc.invariant import (
         InvariantSetStatus,
@@ -64,12 +146,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from lbmpc.sets import Box, Polytope
 
-    if not 0.0 < args.lam <= 1.0:
-        print(f"error: --lam must lie in (0, 1], got {args.lam}")
-        return 2
-    if args.alpha is not None and not 0.0 < args.alpha <= 1.0:
-        print(f"error: --alpha must lie in (0, 1], got {args.alpha}")
-        return 2
+    say = ui.say
 
     model = quad.nominal_model()
     steady = quad.steady_state()
@@ -79,15 +156,18 @@ def run(args: argparse.Namespace) -> int:
     D = Box.symmetric(quad.D_BOUND)
     lam = float(args.lam)
 
+    ui.start("X ⊖ D and ω (eq. 11)")
     XD = tighten_by_disturbance(X, D)
     omega = outer_approximation(model, K_bar, X, U, D, steady)
     omega_min = omega.remove_redundant()
-    print("Quadrotor sets (quadrotor-facts.md; K̄ = LQR(A, B, Q, 100R))")
-    print(f"  X ⊖ D : {XD.n_rows} rows")
-    print(f"  ω (eq. 11): {omega.n_rows} rows as laid out, {omega_min.n_rows} after removing "
-          "redundant rows")
+    ui.done()
+    say("Quadrotor sets (docs/quadrotor-numbers.md; K̄ = LQR(A, B, Q, 100R))")
+    say(f"  X ⊖ D : {XD.n_rows} rows")
+    say(f"  ω (eq. 11): {omega.n_rows} rows as laid out, {omega_min.n_rows} after removing "
+        "redundant rows")
 
     def compute(alpha: float) -> Any:
+        ui.start(f"Ω({alpha:.4f} D): the recursion (up to {args.max_seconds:g} s)")
         Da = scale_set(D, alpha)
         if args.general:
             return maximal_invariant_set(model, K_bar, X, U, Da, steady, lam=lam,
@@ -98,75 +178,80 @@ def run(args: argparse.Namespace) -> int:
         )
 
     # Ω at the published D, and the reason in numbers.
+    ui.start("F∞ of A + BK̄ (support functions)")
     A_K = model.A + model.B @ K_bar
     rpi = minimal_rpi_bounds(A_K, D, eps=1e-9)
     rpi_u = minimal_rpi_bounds(A_K, D, np.vstack([K_bar, -K_bar]), eps=1e-9)
+    ui.done()
     half_x = 0.5 * (quad.X_UPPER - quad.X_LOWER)
     fx = rpi.outer[:10]
-    print(f"\nΩ with λ = {lam}, D as published (α = 1):")
+    say(f"\nΩ with λ = {lam}, D as published (α = 1):")
     at_one = compute(1.0)
-    print(f"  status: {at_one.status.value} after {at_one.iterations} iterations, "
-          f"{at_one.elapsed:.2f} s")
+    ui.done()
+    say(f"  status: {at_one.status.value} after {at_one.iterations} iterations, "
+        f"{at_one.elapsed:.2f} s")
     names = ("x1", "ẋ1", "θ1", "θ̇1", "x2", "ẋ2", "θ2", "θ̇2", "x3", "ẋ3")
-    print("  minimal disturbance-invariant set F∞ of A + BK̄ (bounding box half-widths) vs X:")
+    say("  minimal disturbance-invariant set F∞ of A + BK̄ (bounding box half-widths) vs X:")
     for i, nm in enumerate(names):
         flag = "  > X" if fx[i] > half_x[i] * lam else ""
-        print(f"    {nm:>3}: F∞ ±{fx[i]:.4g}   X half-width {half_x[i]:.4g}{flag}")
+        say(f"    {nm:>3}: F∞ ±{fx[i]:.4g}   X half-width {half_x[i]:.4g}{flag}")
     hover = steady.u_s(np.zeros(3))
     room_hi = quad.U_UPPER - hover
     room_lo = hover - quad.U_LOWER
     fu_hi, fu_lo = rpi_u.outer[:3], rpi_u.outer[3:]
-    print("  K̄F∞ against U around the steady input u_s (hover thrust in u0):")
+    say("  K̄F∞ against U around the steady input u_s (hover thrust in u0):")
     for j, nm in enumerate(("pitch", "roll", "thrust")):
         flag = "  > U" if (fu_hi[j] > room_hi[j] or fu_lo[j] > room_lo[j]) else ""
-        print(f"    {nm:>6}: K̄F∞ +{fu_hi[j]:.4g}/-{fu_lo[j]:.4g}   room +{room_hi[j]:.4g}"
-              f"/-{room_lo[j]:.4g}{flag}")
+        say(f"    {nm:>6}: K̄F∞ +{fu_hi[j]:.4g}/-{fu_lo[j]:.4g}   room +{room_hi[j]:.4g}"
+            f"/-{room_lo[j]:.4g}{flag}")
 
     # α*: bisection (screened by the steady-state test, which is exact; see the docs).
     result = None
     if args.alpha is None:
         t0 = time.perf_counter()
-        scal = largest_disturbance_scaling(
-            compute, tol=args.bisect_tol,
-            screen=lambda a: steady_state_feasible(model, K_bar, X, U, scale_set(D, a), steady,
-                                                   lam=lam),
-        )
-        print(f"\nlargest α with Ω(αD) non-empty (bisection, tol {args.bisect_tol}): "
-              f"α* = {scal.alpha:.4f}  ({len(scal.history)} trials, "
-              f"{time.perf_counter() - t0:.1f} s)")
+
+        def screen(a: float) -> bool:
+            ui.start(f"bisection for α*: screening α = {a:.4f} (one LP)")
+            return bool(steady_state_feasible(model, K_bar, X, U, scale_set(D, a), steady, lam=lam))
+
+        scal = largest_disturbance_scaling(compute, tol=args.bisect_tol, screen=screen)
+        say(f"\nlargest α with Ω(αD) non-empty (bisection, tol {args.bisect_tol}): "
+            f"α* = {scal.alpha:.4f}  ({len(scal.history)} trials, "
+            f"{time.perf_counter() - t0:.1f} s)")
         alpha = scal.alpha
         result = scal.result
     else:
         alpha = float(args.alpha)
     if result is None and alpha > 0:
         result = compute(alpha)
+    ui.done()
+    ui.start("writing")
     if result is None:
-        print("  no α > 0 certified")
+        say("  no α > 0 certified")
         return 1
-    print(f"Ω(αD) at α = {alpha:.4f}: {result.status.value}, {result.rows} rows, "
-          f"{result.iterations} iterations, {result.elapsed:.1f} s")
+    say(f"Ω(αD) at α = {alpha:.4f}: {result.status.value}, {result.rows} rows, "
+        f"{result.iterations} iterations, {result.elapsed:.1f} s")
     if hasattr(result, "axes"):
         for k, r in enumerate(result.axes):
-            print(f"    axis {k + 1}: {r.status.value}, {r.rows} rows, {r.iterations} iterations, "
-                  f"{r.elapsed:.1f} s")
+            say(f"    axis {k + 1}: {r.status.value}, {r.rows} rows, {r.iterations} iterations, "
+                f"{r.elapsed:.1f} s")
 
-    if args.save or args.plot:
-        args.out.mkdir(parents=True, exist_ok=True)
-    if args.save:
-        path = args.out / "sets.npz"
-        np.savez(
-            path, X_minus_D_F=XD.F, X_minus_D_h=XD.h, omega_F=omega.F, omega_h=omega.h,
-            Omega_F=result.polytope.F, Omega_h=result.polytope.h, alpha=alpha, lam=lam,
-            Omega_status=result.status.value,
-        )
-        print(f"saved {path}")
-    if args.plot:
-        path = args.out / "sets.png"
+    if args.save and folder is not None:
+        path = folder.path / "sets.npz"
+        with atomic_open(path, "wb") as fh:
+            np.savez(
+                fh, X_minus_D_F=XD.F, X_minus_D_h=XD.h, omega_F=omega.F, omega_h=omega.h,
+                Omega_F=result.polytope.F, Omega_h=result.polytope.h, alpha=alpha, lam=lam,
+                Omega_status=result.status.value,
+            )
+        say(f"saved {path}")
+    if args.plot and folder is not None:
+        path = folder.path / "sets.png"
         label = "Ω" if result.status is InvariantSetStatus.CONVERGED else (
             f"Ω outer bound ({result.status.value})"
         )
         _plot(result, omega_min, path, label, alpha)
-        print(f"saved {path}")
+        say(f"saved {path}")
     return 0
 
 
@@ -202,5 +287,6 @@ def _plot(result: Any, omega: Any, path: Path, label: str, alpha: float) -> None
     axes[0].legend()
     fig.suptitle(f"Projections onto position–velocity planes (Ω at α = {alpha:.4f})")
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    with atomic_open(path, "wb") as fh:
+        fig.savefig(fh, dpi=120, format="png")
     plt.close(fig)

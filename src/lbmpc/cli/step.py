@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import shutil
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -15,9 +14,11 @@ from lbmpc.cli._common import (
     format_table,
     output_dir,
     run_scenario_command,
+    scenario_entry,
     sweep_seeds,
     write_scenario_files,
 )
+from lbmpc.outputs import atomic_write
 from lbmpc.plotting import plot_step_overshoot, plot_step_response, save_figure
 from lbmpc.scenarios import MPC_CONTROLLERS, ScenarioResult, StepScenario, run_step_scenario
 
@@ -60,7 +61,8 @@ def write_step_outputs(result: ScenarioResult, out: Path, *, title: str,
                        formats: Sequence[str] = ("png",)) -> list[Path]:
     """Trajectory CSVs, the metrics JSON and the figures of a step scenario."""
     files = write_scenario_files(result, out)
-    fig = plot_step_response(result.trajectories, axis=0, title=title)
+    fig = plot_step_response(result.trajectories, axis=0, title=title,
+                             later_from=int(result.summary.get("later_from", 3)))
     files.extend(save_figure(fig, out / "step_response.png", formats))
     if result.summary.get("per_step"):
         fig = plot_step_overshoot(result.summary, title="Overshoot per step")
@@ -102,7 +104,7 @@ def execute(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Pa
         label = "3.5 s" if key == "step" else "closer-spaced"
         write_step_outputs(res, where, formats=formats,
                            title=f"Steps on x1 every {scen.hold:g} s, nonlinear simulator")
-        summaries[key] = res.summary
+        summaries.update(scenario_entry(key, res))
         text.append(f"{label} steps (hold {scen.hold:g} s):")
         if res.summary:
             text.append(format_table(COMPARISON_HEADERS, comparison_rows(res.summary)))
@@ -111,20 +113,16 @@ def execute(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any, out: Pa
                 text.append(f"steps {res.summary['later_from'] + 1}+: mean overshoot LBMPC "
                             f"{later['overshoot_pct_lbmpc']:.2f} % vs linear MPC "
                             f"{later['overshoot_pct_linear']:.2f} %")
-        for lab, m in res.metrics.items():
-            text.append(f"{lab}: state-constraint violations {m['state_constraint_violations']}, "
-                        f"controller status {m.get('controller_status_counts')}, plant "
-                        f"{m['plant_status']}")
         text.append("")
     return summaries, text
 
 
 def seed_summary(sc: StepScenario, opts: dict[str, dict[str, Any]], cfg: Any) -> dict[str, Any]:
     """Summaries (main and close variant) of the scenario's seed, nothing written."""
-    entry = {"step": fly_scenario(run_step_scenario, sc, opts, cfg).summary}
+    entry = scenario_entry("step", fly_scenario(run_step_scenario, sc, opts, cfg))
     close = sc.close_variant()
     if close is not None:
-        entry["step_close"] = fly_scenario(run_step_scenario, close, opts, cfg).summary
+        entry.update(scenario_entry("step_close", fly_scenario(run_step_scenario, close, opts, cfg)))
     return entry
 
 
@@ -138,7 +136,7 @@ def _copy_figure(args: argparse.Namespace, out: Path) -> None:
     """``--figure-dir``: copy step_response.png there."""
     if args.figure_dir:
         dest = output_dir(args.figure_dir) / "step_response.png"
-        shutil.copyfile(out / "step_response.png", dest)
+        atomic_write(dest, (out / "step_response.png").read_bytes())
         print(f"copied the step figure to {dest}")
 
 
