@@ -39,8 +39,9 @@ demo: $(BASE_STAMP)
 	$(BIN)/lbmpc demo --overwrite
 
 lint: $(DEV_STAMP)
-	$(BIN)/ruff check src tests benchmarks
+	$(BIN)/ruff check src tests benchmarks examples
 	$(BIN)/mypy
+	$(BIN)/lint-imports --no-cache
 
 test: lint
 	$(BIN)/python -m pytest -n 2 -q

@@ -16,7 +16,7 @@ What is measured (``time.perf_counter``, on this machine):
    (``FaultyPlant.step`` minus the simulator's) and the loop's own bookkeeping (the rest of
    ``fly``: state checks, status counting, and the metrics at the end), by wrapping those
    methods of the flight's objects with timers (a few hundred ns per call); the wind's share
-   of the simulator step by wrapping ``lbmpc.faults.WindField.sample`` (the class attribute,
+   of the simulator step by wrapping ``lbmpc.quadrotor.faults.WindField.sample`` (the class attribute,
    restored afterwards) during the instrumented flight.
 2. **Scaling on Dask**: one small campaign (``--dask-draws`` draws × 2 controllers ×
    ``--dask-duration`` s, ``--batch-size`` draws per batch) run with ``run_campaign`` and
@@ -250,9 +250,9 @@ def _timed(fn: Callable[..., Any], acc: dict[str, float], key: str) -> Callable[
 
 @contextlib.contextmanager
 def timed_wind_sample(acc: dict[str, float], calls: list[int]) -> Iterator[None]:
-    """Time every ``lbmpc.faults.WindField.sample`` call (into ``acc["wind"]``, counted in
+    """Time every ``lbmpc.quadrotor.faults.WindField.sample`` call (into ``acc["wind"]``, counted in
     ``calls[0]``) while inside: the class attribute is wrapped, and restored on the way out."""
-    from lbmpc.faults import WindField
+    from lbmpc.quadrotor.faults import WindField
 
     perf = time.perf_counter
     orig = WindField.sample

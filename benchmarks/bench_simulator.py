@@ -1,4 +1,5 @@
-"""Cost of the nonlinear quadrotor simulator (``lbmpc.simulator``): one period, and the one-step map.
+"""Cost of the nonlinear quadrotor simulator (``lbmpc.quadrotor.simulator``): one period, and
+the one-step map.
 
 What is timed, with ``time.perf_counter`` after a warm-up:
 
@@ -8,7 +9,7 @@ What is timed, with ``time.perf_counter`` after a warm-up:
    - a constant 3-vector (and a constant disturbance force): the kernel's fast path;
    - a scalar callable ``f(t)`` (called at each of the 25 sub-step start times), here
      the lookup of a pre-generated gust record;
-   - a :class:`lbmpc.simulator.SampledVectorInput` (one vectorised ``sample(times)``
+   - a :class:`lbmpc.quadrotor.simulator.SampledVectorInput` (one vectorised ``sample(times)``
      call per period), the same record;
    median, p99 and max per call (the callable's and the sampler's own time included);
 2. ``propagate_many`` on ``--samples`` random (state, input) rows (tilts up to π/2):
@@ -80,7 +81,7 @@ class GustRecord:
     """A pre-generated gust record at 1 kHz, as a Monte-Carlo campaign would draw one per
     flight (1 m/s mean along x1 plus a random sum of sinusoids of 0.05–2 Hz, about
     0.5 m/s rms per axis); ``sample`` is the vectorised lookup (a
-    :class:`lbmpc.simulator.SampledVectorInput`), ``__call__`` the scalar one."""
+    :class:`lbmpc.quadrotor.simulator.SampledVectorInput`), ``__call__`` the scalar one."""
 
     def __init__(self, seconds: float = 120.0, seed: int = 0) -> None:
         import numpy as np
@@ -110,7 +111,7 @@ def time_steps(kind: str, periods: int, warmup: int) -> dict[str, Any]:
 
     import numpy as np
 
-    from lbmpc.simulator import QuadrotorSimulator, hover_point
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator, hover_point
 
     gusts = GustRecord()
     wind: Any = {"constant": [1.0, 0.5, 0.0], "callable": gusts.__call__,
@@ -147,7 +148,7 @@ def time_propagate(samples: int, repeats: int) -> dict[str, Any]:
     """Throughput of ``propagate_many`` on a random box of states and inputs."""
     import numpy as np
 
-    from lbmpc.simulator import propagate, propagate_many
+    from lbmpc.quadrotor.simulator import propagate, propagate_many
 
     rng = np.random.default_rng(0)
     S = rng.uniform(-1.0, 1.0, (samples, 10)) * [2, 3, np.pi / 2, 4, 2, 3, np.pi / 2, 4, 0, 3]

@@ -2,8 +2,8 @@
 
 What is timed: the whole ``LBMPCController.step(y, setpoint)`` (estimate + QP update +
 solve + plan), end to end with ``time.perf_counter``, at every period of the paper's step
-manoeuvre flown on the nonlinear simulator (``lbmpc.simulator.QuadrotorSimulator``,
-``lbmpc.closed_loop.step_manoeuvre``). The breakdown comes from the step's own info
+manoeuvre flown on the nonlinear simulator (``lbmpc.quadrotor.simulator.QuadrotorSimulator``,
+``lbmpc.simulation.closed_loop.step_manoeuvre``). The breakdown comes from the step's own info
 (``ctrl.last``: ``t_estimate``, ``t_build``, ``t_solve``, ``t_total``).
 
 Runs
@@ -139,10 +139,10 @@ def run_closed_loop_timed(
     """Fly the step manoeuvre and time every ``ctrl.step``."""
     import numpy as np
 
-    from lbmpc.closed_loop import step_manoeuvre
-    from lbmpc.lbmpc import make_quadrotor_controller
-    from lbmpc.scenarios import hover_state
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+    from lbmpc.quadrotor.scenarios import hover_state
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
+    from lbmpc.simulation.closed_loop import step_manoeuvre
 
     ctrl = make_quadrotor_controller(kind, horizon=horizon, solver=solver, qp_form=qp_form)
     sim = QuadrotorSimulator(seed=seed)
@@ -396,7 +396,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         default = next(r for r in runs if r.kind == "lbmpc" and r.solver == DEFAULT_SOLVER
                        and r.qp_form == "qp")
         if not args.no_cvxpy:
-            from lbmpc.lbmpc import make_quadrotor_controller
+            from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
             # A separate, untimed run of the default controller records its QPs (copying
             # them inside the timed run would disturb its caches).

@@ -3,7 +3,7 @@
 Issue 11 ("a library for any linear system"): a program that embeds the controller does
 not set ``OPENBLAS_NUM_THREADS=1`` before numpy is imported (only the ``lbmpc`` CLI does),
 so OpenBLAS starts one thread per core; on a busy machine those threads fight for the
-cores and the step becomes several times slower. :meth:`lbmpc.lbmpc.LBMPCController.step`
+cores and the step becomes several times slower. :meth:`lbmpc.mpc.controller.LBMPCController.step`
 therefore runs with one BLAS thread (``limit_blas_threads=True``, the default: the thread
 count of each BLAS library is read, set to 1 for the step and restored after it).
 
@@ -71,10 +71,10 @@ def _generic_case() -> tuple[Any, Any, Any]:
     6-output system (N = 15), its plant, and a set point."""
     import numpy as np
 
-    from lbmpc.lbmpc import LBMPCController, lbmpc_parameters
+    from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    from lbmpc.observer import LuenbergerObserver, observer_gain
-    from lbmpc.plants import LinearAffinePlant
+    from lbmpc.mpc.controller import LBMPCController, lbmpc_parameters
+    from lbmpc.simulation.plants import LinearAffinePlant
 
     rng = np.random.default_rng(11)
     n, m, p = 12, 4, 6
@@ -93,9 +93,9 @@ def _generic_case() -> tuple[Any, Any, Any]:
 def _time_case(case: str, limit: bool, steps: int, warmup: int) -> dict[str, Any]:
     import numpy as np
 
-    from lbmpc.lbmpc import make_quadrotor_controller
-    from lbmpc.scenarios import hover_state
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+    from lbmpc.quadrotor.scenarios import hover_state
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
 
     if case.startswith("quadrotor"):
         form = case.rsplit(" ", 1)[1]
@@ -131,7 +131,7 @@ def _guard_cost() -> dict[str, Any]:
     as they are and with every BLAS library at 2 threads."""
     import numpy as np
 
-    from lbmpc.lbmpc import _blas_switches
+    from lbmpc.mpc.controller import _blas_switches
 
     make, _, sp = _generic_case()
     ctrl = make(True)
@@ -167,10 +167,10 @@ def _interleaved(steps: int) -> dict[str, float]:
     caches), not in a tight loop."""
     import numpy as np
 
-    from lbmpc.closed_loop import step_manoeuvre
-    from lbmpc.lbmpc import make_quadrotor_controller
-    from lbmpc.scenarios import hover_state
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+    from lbmpc.quadrotor.scenarios import hover_state
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
+    from lbmpc.simulation.closed_loop import step_manoeuvre
 
     ctrl = make_quadrotor_controller("lbmpc")
     sim = QuadrotorSimulator(seed=0)

@@ -23,10 +23,10 @@ from collections.abc import Sequence
 _RUN = r"""
 import json, sys
 import numpy as np
-from lbmpc.closed_loop import step_manoeuvre
-from lbmpc.lbmpc import make_quadrotor_controller
-from lbmpc.scenarios import hover_state
-from lbmpc.simulator import QuadrotorSimulator
+from lbmpc.simulation.closed_loop import step_manoeuvre
+from lbmpc.quadrotor.controllers import make_quadrotor_controller
+from lbmpc.quadrotor.scenarios import hover_state
+from lbmpc.quadrotor.simulator import QuadrotorSimulator
 
 kind, steps = sys.argv[1], int(sys.argv[2])
 ctrl = make_quadrotor_controller(kind)

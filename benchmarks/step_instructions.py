@@ -45,9 +45,9 @@ from lbmpc.quadrotor import make_controller
 mode, path, n = sys.argv[2], sys.argv[3], int(sys.argv[4])
 ctrl = make_controller("lbmpc")
 if mode == "record":
-    from lbmpc.closed_loop import step_manoeuvre
-    from lbmpc.scenarios import hover_state
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.simulation.closed_loop import step_manoeuvre
+    from lbmpc.quadrotor.scenarios import hover_state
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
     sched = step_manoeuvre(repeats=4)
     sim = QuadrotorSimulator(seed=0)
     y = sim.reset(hover_state(-1.0, 0.0, 1.0))

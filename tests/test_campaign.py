@@ -28,8 +28,8 @@ from lbmpc.campaign.flight import RESULT_COLUMNS, TIMING_COLUMNS, fly
 from lbmpc.campaign.report import summarise, wilson_interval, write_report
 from lbmpc.campaign.spec import CampaignSpec, load_spec
 from lbmpc.campaign.store import CampaignStore
-from lbmpc.config import ConfigError
 from lbmpc.quadrotor import make_controller
+from lbmpc.quadrotor.config import ConfigError
 
 SMALL = CampaignSpec(seed=3, draws=4, duration=2.0, batch_size=2)
 IN_PROCESS = ExecutorSettings(workers=0, progress=False)

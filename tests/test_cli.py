@@ -10,7 +10,7 @@ import pytest
 
 from lbmpc.campaign import executor
 from lbmpc.cli import build_parser, ground_effect, hover, main, mislearning, step
-from lbmpc.closed_loop import Trajectory
+from lbmpc.simulation.closed_loop import Trajectory
 
 
 def test_help_lists_subcommands(capsys):
@@ -62,8 +62,8 @@ _SCENARIO_KEYS = {step: ("step", "step_close"), mislearning: ("mislearning",),
 
 def test_hover_seeds_match_the_serial_summaries(tmp_path, capsys):
     from lbmpc.cli._common import controller_options, scenario_summary
-    from lbmpc.config import ExperimentConfig
-    from lbmpc.scenarios import run_hover_scenario
+    from lbmpc.quadrotor.config import ExperimentConfig
+    from lbmpc.quadrotor.scenarios import run_hover_scenario
 
     code = main(["hover", "--duration", "2", "--warmup", "0.5", "--seeds", "2", "--workers", "0",
                  "--out", str(tmp_path), "--no-progress"])
@@ -145,7 +145,7 @@ def test_ctrl_c_during_the_seeds_exits_130(tmp_path, monkeypatch, capsys):
 def test_safety_flags_reach_the_controllers(tmp_path) -> None:
     """--preset and the on/off safety flags are controller options like the others."""
     from lbmpc.cli._common import add_scenario_options, controller_options
-    from lbmpc.config import load_experiment_config
+    from lbmpc.quadrotor.config import load_experiment_config
 
     p = argparse.ArgumentParser()
     add_scenario_options(p, out=str(tmp_path), duration=10.0)

@@ -25,8 +25,8 @@ import pytest
 
 from lbmpc.cli import COMPILE_NOTICE, HelpFormatter, build_parser, compile_notice, main
 from lbmpc.cli._common import ProgressBar
-from lbmpc.config import ConfigError, ExperimentConfig, load_experiment_config
-from lbmpc.scenarios import MislearningScenario, StepScenario
+from lbmpc.quadrotor.config import ConfigError, ExperimentConfig, load_experiment_config
+from lbmpc.quadrotor.scenarios import MislearningScenario, StepScenario
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,7 +87,8 @@ def test_exact_terminal_set_error_is_in_cli_terms_and_quick(tmp_path, capsys) ->
 
 
 def test_library_raises_terminal_set_error_with_the_bound() -> None:
-    from lbmpc.lbmpc import TerminalSetError, make_quadrotor_controller
+    from lbmpc.mpc.controller import TerminalSetError
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
     with pytest.raises(TerminalSetError) as info:
         make_quadrotor_controller("lbmpc", terminal_set="exact", preset="paper")
@@ -97,7 +98,7 @@ def test_library_raises_terminal_set_error_with_the_bound() -> None:
 
 
 def test_library_accepts_the_old_spellings() -> None:
-    from lbmpc.lbmpc import TERMINAL_SET_ALIASES, terminal_set_name
+    from lbmpc.mpc.controller import TERMINAL_SET_ALIASES, terminal_set_name
 
     assert terminal_set_name("omega") == "outer" and terminal_set_name("Omega") == "exact"
     assert TERMINAL_SET_ALIASES == {"omega": "outer", "Omega": "exact"}
@@ -401,7 +402,7 @@ def test_one_spelling_per_option_across_commands() -> None:
     assert several == {}
     # A controller flag --some-name is the TOML key some_name.
     from lbmpc.cli._common import _CONTROLLER_FLAGS, _LBMPC_ONLY_FLAGS, _SAFETY_FLAGS
-    from lbmpc.config import controller_option_names
+    from lbmpc.quadrotor.config import controller_option_names
 
     for flag, name, *_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS + _SAFETY_FLAGS:
         assert flag == "--" + name.replace("_", "-") and name in controller_option_names("lbmpc")
@@ -501,7 +502,7 @@ def test_readme_shows_the_pip_route_and_cites_the_numbers() -> None:
 
 def test_quadrotor_numbers_match_the_code() -> None:
     from lbmpc import quadrotor as quad
-    from lbmpc.dual_ekf import DEFAULT_DELTA
+    from lbmpc.learning.dual_ekf import DEFAULT_DELTA
 
     doc = (ROOT / "docs" / "quadrotor-numbers.md").read_text()
     g = quad.gains()

@@ -4,11 +4,16 @@ import numpy as np
 import pytest
 
 from lbmpc import quadrotor as q
-from lbmpc.closed_loop import SetpointSchedule, Trajectory, run_closed_loop, step_manoeuvre
-from lbmpc.control import Controller, LQRController
-from lbmpc.metrics import constraint_violation, rms_error, step_metrics, step_response
-from lbmpc.observer import LuenbergerObserver, observer_gain
-from lbmpc.plants import LinearAffinePlant
+from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+from lbmpc.mpc.lqr import Controller, LQRController
+from lbmpc.simulation.closed_loop import (
+    SetpointSchedule,
+    Trajectory,
+    run_closed_loop,
+    step_manoeuvre,
+)
+from lbmpc.simulation.metrics import constraint_violation, rms_error, step_metrics, step_response
+from lbmpc.simulation.plants import LinearAffinePlant
 
 
 def hover_state(x1=-1.0, height=1.0):

@@ -6,14 +6,14 @@ import numpy as np
 import pytest
 
 from lbmpc import quadrotor as quad
-from lbmpc.condensing import (
+from lbmpc.model import dlqr_paper
+from lbmpc.mpc.condensing import (
     CondensedLBMPC,
     ConstraintBuilder,
     learned_prediction,
     nominal_prediction,
     psd_sqrt,
 )
-from lbmpc.model import dlqr_paper
 
 
 def _random_system(rng: np.random.Generator, n: int = 4, m: int = 2):

@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from lbmpc.config import (
+from lbmpc.quadrotor.config import (
     ConfigError,
     ExperimentConfig,
     controller_option_names,
@@ -12,8 +12,13 @@ from lbmpc.config import (
     plant_options_from_mapping,
     truth_from_mapping,
 )
-from lbmpc.scenarios import GroundEffectScenario, HoverScenario, MislearningScenario, StepScenario
-from lbmpc.simulator import QuadrotorTruth
+from lbmpc.quadrotor.scenarios import (
+    GroundEffectScenario,
+    HoverScenario,
+    MislearningScenario,
+    StepScenario,
+)
+from lbmpc.quadrotor.simulator import QuadrotorTruth
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

@@ -1,4 +1,4 @@
-"""Exact per-axis splitting of the condensed QP (lbmpc.decoupled)."""
+"""Exact per-axis splitting of the condensed QP (lbmpc.mpc.decoupled)."""
 
 from __future__ import annotations
 
@@ -7,14 +7,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-import lbmpc.lbmpc as lb
+import lbmpc.mpc.controller as lb
 from lbmpc import quadrotor as quad
-from lbmpc.closed_loop import step_manoeuvre
-from lbmpc.decoupled import find_groups
-from lbmpc.lbmpc import LBMPCController, StepStatus, make_quadrotor_controller
-from lbmpc.oracle import quadrotor_oracle
-from lbmpc.scenarios import hover_state
-from lbmpc.simulator import QuadrotorSimulator
+from lbmpc.mpc.controller import LBMPCController, StepStatus
+from lbmpc.mpc.decoupled import find_groups
+from lbmpc.quadrotor.controllers import make_quadrotor_controller
+from lbmpc.quadrotor.learning import quadrotor_oracle
+from lbmpc.quadrotor.scenarios import hover_state
+from lbmpc.quadrotor.simulator import QuadrotorSimulator
+from lbmpc.simulation.closed_loop import step_manoeuvre
 
 
 def _full_path(build: Any, *args: object, **kw: object) -> LBMPCController:
@@ -172,11 +173,11 @@ def _two_axis_controller() -> LBMPCController:
     """Two double integrators (different weights), an affine oracle per axis, the dual EKF."""
     from scipy.linalg import block_diag
 
-    from lbmpc.dual_ekf import DualEKF, EKFTuning
-    from lbmpc.lbmpc import lbmpc_parameters
+    from lbmpc.learning.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.learning.observer import observer_gain
+    from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
-    from lbmpc.observer import observer_gain
-    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+    from lbmpc.mpc.controller import lbmpc_parameters
     from lbmpc.sets import Box, Polytope
 
     dt = 0.1
@@ -223,7 +224,7 @@ def test_a_general_block_diagonal_system_is_split_exactly() -> None:
             np.testing.assert_allclose(ia.x_tilde, ib.x_tilde, atol=1e-8, rtol=0)
             assert ia.objective == pytest.approx(ib.objective, rel=1e-9, abs=1e-8)
     # Closed loop with learning on: the same commands.
-    from lbmpc.plants import LinearAffinePlant
+    from lbmpc.simulation.plants import LinearAffinePlant
 
     plants = [LinearAffinePlant(a.params.model), LinearAffinePlant(b.params.model)]
     ys = [p.reset(np.array([-3.0, 0.0, 2.0, 0.0])) for p in plants]
@@ -238,13 +239,13 @@ def test_a_general_block_diagonal_system_is_split_exactly() -> None:
 def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     """The cart of the README (one axis): the compiled path with one group, equal to the
     full QP solved through numpy and DAQPSolver."""
-    from lbmpc.dual_ekf import DualEKF, EKFTuning
-    from lbmpc.lbmpc import lbmpc_parameters
+    from lbmpc.learning.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.learning.observer import observer_gain
+    from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
-    from lbmpc.observer import observer_gain
-    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
-    from lbmpc.plants import LinearAffinePlant
+    from lbmpc.mpc.controller import lbmpc_parameters
     from lbmpc.sets import Box, Polytope
+    from lbmpc.simulation.plants import LinearAffinePlant
 
     def build(horizon: int = 12) -> LBMPCController:
         dt = 0.05

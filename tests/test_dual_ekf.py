@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lbmpc.dual_ekf import (
+from lbmpc.learning.dual_ekf import (
     DEFAULT_DELTA,
     DualEKF,
     EKFTuning,
@@ -13,11 +13,18 @@ from lbmpc.dual_ekf import (
     check_observer_stability,
     joint_observability,
     observer_gain,
-    quadrotor_ekf_tuning,
 )
+from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 from lbmpc.model import LinearAffineModel, dlqr_paper
-from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter, quadrotor_oracle
-from lbmpc.quadrotor import HOVER_THRUST, MULT_PREDICTION, Q, R, nominal_model, observer_gain_quadrotor
+from lbmpc.quadrotor import (
+    HOVER_THRUST,
+    MULT_PREDICTION,
+    Q,
+    R,
+    nominal_model,
+    observer_gain_quadrotor,
+)
+from lbmpc.quadrotor.learning import quadrotor_ekf_tuning, quadrotor_oracle
 
 MODEL = nominal_model()
 ORACLE = quadrotor_oracle()
@@ -389,10 +396,10 @@ def test_failing_custom_estimator_does_not_raise_out_of_step():
 
 
 def test_outlier_gate_with_a_full_measurement_covariance():
-    from lbmpc.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.learning.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.learning.observer import observer_gain
+    from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.model import LinearAffineModel
-    from lbmpc.observer import observer_gain
-    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
 
     model = LinearAffineModel(np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[0.0], [0.1]]),
                               np.eye(2), np.zeros(2), 0.1)

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lbmpc.lbmpc import make_quadrotor_controller
+from lbmpc.quadrotor.controllers import make_quadrotor_controller
 from lbmpc.solvers import make_solver
 
 

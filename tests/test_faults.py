@@ -1,4 +1,4 @@
-"""The fault library (lbmpc.faults): each fault against a hand-computed expectation."""
+"""The fault library (lbmpc.quadrotor.faults): each fault against a hand-computed expectation."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lbmpc.faults import (
+from lbmpc.quadrotor.faults import (
     CommandDelay,
     Dropout,
     FaultyPlant,
@@ -19,7 +19,7 @@ from lbmpc.faults import (
     WindField,
     fault_from_dict,
 )
-from lbmpc.simulator import QuadrotorSimulator, QuadrotorTruth, true_hover_command
+from lbmpc.quadrotor.simulator import QuadrotorSimulator, QuadrotorTruth, true_hover_command
 
 TRUTH = QuadrotorTruth()
 HOVER = np.array([0.0, 0.0, true_hover_command(TRUTH)])
@@ -71,7 +71,7 @@ def test_dropout_and_frozen_sensor_windows() -> None:
 def test_a_user_fault_acts_whenever_it_likes() -> None:
     """Regression: the wrapper skips the library's faults outside their windows; a
     subclass (or a hook assigned to an instance) must still be called at every sample."""
-    from lbmpc.faults import Fault
+    from lbmpc.quadrotor.faults import Fault
 
     class LateSpike(Fault):
         kind = "outlier"

@@ -12,7 +12,7 @@ gymnasium = pytest.importorskip("gymnasium")
 from gymnasium.utils.env_checker import check_env  # noqa: E402
 
 from lbmpc import quadrotor as quad  # noqa: E402
-from lbmpc.gym_env import QuadrotorEnv  # noqa: E402
+from lbmpc.quadrotor.gym_env import QuadrotorEnv  # noqa: E402
 
 
 def test_it_passes_gymnasiums_env_checker():

@@ -10,9 +10,11 @@ import numpy as np
 import pytest
 
 from lbmpc import quadrotor as quad
-from lbmpc.closed_loop import Plant, SetpointSchedule, run_closed_loop
-from lbmpc.dual_ekf import DualEKF, EKFTuning
-from lbmpc.lbmpc import (
+from lbmpc.learning.dual_ekf import DualEKF, EKFTuning
+from lbmpc.learning.observer import Estimator, LuenbergerObserver, check_estimator, observer_gain
+from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
+from lbmpc.model import LinearAffineModel, dlqr, dlqr_paper, steady_state_parametrization
+from lbmpc.mpc.controller import (
     LBMPCController,
     LBMPCFallbackError,
     LBMPCFallbackWarning,
@@ -23,11 +25,9 @@ from lbmpc.lbmpc import (
     StepStatus,
     lbmpc_parameters,
 )
-from lbmpc.model import LinearAffineModel, dlqr, dlqr_paper, steady_state_parametrization
-from lbmpc.observer import Estimator, LuenbergerObserver, check_estimator, observer_gain
-from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
-from lbmpc.plants import LinearAffinePlant
 from lbmpc.sets import Box, EmptySetError, Polytope, as_polytope
+from lbmpc.simulation.closed_loop import Plant, SetpointSchedule, run_closed_loop
+from lbmpc.simulation.plants import LinearAffinePlant
 
 DT = 0.05
 A_CART = [[0.0, 1.0], [0.0, -0.5]]
@@ -257,9 +257,9 @@ def test_dual_ekf_luenberger_and_own_estimators_fit_the_protocol() -> None:
                 MyEstimator(model, gain)):
         assert isinstance(est, Estimator)
         check_estimator(est)
-    import lbmpc.lbmpc
+    import lbmpc.mpc.controller
 
-    assert lbmpc.lbmpc.Estimator is Estimator  # one protocol, re-exported
+    assert lbmpc.mpc.controller.Estimator is Estimator  # one protocol, re-exported
 
 
 def test_controller_checks_the_estimator() -> None:

@@ -1,4 +1,4 @@
-"""The compiled kernels of the step (lbmpc._kernels) against the numpy reference code."""
+"""The compiled kernels of the step (lbmpc.mpc._kernels) against the numpy reference code."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from scipy.linalg import block_diag
 
-from lbmpc import _kernels as K
-from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
-from lbmpc.decoupled import DecoupledQP
 from lbmpc.model import dlqr_paper
-from lbmpc.oracle import quadrotor_oracle
+from lbmpc.mpc import _kernels as K
+from lbmpc.mpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
+from lbmpc.mpc.decoupled import DecoupledQP
+from lbmpc.quadrotor.learning import quadrotor_oracle
 
 
 def _two_group_qp(N: int, seed: int = 0):
@@ -172,11 +172,11 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
     code = textwrap.dedent("""
         import copy
         import numpy as np
-        from lbmpc import _kernels as K
-        from lbmpc.closed_loop import step_manoeuvre
-        from lbmpc.lbmpc import make_quadrotor_controller
-        from lbmpc.scenarios import hover_state
-        from lbmpc.simulator import QuadrotorSimulator
+        from lbmpc.mpc import _kernels as K
+        from lbmpc.simulation.closed_loop import step_manoeuvre
+        from lbmpc.quadrotor.controllers import make_quadrotor_controller
+        from lbmpc.quadrotor.scenarios import hover_state
+        from lbmpc.quadrotor.simulator import QuadrotorSimulator
         def counts():
             return {name: len(getattr(K, name).signatures) for name in K.__all__
                     if hasattr(getattr(K, name), "signatures")}

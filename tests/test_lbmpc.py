@@ -6,19 +6,14 @@ import numpy as np
 import pytest
 
 from lbmpc import quadrotor as quad
-from lbmpc.control import Controller
-from lbmpc.dual_ekf import DualEKF
-from lbmpc.lbmpc import (
-    LBMPCController,
-    StepStatus,
-    lbmpc_parameters,
-    learned_steady_state,
-    make_quadrotor_controller,
-)
+from lbmpc.learning.dual_ekf import DualEKF
 from lbmpc.model import LinearAffineModel, steady_state_parametrization
-from lbmpc.oracle import quadrotor_oracle
-from lbmpc.plants import LinearAffinePlant
+from lbmpc.mpc.controller import LBMPCController, StepStatus, lbmpc_parameters, learned_steady_state
+from lbmpc.mpc.lqr import Controller
+from lbmpc.quadrotor.controllers import make_quadrotor_controller
+from lbmpc.quadrotor.learning import quadrotor_oracle
 from lbmpc.sets import Box, Polytope
+from lbmpc.simulation.plants import LinearAffinePlant
 from lbmpc.solvers import QPResult, QPStatus, available_solvers
 
 SP = np.array([0.0, 0.0, 1.0])
@@ -58,7 +53,7 @@ def _cvxpy_reference(ctrl: LBMPCController, x_hat, beta, sp):
     md, st = p.model, p.steady
     n, m, N, nt = 10, 3, p.horizon, st.n_theta
     F, H, z = quadrotor_oracle().matrices(beta)
-    # Target: learned eq. (6) with positions pinned (module docstring of lbmpc.lbmpc).
+    # Target: learned eq. (6) with positions pinned (module docstring of lbmpc.mpc.controller).
     M = np.zeros((n + nt, n + m))
     M[:n, :n] = md.A + F - np.eye(n)
     M[:n, n:] = md.B + H
@@ -481,9 +476,9 @@ def test_exact_Omega_terminal_set_on_a_small_model() -> None:
     params = lbmpc_parameters(model, steady, Q=np.diag([1.0, 0.1]), R=np.eye(1), X=X, U=U,
                               D=D, horizon=10, R_terminal=10 * np.eye(1), terminal_set="Omega")
     assert params.terminal_name == "Omega"
-    from lbmpc.dual_ekf import DualEKF, EKFTuning
-    from lbmpc.observer import observer_gain
-    from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+    from lbmpc.learning.dual_ekf import DualEKF, EKFTuning
+    from lbmpc.learning.observer import observer_gain
+    from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 
     oracle = AffineOracle(2, 1, (OracleParameter("b", (OracleEntry("H", 1, 0),), -0.01, 0.01),))
     ekf = DualEKF(model, oracle, observer_gain(A, model.C, [0.5, 0.6]),
@@ -512,8 +507,8 @@ def test_omega_is_rejected_for_the_quadrotor_where_it_does_not_exist() -> None:
 @pytest.mark.parametrize("kind", ["lbmpc", "linear"])
 def test_closed_loop_step_manoeuvre_on_the_simulator(kind: str) -> None:
     """Both controllers fly the step manoeuvre on the nonlinear simulator, inside X."""
-    from lbmpc.closed_loop import run_closed_loop, step_manoeuvre
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
+    from lbmpc.simulation.closed_loop import run_closed_loop, step_manoeuvre
 
     ctrl = _fresh(kind)
     schedule = step_manoeuvre(repeats=1, settle=2.0, hold=3.5)
@@ -595,7 +590,7 @@ def test_setpoint_outside_the_admissible_steady_states_is_projected():
 
 @pytest.mark.parametrize("kind", ["lbmpc", "linear"])
 def test_unreachable_setpoint_keeps_the_true_state_inside_X(kind):
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
 
     ctrl = quad.make_controller(kind, preset="paper")
     sim = QuadrotorSimulator(seed=0)

@@ -1,4 +1,4 @@
-"""Tests of lbmpc.model_check and ``lbmpc check-model`` (the one-step error against D)."""
+"""Tests of lbmpc.quadrotor.model_check and ``lbmpc check-model`` (the one-step error against D)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,8 @@ import pytest
 
 from lbmpc import cli
 from lbmpc.model import LinearAffineModel
-from lbmpc.model_check import (
+from lbmpc.quadrotor import D_BOUND, U_UPPER, X_LOWER, X_UPPER
+from lbmpc.quadrotor.model_check import (
     ModelCheckResult,
     attitude_reach,
     check_model,
@@ -18,9 +19,8 @@ from lbmpc.model_check import (
     quadrotor_model_check,
     truth_with,
 )
-from lbmpc.quadrotor import D_BOUND, U_UPPER, X_LOWER, X_UPPER
+from lbmpc.quadrotor.simulator import QuadrotorTruth, hover_point, propagate_many
 from lbmpc.sets import Box
-from lbmpc.simulator import QuadrotorTruth, hover_point, propagate_many
 
 # A small generic system: 3 states, 2 inputs.
 A = np.array([[1.0, 0.1, 0.0], [0.0, 1.0, 0.1], [0.0, 0.0, 0.9]])
@@ -329,7 +329,7 @@ def test_cli_bad_arguments_exit_2(argv, capsys):
 
 def test_cli_out_that_is_a_file_is_refused_before_sampling(tmp_path, capsys, monkeypatch):
     (tmp_path / "f").write_text("x")
-    monkeypatch.setattr("lbmpc.model_check.quadrotor_model_check",
+    monkeypatch.setattr("lbmpc.quadrotor.model_check.quadrotor_model_check",
                         lambda *a, **k: pytest.fail("sampled before checking --out"))
     assert cli.main(["check-model", "--quick", "--out", str(tmp_path / "f")]) == 2
     assert "--out" in capsys.readouterr().err

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter, quadrotor_oracle
+from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 from lbmpc.quadrotor import nominal_model
+from lbmpc.quadrotor.learning import quadrotor_oracle
 
 
 @pytest.fixture(scope="module")

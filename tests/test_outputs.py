@@ -10,8 +10,6 @@ import numpy as np
 import pytest
 
 from lbmpc.cli import main
-from lbmpc.closed_loop import SignalNames, Trajectory
-from lbmpc.health import FlightHealth, HealthLimits, flight_health
 from lbmpc.outputs import (
     IncompleteOutputError,
     OutputFolder,
@@ -21,6 +19,8 @@ from lbmpc.outputs import (
     check_output_dir,
     read_manifest,
 )
+from lbmpc.simulation.closed_loop import SignalNames, Trajectory
+from lbmpc.simulation.health import FlightHealth, HealthLimits, flight_health
 
 
 def _trajectory(n: int = 5) -> Trajectory:
@@ -47,7 +47,7 @@ def test_atomic_open_leaves_the_old_file_when_interrupted(tmp_path):
 
 
 def test_a_failing_figure_save_leaves_no_file(tmp_path):
-    from lbmpc.plotting import new_figure, save_figure
+    from lbmpc.quadrotor.plotting import new_figure, save_figure
 
     fig = new_figure()
     with pytest.raises(ValueError):
@@ -271,7 +271,7 @@ def test_out_that_is_a_file_is_refused_before_flying(command, tmp_path, capsys):
 
 
 def test_ctrl_c_during_a_flight_exits_130_and_marks_the_folder(tmp_path, monkeypatch, capsys):
-    from lbmpc import scenarios
+    from lbmpc.quadrotor import scenarios
 
     def interrupted(*args, **kwargs):
         raise KeyboardInterrupt

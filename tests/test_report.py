@@ -7,8 +7,8 @@ import pytest
 
 from lbmpc.cli import main
 from lbmpc.outputs import OutputFolder
-from lbmpc.plotting import new_figure, save_figure
-from lbmpc.report import (
+from lbmpc.quadrotor.plotting import new_figure, save_figure
+from lbmpc.quadrotor.report import (
     Claim,
     ReportBlock,
     claims_across_seeds,
@@ -171,7 +171,7 @@ def _two_step_metrics():
 
 
 def test_a_run_without_later_steps_leaves_the_overshoot_claims_not_evaluated():
-    from lbmpc.scenarios import step_comparison
+    from lbmpc.quadrotor.scenarios import step_comparison
 
     s = step_comparison(_two_step_metrics())
     assert s["later"] == {} and s["paper_step_4"] is None
@@ -216,7 +216,7 @@ def test_every_comparison_says_who_is_compared():
 
 
 def test_step_lists_are_one_based():
-    from lbmpc.report import _steps_label, step_blocks
+    from lbmpc.quadrotor.report import _steps_label, step_blocks
 
     assert _steps_label([3, 4, 5, 7]) == "4–6, 8"
     assert _steps_label([0]) == "1"

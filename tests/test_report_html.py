@@ -16,9 +16,8 @@ from matplotlib.image import imread
 
 from lbmpc.cli import main
 from lbmpc.cli import report as report_cli
-from lbmpc.closed_loop import Trajectory
 from lbmpc.outputs import OutputFolder
-from lbmpc.plotting import (
+from lbmpc.quadrotor.plotting import (
     plot_ground_effect,
     plot_hover,
     plot_mislearning,
@@ -26,8 +25,9 @@ from lbmpc.plotting import (
     plot_step_response,
     save_figure,
 )
-from lbmpc.report import ReportBlock, evaluate_claims, render_html, render_markdown
-from lbmpc.scenarios import step_comparison
+from lbmpc.quadrotor.report import ReportBlock, evaluate_claims, render_html, render_markdown
+from lbmpc.quadrotor.scenarios import step_comparison
+from lbmpc.simulation.closed_loop import Trajectory
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 PROVENANCE = {"lbmpc_version": "9.8.7", "git_commit": "abc1234+dirty", "python": "3.11.0",
@@ -126,7 +126,7 @@ def _step_run(label: str, overshoot: float, n_pairs: int = 3, dt: float = 0.025,
 
 
 def _metrics(traj: Trajectory):
-    from lbmpc.scenarios import summarise_run
+    from lbmpc.quadrotor.scenarios import summarise_run
 
     return summarise_run(traj)
 
@@ -192,7 +192,7 @@ def test_every_figure_is_embedded_and_decodes_and_no_markdown_is_left(report, sa
     p = check_page(page)
     assert len(p.images) == 5  # step (2), mislearning, ground effect, hover; no close/
     assert "<em>Extensions of learning-based model" in page  # the intro's *…* is emphasis
-    assert "<code>lbmpc.simulator</code>" in page
+    assert "<code>lbmpc.quadrotor.simulator</code>" in page
 
 
 def test_the_markdown_is_real_markdown(report):

@@ -11,21 +11,21 @@ import numpy as np
 import pytest
 
 from lbmpc import quadrotor as quad
-from lbmpc.dual_ekf import (
+from lbmpc.invariant import stopping_constraints
+from lbmpc.learning.dual_ekf import (
     DualEKF,
     EKFTuning,
     InputDisturbance,
     MeasurementScreen,
     offset_free_observer_gain,
-    quadrotor_ekf_tuning,
 )
-from lbmpc.invariant import stopping_constraints
-from lbmpc.lbmpc import LBMPCController, StepStatus, lbmpc_parameters
+from lbmpc.learning.observer import observer_gain
+from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 from lbmpc.model import LinearAffineModel, steady_state_parametrization
-from lbmpc.observer import observer_gain
-from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter, quadrotor_oracle
-from lbmpc.plants import LinearAffinePlant
+from lbmpc.mpc.controller import LBMPCController, StepStatus, lbmpc_parameters
+from lbmpc.quadrotor.learning import quadrotor_ekf_tuning, quadrotor_oracle
 from lbmpc.sets import Box, Polytope
+from lbmpc.simulation.plants import LinearAffinePlant
 from lbmpc.solvers import solve_soft_qp
 
 MODEL = quad.nominal_model()

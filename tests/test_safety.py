@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from lbmpc import quadrotor as quad
-from lbmpc.closed_loop import SetpointSchedule
-from lbmpc.faults import FaultyPlant, FrozenSensor, MassChange, Outlier, ThrustLoss
-from lbmpc.simulator import QuadrotorSimulator, QuadrotorTruth
+from lbmpc.quadrotor.faults import FaultyPlant, FrozenSensor, MassChange, Outlier, ThrustLoss
+from lbmpc.quadrotor.simulator import QuadrotorSimulator, QuadrotorTruth
+from lbmpc.simulation.closed_loop import SetpointSchedule
 
 KINDS = ("lbmpc", "linear")
 
@@ -67,7 +67,7 @@ def test_the_paper_step_manoeuvre_needs_no_fallback() -> None:
     stopping limits on the first predicted state, 10–14 % of its steps were infeasible
     (a plan riding the limit at x̄_2, then estimation noise on x̄_1, which no input
     moves)."""
-    from lbmpc.closed_loop import step_manoeuvre
+    from lbmpc.simulation.closed_loop import step_manoeuvre
 
     sim = QuadrotorSimulator(seed=0)
     xs, infos, _ = fly("linear", sim, hover(-1.0), step_manoeuvre(repeats=1), 14.0)
@@ -106,7 +106,7 @@ class _Drop:
 
 
 def _with_missing(channel: int, time: float):
-    from lbmpc.faults import Fault
+    from lbmpc.quadrotor.faults import Fault
 
     drop = _Drop(time, channel)
     f = Fault.__new__(Fault)  # a Fault whose hooks are the ones above

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 
 from lbmpc.cli import build_parser, main
-from lbmpc.closed_loop import Trajectory
-from lbmpc.report import evaluate_claims
-from lbmpc.scenarios import (
+from lbmpc.quadrotor.report import evaluate_claims
+from lbmpc.quadrotor.scenarios import (
     GroundEffectScenario,
     HoverScenario,
     LearningSwitch,
@@ -23,7 +22,8 @@ from lbmpc.scenarios import (
     run_step_scenario,
     step_comparison,
 )
-from lbmpc.simulator import QuadrotorTruth
+from lbmpc.quadrotor.simulator import QuadrotorTruth
+from lbmpc.simulation.closed_loop import Trajectory
 
 
 @pytest.fixture(scope="module")

@@ -1,4 +1,4 @@
-"""Physics oracles for the nonlinear quadrotor simulator (lbmpc.simulator)."""
+"""Physics oracles for the nonlinear quadrotor simulator (lbmpc.quadrotor.simulator)."""
 
 from __future__ import annotations
 
@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from lbmpc import _sim_kernels as SK
 from lbmpc.model import zoh_discretize
 from lbmpc.quadrotor import DT, GRAVITY, HOVER_THRUST, MASS, THRUST_RATIO, nominal_model
-from lbmpc.simulator import (
+from lbmpc.quadrotor import _sim_kernels as SK
+from lbmpc.quadrotor.simulator import (
     DEFAULT_NOISE_STD,
     TILT_COMPENSATION_MIN_COS,
     Envelope,
@@ -998,8 +998,8 @@ def test_the_constructor_loads_the_kernel() -> None:
     """In a fresh process: the first step compiles nothing (a first load from the disk
     cache alone would be a latency spike of milliseconds)."""
     code = textwrap.dedent("""
-        from lbmpc import _sim_kernels as K
-        from lbmpc.simulator import QuadrotorSimulator
+        from lbmpc.quadrotor import _sim_kernels as K
+        from lbmpc.quadrotor.simulator import QuadrotorSimulator
         assert len(K.integrate_period.signatures) == 0
         sim = QuadrotorSimulator(wind=lambda t: (0.1, 0.0, 0.0))
         assert len(K.integrate_period.signatures) == 1

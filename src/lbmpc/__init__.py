@@ -1,13 +1,182 @@
 """lbmpc: learning-based model predictive control (Aswani, Bouffard, Tomlin).
 
-Modules, one per concept: :mod:`lbmpc.model` (linear affine models, eq. 2 and 6),
-:mod:`lbmpc.quadrotor` (the paper's numbers and ``make_controller``),
-:mod:`lbmpc.simulator` (the nonlinear quadrotor), :mod:`lbmpc.sets` and
-:mod:`lbmpc.invariant` (polytopes, X ⊖ D, ω, Ω), :mod:`lbmpc.oracle` and
-:mod:`lbmpc.dual_ekf` (the learning), :mod:`lbmpc.lbmpc` (the controller),
-:mod:`lbmpc.solvers` (QP backends), :mod:`lbmpc.closed_loop` (runs and trajectories).
+The names a user needs are importable from here::
 
-Importing the package imports nothing heavy; import the module you need.
+    from lbmpc import LinearAffineModel, Box, LBMPCController, lbmpc_parameters
+
+Layout (the generic method never imports the application; ``lint-imports`` checks it):
+
+- :mod:`lbmpc.model` — linear affine models (eq. 2, 6), ZOH, LQR gains;
+- :mod:`lbmpc.sets`, :mod:`lbmpc.invariant` — polytopes, boxes, zonotopes; X ⊖ D, ω (eq. 11), Ω;
+- :mod:`lbmpc.learning` — the affine oracle (eq. 5), the dual EKF (eq. 19–25), observers;
+- :mod:`lbmpc.mpc` — the LBMPC controller (eq. 12–15), its condensed QP (26–30), the LQR;
+- :mod:`lbmpc.solvers` — the QP backends behind one registry;
+- :mod:`lbmpc.simulation` — closed loops, trajectories, plants, flight health;
+- :mod:`lbmpc.outputs` — atomic files and manifests;
+- :mod:`lbmpc.quadrotor` — the paper's application (numbers, simulator, experiments);
+  :mod:`lbmpc.campaign` and :mod:`lbmpc.cli` on top of it.
+
+Importing the package is cheap: each name is imported from its module on first use.
+
+Examples
+--------
+>>> import lbmpc
+>>> model = lbmpc.LinearAffineModel([[1.0, 0.1], [0.0, 1.0]], [[0.0], [0.1]], [[1.0, 0.0]])
+>>> model.n_states, model.n_inputs
+(2, 1)
 """
 
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
 __version__ = "0.1.0"
+
+#: Public name -> the module that defines it.
+_EXPORTS: dict[str, str] = {
+    # model
+    "LinearAffineModel": "lbmpc.model",
+    "SteadyState": "lbmpc.model",
+    "dlqr": "lbmpc.model",
+    "dlqr_paper": "lbmpc.model",
+    "steady_state_parametrization": "lbmpc.model",
+    "zoh_discretize": "lbmpc.model",
+    # sets and invariant sets
+    "Box": "lbmpc.sets",
+    "Polytope": "lbmpc.sets",
+    "Zonotope": "lbmpc.sets",
+    "maximal_invariant_set": "lbmpc.invariant",
+    "outer_approximation": "lbmpc.invariant",
+    "tighten_by_disturbance": "lbmpc.invariant",
+    # learning and estimation
+    "AffineOracle": "lbmpc.learning.oracle",
+    "OracleEntry": "lbmpc.learning.oracle",
+    "OracleParameter": "lbmpc.learning.oracle",
+    "DualEKF": "lbmpc.learning.dual_ekf",
+    "EKFTuning": "lbmpc.learning.dual_ekf",
+    "MeasurementScreen": "lbmpc.learning.dual_ekf",
+    "Estimator": "lbmpc.learning.observer",
+    "LuenbergerObserver": "lbmpc.learning.observer",
+    "observer_gain": "lbmpc.learning.observer",
+    # the controller and its options
+    "LBMPCController": "lbmpc.mpc.controller",
+    "LBMPCParameters": "lbmpc.mpc.controller",
+    "LBMPCStepInfo": "lbmpc.mpc.controller",
+    "StepStatus": "lbmpc.mpc.controller",
+    "lbmpc_parameters": "lbmpc.mpc.controller",
+    "LBMPCWarning": "lbmpc.mpc.controller",
+    "LBMPCFallbackWarning": "lbmpc.mpc.controller",
+    "SetpointProjectionWarning": "lbmpc.mpc.controller",
+    "LBMPCStrictError": "lbmpc.mpc.controller",
+    "Controller": "lbmpc.mpc.lqr",
+    "LQRController": "lbmpc.mpc.lqr",
+    "available_solvers": "lbmpc.solvers",
+    # closed loop
+    "Plant": "lbmpc.simulation.closed_loop",
+    "SetpointSchedule": "lbmpc.simulation.closed_loop",
+    "SignalNames": "lbmpc.simulation.closed_loop",
+    "Trajectory": "lbmpc.simulation.closed_loop",
+    "run_closed_loop": "lbmpc.simulation.closed_loop",
+    "LinearAffinePlant": "lbmpc.simulation.plants",
+    "FlightHealth": "lbmpc.simulation.health",
+    "HealthLimits": "lbmpc.simulation.health",
+    "flight_health": "lbmpc.simulation.health",
+}
+
+__all__ = [
+    "AffineOracle",
+    "Box",
+    "Controller",
+    "DualEKF",
+    "EKFTuning",
+    "Estimator",
+    "FlightHealth",
+    "HealthLimits",
+    "LBMPCController",
+    "LBMPCFallbackWarning",
+    "LBMPCParameters",
+    "LBMPCStepInfo",
+    "LBMPCStrictError",
+    "LBMPCWarning",
+    "LQRController",
+    "LinearAffineModel",
+    "LinearAffinePlant",
+    "LuenbergerObserver",
+    "MeasurementScreen",
+    "OracleEntry",
+    "OracleParameter",
+    "Plant",
+    "Polytope",
+    "SetpointProjectionWarning",
+    "SetpointSchedule",
+    "SignalNames",
+    "SteadyState",
+    "StepStatus",
+    "Trajectory",
+    "Zonotope",
+    "__version__",
+    "available_solvers",
+    "dlqr",
+    "dlqr_paper",
+    "flight_health",
+    "lbmpc_parameters",
+    "maximal_invariant_set",
+    "observer_gain",
+    "outer_approximation",
+    "run_closed_loop",
+    "steady_state_parametrization",
+    "tighten_by_disturbance",
+    "zoh_discretize",
+]
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'lbmpc' has no attribute {name!r}")
+    value = getattr(importlib.import_module(module), name)
+    globals()[name] = value  # the next access is a plain attribute
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_EXPORTS))
+
+
+if TYPE_CHECKING:  # the names, for type checkers and IDEs
+    from lbmpc.invariant import maximal_invariant_set, outer_approximation, tighten_by_disturbance
+    from lbmpc.learning.dual_ekf import DualEKF, EKFTuning, MeasurementScreen
+    from lbmpc.learning.observer import Estimator, LuenbergerObserver, observer_gain
+    from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
+    from lbmpc.model import (
+        LinearAffineModel,
+        SteadyState,
+        dlqr,
+        dlqr_paper,
+        steady_state_parametrization,
+        zoh_discretize,
+    )
+    from lbmpc.mpc.controller import (
+        LBMPCController,
+        LBMPCFallbackWarning,
+        LBMPCParameters,
+        LBMPCStepInfo,
+        LBMPCStrictError,
+        LBMPCWarning,
+        SetpointProjectionWarning,
+        StepStatus,
+        lbmpc_parameters,
+    )
+    from lbmpc.mpc.lqr import Controller, LQRController
+    from lbmpc.sets import Box, Polytope, Zonotope
+    from lbmpc.simulation.closed_loop import (
+        Plant,
+        SetpointSchedule,
+        SignalNames,
+        Trajectory,
+        run_closed_loop,
+    )
+    from lbmpc.simulation.health import FlightHealth, HealthLimits, flight_health
+    from lbmpc.simulation.plants import LinearAffinePlant
+    from lbmpc.solvers import available_solvers

@@ -11,8 +11,8 @@ Sign convention of the LQR gains
 :func:`dlqr` follows python-control (and MATLAB): it returns ``(K, S, E)`` for the
 control law ``u = −K x``. The paper writes its gains as ``u = K x`` (``A + BK`` stable,
 eq. 16); :func:`dlqr_paper` returns that gain, ``−K``, with the DARE solution. Every gain
-this package stores (:func:`lbmpc.quadrotor.gains`, :class:`lbmpc.lbmpc.LBMPCParameters`,
-:class:`lbmpc.control.LQRController`) is in the paper's convention.
+this package stores (:func:`lbmpc.quadrotor.gains`, :class:`lbmpc.mpc.controller.LBMPCParameters`,
+:class:`lbmpc.mpc.lqr.LQRController`) is in the paper's convention.
 """
 
 from __future__ import annotations
@@ -69,7 +69,7 @@ class LinearAffineModel:
         linear model.
     dt : float, optional
         Sampling period in seconds (> 0). Only what needs a time scale uses it: a plant
-        (:class:`lbmpc.plants.LinearAffinePlant`, whose period sets the closed-loop
+        (:class:`lbmpc.simulation.plants.LinearAffinePlant`, whose period sets the closed-loop
         runner's clock) and :meth:`from_continuous`. ``None`` (the default) for a model
         given in discrete time without a period; those then ask for one.
 
@@ -473,7 +473,7 @@ def dlqr(
     ``S = A'SA − (A'SB + N)(R + B'SB)⁻¹(B'SA + N') + Q``,
     ``K = (R + B'SB)⁻¹(B'SA + N')`` and ``E`` are the eigenvalues of ``A − BK``. The
     same as ``control.dlqr(A, B, Q, R[, N])``. For the paper's sign (``u = K x``, the
-    gains of eq. 16 and of :class:`lbmpc.lbmpc.LBMPCParameters`) use :func:`dlqr_paper`.
+    gains of eq. 16 and of :class:`lbmpc.mpc.controller.LBMPCParameters`) use :func:`dlqr_paper`.
 
     Parameters
     ----------

@@ -175,7 +175,7 @@ def json_text(data: Any) -> str:
 
 def _column_units(path: Path) -> dict[str, Any]:
     """``{"units": {column: unit}}`` of a trajectory file (from the ``.meta.json`` beside a
-    CSV, or the ``meta_json`` entry of an NPZ, as :class:`lbmpc.closed_loop.Trajectory`
+    CSV, or the ``meta_json`` entry of an NPZ, as :class:`lbmpc.simulation.closed_loop.Trajectory`
     writes them); empty for other files."""
     try:
         if path.suffix == ".csv":

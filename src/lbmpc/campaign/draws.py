@@ -19,8 +19,7 @@ import numpy as np
 
 from lbmpc import quadrotor as quad
 from lbmpc.campaign.spec import CampaignSpec, FaultSpec
-from lbmpc.closed_loop import SetpointSchedule, step_manoeuvre
-from lbmpc.faults import (
+from lbmpc.quadrotor.faults import (
     MEASUREMENT_FAULTS,
     CommandDelay,
     Dropout,
@@ -33,7 +32,8 @@ from lbmpc.faults import (
     WindField,
     fault_from_dict,
 )
-from lbmpc.simulator import QuadrotorTruth
+from lbmpc.quadrotor.simulator import QuadrotorTruth
+from lbmpc.simulation.closed_loop import SetpointSchedule, step_manoeuvre
 
 __all__ = ["STREAMS", "Draw", "make_draw"]
 

@@ -86,9 +86,9 @@ def build_controller(spec: CampaignSpec, label: str) -> Any:
 
 def check_controllers(spec: CampaignSpec) -> None:
     """Build every controller of ``spec`` once: a bad option value (``preset = "bogus"``,
-    ``horizon = -3``) is a :class:`~lbmpc.config.ConfigError` naming its TOML key here,
+    ``horizon = -3``) is a :class:`~lbmpc.quadrotor.config.ConfigError` naming its TOML key here,
     before a store exists or a worker starts, instead of a failure in every batch."""
-    from lbmpc.config import ConfigError
+    from lbmpc.quadrotor.config import ConfigError
 
     for c in spec.controllers:
         try:

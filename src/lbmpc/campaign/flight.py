@@ -2,7 +2,7 @@
 
 :func:`fly` runs the closed loop of a :class:`~lbmpc.campaign.draws.Draw` with a
 controller: the nonlinear simulator with the draw's truth, wind and noise seed,
-wrapped in the draw's faults (:class:`lbmpc.faults.FaultyPlant`). It never raises for
+wrapped in the draw's faults (:class:`lbmpc.quadrotor.faults.FaultyPlant`). It never raises for
 what happens in flight: an exception out of the controller ends the flight and is
 recorded. The metrics (:data:`RESULT_COLUMNS`) are what the safety criteria are judged
 on: ground contact, samples of the true state outside X and the largest excursion,
@@ -22,9 +22,9 @@ import numpy as np
 from lbmpc import quadrotor as quad
 from lbmpc.campaign.draws import Draw
 from lbmpc.campaign.store import Column
-from lbmpc.closed_loop import status_name
-from lbmpc.faults import FaultyPlant
-from lbmpc.simulator import QuadrotorSimulator
+from lbmpc.quadrotor.faults import FaultyPlant
+from lbmpc.quadrotor.simulator import QuadrotorSimulator
+from lbmpc.simulation.closed_loop import status_name
 
 __all__ = ["DRAW_COLUMNS", "RESULT_COLUMNS", "FlightRecord", "fly"]
 

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from lbmpc.campaign.engine import open_campaign
-from lbmpc.faults import MEASUREMENT_FAULTS
+from lbmpc.quadrotor.faults import MEASUREMENT_FAULTS
 
 __all__ = [
     "HOVER_CAPABLE",
@@ -231,7 +231,7 @@ def _criteria(labels: Sequence[str], by_ctrl: Mapping[str, Mapping[int, Mapping[
 
 def _figures(s: CampaignSummary) -> dict[str, bytes]:
     """PNG figures: outcome rates with 95 % intervals, final errors, min heights, excursions."""
-    from lbmpc.plotting import new_figure
+    from lbmpc.quadrotor.plotting import new_figure
 
     out: dict[str, bytes] = {}
     labels = s.controllers

@@ -5,7 +5,7 @@ truth, noise, wind, set points and faults: a paired design), the number of draws
 their length, and for each drawn quantity its distribution. Every table and key is
 optional; the defaults are the acceptance campaign of the safety issue (the values
 below). Unknown tables or keys, values of the wrong type and impossible ranges are
-:class:`~lbmpc.config.ConfigError` naming the key, before anything runs.
+:class:`~lbmpc.quadrotor.config.ConfigError` naming the key, before anything runs.
 
 ::
 
@@ -83,7 +83,7 @@ from typing import Any
 
 import numpy as np
 
-from lbmpc.config import ConfigError, check_controller_options, read_toml
+from lbmpc.quadrotor.config import ConfigError, check_controller_options, read_toml
 
 __all__ = [
     "CONTROLLER_KINDS",

@@ -12,11 +12,11 @@ from typing import TYPE_CHECKING, Any, TextIO
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings
-    from lbmpc.closed_loop import Trajectory
-    from lbmpc.config import ExperimentConfig
-    from lbmpc.health import FlightHealth, HealthLimits
     from lbmpc.outputs import OutputFolder
-    from lbmpc.scenarios import ScenarioResult
+    from lbmpc.quadrotor.config import ExperimentConfig
+    from lbmpc.quadrotor.scenarios import ScenarioResult
+    from lbmpc.simulation.closed_loop import Trajectory
+    from lbmpc.simulation.health import FlightHealth, HealthLimits
 
 __all__ = [
     "HEALTH_PREFIX",
@@ -141,7 +141,7 @@ HEALTH_PREFIX = "health:"
 
 def add_health_options(parser: argparse.ArgumentParser) -> None:
     """``--max-fallback-share`` and ``--allow-unsafe``."""
-    from lbmpc.health import DEFAULT_MAX_FALLBACK_SHARE
+    from lbmpc.simulation.health import DEFAULT_MAX_FALLBACK_SHARE
 
     group = parser.add_argument_group("flight checks (the command exits 1 when a flight fails one)")
     group.add_argument("--max-fallback-share", type=float, default=DEFAULT_MAX_FALLBACK_SHARE,
@@ -162,8 +162,8 @@ def check_duration(args: argparse.Namespace, dt: float = 0.025) -> None:
 
 
 def health_limits(args: argparse.Namespace) -> HealthLimits:
-    """The :class:`~lbmpc.health.HealthLimits` of ``--max-fallback-share`` / ``--allow-unsafe``."""
-    from lbmpc.health import DEFAULT_MAX_FALLBACK_SHARE, HealthLimits
+    """The :class:`~lbmpc.simulation.health.HealthLimits` of ``--max-fallback-share`` / ``--allow-unsafe``."""
+    from lbmpc.simulation.health import DEFAULT_MAX_FALLBACK_SHARE, HealthLimits
 
     share = getattr(args, "max_fallback_share", DEFAULT_MAX_FALLBACK_SHARE)
     if not 0.0 <= share <= 1.0:
@@ -180,7 +180,7 @@ def scenario_entry(key: str, result: ScenarioResult) -> dict[str, Any]:
 def flight_healths(summaries: Mapping[str, Any]) -> list[FlightHealth]:
     """The flights' health in ``summaries`` (entries of :func:`scenario_entry`), labelled
     ``<scenario>/<controller>``."""
-    from lbmpc.health import FlightHealth
+    from lbmpc.simulation.health import FlightHealth
 
     out = []
     for key, entry in summaries.items():
@@ -282,7 +282,7 @@ class ProgressBar:
 
 def _terminal_set_arg(text: str) -> str:
     """argparse type of ``--terminal-set``: an earlier spelling gets a pointer to the new one."""
-    from lbmpc.lbmpc import TERMINAL_SET_ALIASES
+    from lbmpc.mpc.controller import TERMINAL_SET_ALIASES
 
     if text in TERMINAL_SET_ALIASES:
         new = TERMINAL_SET_ALIASES[text]
@@ -384,7 +384,7 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
 
 def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
     """The checked TOML configuration named by ``--config`` (empty without one)."""
-    from lbmpc.config import load_experiment_config
+    from lbmpc.quadrotor.config import load_experiment_config
 
     path = getattr(args, "config", None)
     if path is not None and not Path(path).is_file():
@@ -428,7 +428,7 @@ def seed_list(first: int, n: int) -> list[int]:
 def write_seed_sweep(out: Path, seeds: Sequence[int],
                      per_seed: Sequence[dict[str, Any]]) -> str:
     """Write ``seeds.json`` (every seed's summaries and the claim counts); return a table."""
-    from lbmpc.report import claims_across_seeds, evaluate_claims
+    from lbmpc.quadrotor.report import claims_across_seeds, evaluate_claims
 
     counts = claims_across_seeds(per_seed)
     verdicts = [{c.key: c.verdict for c in evaluate_claims(s)} for s in per_seed]
@@ -440,7 +440,7 @@ def write_seed_sweep(out: Path, seeds: Sequence[int],
 
 def write_run_files(traj: Trajectory, out: Path, stem: str) -> list[Path]:
     """``<stem>.csv`` (with its ``.meta.json``) and ``<stem>.npz`` of one run: the same
-    columns, from one writer (:meth:`lbmpc.closed_loop.Trajectory.columns`)."""
+    columns, from one writer (:meth:`lbmpc.simulation.closed_loop.Trajectory.columns`)."""
     return [traj.save_csv(out / f"{stem}.csv"), traj.save_npz(out / f"{stem}.npz")]
 
 

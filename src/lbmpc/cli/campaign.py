@@ -195,9 +195,9 @@ def _options(args: argparse.Namespace) -> dict[str, Any]:
 def _replay(args: argparse.Namespace) -> int:
     from lbmpc import quadrotor as quad
     from lbmpc.campaign.engine import replay, replay_mismatch
-    from lbmpc.closed_loop import Trajectory
     from lbmpc.outputs import OutputFolder
-    from lbmpc.plotting import plot_flight, save_figure
+    from lbmpc.quadrotor.plotting import plot_flight, save_figure
+    from lbmpc.simulation.closed_loop import Trajectory
 
     draw, rec, stored = replay(Path(args.folder), args.run_id, args.controller)
     out = Path(args.out) if args.out else (Path(args.folder) / "replay"

@@ -4,9 +4,9 @@ LBMPC's safety rests on paper eq. (2)–(4): the one-step error
 ``e = x⁺_true − (A x + B u + k)`` of the true system against the nominal model lies in
 the disturbance box D for every (x, u) ∈ X × U. This command samples the (possibly
 restricted) X × U, propagates the simulator's truth one control period
-(:func:`lbmpc.simulator.propagate_many`) and prints, per state component, the largest
+(:func:`lbmpc.quadrotor.simulator.propagate_many`) and prints, per state component, the largest
 error, where it occurs, D's half-width and whether it stays inside D
-(:func:`lbmpc.model_check.quadrotor_model_check`).
+(:func:`lbmpc.quadrotor.model_check.quadrotor_model_check`).
 
 Exit code 0 if every component stays inside D, 1 if one leaves it (a measured
 property: a counterexample was found), 2 for bad arguments. With ``--out DIR`` it writes
@@ -111,7 +111,7 @@ def parse_sets(items: Sequence[str]) -> dict[str, Any]:
 
     Raises ValueError for a malformed item, an unknown field or a value of the wrong type.
     """
-    from lbmpc.simulator import QuadrotorTruth
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
 
     defaults = {f.name: f.default for f in dataclasses.fields(QuadrotorTruth)}
     out: dict[str, Any] = {}
@@ -175,8 +175,8 @@ def _check_args(args: argparse.Namespace) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run ``lbmpc check-model``; returns the exit code (0 pass, 1 fail, 2 bad arguments)."""
-    from lbmpc.model_check import attitude_reach, quadrotor_boxes, quadrotor_model_check
-    from lbmpc.simulator import QuadrotorTruth
+    from lbmpc.quadrotor.model_check import attitude_reach, quadrotor_boxes, quadrotor_model_check
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
 
     folder = None
     try:
@@ -235,7 +235,7 @@ def run(args: argparse.Namespace) -> int:
             for c in result.failing))
 
     if args.out is not None:
-        from lbmpc.plotting import save_figure
+        from lbmpc.quadrotor.plotting import save_figure
 
         with open_output(args) as folder:
             data = {
@@ -330,7 +330,7 @@ def plot_model_check(result: Any, *, title: str = "", bins: int = 36) -> Any:
     """
     from matplotlib.colors import TwoSlopeNorm
 
-    from lbmpc.plotting import new_figure
+    from lbmpc.quadrotor.plotting import new_figure
 
     smp = result.samples
     if smp is None:

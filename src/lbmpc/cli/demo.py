@@ -19,7 +19,7 @@ from lbmpc.cli._common import (
     progress_factory,
 )
 from lbmpc.cli.step import COMPARISON_HEADERS, comparison_rows, write_step_outputs
-from lbmpc.scenarios import MPC_CONTROLLERS, StepScenario, run_step_scenario
+from lbmpc.quadrotor.scenarios import MPC_CONTROLLERS, StepScenario, run_step_scenario
 
 __all__ = ["DEMO_CONTROLLERS", "register", "run", "summary_rows", "write_step_outputs"]
 

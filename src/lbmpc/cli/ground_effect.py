@@ -17,8 +17,8 @@ from lbmpc.cli._common import (
     sweep_seeds,
     write_scenario_files,
 )
-from lbmpc.plotting import plot_ground_effect, save_figure
-from lbmpc.scenarios import B_10_3, GroundEffectScenario, run_ground_effect_scenario
+from lbmpc.quadrotor.plotting import plot_ground_effect, save_figure
+from lbmpc.quadrotor.scenarios import B_10_3, GroundEffectScenario, run_ground_effect_scenario
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings

@@ -18,8 +18,8 @@ from lbmpc.cli._common import (
     sweep_seeds,
     write_scenario_files,
 )
-from lbmpc.plotting import plot_hover, save_figure
-from lbmpc.scenarios import HoverScenario, run_hover_scenario
+from lbmpc.quadrotor.plotting import plot_hover, save_figure
+from lbmpc.quadrotor.scenarios import HoverScenario, run_hover_scenario
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings

@@ -17,8 +17,8 @@ from lbmpc.cli._common import (
     sweep_seeds,
     write_scenario_files,
 )
-from lbmpc.plotting import plot_mislearning, save_figure
-from lbmpc.scenarios import MislearningScenario, run_mislearning_scenario
+from lbmpc.quadrotor.plotting import plot_mislearning, save_figure
+from lbmpc.quadrotor.scenarios import MislearningScenario, run_mislearning_scenario
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings

@@ -36,9 +36,9 @@ from lbmpc.cli._common import (
     sweep_settings,
     write_json,
 )
-from lbmpc.config import ExperimentConfig, load_experiment_config
 from lbmpc.outputs import OutputFolder, atomic_write, check_file
-from lbmpc.report import (
+from lbmpc.quadrotor.config import ExperimentConfig, load_experiment_config
+from lbmpc.quadrotor.report import (
     Claim,
     ReportBlock,
     claims_across_seeds,
@@ -54,7 +54,7 @@ from lbmpc.report import (
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings
-    from lbmpc.health import HealthLimits
+    from lbmpc.simulation.health import HealthLimits
 
 __all__ = ["SCENARIO_DIRS", "build_blocks", "register", "run", "scenario_jobs"]
 
@@ -190,7 +190,7 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
     out : Path
         The results folder (figures are looked up under it).
     claims : list of Claim
-        :func:`lbmpc.report.evaluate_claims` of the default seed.
+        :func:`lbmpc.quadrotor.report.evaluate_claims` of the default seed.
     summaries : dict
         The scenario summaries (tables of each scenario's numbers).
     per_seed : list of dict, optional
@@ -210,7 +210,7 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
         ReportBlock("p", "Aswani, Bouffard, Tomlin, *Extensions of learning-based model "
                     "predictive control for real-time application to a quadrotor helicopter*, "
                     "section VII, and the companion ICRA 2012 paper, flown on this project's "
-                    "nonlinear quadrotor simulator (`lbmpc.simulator`, default truth: thrust "
+                    "nonlinear quadrotor simulator (`lbmpc.quadrotor.simulator`, default truth: thrust "
                     "ratio and attitude loop +3 % against the nominal model, linear and "
                     "quadratic drag, ground effect +6 % at 3 cm clearance, 2 mm / 3 mrad "
                     "motion-capture noise). The truth parameters are physics, never tuned "

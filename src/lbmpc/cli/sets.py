@@ -36,7 +36,7 @@ def register(subparsers: Any) -> None:
             "Compute the constraint sets of the paper for the quadrotor with the sets of "
             "docs/quadrotor-numbers.md: rows of X ⊖ D and ω, whether Ω exists (and why not), "
             "the largest disturbance scaling α with Ω(αD) non-empty, and Ω's size and time "
-            "(about 2 minutes; a progress bar on stderr says which phase runs)."
+            "(about 6 s; a progress bar on stderr says which phase runs)."
         ),
     )
     p.add_argument("--alpha", type=float, default=None,

@@ -16,9 +16,9 @@ from lbmpc.cli._common import (
     write_json,
     write_run_files,
 )
-from lbmpc.closed_loop import SetpointSchedule, step_manoeuvre
-from lbmpc.plotting import plot_step_response, save_figure
-from lbmpc.scenarios import hover_state, run_health, run_runs, summarise_run
+from lbmpc.quadrotor.plotting import plot_step_response, save_figure
+from lbmpc.quadrotor.scenarios import hover_state, run_health, run_runs, summarise_run
+from lbmpc.simulation.closed_loop import SetpointSchedule, step_manoeuvre
 
 __all__ = ["DEFAULT_SETPOINT", "check_setpoint", "register", "run"]
 

@@ -19,8 +19,13 @@ from lbmpc.cli._common import (
     write_scenario_files,
 )
 from lbmpc.outputs import atomic_write
-from lbmpc.plotting import plot_step_overshoot, plot_step_response, save_figure
-from lbmpc.scenarios import MPC_CONTROLLERS, ScenarioResult, StepScenario, run_step_scenario
+from lbmpc.quadrotor.plotting import plot_step_overshoot, plot_step_response, save_figure
+from lbmpc.quadrotor.scenarios import (
+    MPC_CONTROLLERS,
+    ScenarioResult,
+    StepScenario,
+    run_step_scenario,
+)
 
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings

@@ -13,7 +13,6 @@ without Python loops over the entries.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -26,7 +25,7 @@ __all__ = [
     "AffineOracle",
     "OracleEntry",
     "OracleParameter",
-    "quadrotor_oracle",
+    "Target",
 ]
 
 Target = Literal["F", "H", "z"]
@@ -311,108 +310,3 @@ class AffineOracle:
             raise ValueError(f"vertex enumeration needs p <= 20, got {p}")
         bits = (np.arange(2**p)[:, None] >> np.arange(p)[None, :]) & 1
         return np.asarray(np.where(bits == 1, self.beta_max, self.beta_min), dtype=np.float64)
-
-
-# ------------------------------------------------------------------ the quadrotor
-#: Fractional bound on β1–β6 (facts: ±5% of the nominal entry).
-_ATTITUDE_FRACTION = 0.05
-#: β7 bounds as fractions of B[10,3] (facts, z up: −1.5% … +15%, more lift positive).
-_THRUST_FRACTION = (-0.015, 0.15)
-#: Bound of the velocity-like affine terms: one m/s² (or rad/s²) of acceleration for
-#: one step, dt·1 = 0.025 (facts, inferred from the bound sizes).
-_Z_VELOCITY_BOUND = 0.025
-#: Bound of the "position-like" affine term, dt²/2 = 3.125e-4 (facts).
-_Z_SMALL_BOUND = 3.125e-4
-
-
-def quadrotor_oracle(A: ArrayLike | None = None, B: ArrayLike | None = None) -> AffineOracle:
-    """The 12-parameter quadrotor oracle of ``docs/quadrotor-numbers.md`` ("The oracle").
-
-    Parameters
-    ----------
-    A, B : array_like, optional
-        Nominal model matrices (10 × 10, 10 × 3) whose entries set the bounds; default
-        :func:`lbmpc.quadrotor.nominal_model` (imported lazily, no import cycle).
-
-    Returns
-    -------
-    AffineOracle
-        ``n_states = 10``, ``n_inputs = 3``, parameters ``beta1`` … ``beta12``.
-
-    Notes
-    -----
-    Indices below are 1-based as in the paper; the code uses 0-based ones.
-
-    * β1, β2, β3: F[4,3], F[4,4], H[4,1] (axis-1 attitude row), ±5% of |A[4,3]|,
-      |A[4,4]|, |B[4,1]| = ±0.0899, ±0.0488, ±0.0496.
-    * β4, β5, β6: F[8,7], F[8,8], H[8,2], the same for axis 2.
-    * β7: H[10,3], the thrust-to-vertical-velocity entry (ground effect), bounds
-      −1.5% … +15% of B[10,3] = −2.625e-4 … +2.625e-3 (z up: more lift is positive).
-    * β8 … β12: affine terms z. The placement was not published; this module puts them on
-
-      - β8 → z[2]  (ẋ1 row), ±0.025
-      - β9 → z[4]  (axis-1 second attitude state row), ±0.025
-      - β10 → z[6] (ẋ2 row), ±0.025
-      - β11 → z[8] (axis-2 second attitude state row), ±0.025
-      - β12 → z[10] (ẋ3 row), ±3.125e-4.
-
-    Why (paper V-A): a constant offset is identifiable only if the augmented
-    system (18) stays observable, and for constant offsets that needs
-    ``rank [[A − I, E], [C, 0]] = n + n_z`` (E the offset directions). In each lateral
-    axis only (x_i, θ_i) are measured, so at most two offsets per lateral axis and one
-    in the vertical axis can be identified (5 in total, matching the five published
-    bounds). Offsets on a position row (x_i or x3) are never identifiable: one step of
-    position offset is indistinguishable from an initial velocity error (the position
-    rows are integrators of the velocity). Both offsets of an axis in the attitude pair
-    (θ_i, second state) is also unobservable (two offsets from one measured angle). What
-    remains is one offset on the velocity row and one on the attitude subsystem per
-    lateral axis, and the velocity row in the vertical axis. On the attitude subsystem
-    the second-state row is chosen because it is where the input enters (B[4,1] = 0.99
-    against B[3,1] = 0.01), i.e. where an attitude-loop trim error acts, and where β1–β3
-    already correct the model. The published bound sizes (four of dt, one of dt²/2)
-    are kept as printed: the four dt-sized ones go to the lateral rows and the small
-    one to ẋ3, where β7 already covers the thrust-proportional error, so only a small
-    residual vertical acceleration offset (0.0125 m/s²) is left to z.
-
-    :func:`lbmpc.dual_ekf.joint_observability` checks the full 12-parameter pattern
-    (with F and H) along an exciting trajectory: it is jointly observable, while the
-    paper's dense z (β8 … β17 on every row) is not.
-    """
-    if A is None or B is None:
-        from lbmpc.quadrotor import nominal_model  # lazy: quadrotor imports this module
-
-        model = nominal_model()
-        A = model.A if A is None else A
-        B = model.B if B is None else B
-    Am = np.asarray(A, dtype=np.float64)
-    Bm = np.asarray(B, dtype=np.float64)
-    if Am.shape != (10, 10):
-        raise ValueError(f"A must have shape (10, 10), got {Am.shape}")
-    if Bm.shape != (10, 3):
-        raise ValueError(f"B must have shape (10, 3), got {Bm.shape}")
-
-    def sym(name: str, target: Target, row: int, col: int, nominal: float) -> OracleParameter:
-        bound = _ATTITUDE_FRACTION * abs(nominal)
-        return OracleParameter(name, (OracleEntry(target, row, col),), -bound, bound)
-
-    b10 = abs(float(Bm[9, 2]))
-    params = [
-        sym("beta1", "F", 3, 2, Am[3, 2]),
-        sym("beta2", "F", 3, 3, Am[3, 3]),
-        sym("beta3", "H", 3, 0, Bm[3, 0]),
-        sym("beta4", "F", 7, 6, Am[7, 6]),
-        sym("beta5", "F", 7, 7, Am[7, 7]),
-        sym("beta6", "H", 7, 1, Bm[7, 1]),
-        OracleParameter("beta7", (OracleEntry("H", 9, 2),), _THRUST_FRACTION[0] * b10,
-                        _THRUST_FRACTION[1] * b10),
-    ]
-    z_rows: Sequence[tuple[int, float]] = (
-        (1, _Z_VELOCITY_BOUND),
-        (3, _Z_VELOCITY_BOUND),
-        (5, _Z_VELOCITY_BOUND),
-        (7, _Z_VELOCITY_BOUND),
-        (9, _Z_SMALL_BOUND),
-    )
-    for i, (row, bound) in enumerate(z_rows, start=8):
-        params.append(OracleParameter(f"beta{i}", (OracleEntry("z", row),), -bound, bound))
-    return AffineOracle(10, 3, tuple(params))

@@ -63,7 +63,7 @@ Integration and measurement
 ---------------------------
 Each 40 Hz period is integrated by fixed-step classical RK4 with ``substeps`` (default
 25, i.e. 1 kHz) sub-steps and the command held (ZOH), in one compiled call
-(numba, :func:`lbmpc._sim_kernels.integrate_period`): the sub-steps, the ground-contact
+(numba, :func:`lbmpc.quadrotor._sim_kernels.integrate_period`): the sub-steps, the ground-contact
 check after each of them, then the finiteness and envelope checks. Its right-hand side
 is the only implementation of the dynamics: :func:`dynamics` evaluates the same compiled
 function, and :func:`propagate` / :func:`propagate_many` run the same integration
@@ -101,7 +101,6 @@ from typing import Protocol, TypeAlias, cast, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc import _sim_kernels as _sk
 from lbmpc._validation import (
     FloatArray,
     as_array,
@@ -112,14 +111,8 @@ from lbmpc._validation import (
     frozen_array,
 )
 from lbmpc.model import LinearAffineModel, zoh_discretize
-from lbmpc.quadrotor import (
-    DT,
-    GRAVITY,
-    MASS,
-    OUTPUT_STATES,
-    THRUST_RATIO,
-    U_UPPER,
-)
+from lbmpc.quadrotor import DT, GRAVITY, MASS, OUTPUT_STATES, THRUST_RATIO, U_UPPER
+from lbmpc.quadrotor import _sim_kernels as _sk
 
 __all__ = [
     "DEFAULT_HEIGHT",

@@ -13,7 +13,6 @@ Output ``y = (x1, θ1, x2, θ2, x3)``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
@@ -64,19 +63,14 @@ __all__ = [
     "Q",
     "QuadrotorGains",
     "R",
-    "TiltLimit",
     "gains",
     "input_set",
-    "make_controller",
-    "measurement_screen",
     "nominal_model",
-    "observer_gain_quadrotor",
     "safe_state_bounds",
     "signal_names",
     "state_set",
     "steady_state",
     "stopping_set",
-    "thrust_disturbance",
 ]
 
 #: Control period [s] (40 Hz).
@@ -250,7 +244,7 @@ FLOOR_STOPPING: tuple[float, float] = (1.0, 1.5)
 #: wider: the speed caps of the stopping limits (|ẋ1|, |ẋ2| ≤ 2 m/s; ẋ3 from −1.5 to
 #: 2.5 m/s), |θ1|, |θ2| ≤ 30°, |w1|, |w2| ≤ 6 rad/s. The attitude loop cannot reach beyond
 #: 26.7° and 5 rad/s under the ±35° commands of U (bang-bang from rest,
-#: lbmpc.model_check.attitude_reach); the facts' X allows 90° and 4π rad/s, where the
+#: lbmpc.quadrotor.model_check.attitude_reach); the facts' X allows 90° and 4π rad/s, where the
 #: nominal model's one-step error leaves D. Measured with ``lbmpc check-model --box safe``
 #: (200 000 samples, default truth): on this set with the thrust command in
 #: [SAFE_THRUST_MIN, 18] N every component of the error stays inside D (largest ẋ1, 0.95 of
@@ -318,7 +312,7 @@ def stopping_set() -> Any:
     the speed toward each wall is limited by the distance to it; and the speeds are
     capped where the nominal model stays valid (:data:`SAFE_BOUNDS`). The controller
     applies them to the last :data:`STOPPING_LAST_STAGES` predicted states
-    (:attr:`lbmpc.lbmpc.LBMPCParameters.viability`): every plan ends where the vehicle
+    (:attr:`lbmpc.mpc.controller.LBMPCParameters.viability`): every plan ends where the vehicle
     can still stop inside X.
     """
     from lbmpc.invariant import stopping_constraints
@@ -369,7 +363,7 @@ DISTURBANCE_PERSISTENCE: float = 0.999
 #: hover command, beyond any thrust loss or mass change the vehicle could still hover with.
 THRUST_DISTURBANCE_BOUND: float = 6.0
 #: Motion-capture noise standard deviations of (x1, θ1, x2, θ2, x3) [m, rad, m, rad, m]:
-#: 2 mm and 3 mrad (the simulator's default sensor, see lbmpc.simulator).
+#: 2 mm and 3 mrad (the simulator's default sensor, see lbmpc.quadrotor.simulator).
 MOCAP_NOISE_STD: tuple[float, float, float, float, float] = (0.002, 0.003, 0.002, 0.003, 0.002)
 #: Names of the measured channels.
 OUTPUT_NAMES: tuple[str, ...] = ("x1", "θ1", "x2", "θ2", "x3")
@@ -393,164 +387,9 @@ SIGNAL_UNITS: dict[str, str] = {
 }
 
 
-@lru_cache(maxsize=4)
-def observer_gain_quadrotor(offset_free: bool = False,
-                            disturbance_pole: float = DISTURBANCE_POLE) -> FloatArray:
-    """Luenberger gain K̂ (10 × 5) by per-axis pole placement (facts, "Dual EKF tuning").
-
-    With ``offset_free`` the vertical axis carries the thrust-disturbance state d
-    (:func:`thrust_disturbance`): the gain is 11 × 5, placed for ``(x3, ẋ3, d)`` at the
-    facts' poles 0.85 ± 0.4i plus ``disturbance_pole``; the lateral rows are unchanged.
-    """
-    from lbmpc.dual_ekf import offset_free_observer_gain
-    from lbmpc.observer import observer_gain
-
-    model = nominal_model()
-    na = 11 if offset_free else 10
-    L = np.zeros((na, 5))
-    # Output columns of each axis: lateral 1 -> (x1, θ1), lateral 2 -> (x2, θ2), vertical -> x3.
-    out_cols = ((0, 1), (2, 3), (4,))
-    poles = (OBSERVER_POLES_LATERAL, OBSERVER_POLES_LATERAL, OBSERVER_POLES_VERTICAL)
-    for states, cols, p in zip(AXES, out_cols, poles, strict=True):
-        s = np.asarray(states)
-        c = np.asarray(cols)
-        A_a, C_a = model.A[np.ix_(s, s)], model.C[np.ix_(c, s)]
-        if offset_free and states == AXES[2]:
-            from lbmpc.dual_ekf import InputDisturbance
-
-            sub = LinearAffineModel(A_a, model.B[s, 2:3], C_a, model.k[s], model.dt)
-            K_v = offset_free_observer_gain(
-                sub, InputDisturbance((0,), [-1.0], [1.0], persistence=DISTURBANCE_PERSISTENCE),
-                (*p, disturbance_pole))
-            L[np.ix_(np.r_[s, 10], c)] = K_v
-        else:
-            L[np.ix_(s, c)] = observer_gain(A_a, C_a, p)
-    L.setflags(write=False)
-    return L
-
-
-def thrust_disturbance() -> Any:
-    """The offset-free disturbance model of the quadrotor: an additive thrust error d.
-
-    ``u_eff = u + (0, 0, d)``, d ∈ ±:data:`THRUST_DISTURBANCE_BOUND`: a thrust loss, a
-    mass change, battery sag, the vertical part of a steady wind. Its random walk is
-    0.02 N per step for the gate's covariance. Its persistence
-    :data:`DISTURBANCE_PERSISTENCE` lets the learned thrust parameter β7 explain what it
-    can (see :class:`~lbmpc.dual_ekf.InputDisturbance`).
-    """
-    from lbmpc.dual_ekf import InputDisturbance
-
-    return InputDisturbance((2,), [-THRUST_DISTURBANCE_BOUND], [THRUST_DISTURBANCE_BOUND],
-                            process_std=0.02, persistence=DISTURBANCE_PERSISTENCE)
-
-
-def measurement_screen() -> Any:
-    """The quadrotor's :class:`~lbmpc.dual_ekf.MeasurementScreen`.
-
-    Sensor noise :data:`MOCAP_NOISE_STD`; model error a third of D's half-widths per
-    step (D is a bound, the typical error is smaller); a 5σ gate (≈ 3 cm on positions
-    in hover, wider while measurements are missing); implausible beyond 5 m laterally,
-    below −0.5 m or above 5 m in height, or beyond ±90° of tilt; a channel whose value
-    repeats exactly is stale (motion capture repeating its last frame; its noise makes
-    a true repeat impossible); re-initialisation after 8 gated samples in a row
-    (0.2 s) from the last 8 measurements.
-    """
-    from lbmpc.dual_ekf import MeasurementScreen
-
-    half_pi = np.pi / 2
-    return MeasurementScreen(
-        noise_std=MOCAP_NOISE_STD, process_std=D_BOUND / 3.0, gate_sigma=5.0,
-        lower=[-5.0, -half_pi, -5.0, -half_pi, -0.5], upper=[5.0, half_pi, 5.0, half_pi, 5.0],
-        stale_after=1, reinit_after=8, reinit_window=8)
-
-
-@dataclass(frozen=True)
-class TiltLimit:
-    """Limit the pitch and roll commands when the thrust margin is short (an InputLimits).
-
-    Tilting by φ1, φ2 leaves ``T cos φ1 cos φ2`` of the thrust T for the height. The
-    nominal model does not know this, so the command limit is chosen such that at full
-    thrust the vertical component still exceeds the (estimated) hover thrust by
-    ``reserve``: ``18 cos²φ ≥ (1 + reserve)·hover`` with the hover command estimated as
-    ``HOVER_THRUST − d̂`` (the offset-free thrust disturbance), both axes at the limit.
-    The attitude loop reaches at most ``tilt_per_command`` times the command (DC gain
-    0.5, about 20 % overshoot, 0.71 on a full reversal). Never below ``min_command``.
-
-    Parameters
-    ----------
-    reserve : float
-        Fraction of the hover thrust kept for the height at full tilt (default 0.05).
-    tilt_per_command : float
-        Largest tilt per unit of command (default 0.71).
-    min_command : float
-        Smallest command limit [rad] (default 5°).
-    """
-
-    reserve: float = 0.05
-    tilt_per_command: float = 0.71
-    min_command: float = float(np.deg2rad(5.0))
-
-    def __call__(self, x_hat: FloatArray, input_disturbance: FloatArray
-                 ) -> tuple[FloatArray, FloatArray]:
-        # Scalars and math: this runs in every control period.
-        hover = max(HOVER_THRUST - float(input_disturbance[2]), 1e-9)
-        ratio = (1.0 + self.reserve) * hover / _THRUST_MAX
-        cmax = _ANGLE_CMD_MAX
-        if ratio < 1.0:
-            tilt = math.acos(math.sqrt(ratio))
-            cmax = min(cmax, max(tilt / self.tilt_per_command, self.min_command))
-        else:
-            cmax = self.min_command
-        return (np.array((-cmax, -cmax, -math.inf)), np.array((cmax, cmax, math.inf)))
-
-
-_THRUST_MAX = float(U_UPPER[2])
-_ANGLE_CMD_MAX = float(U_UPPER[0])
-
-
-def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
-    """A ready controller for the quadrotor of the facts.
-
-    Parameters
-    ----------
-    kind : {"lbmpc", "linear", "lqr"}
-        ``"lbmpc"``: the paper's learning-based MPC; ``"linear"``: the same MPC with
-        learning disabled (F = H = z = 0), the paper's baseline; ``"lqr"``: clipped LQR
-        ``u = u_s + K(x̂ − x_s)`` with the Luenberger observer (no constraints handled).
-    **options
-        For ``"lbmpc"`` and ``"linear"``, the options of
-        :func:`lbmpc.lbmpc.make_quadrotor_controller` (``horizon``, ``solver``,
-        ``terminal_set``, ``tightening``, ``upsilon_scale``, ``learning``, ...).
-        ``"lqr"`` takes ``multiplier`` (of R, default 8) and ``robust_estimator``
-        (default True: the observer screens the measurements with
-        :func:`measurement_screen`; False: only non-finite channels are rejected).
-
-    Returns
-    -------
-    Controller
-    """
-    if kind == "lqr":
-        from lbmpc.control import LQRController
-
-        unknown = set(options) - {"multiplier", "robust_estimator"}
-        if unknown:
-            raise TypeError(f"unknown options for kind='lqr': {sorted(unknown)}")
-        mult = float(options.get("multiplier", MULT_PREDICTION))
-        model = nominal_model()
-        K, _ = dlqr_paper(model.A, model.B, Q, mult * R)
-        screen = measurement_screen() if options.get("robust_estimator", True) else None
-        return LQRController(model, steady_state(), K, observer_gain_quadrotor(), U_LOWER, U_UPPER,
-                             screen=screen, channel_names=OUTPUT_NAMES)
-    if kind in ("lbmpc", "linear"):
-        from lbmpc.lbmpc import make_quadrotor_controller
-
-        return make_quadrotor_controller(kind=kind, **options)
-    raise ValueError(f"kind must be one of 'lbmpc', 'linear', 'lqr', got {kind!r}")
-
-
 def signal_names() -> Any:
-    """The quadrotor's :class:`lbmpc.closed_loop.SignalNames` (file columns and units)."""
-    from lbmpc.closed_loop import SignalNames
+    """The quadrotor's :class:`lbmpc.simulation.closed_loop.SignalNames` (file columns and units)."""
+    from lbmpc.simulation.closed_loop import SignalNames
 
     return SignalNames(STATE_COLUMNS, OUTPUT_COLUMNS, INPUT_COLUMNS, SETPOINT_COLUMNS,
                        SIGNAL_UNITS)

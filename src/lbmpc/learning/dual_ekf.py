@@ -15,7 +15,7 @@ the oracle parameters β by an EKF that treats them as a random walk
 with F, H, z evaluated at β[n]; every right-hand side uses step-n quantities.
 
 Design helpers: :func:`observer_gain` (pole placement, re-exported from
-:mod:`lbmpc.observer`), :func:`check_observer_stability` (spectral radius of
+:mod:`lbmpc.learning.observer`), :func:`check_observer_stability` (spectral radius of
 A + F(β) − K̂C over the β box and the Bauer–Fike bound, V-B),
 :func:`joint_observability` (the local rank test of the augmented system (18), V-A)
 and :func:`quadrotor_ekf_tuning` (the tuning of ``docs/quadrotor-numbers.md``).
@@ -31,11 +31,11 @@ from numpy.typing import ArrayLike
 from scipy.linalg import solve_discrete_lyapunov
 from scipy.sparse.csgraph import connected_components
 
-from lbmpc import _kernels
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
+from lbmpc.learning.observer import observer_gain
+from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 from lbmpc.model import LinearAffineModel
-from lbmpc.observer import observer_gain
-from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+from lbmpc.mpc import _kernels
 
 __all__ = [
     "CHANNEL_STATUS",
@@ -50,7 +50,6 @@ __all__ = [
     "joint_observability",
     "observer_gain",
     "offset_free_observer_gain",
-    "quadrotor_ekf_tuning",
 ]
 
 #: Default δ of eq. (23). Not published; chosen so that, with no information in the
@@ -115,43 +114,6 @@ def _check_spd(M: FloatArray, name: str, *, strict: bool) -> None:
     if (strict and lam_min <= 0.0) or lam_min < -1e-12 * scale:
         want = "positive definite" if strict else "positive semi-definite"
         raise ValueError(f"{name} must be {want}, smallest eigenvalue {lam_min:.3g}")
-
-
-def quadrotor_ekf_tuning(oracle: AffineOracle | None = None,
-                         delta: float = DEFAULT_DELTA) -> EKFTuning:
-    """The quadrotor tuning of ``docs/quadrotor-numbers.md`` ("Dual EKF tuning").
-
-    Ξ = diag(0.01, 0.01, 0.01, 0.01, 0.0075); P2[0] = 0;
-    P3[0] = diag(0.001·(2, 4, 2, 2, 4, 2, 10, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3) ⊙ β_max)
-    with β_max the upper bounds (β7 at its larger magnitude 2.625e-3);
-    Υ = 0.1·P3[0] (the released scripts, an inference); δ = :data:`DEFAULT_DELTA`.
-
-    Parameters
-    ----------
-    oracle : AffineOracle, optional
-        The 12-parameter oracle; default :func:`lbmpc.oracle.quadrotor_oracle`.
-    delta : float
-        δ of eq. (23).
-    """
-    if oracle is None:
-        from lbmpc.oracle import quadrotor_oracle
-
-        oracle = quadrotor_oracle()
-    if oracle.n_params != 12 or oracle.n_states != 10:
-        raise ValueError(
-            f"the quadrotor tuning needs a 10-state, 12-parameter oracle, got "
-            f"{oracle.n_states} states and {oracle.n_params} parameters"
-        )
-    weights = 0.001 * np.array([2, 4, 2, 2, 4, 2, 10, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3])
-    magnitude = np.maximum(np.abs(oracle.beta_max), np.abs(oracle.beta_min))
-    P3_0 = np.diag(weights * magnitude)
-    return EKFTuning(
-        Xi=np.diag([0.01, 0.01, 0.01, 0.01, 0.0075]),
-        P2_0=np.zeros((10, 12)),
-        P3_0=P3_0,
-        Upsilon=0.1 * P3_0,
-        delta=delta,
-    )
 
 
 # ------------------------------------------------------------------ robust measurements
@@ -413,11 +375,11 @@ class DualEKF:
     parameter whose row and column of P3[0] and Υ are zero is never updated (L's row
     is zero): that is how to freeze part of the oracle.
 
-    *Speed.* An update is one compiled call (:func:`lbmpc._kernels.dual_ekf_update`),
+    *Speed.* An update is one compiled call (:func:`lbmpc.mpc._kernels.dual_ekf_update`),
     loaded by the constructor.
 
-    *Protocol.* It is an :class:`lbmpc.observer.Estimator` (``x_hat``, ``reset``,
-    ``update``) with ``beta``: what :class:`lbmpc.lbmpc.LBMPCController` needs with an
+    *Protocol.* It is an :class:`lbmpc.learning.observer.Estimator` (``x_hat``, ``reset``,
+    ``update``) with ``beta``: what :class:`lbmpc.mpc.controller.LBMPCController` needs with an
     oracle. An oracle without parameters (``AffineOracle(n, m, [])``, with ``P2_0`` of
     shape (n, 0) and empty ``P3_0``, ``Upsilon``) makes it a screened state observer.
     """

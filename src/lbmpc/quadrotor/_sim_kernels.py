@@ -1,6 +1,6 @@
 """Compiled right-hand side and RK4 integration of the quadrotor simulator (numba).
 
-The single implementation of the true system's physics (:mod:`lbmpc.simulator`): the
+The single implementation of the true system's physics (:mod:`lbmpc.quadrotor.simulator`): the
 acceleration (thrust with saturation, optional tilt compensation and ground effect,
 drag on the air-relative velocity, disturbance force), the attitude-loop rows, and the
 classical RK4 integration of one control period with the command held. Everything the
@@ -11,12 +11,12 @@ the integration loops (:func:`integrate_period` for the simulator's period,
 and one integrator.
 
 The vehicle's constants travel in one float64 parameter vector (indices ``P_*``, built
-by ``lbmpc.simulator._truth_parameters``), so a truth change or a new thrust scale is a
+by ``lbmpc.quadrotor.simulator._truth_parameters``), so a truth change or a new thrust scale is a
 write into that vector, not a recompilation. Wind and disturbance force enter as
 ``(n_w, 3)`` arrays: one row (a constant, used for every sub-step) or one row per
 sub-step (sampled at the sub-step start, held over its four RK4 stages).
 
-Conventions as in :mod:`lbmpc._kernels`: compilation is lazy (first call) and cached on
+Conventions as in :mod:`lbmpc.mpc._kernels`: compilation is lazy (first call) and cached on
 disk; the simulator calls the kernels once when it is built; all float arrays are
 C-contiguous float64 so that each kernel has one compiled specialisation;
 ``error_model="numpy"`` lets a blow-up produce inf/NaN (reported as a status) instead of
@@ -146,7 +146,7 @@ def _rhs(
     """``ds/dt`` at state ``s`` for the command (c1, c2, u3), wind and force.
 
     The one implementation of the dynamics (the equations are in the module docstring of
-    :mod:`lbmpc.simulator`). States are tuples, not arrays: numba keeps them in
+    :mod:`lbmpc.quadrotor.simulator`). States are tuples, not arrays: numba keeps them in
     registers, with no scratch arrays and no reference counting of array views.
     """
     _, v1, th1, w1, _, v2, th2, w2, x3, v3 = s

@@ -38,7 +38,7 @@ Layout
 :func:`check_model` and its result types are generic and import neither the quadrotor
 nor the simulator. :func:`quadrotor_model_check`, :func:`quadrotor_boxes`,
 :func:`truth_with` and :func:`attitude_reach` are the quadrotor glue; they import
-:mod:`lbmpc.quadrotor` and :mod:`lbmpc.simulator` inside the function.
+:mod:`lbmpc.quadrotor` and :mod:`lbmpc.quadrotor.simulator` inside the function.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ from lbmpc.model import LinearAffineModel, zoh_discretize
 from lbmpc.sets import Box
 
 if TYPE_CHECKING:
-    from lbmpc.simulator import QuadrotorTruth
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
 
 __all__ = [
     "QUADROTOR_EXTREME_STATES",
@@ -608,7 +608,7 @@ TRUTH_SCALE_GROUPS: dict[str, tuple[str, ...]] = {
 
 
 def _truth_float_fields() -> tuple[str, ...]:
-    from lbmpc.simulator import QuadrotorTruth
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
 
     return tuple(f.name for f in dataclasses.fields(QuadrotorTruth)
                  if isinstance(f.default, float))
@@ -743,7 +743,7 @@ def quadrotor_model_check(
 ) -> ModelCheckResult:
     """:func:`check_model` for the simulator's quadrotor against ``nominal_model()``.
 
-    The true step is :func:`lbmpc.simulator.propagate_many` (one 25 ms period of RK4 with
+    The true step is :func:`lbmpc.quadrotor.simulator.propagate_many` (one 25 ms period of RK4 with
     the command held, no ground or envelope checks, still air).
 
     Parameters
@@ -776,7 +776,7 @@ def quadrotor_model_check(
     ModelCheckResult
     """
     from lbmpc import quadrotor as quad
-    from lbmpc.simulator import QuadrotorTruth, propagate_many
+    from lbmpc.quadrotor.simulator import QuadrotorTruth, propagate_many
 
     if truth is None:
         truth = QuadrotorTruth()
@@ -858,7 +858,7 @@ def attitude_reach(truth: QuadrotorTruth | None = None, command_max: float | Non
     largest ``c'x`` reachable in N periods is ``cmd_max Σ_k |c' A_d^k B_d|`` (ZOH at the
     control period), attained by the bang-bang sequence
     ``cmd_k = cmd_max sign(c' A_d^(N−1−k) B_d)``. That sequence is then flown through
-    :func:`lbmpc.simulator.propagate` (the true system, trim ignored), for θ and for w.
+    :func:`lbmpc.quadrotor.simulator.propagate` (the true system, trim ignored), for θ and for w.
     A box ``|θ| ≤ theta_max, |w| ≤ w_max`` contains the reachable set (it is not equal
     to it: the two maxima are reached by different sequences).
 
@@ -872,7 +872,7 @@ def attitude_reach(truth: QuadrotorTruth | None = None, command_max: float | Non
         Length of the command sequence [s]; the loop settles in about 0.5 s.
     """
     from lbmpc import quadrotor as quad
-    from lbmpc.simulator import QuadrotorTruth, hover_point, propagate
+    from lbmpc.quadrotor.simulator import QuadrotorTruth, hover_point, propagate
 
     t = QuadrotorTruth() if truth is None else truth
     cmax = float(quad.U_UPPER[0]) if command_max is None else float(command_max)

@@ -1,6 +1,6 @@
 """The controller interface and the first controller: LQR with a Luenberger observer.
 
-Every controller in lbmpc (LQR here, linear MPC and LBMPC in :mod:`lbmpc.lbmpc`)
+Every controller in lbmpc (LQR here, linear MPC and LBMPC in :mod:`lbmpc.mpc.controller`)
 follows the same protocol:
 
 >>> ctrl.reset(y0)                   # doctest: +SKIP
@@ -9,7 +9,7 @@ follows the same protocol:
 
 with ``y`` the measurement, ``setpoint`` the desired output (for the quadrotor the
 position ``(x1, x2, x3)`` in metres) and ``u`` the command. What a controller needs of
-its estimator is :class:`lbmpc.observer.Estimator`; gains are in the paper's sign,
+its estimator is :class:`lbmpc.learning.observer.Estimator`; gains are in the paper's sign,
 ``u = K x`` (:func:`lbmpc.model.dlqr_paper`).
 """
 
@@ -24,8 +24,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lbmpc._validation import FloatArray, as_matrix, as_vector
+from lbmpc.learning.observer import LuenbergerObserver
 from lbmpc.model import LinearAffineModel, SteadyState
-from lbmpc.observer import LuenbergerObserver
 
 __all__ = ["Controller", "LQRController", "StepInfo", "initial_estimate"]
 

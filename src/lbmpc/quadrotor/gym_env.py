@@ -6,7 +6,7 @@ RL policy be compared with LBMPC on the same truth, noise and set point.
 
 Examples
 --------
->>> from lbmpc.gym_env import QuadrotorEnv
+>>> from lbmpc.quadrotor.gym_env import QuadrotorEnv
 >>> env = QuadrotorEnv(max_seconds=1.0)
 >>> obs, info = env.reset(seed=0)
 >>> obs.shape, env.action_space.shape
@@ -26,12 +26,12 @@ try:
     import gymnasium
     from gymnasium import spaces
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError("lbmpc.gym_env needs gymnasium: pip install 'lbmpc[gym]'") from exc
+    raise ImportError("lbmpc.quadrotor.gym_env needs gymnasium: pip install 'lbmpc[gym]'") from exc
 
 from lbmpc import quadrotor as quad
 from lbmpc._validation import as_vector
-from lbmpc.closed_loop import status_name
-from lbmpc.simulator import QuadrotorSimulator, QuadrotorTruth, SimStatus
+from lbmpc.quadrotor.simulator import QuadrotorSimulator, QuadrotorTruth, SimStatus
+from lbmpc.simulation.closed_loop import status_name
 
 __all__ = ["QuadrotorEnv"]
 
@@ -60,7 +60,7 @@ class QuadrotorEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     input_weight : float, default 1e-3
         Weight of the command's deviation from hover in the reward.
     **simulator_options
-        Passed to :class:`lbmpc.simulator.QuadrotorSimulator` (``noise_std``, ``wind``,
+        Passed to :class:`lbmpc.quadrotor.simulator.QuadrotorSimulator` (``noise_std``, ``wind``,
         ``substeps``, ...), except ``seed``, which ``reset(seed=...)`` sets.
     """
 

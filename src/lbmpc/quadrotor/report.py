@@ -1,12 +1,12 @@
 """The reproduction report: each claim of the paper, its reported value, ours, and a verdict.
 
-:func:`evaluate_claims` turns the scenario summaries of :mod:`lbmpc.scenarios` into
+:func:`evaluate_claims` turns the scenario summaries of :mod:`lbmpc.quadrotor.scenarios` into
 :class:`Claim` rows; :func:`claims_across_seeds` counts, claim by claim, on how
 many seeds the verdict holds (a claim whose inputs a run lacks is "not evaluated",
 never "not reproduced"). The report is a list of :class:`ReportBlock` (headings,
 Markdown paragraphs, tables with units, figures, the provenance footer);
 :func:`render_markdown` and :func:`render_html` render it from the Jinja2 templates
-of :mod:`lbmpc.templates`, the HTML one with markdown-it-py, autoescaped,
+of :mod:`lbmpc.quadrotor.templates`, the HTML one with markdown-it-py, autoescaped,
 self-contained (figures embedded as base64 PNG), its verdicts coloured.
 
 The thresholds that turn a number into "reproduced" are module constants, stated
@@ -107,7 +107,7 @@ class Claim:
         return d
 
 
-#: Display names of the controller labels (as in :data:`lbmpc.plotting.DISPLAY_NAMES`).
+#: Display names of the controller labels (as in :data:`lbmpc.quadrotor.plotting.DISPLAY_NAMES`).
 _NAMES: dict[str, str] = {"lbmpc": "LBMPC", "linear": "linear MPC", "lqr": "LQR"}
 
 
@@ -536,7 +536,7 @@ def step_blocks(s: Mapping[str, Any], *, variant: str = "") -> list[ReportBlock]
     Parameters
     ----------
     s : mapping
-        :func:`lbmpc.scenarios.step_comparison` output.
+        :func:`lbmpc.quadrotor.scenarios.step_comparison` output.
     variant : str
         Name of the variant, put before the introduction (e.g. the closer-spaced steps).
 
@@ -822,7 +822,7 @@ def _env() -> Any:
 
     md = _markdown()
     env = jinja2.Environment(
-        loader=jinja2.PackageLoader("lbmpc", "templates"),
+        loader=jinja2.PackageLoader("lbmpc.quadrotor", "templates"),
         autoescape=jinja2.select_autoescape(enabled_extensions=("html", "html.j2"),
                                             default_for_string=True, default=False),
         trim_blocks=True, lstrip_blocks=True, keep_trailing_newline=True,

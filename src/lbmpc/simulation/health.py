@@ -1,6 +1,6 @@
 """Was a flight safe and did its controller work? Measured from the trajectory.
 
-:func:`flight_health` reads a :class:`~lbmpc.closed_loop.Trajectory`: how the plant's
+:func:`flight_health` reads a :class:`~lbmpc.simulation.closed_loop.Trajectory`: how the plant's
 run ended, the samples of the true state outside X (the final state after the last
 command included: a run that ends on the ground ends outside X), the steps the
 controller spent in each fallback, and what the estimator rejected. :meth:`FlightHealth.problems`
@@ -10,7 +10,7 @@ when there is one.
 Examples
 --------
 >>> import numpy as np
->>> from lbmpc.closed_loop import Trajectory
+>>> from lbmpc.simulation.closed_loop import Trajectory
 >>> t = np.arange(4) * 0.1
 >>> traj = Trajectory(t=t, x_true=np.zeros((4, 1)), y=np.zeros((4, 1)), x_hat=np.zeros((4, 1)),
 ...                   u=np.zeros((4, 1)), setpoint=np.zeros((4, 1)),
@@ -34,14 +34,14 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lbmpc._validation import as_vector
-from lbmpc.closed_loop import Trajectory
+from lbmpc.simulation.closed_loop import Trajectory
 
 __all__ = ["DEFAULT_MAX_FALLBACK_SHARE", "FALLBACK_PREFIX", "FlightHealth", "HealthLimits",
            "flight_health"]
 
 #: Controller statuses (``info["status"]``) that count as fallback steps: the step's
 #: command did not come from the optimal plan (``fallback_shifted``, ``fallback_recovery``,
-#: ``fallback_feedback`` of :class:`lbmpc.lbmpc.StepStatus`).
+#: ``fallback_feedback`` of :class:`lbmpc.mpc.controller.StepStatus`).
 FALLBACK_PREFIX = "fallback"
 
 #: Default largest share of a flight's steps in fallback before a command fails: a
@@ -188,7 +188,7 @@ def flight_health(traj: Trajectory, x_lower: ArrayLike, x_upper: ArrayLike, *,
     Parameters
     ----------
     traj : Trajectory
-        A run of :func:`lbmpc.closed_loop.run_closed_loop` (``info["status"]`` and
+        A run of :func:`lbmpc.simulation.closed_loop.run_closed_loop` (``info["status"]`` and
         ``info["estimate_status"]`` are read when the controller reports them).
     x_lower, x_upper : array_like (n,)
         The box X of the true state (``±inf`` for an unbounded coordinate).

@@ -1,9 +1,9 @@
 """Experiment configuration from TOML files (stdlib :mod:`tomllib`).
 
 A configuration file describes one scenario run: the scenario's own options, the
-controller options of :func:`lbmpc.lbmpc.make_quadrotor_controller`, the plant
-options of :class:`lbmpc.simulator.QuadrotorSimulator` and the simulator's truth
-parameters (:class:`lbmpc.simulator.QuadrotorTruth`). Every table is optional::
+controller options of :func:`lbmpc.quadrotor.controllers.make_quadrotor_controller`, the plant
+options of :class:`lbmpc.quadrotor.simulator.QuadrotorSimulator` and the simulator's truth
+parameters (:class:`lbmpc.quadrotor.simulator.QuadrotorTruth`). Every table is optional::
 
     [scenario]            # fields of the scenario's dataclass, e.g. StepScenario
     seed = 0
@@ -33,7 +33,7 @@ Spellings:
 
 * ``terminal_set`` is ``"outer"`` (ω of eq. 11, the default) or ``"exact"`` (Ω); the
   earlier spellings ``"omega"`` and ``"Omega"`` are still accepted and read as
-  ``"outer"`` and ``"exact"`` (:data:`lbmpc.lbmpc.TERMINAL_SET_ALIASES`).
+  ``"outer"`` and ``"exact"`` (:data:`lbmpc.mpc.controller.TERMINAL_SET_ALIASES`).
 * ``upsilon_scale`` (the dual EKF's Υ multiplier, LBMPC only) lives in
   ``[controller.lbmpc]`` for every scenario; the mis-learning scenario takes its value
   from there. ``[scenario] upsilon_scale`` (an earlier layout) is an error that says
@@ -201,12 +201,12 @@ def dataclass_from_mapping(cls: type[T], data: Mapping[str, Any], *, where: str 
 
 
 def truth_from_mapping(data: Mapping[str, Any], *, where: str = "[truth]") -> Any:
-    """A :class:`~lbmpc.simulator.QuadrotorTruth` with the given fields (defaults elsewhere).
+    """A :class:`~lbmpc.quadrotor.simulator.QuadrotorTruth` with the given fields (defaults elsewhere).
 
     A key ``preset = "nominal"`` starts from :meth:`QuadrotorTruth.nominal` (the nominal
     model's physics) instead of the default truth; the other keys then override it.
     """
-    from lbmpc.simulator import QuadrotorTruth
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
 
     values = dict(data)
     preset = values.pop("preset", "default")
@@ -217,7 +217,7 @@ def truth_from_mapping(data: Mapping[str, Any], *, where: str = "[truth]") -> An
 
 
 def plant_options_from_mapping(data: Mapping[str, Any], *, where: str = "[plant]") -> dict[str, Any]:
-    """Keyword arguments of :class:`~lbmpc.simulator.QuadrotorSimulator` from ``[plant]``."""
+    """Keyword arguments of :class:`~lbmpc.quadrotor.simulator.QuadrotorSimulator` from ``[plant]``."""
     unknown = sorted(set(data) - set(_PLANT_KEYS))
     if unknown:
         raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; allowed: "
@@ -239,7 +239,7 @@ def controller_option_names(kind: str) -> frozenset[str]:
         return frozenset({"multiplier", "robust_estimator"})
     if kind not in CONTROLLER_KINDS:
         raise ConfigError(f"unknown controller kind {kind!r}; allowed: {', '.join(CONTROLLER_KINDS)}")
-    from lbmpc.lbmpc import make_quadrotor_controller
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
     params = inspect.signature(make_quadrotor_controller).parameters
     # ``estimator`` is an object, not something a file can describe.
@@ -327,7 +327,8 @@ def check_controller_options(kind: str, options: Mapping[str, Any], where: str) 
 
 def _controller_choices() -> dict[str, tuple[str, ...]]:
     """The allowed values of the string-valued controller options."""
-    from lbmpc.lbmpc import QP_FORMS, QUADROTOR_PRESETS, TARGETS, TERMINAL_SETS, TIGHTENINGS
+    from lbmpc.mpc.controller import QP_FORMS, TARGETS, TERMINAL_SETS, TIGHTENINGS
+    from lbmpc.quadrotor.controllers import QUADROTOR_PRESETS
     from lbmpc.solvers import available_solvers
 
     return {"terminal_set": TERMINAL_SETS, "tightening": TIGHTENINGS, "qp_form": QP_FORMS,
@@ -335,7 +336,7 @@ def _controller_choices() -> dict[str, tuple[str, ...]]:
 
 
 def _check_choice(key: str, value: str, where: str) -> str:
-    from lbmpc.lbmpc import TERMINAL_SET_ALIASES
+    from lbmpc.mpc.controller import TERMINAL_SET_ALIASES
 
     if key == "terminal_set" and value in TERMINAL_SET_ALIASES:
         return TERMINAL_SET_ALIASES[value]  # the earlier spellings omega / Omega

@@ -8,11 +8,11 @@ diagonal after a permutation of μ, every constraint row touches one block, and 
 vector of a block depends only on that block's states). The quadrotor decouples into
 its two lateral axes and the vertical axis (:data:`lbmpc.quadrotor.AXES`).
 
-:class:`DecoupledQP` keeps the per-group QPs of a :class:`~lbmpc.condensing.CondensedLBMPC`:
+:class:`DecoupledQP` keeps the per-group QPs of a :class:`~lbmpc.mpc.condensing.CondensedLBMPC`:
 the groups are padded to the same number of states (padding states have no dynamics,
 weight or constraint, so they are exactly zero in every map), and the learned-model
 refresh, the per-step cost vectors and bounds, the feasibility checks and the plan are
-compiled kernels over the stacked groups (:mod:`lbmpc._kernels`). What is returned
+compiled kernels over the stacked groups (:mod:`lbmpc.mpc._kernels`). What is returned
 (μ, row multipliers, objective) is laid out as for the full QP.
 """
 
@@ -25,9 +25,9 @@ from typing import Any
 
 import numpy as np
 
-from lbmpc import _kernels as _k
 from lbmpc._validation import FloatArray
-from lbmpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction, psd_sqrt
+from lbmpc.mpc import _kernels as _k
+from lbmpc.mpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction, psd_sqrt
 from lbmpc.solvers import _SUCCESS, DAQPSolver, QPResult, QPStatus, solve_soft_qp
 
 __all__ = ["DecoupledDAQP", "DecoupledQP", "find_groups"]
@@ -126,8 +126,8 @@ class DecoupledQP:
     vector is affine in ``e_g = (x̂_g, 1, x_s,g, u_s,g, θ_sp,g)``. The rows of W₁ that
     do not depend on β (the ǔ and θ rows) are summed into constant parts of the
     Hessian and of the cost map once; :meth:`set_learned_block` adds the state rows
-    (:func:`lbmpc._kernels.refresh_groups`) and :meth:`stage` writes the per-step
-    vectors and bounds (:func:`lbmpc._kernels.stage_vectors`).
+    (:func:`lbmpc.mpc._kernels.refresh_groups`) and :meth:`stage` writes the per-step
+    vectors and bounds (:func:`lbmpc.mpc._kernels.stage_vectors`).
     """
 
     def __init__(
@@ -307,7 +307,7 @@ class DecoupledQP:
         """Per-group costs ``v_g`` and row bounds at ``x̂`` into the outputs (G, ·).
 
         ``delta`` is the bound-shift vector Δ of the rows (None: zero). Returns the
-        :data:`lbmpc._kernels.STAGE_CROSSED` / :data:`~lbmpc._kernels.STAGE_FIXED_VIOLATED`
+        :data:`lbmpc.mpc._kernels.STAGE_CROSSED` / :data:`~lbmpc.mpc._kernels.STAGE_FIXED_VIOLATED`
         flags (fixed rows checked to ``tol``).
         """
         E_f, lo_f, hi_f, Slo_f, Shi_f = self._fixed

@@ -21,7 +21,7 @@ __all__ = ["Estimator", "LuenbergerObserver", "check_estimator", "observer_gain"
 class Estimator(Protocol):
     """What a controller needs of a state estimator: ``x_hat``, ``reset`` and ``update``.
 
-    :class:`lbmpc.dual_ekf.DualEKF`, :class:`LuenbergerObserver` and any object with
+    :class:`lbmpc.learning.dual_ekf.DualEKF`, :class:`LuenbergerObserver` and any object with
     these three members fit (``isinstance(obj, Estimator)``). ``x_hat`` is the
     *predicted* state for the current period (eq. 19); ``update(y, u)`` advances it
     with this period's measurement and the command applied in it; ``reset(x_hat0)``
@@ -30,7 +30,7 @@ class Estimator(Protocol):
     Optional members a controller uses when they are there:
 
     * ``beta`` and ``reset(x_hat0, beta0)``: the learned parameters β (eq. 25), needed
-      by :class:`lbmpc.lbmpc.LBMPCController` with an oracle that has parameters;
+      by :class:`lbmpc.mpc.controller.LBMPCController` with an oracle that has parameters;
     * ``learning`` (a settable bool), ``input_disturbance`` (offset-free control);
     * ``last_rejected``, ``last_n_rejected``, ``last_message``, ``last_reinitialised``:
       what the last update did with the measurement, for the step's info.
@@ -119,7 +119,7 @@ def check_estimator(obj: Any, name: str = "estimator", *, needs_beta: bool = Fal
     if needs_beta and not _has_member(obj, "beta", method=False):
         raise TypeError(
             f"{name} {type(obj).__name__} has no beta: an oracle with parameters needs an "
-            "estimator of β (e.g. lbmpc.dual_ekf.DualEKF); without one, pass oracle=None "
+            "estimator of β (e.g. lbmpc.learning.dual_ekf.DualEKF); without one, pass oracle=None "
             "(linear MPC)")
 
 
@@ -165,7 +165,7 @@ class LuenbergerObserver:
         Observer gain K̂; ``A − K̂C`` must be Schur stable.
     screen : MeasurementScreen, optional
         Per-channel screening of the measurements, as in the dual EKF
-        (:class:`lbmpc.dual_ekf.MeasurementScreen`: innovation gate, stale and
+        (:class:`lbmpc.learning.dual_ekf.MeasurementScreen`: innovation gate, stale and
         implausible channels, re-initialisation, covariance-weighted return after a
         gap). Default: only non-finite channels are rejected (no gate).
     channel_names : sequence of str, optional
@@ -178,10 +178,10 @@ class LuenbergerObserver:
     measurement ``y`` has been chosen. A rejected channel (non-finite, or screened out)
     is left out of the update as if it had not been measured; :attr:`rejected` counts
     the updates with at least one rejected channel and :attr:`last_message` says which
-    and why. This is the state part of :class:`lbmpc.dual_ekf.DualEKF` with nothing to
+    and why. This is the state part of :class:`lbmpc.learning.dual_ekf.DualEKF` with nothing to
     learn (one frozen zero parameter), so both screen measurements the same way.
 
-    It is an :class:`Estimator`: :class:`lbmpc.lbmpc.LBMPCController` with it and no
+    It is an :class:`Estimator`: :class:`lbmpc.mpc.controller.LBMPCController` with it and no
     oracle is linear MPC with this observer.
 
     Examples
@@ -200,8 +200,8 @@ class LuenbergerObserver:
 
     def __init__(self, model: LinearAffineModel, gain: ArrayLike, screen: Any = None,
                  channel_names: Sequence[str] | None = None) -> None:
-        from lbmpc.dual_ekf import DualEKF, EKFTuning, MeasurementScreen
-        from lbmpc.oracle import AffineOracle, OracleEntry, OracleParameter
+        from lbmpc.learning.dual_ekf import DualEKF, EKFTuning, MeasurementScreen
+        from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 
         self.model = model
         self.gain = as_matrix(gain, "gain", model.n_states, model.n_outputs, copy=True)

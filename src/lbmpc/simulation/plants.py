@@ -14,7 +14,7 @@ from numpy.typing import ArrayLike
 
 from lbmpc._validation import FloatArray, as_vector, check_positive
 from lbmpc.model import LinearAffineModel
-from lbmpc.simulator import SimStatus
+from lbmpc.simulation.closed_loop import PlantStatus
 
 __all__ = ["LinearAffinePlant"]
 
@@ -76,7 +76,7 @@ class LinearAffinePlant:
         )
         self._x = np.zeros(n)
         self._rng = np.random.default_rng()
-        self._status = SimStatus.OK
+        self._status = PlantStatus.OK
 
     @property
     def state(self) -> FloatArray:
@@ -86,10 +86,10 @@ class LinearAffinePlant:
     @property
     def done(self) -> bool:
         """True once the run has ended (status other than OK)."""
-        return self._status is not SimStatus.OK
+        return self._status is not PlantStatus.OK
 
     @property
-    def status(self) -> SimStatus:
+    def status(self) -> PlantStatus:
         """OK, OUT_OF_BOUNDS or NON_FINITE."""
         return self._status
 
@@ -104,7 +104,7 @@ class LinearAffinePlant:
         if seed is not None or not hasattr(self, "_seeded"):
             self._rng = np.random.default_rng(seed)
             self._seeded = True
-        self._status = SimStatus.OK
+        self._status = PlantStatus.OK
         return self._measure()
 
     def step(self, u: ArrayLike) -> FloatArray:
@@ -119,13 +119,13 @@ class LinearAffinePlant:
                                         finite=False)
         x_next = x_next + self._rng.normal(size=m.n_states) * self.process_std
         if not np.all(np.isfinite(x_next)):
-            self._status = SimStatus.NON_FINITE
+            self._status = PlantStatus.NON_FINITE
             return np.full(m.n_outputs, np.nan)
         self._x = x_next
         if (self.state_lower is not None and np.any(x_next < self.state_lower)) or (
             self.state_upper is not None and np.any(x_next > self.state_upper)
         ):
-            self._status = SimStatus.OUT_OF_BOUNDS
+            self._status = PlantStatus.OUT_OF_BOUNDS
         return self._measure()
 
 

@@ -869,7 +869,7 @@ def stage_vectors(
     ``b = (lo + S_lo Δ, hi + S_hi Δ) − E x̂`` of each group's rows (30), a crossed pair
     written as ``b_L = b_U``; and the check of the rows that μ cannot move
     (``lo_fixed + S Δ − tol ≤ E_fixed x̂ ≤ hi_fixed + S Δ + tol``). Δ (``delta``) is the
-    bound-shift vector of :class:`lbmpc.condensing.ConstraintRows` (may be empty).
+    bound-shift vector of :class:`lbmpc.mpc.condensing.ConstraintRows` (may be empty).
     """
     G, ne, nv = C_const.shape
     npd = S_idx.shape[1]

@@ -1,10 +1,10 @@
 """Scenarios: the paper's experiments (section VII and the companion paper) in simulation.
 
 Each scenario is a frozen dataclass of its options and a ``run_*`` function that
-flies the controllers on the nonlinear simulator (:mod:`lbmpc.simulator`) with the
+flies the controllers on the nonlinear simulator (:mod:`lbmpc.quadrotor.simulator`) with the
 same truth, noise and seed, and returns a :class:`ScenarioResult`: trajectories,
 per-controller metrics and a scenario ``summary`` with the numbers the paper's
-claims are judged on (:mod:`lbmpc.report`).
+claims are judged on (:mod:`lbmpc.quadrotor.report`).
 
 =================  ==================================================================
 scenario           what it reproduces
@@ -28,9 +28,14 @@ from typing import Any
 import numpy as np
 
 from lbmpc import quadrotor as quad
-from lbmpc.closed_loop import SetpointSchedule, Trajectory, run_closed_loop, step_manoeuvre
-from lbmpc.health import FlightHealth, flight_health
-from lbmpc.metrics import constraint_violation, rms_error, step_metrics
+from lbmpc.simulation.closed_loop import (
+    SetpointSchedule,
+    Trajectory,
+    run_closed_loop,
+    step_manoeuvre,
+)
+from lbmpc.simulation.health import FlightHealth, flight_health
+from lbmpc.simulation.metrics import constraint_violation, rms_error, step_metrics
 
 __all__ = [
     "MPC_CONTROLLERS",
@@ -81,7 +86,7 @@ def hover_state(x1: float = 0.0, x2: float = 0.0, height: float = 1.0) -> np.nda
 
 def make_plant(truth: Any = None, **options: Any) -> Any:
     """The nonlinear quadrotor simulator with the given truth parameters."""
-    from lbmpc.simulator import QuadrotorSimulator
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
 
     return QuadrotorSimulator(truth=truth, **options) if truth is not None else QuadrotorSimulator(
         **options
@@ -89,7 +94,7 @@ def make_plant(truth: Any = None, **options: Any) -> Any:
 
 
 def _truth_or_default(truth: Any) -> Any:
-    from lbmpc.simulator import QuadrotorTruth
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
 
     return truth if truth is not None else QuadrotorTruth()
 
@@ -111,7 +116,7 @@ class ScenarioResult:
     summary : dict
         The scenario's own numbers (step comparison, fall markers, β7 timing, RMS).
     health : dict[str, FlightHealth]
-        :func:`lbmpc.health.flight_health` of each run against the quadrotor's X.
+        :func:`lbmpc.simulation.health.flight_health` of each run against the quadrotor's X.
     """
 
     name: str
@@ -123,7 +128,7 @@ class ScenarioResult:
 
 
 def run_health(traj: Trajectory, label: str | None = None) -> FlightHealth:
-    """:func:`lbmpc.health.flight_health` of a quadrotor run against X."""
+    """:func:`lbmpc.simulation.health.flight_health` of a quadrotor run against X."""
     return flight_health(traj, quad.X_LOWER, quad.X_UPPER, controller=label)
 
 
@@ -188,7 +193,7 @@ def paper_options(kind: str, options: Mapping[str, Any] | None) -> dict[str, Any
 
     The scenarios reproduce the paper, so they fly the paper's formulation (no
     disturbance estimate, no recovery QP, no tilt limit, the default measurement gate;
-    see :func:`lbmpc.lbmpc.make_quadrotor_controller`); ``preset="safe"`` in the options
+    see :func:`lbmpc.quadrotor.controllers.make_quadrotor_controller`); ``preset="safe"`` in the options
     flies them with the project's safety features.
     """
     out = dict(options or {})
@@ -412,7 +417,7 @@ def run_step_scenario(
     controller_options : mapping kind -> options, optional
         Options passed to ``make_controller`` for each kind.
     truth : QuadrotorTruth, optional
-        Simulator truth parameters (the defaults of :mod:`lbmpc.simulator` otherwise).
+        Simulator truth parameters (the defaults of :mod:`lbmpc.quadrotor.simulator` otherwise).
     plant_options : mapping, optional
         Further simulator options (``noise_std``, ``substeps``, ``wind``, ...).
     progress : callable(label) -> callable(done, total), optional
@@ -441,7 +446,7 @@ class LearningSwitch:
     """Wrap an LBMPC controller and switch its learning on at a given time.
 
     The controller starts with learning off (β frozen at 0, i.e. linear MPC) and
-    at ``t_on`` sets :attr:`LBMPCController.learning <lbmpc.lbmpc.LBMPCController.learning>`
+    at ``t_on`` sets :attr:`LBMPCController.learning <lbmpc.mpc.controller.LBMPCController.learning>`
     to True, as in the paper's Fig. 2 (hover under linear MPC, then learning on).
 
     Parameters
@@ -532,7 +537,7 @@ class MislearningScenario:
 
 
 def _beta_bounds() -> tuple[np.ndarray, np.ndarray]:
-    from lbmpc.oracle import quadrotor_oracle
+    from lbmpc.quadrotor.learning import quadrotor_oracle
 
     o = quadrotor_oracle()
     return np.asarray(o.beta_min, dtype=float), np.asarray(o.beta_max, dtype=float)
@@ -736,7 +741,7 @@ def ground_effect_summary(runs: Mapping[str, Trajectory], sc: GroundEffectScenar
     mean over the last 2 s of the run; None if the run ends less than 2 s after
     leaving).
     """
-    from lbmpc.simulator import ground_effect_factor
+    from lbmpc.quadrotor.simulator import ground_effect_factor
 
     out: dict[str, Any] = {"low_m": sc.low, "high_m": sc.high}
     late_hold = _window(next(iter(runs.values())).t, sc.t_down + sc.hold / 2, sc.t_up)

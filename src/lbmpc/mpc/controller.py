@@ -9,7 +9,7 @@ At every control period the controller solves
                 x̄_i ∈ X,  ǔ_{i−1} ∈ U (i = 1…N),  x̄_1 ∈ X ⊖ D,  (x̄_1, θ) ∈ ω    (15)
 
 (cost on the learned prediction, constraints on the nominal one, the same ǔ in both),
-condensed to μ = (c, θ) by :mod:`lbmpc.condensing`, and applies ``u = ǔ_0``.
+condensed to μ = (c, θ) by :mod:`lbmpc.mpc.condensing`, and applies ``u = ǔ_0``.
 
 Design choices (where the paper leaves room)
 --------------------------------------------
@@ -57,7 +57,7 @@ Failures at run time never raise out of :meth:`LBMPCController.step`.
     terminal-set law of (7) toward the last feasible θ) clipped to U. The info says
     which (``status``) and why (``qp_status``, ``message``). Non-finite
     measurements are passed to the estimator, which rejects them (prediction-only
-    step, see :mod:`lbmpc.dual_ekf`). Wrong shapes and non-finite set points raise.
+    step, see :mod:`lbmpc.learning.dual_ekf`). Wrong shapes and non-finite set points raise.
     A fallback or a projected set point warns once per cause and controller
     (:class:`LBMPCFallbackWarning`, :class:`SetpointProjectionWarning`); with
     ``strict=True`` (opt-in, for development) the step raises instead
@@ -90,13 +90,13 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc import _kernels as _kern
-from lbmpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
-from lbmpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
-from lbmpc.control import initial_estimate
+from lbmpc.learning.observer import Estimator, check_estimator
 from lbmpc.model import LinearAffineModel, SteadyState, dlqr_paper
-from lbmpc.observer import Estimator, check_estimator
+from lbmpc.mpc import _kernels as _kern
+from lbmpc.mpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
+from lbmpc.mpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
+from lbmpc.mpc.lqr import initial_estimate
 from lbmpc.sets import Box, ConvexSet, Polytope, as_convex_set, as_polytope, support
 from lbmpc.solvers import (
     DEFAULT_SOLVER,
@@ -109,7 +109,6 @@ from lbmpc.solvers import (
 )
 
 __all__ = [
-    "QUADROTOR_PRESETS",
     "Estimator",
     "InputLimits",
     "LBMPCController",
@@ -124,10 +123,11 @@ __all__ = [
     "SetpointProjectionWarning",
     "StepStatus",
     "TerminalSetError",
+    "exact_terminal_error",
     "input_box_shift",
+    "largest_exact_scale",
     "lbmpc_parameters",
     "learned_steady_state",
-    "make_quadrotor_controller",
     "terminal_set_name",
 ]
 
@@ -274,8 +274,8 @@ def _blas_switches() -> tuple[tuple[Callable[[], Any], Callable[[int], Any]], ..
     return _BLAS_SWITCHES
 
 
-def _largest_exact_scale(model: Any, K_bar: ArrayLike, X: Polytope, U: Polytope, D: ConvexSet,
-                         steady: Any, lam: float = 0.99) -> float:
+def largest_exact_scale(model: Any, K_bar: ArrayLike, X: Polytope, U: Polytope, D: ConvexSet,
+                        steady: Any, lam: float = 0.99) -> float:
     """Largest α with Ω(αD) ≠ ∅: the tightened steady-state set of (8) is affine in α.
 
     :func:`lbmpc.invariant.state_constraints` without D and with D give the right-hand
@@ -298,8 +298,10 @@ def _largest_exact_scale(model: Any, K_bar: ArrayLike, X: Polytope, U: Polytope,
     return float(res.x[-1]) if res.status == 0 else 0.0
 
 
-def _exact_terminal_error(status: str, scale: float, max_scale: float | None,
-                          what: str = "for this model") -> TerminalSetError:
+def exact_terminal_error(status: str, scale: float, max_scale: float | None,
+                         what: str = "for this model") -> TerminalSetError:
+    """The :class:`TerminalSetError` of an exact Ω that could not be used: ``status`` of
+    its computation, the ``scale`` of D asked for and, if known, the largest that works."""
     if max_scale is not None and max_scale < scale:
         why = (f"it is empty at disturbance_scale {scale:g} and exists only for "
                f"disturbance_scale <= {math.floor(max_scale * 1000) / 1000:.3f}")
@@ -344,7 +346,7 @@ def _fast_vector(value: ArrayLike, name: str, length: int, *, finite: bool) -> F
 
 
 class Oracle(Protocol):
-    """What the controller needs of an oracle (:class:`lbmpc.oracle.AffineOracle`)."""
+    """What the controller needs of an oracle (:class:`lbmpc.learning.oracle.AffineOracle`)."""
 
     @property
     def n_params(self) -> int:
@@ -356,7 +358,7 @@ class Oracle(Protocol):
         ...
 
 
-# The estimator protocol (x_hat, reset, update; β optional) is lbmpc.observer.Estimator,
+# The estimator protocol (x_hat, reset, update; β optional) is lbmpc.learning.observer.Estimator,
 # re-exported here.
 
 
@@ -581,7 +583,7 @@ def lbmpc_parameters(
             **(omega_kwargs or {}),
         )
         if not res.converged or res.is_empty:
-            raise _exact_terminal_error(res.status.value, 1.0, None)
+            raise exact_terminal_error(res.status.value, 1.0, None)
         T, name = res.polytope, "Omega"
     return LBMPCParameters(
         model=model, steady=steady, Q=np.asarray(Q), R=np.asarray(R), P=np.asarray(Pm),
@@ -968,12 +970,12 @@ class LBMPCController:
     params : LBMPCParameters
         The optimisation problem.
     estimator : Estimator
-        Any :class:`lbmpc.observer.Estimator` (``x_hat``, ``reset(x_hat0)``,
-        ``update(y, u)``): :class:`lbmpc.dual_ekf.DualEKF`,
-        :class:`lbmpc.observer.LuenbergerObserver` or one's own. Gives x̂[n] (and β[n]
+        Any :class:`lbmpc.learning.observer.Estimator` (``x_hat``, ``reset(x_hat0)``,
+        ``update(y, u)``): :class:`lbmpc.learning.dual_ekf.DualEKF`,
+        :class:`lbmpc.learning.observer.LuenbergerObserver` or one's own. Gives x̂[n] (and β[n]
         with an oracle, then it needs ``beta``); updated after each command (eq. 19).
         If it has an ``input_disturbance`` (e.g. a DualEKF with an
-        :class:`~lbmpc.dual_ekf.InputDisturbance`), the controller is offset-free: it
+        :class:`~lbmpc.learning.dual_ekf.InputDisturbance`), the controller is offset-free: it
         plans the effective input ``u + d̂`` and sends ``u``, within U (the input rows of
         (15) and of ω move with d̂; U must be a box). Checked here: a TypeError names
         what is missing.
@@ -1019,7 +1021,7 @@ class LBMPCController:
     -----
     With DAQP in the QP form, when the model, weights, gains, oracle pattern and every
     QP row are block diagonal over groups of states/inputs/θ (the quadrotor's three
-    axes), the QP is solved as independent per-group QPs (:mod:`lbmpc.decoupled`,
+    axes), the QP is solved as independent per-group QPs (:mod:`lbmpc.mpc.decoupled`,
     ``decoupled`` is then True): the same solution up to round-off, with μ, the row
     multipliers and the objective reported as for the full QP (``iterations`` summed
     over the groups). A QP that does not separate takes the same compiled path as one
@@ -1046,7 +1048,7 @@ class LBMPCController:
 
     >>> import numpy as np
     >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.observer import LuenbergerObserver, observer_gain
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
     ...                           [[1.0, 0.0]], dt=0.05)
     >>> params = lbmpc_parameters(
@@ -1109,8 +1111,8 @@ class LBMPCController:
         n, m, nt, N = md.n_states, md.n_inputs, params.steady.n_theta, params.horizon
         self.n, self.m, self.n_theta, self.N = n, m, nt, N
         self._n_beta = learned.n_params if learned is not None else 0
-        from lbmpc.dual_ekf import DualEKF
-        from lbmpc.oracle import AffineOracle
+        from lbmpc.learning.dual_ekf import DualEKF
+        from lbmpc.learning.oracle import AffineOracle
 
         self._trusted_beta = (isinstance(learned, AffineOracle) and isinstance(estimator, DualEKF)
                               and estimator.oracle.n_params == learned.n_params)
@@ -1139,7 +1141,7 @@ class LBMPCController:
         self._soft_weights = self._row_weights(constraints, prio)
         settings = dict(solver_settings or {})
         self._settings = settings
-        # Exact split into independent QPs (lbmpc.decoupled) when the problem allows it.
+        # Exact split into independent QPs (lbmpc.mpc.decoupled) when the problem allows it.
         self._dq: Any = None
         self._qp_stale = False
         if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
@@ -1189,7 +1191,7 @@ class LBMPCController:
         bL, bU = self._qp.bounds(np.zeros(n))
         self._solver: Any
         if self._dq is not None:
-            from lbmpc.decoupled import DecoupledDAQP
+            from lbmpc.mpc.decoupled import DecoupledDAQP
 
             try:
                 self._solver = DecoupledDAQP(self._dq, settings)
@@ -1227,7 +1229,7 @@ class LBMPCController:
 
     def _warm_up(self) -> None:
         """Compile (or load from the disk cache, ~10 ms each) every kernel of the step
-        (:mod:`lbmpc._kernels`) now, so that no control period pays for it: one
+        (:mod:`lbmpc.mpc._kernels`) now, so that no control period pays for it: one
         optimisation at a steady state, then forgotten, and the kernels of the paths it
         may not take (learned target, plan, the moving input box)."""
         st = self.params.steady
@@ -1281,7 +1283,7 @@ class LBMPCController:
 
     @property
     def decoupled(self) -> bool:
-        """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.decoupled`)."""
+        """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.mpc.decoupled`)."""
         return self._dq is not None and self._dq.G > 1
 
     @property
@@ -1641,7 +1643,7 @@ class LBMPCController:
             # finite), so the solvers' unchecked hot paths are used.
             dirty = self._model_dirty
             if dq is not None:
-                # Independent per-axis QPs (lbmpc.decoupled): costs and bounds in place.
+                # Independent per-axis QPs (lbmpc.mpc.decoupled): costs and bounds in place.
                 flags = dq.stage(x_hat, x_s, u_s, sp, solver.v, solver.blower, solver.bupper,
                                  self.feasibility_tol, dl)
                 solver.crossed = bool(flags & STAGE_CROSSED)
@@ -1884,11 +1886,11 @@ class LBMPCController:
 
 
 def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
-    """A :class:`lbmpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
+    """A :class:`lbmpc.mpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
     if it does not separate and has at most :data:`ONE_GROUP_MAX_VARIABLES` variables;
     None if the compiled path does not apply (maps not block Toeplitz, no QP rows, a
     group without rows, a larger QP that does not separate)."""
-    from lbmpc.decoupled import DecoupledQP, find_groups
+    from lbmpc.mpc.decoupled import DecoupledQP, find_groups
 
     md = params.model
     if not qp._toeplitz or qp.U.shape[0] == 0:
@@ -1913,193 +1915,3 @@ def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | 
                            groups)
     except ValueError:
         return None
-
-
-# --------------------------------------------------------------------------- quadrotor
-
-
-#: Presets of :func:`make_quadrotor_controller`: which safety features are on.
-QUADROTOR_PRESETS: dict[str, dict[str, bool]] = {
-    # The project's defaults: robust measurements, offset-free thrust, recovery, tilt limit.
-    "safe": {"robust_estimator": True, "offset_free": True, "recovery": True,
-             "tilt_limit": True, "braking_limits": True},
-    # The paper's formulation: no gate beyond the default one, no disturbance estimate,
-    # the feedback fallback, the full tilt range.
-    "paper": {"robust_estimator": False, "offset_free": False, "recovery": False,
-              "tilt_limit": False, "braking_limits": False},
-}
-
-
-def make_quadrotor_controller(
-    kind: str = "lbmpc",
-    *,
-    horizon: int | None = None,
-    solver: str = DEFAULT_SOLVER,
-    terminal_set: str = "outer",
-    tightening: str = "first_step",
-    upsilon_scale: float = 1.0,
-    learning: bool | None = None,
-    qp_form: str = "qp",
-    target: str = "learned",
-    theta_weight: float = 1e-3,
-    disturbance_scale: float = 1.0,
-    solver_settings: dict[str, Any] | None = None,
-    estimator: Estimator | None = None,
-    estimator_options: dict[str, Any] | None = None,
-    preset: str = "safe",
-    robust_estimator: bool | None = None,
-    offset_free: bool | None = None,
-    recovery: bool | None = None,
-    tilt_limit: bool | None = None,
-    braking_limits: bool | None = None,
-) -> LBMPCController:
-    """A ready LBMPC or linear MPC for the quadrotor of ``docs/quadrotor-numbers.md``.
-
-    Parameters
-    ----------
-    kind : {"lbmpc", "linear"}
-        ``"linear"`` is the paper's baseline: the same controller with the oracle off
-        (F = H = z = 0) and the estimator's learning disabled.
-    horizon : int, optional
-        N (default :data:`lbmpc.quadrotor.HORIZON` = 15).
-    solver : str
-        QP backend (default DAQP).
-    terminal_set : {"outer", "exact"}
-        ω of eq. (11) (``"outer"``) or the exact Ω (``"exact"``, per-axis computation);
-        the earlier spellings ``"omega"`` and ``"Omega"`` are accepted. Ω is empty at
-        the full D (it exists for ``disturbance_scale`` up to about 0.285, see
-        ``lbmpc sets``): then :class:`TerminalSetError` is raised after one LP, before
-        the recursion, naming the largest ``disturbance_scale`` that works.
-    tightening : {"first_step", "tube"}
-    upsilon_scale : float
-        Multiplies Υ of the dual EKF (mis-learning experiment: ≫ 1).
-    learning : bool, optional
-        Learning on/off (default: on for ``"lbmpc"``, off for ``"linear"``).
-    qp_form : {"qp", "lsq"}
-    target : {"learned", "paper", "nominal"}
-    theta_weight : float
-        ε of the θ regulariser.
-    disturbance_scale : float
-        Multiplies the box D of the facts (1.0). With the full D the exact Ω of the
-        quadrotor is empty and the tube tightening ``U ⊖ K R_i`` is empty from i = 6
-        on (paper IV-B, IV-C: the reason for ω and the first-step tightening); a
-        smaller D makes both options usable.
-    solver_settings : dict, optional
-    estimator : Estimator, optional
-        Use this estimator instead of the quadrotor dual EKF.
-    estimator_options : dict, optional
-        Extra keyword arguments for :func:`lbmpc.dual_ekf.quadrotor_ekf_tuning`
-        (e.g. ``delta``).
-    preset : {"safe", "paper"}
-        Defaults of the five safety options below: all on (``"safe"``, the default) or
-        all off (``"paper"``: the paper's formulation, as the reproduction runs it).
-    robust_estimator : bool, optional
-        The dual EKF screens the measurements with the motion-capture noise
-        (:func:`lbmpc.quadrotor.measurement_screen`: per-channel 5σ gate, stale frames,
-        implausible values, re-initialisation); off: the default
-        :class:`~lbmpc.dual_ekf.MeasurementScreen` (a 5σ gate on the EKF's Ξ, ~0.5 m).
-    offset_free : bool, optional
-        Estimate an additive thrust disturbance (:func:`lbmpc.quadrotor.thrust_disturbance`)
-        and plan on the effective thrust: a steady vertical error the β bounds cannot
-        learn (a thrust loss, a mass change) is removed, for LBMPC and linear MPC alike.
-        For LBMPC the two vertical parameters β7 and β12 are then not learned (the
-        disturbance estimate takes their place; learned together they drift against it).
-    recovery : bool, optional
-        Recovery QP when the QP is infeasible (see :class:`LBMPCController`), with the
-        height's rows weighted 10× the others.
-    tilt_limit : bool, optional
-        Limit pitch and roll commands when the thrust margin is short
-        (:class:`lbmpc.quadrotor.TiltLimit`).
-    braking_limits : bool, optional
-        The safe state and input sets (:func:`lbmpc.quadrotor.state_set`,
-        :func:`lbmpc.quadrotor.input_set`): the speed toward each wall limited by the
-        distance to it at the end of every plan, so that the vehicle can stop inside X;
-        the speeds, tilt, attitude rate and thrust command limited to where the nominal
-        model's one-step error stays inside D (measured with ``lbmpc check-model``).
-
-    Returns
-    -------
-    LBMPCController
-    """
-    from lbmpc import invariant
-    from lbmpc import quadrotor as quad
-    from lbmpc.oracle import quadrotor_oracle
-
-    if kind not in ("lbmpc", "linear"):
-        raise ValueError(f"kind must be 'lbmpc' or 'linear', got {kind!r}")
-    terminal = terminal_set_name(terminal_set)
-    if preset not in QUADROTOR_PRESETS:
-        raise ValueError(f"preset must be one of {tuple(QUADROTOR_PRESETS)}, got {preset!r}")
-    chosen = dict(QUADROTOR_PRESETS[preset])
-    for name, value in (("robust_estimator", robust_estimator), ("offset_free", offset_free),
-                        ("recovery", recovery), ("tilt_limit", tilt_limit),
-                        ("braking_limits", braking_limits)):
-        if value is not None:
-            chosen[name] = bool(value)
-    N = quad.HORIZON if horizon is None else int(horizon)
-    learn = (kind == "lbmpc") if learning is None else bool(learning)
-    check_positive(upsilon_scale, "upsilon_scale")
-    model = quad.nominal_model()
-    steady = quad.steady_state()
-    g = quad.gains()
-    X = quad.state_set(braking=chosen["braking_limits"])
-    U = quad.input_set(safe=chosen["braking_limits"])
-    S = quad.stopping_set() if chosen["braking_limits"] else None
-    D = Box.symmetric(check_positive(disturbance_scale, "disturbance_scale") * quad.D_BOUND)
-    T: str | Polytope = terminal
-    if terminal == "exact":
-        scale = float(disturbance_scale)
-        # One LP first: Ω ≠ ∅ exactly when the tightened steady-state set is not empty.
-        if not invariant.steady_state_feasible(model, g.K_bar, X, U, D, steady):
-            max_scale = scale * _largest_exact_scale(model, g.K_bar, X, U, D, steady)
-            raise _exact_terminal_error("empty", scale, max_scale, "of the quadrotor")
-        res = invariant.maximal_invariant_set_decoupled(
-            model, g.K_bar, X, U, D, steady, states=quad.AXES,
-            inputs=[[i] for i in quad.AXIS_INPUTS], thetas=[[0], [1], [2]],
-        )
-        if not res.converged or res.is_empty:
-            raise _exact_terminal_error(res.status.value, scale, None, "of the quadrotor")
-        T = res.polytope
-    params = lbmpc_parameters(
-        model, steady, Q=quad.Q, R=quad.MULT_PREDICTION * quad.R, X=X, U=U, D=D, horizon=N,
-        K=g.K, P=g.P, K_bar=g.K_bar, terminal_set=T, tightening=tightening,
-        theta_weight=theta_weight, viability=S,
-        viability_from=max(1, N - quad.STOPPING_LAST_STAGES + 1) if S is not None else None,
-    )
-    if isinstance(T, Polytope):
-        object.__setattr__(params, "terminal_name", "Omega")
-    # Linear MPC is the same controller with β frozen at 0 (F = H = z = 0): the oracle
-    # stays attached so the estimator and the info are the same for both kinds.
-    oracle = quadrotor_oracle()
-    if estimator is None:
-        from lbmpc.dual_ekf import DualEKF, EKFTuning, quadrotor_ekf_tuning
-
-        base = quadrotor_ekf_tuning(oracle, **(estimator_options or {}))
-        P3_0, Ups = np.array(base.P3_0), upsilon_scale * np.array(base.Upsilon)
-        if chosen["offset_free"]:
-            # β7 (thrust gain) and β12 (vertical offset) explain a hover offset exactly
-            # as the thrust disturbance d does; learned together they drift against each
-            # other along the unobservable direction (β7 to its bound, d the opposite).
-            # The disturbance estimate takes over the vertical axis: zero prior variance
-            # and random walk freeze them at 0 (lbmpc.dual_ekf.DualEKF notes).
-            for i in (quad.BETA_THRUST, quad.BETA_VERTICAL_OFFSET):
-                P3_0[i, :] = P3_0[:, i] = 0.0
-                Ups[i, :] = Ups[:, i] = 0.0
-        tuning = EKFTuning(Xi=base.Xi, P2_0=base.P2_0, P3_0=P3_0, Upsilon=Ups,
-                           delta=base.delta)
-        estimator = DualEKF(
-            model, oracle, quad.observer_gain_quadrotor(offset_free=chosen["offset_free"]),
-            tuning, learning=learn,
-            screen=quad.measurement_screen() if chosen["robust_estimator"] else None,
-            disturbance=quad.thrust_disturbance() if chosen["offset_free"] else None,
-            channel_names=quad.OUTPUT_NAMES)
-    elif hasattr(estimator, "learning"):
-        estimator.learning = learn
-    priority = np.ones(model.n_states)
-    priority[8:10] = 10.0  # height first (the ground, the ceiling)
-    return LBMPCController(
-        params, estimator, oracle, solver=solver, qp_form=qp_form, target=target,
-        solver_settings=solver_settings,
-        input_limits=quad.TiltLimit() if chosen["tilt_limit"] else None,
-        recovery=chosen["recovery"], recovery_priority=priority,
-    )

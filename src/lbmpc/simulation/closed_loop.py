@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import enum
 import json
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -19,10 +20,11 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lbmpc._validation import FloatArray, as_array, as_vector, check_positive, frozen_array
-from lbmpc.control import Controller
+from lbmpc.mpc.lqr import Controller
 
 __all__ = [
     "Plant",
+    "PlantStatus",
     "SetpointSchedule",
     "SignalNames",
     "Trajectory",
@@ -41,15 +43,15 @@ class Plant(Protocol):
     ``reset(x0=None, *, seed=None)`` starts a run and returns the first measurement (the
     runner passes ``x0`` and ``seed`` only when they are given, so a plant may take
     neither); ``step(u)`` applies ``u`` for one period ``dt`` [s] and returns the next
-    measurement. :class:`lbmpc.simulator.QuadrotorSimulator` and
-    :class:`lbmpc.plants.LinearAffinePlant` fit, as does any object with these three.
+    measurement. :class:`lbmpc.quadrotor.simulator.QuadrotorSimulator` and
+    :class:`lbmpc.simulation.plants.LinearAffinePlant` fit, as does any object with these three.
 
     Optional members :func:`run_closed_loop` reads when they are there:
 
     * ``state``: the true state (recorded as ``x_true``; NaN without it);
     * ``done``: True once the run has ended (ground contact, out of bounds, non-finite);
       the run stops (never without it);
-    * ``status``: why, an Enum such as :class:`lbmpc.simulator.SimStatus` (``"ok"``
+    * ``status``: why, an Enum such as :class:`lbmpc.quadrotor.simulator.SimStatus` (``"ok"``
       without it);
     * ``signals``: the :class:`SignalNames` of its files.
 
@@ -76,6 +78,16 @@ class Plant(Protocol):
     def step(self, u: ArrayLike) -> ArrayLike:
         """Apply ``u`` for one period and return the next measurement."""
         ...
+
+
+class PlantStatus(enum.Enum):
+    """Status of a plant's run (e.g. :class:`~lbmpc.simulation.plants.LinearAffinePlant`);
+    anything but ``OK`` ends it. Plants may have their own (the quadrotor simulator's
+    ``SimStatus`` adds ground contact): :func:`status_name` names any of them."""
+
+    OK = "ok"
+    OUT_OF_BOUNDS = "out of bounds"
+    NON_FINITE = "non-finite state"
 
 
 def status_name(status: Any) -> str:

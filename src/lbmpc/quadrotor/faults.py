@@ -1,11 +1,11 @@
 """Fault injection: a plant wrapper that corrupts measurements, delays commands and
 changes the physics mid-flight, and a wind field with gusts.
 
-:class:`FaultyPlant` wraps any plant of the :class:`lbmpc.closed_loop.Plant` protocol
+:class:`FaultyPlant` wraps any plant of the :class:`lbmpc.simulation.closed_loop.Plant` protocol
 (``reset``, ``step``, ``state``, ``done``, ``status``, ``dt``) and applies a list of
 faults at their times. It never reaches into the plant's private state: measurement
 and command faults act on what goes in and out of ``step``; physical faults use the
-plant's public hooks (for :class:`lbmpc.simulator.QuadrotorSimulator`:
+plant's public hooks (for :class:`lbmpc.quadrotor.simulator.QuadrotorSimulator`:
 ``thrust_scale`` and ``set_truth``).
 
 =====================  ==============================================================
@@ -27,7 +27,7 @@ measurement of ``reset`` is time 0). Every fault is a frozen dataclass with
 
 Examples
 --------
->>> from lbmpc.simulator import QuadrotorSimulator
+>>> from lbmpc.quadrotor.simulator import QuadrotorSimulator
 >>> plant = FaultyPlant(QuadrotorSimulator(seed=0), [Outlier(time=0.05, channel=4, size=1.0)])
 >>> y0 = plant.reset()
 >>> y1 = plant.step([0.0, 0.0, 13.6])
@@ -278,7 +278,7 @@ class MassChange(Fault):
     """The mass changes by ``fraction`` at ``start`` (picked-up or dropped payload).
 
     Acts through the plant's ``truth`` and ``set_truth`` (the
-    :class:`~lbmpc.simulator.QuadrotorTruth` ``mass`` field).
+    :class:`~lbmpc.quadrotor.simulator.QuadrotorTruth` ``mass`` field).
 
     Parameters
     ----------
@@ -362,7 +362,8 @@ def _finite_vector(u: object) -> TypeGuard[FloatArray]:
 
 
 class FaultyPlant:
-    """A plant with faults injected at their times (the :class:`~lbmpc.closed_loop.Plant` protocol).
+    """A plant with faults injected at their times (a
+    :class:`~lbmpc.simulation.closed_loop.Plant`).
 
     Parameters
     ----------

@@ -41,8 +41,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc import _kernels
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
+from lbmpc.mpc import _kernels
 
 __all__ = [
     "CondensedLBMPC",
@@ -526,7 +526,7 @@ class CondensedLBMPC:
         The ǔ map is block lower Toeplitz in c (ǔ_j depends on c_i through
         ``K Φ^{j−1−i} B``) and the learned model is time invariant, so x̃_j depends on
         c_i only through ``g_{j−i}``, ``g_k = ∂x̃_k/∂c_0``. The compiled
-        :func:`lbmpc._kernels.refresh_groups` (one group: the whole system) runs the
+        :func:`lbmpc.mpc._kernels.refresh_groups` (one group: the whole system) runs the
         learned recursion on the columns ``(x̂, c_0, 1)`` only and sums the Hessian
         from products of the ``S g_k``; the state rows of W₁ (``S_j g_{j−i}``) and of
         V are then gathered from its outputs with precomputed indices.

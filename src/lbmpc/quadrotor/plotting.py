@@ -14,7 +14,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from lbmpc.closed_loop import Trajectory
+from lbmpc.simulation.closed_loop import Trajectory
 
 __all__ = [
     "DISPLAY_NAMES",
@@ -222,7 +222,7 @@ def plot_step_overshoot(comparison: Mapping[str, Any], *, title: str | None = No
     Parameters
     ----------
     comparison : mapping
-        :func:`lbmpc.scenarios.step_comparison` output (``per_step`` rows).
+        :func:`lbmpc.quadrotor.scenarios.step_comparison` output (``per_step`` rows).
     title : str, optional
     """
     rows = list(comparison.get("per_step", []))
@@ -299,7 +299,7 @@ def plot_mislearning(
     runs : mapping label -> Trajectory
         ``"lbmpc"`` (with the mis-learning) and optionally ``"linear"`` (reference).
     summary : mapping
-        :func:`lbmpc.scenarios.mislearning_summary` (fall markers, learning-on time).
+        :func:`lbmpc.quadrotor.scenarios.mislearning_summary` (fall markers, learning-on time).
     contact_height : float
         Height of the tracked point at touchdown [m], drawn as a grey band.
     """
@@ -349,7 +349,7 @@ def plot_ground_effect(
     ----------
     runs : mapping label -> Trajectory
     summary : mapping
-        :func:`lbmpc.scenarios.ground_effect_summary` (entering/leaving times).
+        :func:`lbmpc.quadrotor.scenarios.ground_effect_summary` (entering/leaving times).
     b_10_3 : float
         Nominal B[10,3], the scale of β7.
     contact_height : float

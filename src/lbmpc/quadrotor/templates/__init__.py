@@ -1,0 +1,1 @@
+"""Jinja2 templates of the reproduction report (:mod:`lbmpc.quadrotor.report`): Markdown and HTML."""

@@ -1,1 +1,0 @@
-"""Jinja2 templates of the reproduction report (:mod:`lbmpc.report`): Markdown and HTML."""
