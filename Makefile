@@ -1,6 +1,8 @@
 # Two entry points: `make demo` and `make test`. Each creates .venv if missing.
 # `make demo` installs what the demo needs (the base dependencies, `pip install -e .`);
 # `make test` also the extras (`pip install -e ".[solvers,dev]"`). One stamp file each.
+# `make docs` builds the API reference (docs/api -> docs/_build/html) with the `docs` extra;
+# any Sphinx warning fails it.
 #
 # The interpreter that creates .venv: PYTHON=/path/to/python to choose it, else the first
 # of python3.13, python3.12, python3.11, python3 that is Python >= 3.11.
@@ -15,8 +17,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 BASE_STAMP := $(VENV)/.installed-base
 DEV_STAMP := $(VENV)/.installed-dev
+DOCS_STAMP := $(VENV)/.installed-docs
 
-.PHONY: demo test lint bench clean figures screenshot
+.PHONY: demo test lint bench clean figures screenshot docs
 
 $(BIN)/python:
 	@if [ -z "$(PYTHON)" ]; then \
@@ -34,6 +37,10 @@ $(DEV_STAMP): $(BIN)/python pyproject.toml
 	$(BIN)/python -m pip install --quiet -e ".[solvers,dev]"
 	touch $(DEV_STAMP) $(BASE_STAMP)
 
+$(DOCS_STAMP): $(BIN)/python pyproject.toml
+	$(BIN)/python -m pip install --quiet -e ".[docs]"
+	touch $(DOCS_STAMP) $(BASE_STAMP)
+
 # --overwrite: `make demo` again replaces results/demo (a plain `lbmpc demo` refuses to).
 demo: $(BASE_STAMP)
 	$(BIN)/lbmpc demo --overwrite
@@ -46,11 +53,16 @@ lint: $(DEV_STAMP)
 test: lint
 	$(BIN)/python -m pytest -n 2 -q
 
+# -E: a fresh environment, so that the warnings of unchanged modules are reported again.
+docs: $(DOCS_STAMP)
+	$(BIN)/sphinx-build -E -W --keep-going -b html docs/api docs/_build/html
+	@echo "make docs: open docs/_build/html/index.html"
+
 bench: $(DEV_STAMP)
 	$(BIN)/python benchmarks/bench_step.py
 
 clean:
-	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache
+	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache docs/_build
 
 # Screenshot of the report in headless Chromium (REPORT=... SHOT=... to choose the files);
 # without Chromium it says so and does nothing.

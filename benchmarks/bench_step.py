@@ -158,7 +158,7 @@ def run_closed_loop_timed(
     iters: list[int] = []
     statuses: dict[str, int] = {}
     records: list[dict[str, Any]] = []
-    solver_obj = ctrl._solver
+    solver_obj = ctrl.qp_solver
     gc.collect()
     perf = time.perf_counter
     for i in range(steps):
@@ -180,11 +180,9 @@ def run_closed_loop_timed(
             statuses[key] = statuses.get(key, 0) + 1
             res = ctrl.last_qp_result
             if record and res is not None and res.x is not None:
-                records.append({
-                    "W": solver_obj._W.copy(), "v": solver_obj._v.copy(),
-                    "b_L": solver_obj._bL.copy(), "b_U": solver_obj._bU.copy(),
-                    "x": np.array(res.x), "t_step": t1 - t0,
-                })
+                data = solver_obj.qp_data()
+                records.append({"W": data.W, "v": data.v, "b_L": data.b_L, "b_U": data.b_U,
+                                "x": np.array(res.x), "t_step": t1 - t0})
         y = sim.step(u)
         if sim.done:
             break

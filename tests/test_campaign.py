@@ -245,7 +245,9 @@ def test_killed_campaign_resumes_without_repeating(tmp_path: Path) -> None:
     """SIGKILL mid-run loses at most the batches in flight; resume finishes the rest and the
     result equals an uninterrupted campaign."""
     spec_file = tmp_path / "kill.toml"
-    spec_file.write_text("[campaign]\nseed = 5\ndraws = 12\nduration = 2.0\nbatch_size = 1\n"
+    # Enough draws that the kill lands mid-run even on a loaded machine (12 finished
+    # between two polls once, under a load of 5 on 2 cores).
+    spec_file.write_text("[campaign]\nseed = 5\ndraws = 40\nduration = 2.0\nbatch_size = 1\n"
                          'controllers = ["linear"]\n')
     out = tmp_path / "k"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -268,13 +270,13 @@ def test_killed_campaign_resumes_without_repeating(tmp_path: Path) -> None:
                 break
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    assert 3 <= n < 12, f"the campaign should have been killed mid-run ({n} done)"
+    assert 3 <= n < 40, f"the campaign should have been killed mid-run ({n} done)"
     run = resume_campaign(out, settings=IN_PROCESS)
     assert run.complete and run.n_done_before >= n
     whole = run_campaign(load_spec(spec_file), tmp_path / "whole", settings=IN_PROCESS)
     assert whole.complete
     with CampaignStore.open(out) as s, CampaignStore.open(tmp_path / "whole") as w:
-        assert len(s.result_rows()) == 12
+        assert len(s.result_rows()) == 40
         assert _det(s.result_rows()) == _det(w.result_rows())
 
 

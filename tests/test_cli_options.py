@@ -189,7 +189,7 @@ def test_controller_option_spellings() -> None:
     sim = next(a for _, a in _walk(_subparser("simulate")) if a.dest == "controller")
     demo = next(a for _, a in _walk(_subparser("demo")) if a.dest == "controllers")
     assert sim.option_strings == ["--controller"] and demo.option_strings == ["--controllers"]
-    assert tuple(sim.choices) == tuple(demo.choices) == ("lbmpc", "linear", "lqr")
+    assert tuple(sim.choices) == tuple(demo.choices) == ("lbmpc", "linear", "offset_free", "lqr")
     assert "--controller" in (demo.help or "")
 
 
@@ -383,11 +383,11 @@ def test_every_option_shows_its_default_and_choices() -> None:
 def test_options_built_here_state_their_default_even_when_none() -> None:
     """The shared options default to None (the TOML's value applies): their help says the
     effective default."""
-    from lbmpc.cli._common import _CONTROLLER_FLAGS, _LBMPC_ONLY_FLAGS, _SAFETY_FLAGS
+    from lbmpc.cli._common import controller_flags
 
-    for _flag, _name, _typ, _choices, help_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS:
-        assert "default" in help_, _flag
-    assert len(_SAFETY_FLAGS) == 5  # "(default: as --preset)" is added to each
+    for f in controller_flags():
+        assert "default" in f.help, f.flag
+    assert sum("(default: as --preset)" in f.help for f in controller_flags()) == 5
     for cmd in ("demo", "simulate", "step", "sets"):
         text = " ".join(_subparser(cmd).format_help().split())
         assert "--config" not in text or "default: none" in text, cmd
@@ -401,11 +401,12 @@ def test_one_spelling_per_option_across_commands() -> None:
     several = {dest: s for dest, s in spellings.items() if len(s) > 1}
     assert several == {}
     # A controller flag --some-name is the TOML key some_name.
-    from lbmpc.cli._common import _CONTROLLER_FLAGS, _LBMPC_ONLY_FLAGS, _SAFETY_FLAGS
+    from lbmpc.cli._common import controller_flags
     from lbmpc.quadrotor.config import controller_option_names
 
-    for flag, name, *_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS + _SAFETY_FLAGS:
-        assert flag == "--" + name.replace("_", "-") and name in controller_option_names("lbmpc")
+    for f in controller_flags():
+        assert f.flag == "--" + f.option.replace("_", "-")
+        assert f.option in controller_option_names("lbmpc")
 
 
 # ----------------------------------------------------------------------------- osqp
@@ -519,3 +520,58 @@ def test_quadrotor_numbers_match_the_code() -> None:
     assert f"| δ of eq. (23) | {DEFAULT_DELTA:.1f} " in doc
     for source in ("[ICRA]", "[Auto]", "[scripts]", "[inferred]", "[ours]"):
         assert source in doc
+
+
+# ----------------------------------------------------------------------------- one list of options
+
+
+def test_flags_toml_keys_and_factory_options_are_one_list() -> None:
+    """The controller flags, the TOML [controller] keys and make_quadrotor_controller's
+    options are all the fields of ControllerOptions: adding a field adds all three."""
+    from dataclasses import fields
+
+    from lbmpc.cli._common import controller_flags
+    from lbmpc.quadrotor.config import controller_option_names
+    from lbmpc.quadrotor.controllers import ControllerOptions
+
+    names = {f.name for f in fields(ControllerOptions)}
+    assert controller_option_names("lbmpc") == names == controller_option_names("linear")
+    flagged = {f.option for f in controller_flags()}
+    assert flagged == {n for n, _t, _d, spec in ControllerOptions.specs() if spec.flag}
+    assert names - flagged == {"learning", "solver_settings", "estimator_options"}  # TOML only
+    parser = _subparser("step")
+    for f in controller_flags():
+        assert any(f.flag in a.option_strings for a in parser._actions), f.flag
+
+
+def test_controller_options_name_the_bad_option() -> None:
+    from lbmpc.quadrotor.controllers import ControllerOptions, make_quadrotor_controller
+
+    with pytest.raises(ValueError, match="horizon must be an integer >= 1"):
+        ControllerOptions(horizon=0)
+    with pytest.raises(ValueError, match="tightening must be one of 'first_step', 'tube'"):
+        ControllerOptions(tightening="tubes")
+    with pytest.raises(TypeError, match="tilt_limit must be True, False or None"):
+        ControllerOptions(tilt_limit="yes")
+    with pytest.raises(ValueError, match="disturbance_scale must be finite and > 0"):
+        ControllerOptions(disturbance_scale=-1.0)
+    with pytest.raises(TypeError, match=r"unknown controller option.*horizn"):
+        make_quadrotor_controller("linear", horizn=3)
+
+
+def test_a_bad_toml_controller_value_names_its_key(tmp_path) -> None:
+    from lbmpc.quadrotor.config import ConfigError, load_experiment_config
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text('[controller.lbmpc]\ntightening = "tubes"\n')
+    with pytest.raises(ConfigError, match=r"\[controller\.lbmpc\] tightening: expected one of"):
+        load_experiment_config(cfg)
+
+
+def test_a_toml_value_out_of_range_names_its_table(tmp_path) -> None:
+    from lbmpc.quadrotor.config import ConfigError, load_experiment_config
+
+    cfg = tmp_path / "c.toml"
+    cfg.write_text("[controller]\nhorizon = 0\n")
+    with pytest.raises(ConfigError, match=r"\[controller\.lbmpc\]: horizon must be an integer >= 1"):
+        load_experiment_config(cfg)

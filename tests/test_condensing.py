@@ -167,7 +167,7 @@ def test_constraint_rows_match_the_trajectory() -> None:
         # Rows that μ moves: U μ equals G w up to the x̂-dependent offset in the bounds.
         bL, bU = qp.bounds(x_hat)
         r = qp.U @ mu
-        moving = qp._rows_qp
+        moving = qp.qp_rows
         np.testing.assert_allclose(rows.lo[moving] - direct[moving], bL - r, atol=1e-10)
         np.testing.assert_allclose(rows.hi[moving] - direct[moving], bU - r, atol=1e-10)
 

@@ -21,12 +21,12 @@ from lbmpc.simulation.closed_loop import step_manoeuvre
 def _full_path(build: Any, *args: object, **kw: object) -> LBMPCController:
     """``build(*args, **kw)`` with the compiled path switched off (the full QP, one solver)."""
     mp = pytest.MonkeyPatch()
-    mp.setattr(lb, "_decoupled_qp", lambda *a, **k: None)
+    mp.setattr(lb, "split_qp", lambda *a, **k: None)
     try:
         ctrl = build(*args, **kw)
     finally:
         mp.undo()
-    assert ctrl._dq is None and ctrl.qp_path == "full"
+    assert ctrl.qp_groups is None and ctrl.qp_path == "full"
     return ctrl
 
 
@@ -50,11 +50,11 @@ def _random_case(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.n
 def test_quadrotor_is_detected_as_three_axes() -> None:
     ctrl = make_quadrotor_controller("lbmpc")
     assert ctrl.decoupled and ctrl.qp_path == "per_group"
-    groups = ctrl._dq.groups
+    groups = ctrl.qp_groups.groups
     assert [tuple(g[0]) for g in groups] == [tuple(a) for a in quad.AXES]
     assert [tuple(g[1]) for g in groups] == [(i,) for i in quad.AXIS_INPUTS]
     assert [tuple(g[2]) for g in groups] == [(0,), (1,), (2,)]
-    assert ctrl._dq.n_var_a == quad.HORIZON + 1
+    assert ctrl.qp_groups.n_var_a == quad.HORIZON + 1
 
 
 def test_omega_rows_touch_one_axis_and_its_theta() -> None:
@@ -118,14 +118,15 @@ def test_split_solution_equals_the_full_qp(kind: str, preset: str) -> None:
                                        err_msg=f)
         assert ia.objective == pytest.approx(ib.objective, rel=1e-9, abs=1e-8)
         ra, rb = a.last_qp_result, b.last_qp_result
-        assert ra is not None and rb is not None and ra.y is not None and rb.y is not None
+        assert ra is not None and rb is not None and ra.dual_rows is not None and rb.dual_rows is not None
         np.testing.assert_allclose(ra.x, rb.x, atol=1e-8, rtol=0)
-        np.testing.assert_allclose(ra.y, rb.y, atol=1e-6 * max(1.0, np.abs(rb.y).max()))
+        np.testing.assert_allclose(ra.dual_rows, rb.dual_rows,
+                                   atol=1e-6 * max(1.0, np.abs(rb.dual_rows).max()))
         assert ra.objective == pytest.approx(rb.objective, rel=1e-9, abs=1e-8)
-        n_active += int(np.count_nonzero(np.abs(rb.y) > 1e-9) > 0)
+        n_active += int(np.count_nonzero(np.abs(rb.dual_rows) > 1e-9) > 0)
         # The full QP of the decoupled controller is kept up to date on demand.
         np.testing.assert_allclose(a.qp.hessian, b.qp.hessian, rtol=1e-12, atol=1e-9)
-        np.testing.assert_allclose(a._solver._W, b.qp.hessian, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(a.qp_solver.qp_data().W, b.qp.hessian, rtol=1e-12, atol=1e-9)
     assert n_active >= 5
 
 
@@ -161,7 +162,7 @@ def test_failures_of_one_axis_fall_back_as_before() -> None:
         def solve(self) -> tuple[np.ndarray, float, int, dict[str, object]]:
             return np.zeros(16), 0.0, -1, {"iterations": 1}
 
-    ctrl._solver._models[2] = Infeasible()
+    ctrl.qp_solver.models[2] = Infeasible()
     second = ctrl.solve_at(first.x_bar[1], sp, np.zeros(12))
     assert second.status is StepStatus.FALLBACK_SHIFTED
     assert second.qp_status == "infeasible"
@@ -209,7 +210,7 @@ def _two_axis_controller() -> LBMPCController:
 def test_a_general_block_diagonal_system_is_split_exactly() -> None:
     a = _two_axis_controller()
     assert a.decoupled
-    assert [tuple(g[0]) for g in a._dq.groups] == [(0, 1), (2, 3)]
+    assert [tuple(g[0]) for g in a.qp_groups.groups] == [(0, 1), (2, 3)]
     b = _full_path(_two_axis_controller)
     rng = np.random.default_rng(11)
     for _ in range(20):
@@ -268,10 +269,10 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
         return LBMPCController(params, ekf, oracle)
 
     a = build()
-    assert a._dq is not None and a._dq.G == 1 and not a.decoupled
+    assert a.qp_groups is not None and a.qp_groups.G == 1 and not a.decoupled
     assert a.qp_path == "one_group"
     # A large one-group QP stays with the full QP (faster there, lbmpc.ONE_GROUP_MAX_VARIABLES).
-    assert build(horizon=lb.ONE_GROUP_MAX_VARIABLES)._dq is None
+    assert build(horizon=lb.ONE_GROUP_MAX_VARIABLES).qp_groups is None
     b = _full_path(build)
     rng = np.random.default_rng(12)
     for _ in range(20):
@@ -305,7 +306,7 @@ def test_an_axis_whose_learned_model_did_not_move_is_not_refreshed() -> None:
     rng = np.random.default_rng(5)
     F, H, z = o.matrices(rng.uniform(o.beta_min, o.beta_max))
     ABk0 = np.concatenate((md.A + F, md.B + H, (md.k + z)[:, None]), axis=1)
-    dq = make_quadrotor_controller("lbmpc")._dq
+    dq = make_quadrotor_controller("lbmpc").qp_groups
     dq.set_learned_block(ABk0)
     v0 = np.array(dq.hessian_versions)
     ABk1 = ABk0.copy()
@@ -314,7 +315,7 @@ def test_an_axis_whose_learned_model_did_not_move_is_not_refreshed() -> None:
     assert (np.array(dq.hessian_versions) - v0).tolist() == [1, 0, 0]
     dq.set_learned_block(ABk1)  # the same model again: nothing to do
     assert (np.array(dq.hessian_versions) - v0).tolist() == [1, 0, 0]
-    fresh = make_quadrotor_controller("lbmpc")._dq
+    fresh = make_quadrotor_controller("lbmpc").qp_groups
     fresh.set_learned_block(ABk1)
     np.testing.assert_array_equal(dq.hessians, fresh.hessians)
     x_hat, _beta, sp = _random_case(rng)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from lbmpc.mpc.condensing import CondensedLBMPC
 from lbmpc.quadrotor.controllers import make_quadrotor_controller
 from lbmpc.solvers import make_solver
 
@@ -12,14 +13,19 @@ from lbmpc.solvers import make_solver
 def test_structured_learned_maps_match_the_generic_recursion(N: int) -> None:
     c = make_quadrotor_controller("lbmpc", horizon=N)
     qp, md = c.qp, c.params.model
-    assert qp._toeplitz
+    assert qp.structured
+    # The reference: the same QP on the generic block recursion.
+    ref = CondensedLBMPC(qp.nominal, qp.Q, qp.R, qp.P, qp.n_theta, qp.theta_weight,
+                         qp.constraints, structured=False)
+    assert not ref.structured
     rng = np.random.default_rng(N)
     F, H, z = c.oracle.matrices(rng.uniform(c.oracle.beta_min, c.oracle.beta_max))
     qp.set_learned_model(md.A + F, md.B + H, md.k + z)
-    fast = [np.array(a) for a in (*qp.learned_maps(), qp.W1, qp.hessian, qp._Vx, qp._v0)]
-    qp._toeplitz = False
-    qp.set_learned_model(md.A + F, md.B + H, md.k + z)
-    for a, b in zip(fast, (*qp.learned_maps(), qp.W1, qp.hessian, qp._Vx, qp._v0), strict=True):
+    fast = [np.array(a) for a in (*qp.learned_maps(), qp.W1, qp.hessian, qp.target_maps().Vx,
+                                  qp.target_maps().v0)]
+    ref.set_learned_model(md.A + F, md.B + H, md.k + z)
+    for a, b in zip(fast, (*ref.learned_maps(), ref.W1, ref.hessian, ref.target_maps().Vx,
+                           ref.target_maps().v0), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * max(1.0, np.abs(b).max()))
 
 
@@ -31,23 +37,22 @@ def test_daqp_least_distance_path_matches_daqp_on_the_qp() -> None:
     v, U = rng.normal(size=n), rng.normal(size=(m, n))
     bL, bU = -rng.uniform(0.1, 1, m), rng.uniform(0.1, 1, m)
     s = make_solver("daqp", W=W, v=v, U=U, b_L=bL, b_U=bU)
-    raw = make_solver("daqp", W=W, v=v, U=U, b_L=bL, b_U=bU, eps_prox=0.0)
-    raw._ldp_ok = False  # reference: DAQP factors W itself
-    raw._R = None
-    raw._model.setup(raw._W, raw._v, raw._U, raw._bupper, raw._blower)
-    assert s._R is not None
+    # Reference: DAQP factors W itself.
+    raw = make_solver("daqp", W=W, v=v, U=U, b_L=bL, b_U=bU, eps_prox=0.0, least_distance=False)
+    assert not raw.least_distance
+    assert s.least_distance
     for _ in range(5):
         W2 = W + 0.1 * np.diag(rng.uniform(size=n))
         v2 = rng.normal(size=n)
-        s._update_fast(W=W2, v=v2, b_L=bL, b_U=bU)
+        s.update_unchecked(W=W2, v=v2, b_L=bL, b_U=bU)
         raw.update(W=W2, v=v2, b_L=bL, b_U=bU)
         a, b = s.solve(), raw.solve()
         assert a.status == b.status
         np.testing.assert_allclose(a.x, b.x, atol=1e-9)
-        np.testing.assert_allclose(a.y, b.y, atol=1e-9)
+        np.testing.assert_allclose(a.dual_rows, b.dual_rows, atol=1e-9)
 
 
-def test_update_fast_equals_update() -> None:
+def test_update_unchecked_equals_update() -> None:
     rng = np.random.default_rng(4)
     n, m = 6, 9
     G = rng.normal(size=(n, n))
@@ -58,6 +63,6 @@ def test_update_fast_equals_update() -> None:
         a, b = make_solver(name, **d), make_solver(name, **d)
         v2 = rng.normal(size=n)
         a.update(W=2 * W, v=v2, b_L=-2 * np.ones(m), b_U=np.full(m, 0.5))
-        b._update_fast(W=2 * W, v=v2, b_L=-2 * np.ones(m), b_U=np.full(m, 0.5))
+        b.update_unchecked(W=2 * W, v=v2, b_L=-2 * np.ones(m), b_U=np.full(m, 0.5))
         ra, rb = a.solve(), b.solve()
         np.testing.assert_allclose(ra.x, rb.x, atol=1e-6)

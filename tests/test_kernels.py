@@ -17,8 +17,11 @@ from lbmpc.mpc.decoupled import DecoupledQP
 from lbmpc.quadrotor.learning import quadrotor_oracle
 
 
-def _two_group_qp(N: int, seed: int = 0):
-    """Two independent groups: 3 states / 2 inputs and 2 states / 2 inputs (padded)."""
+def _two_group_qp(N: int, seed: int = 0, crossed: bool = False):
+    """Two independent groups: 3 states / 2 inputs and 2 states / 2 inputs (padded).
+
+    ``crossed``: the lower bound of group 0's first QP row (state 1 at x̄_1) above its
+    upper bound."""
     rng = np.random.default_rng(seed)
     blocks = []
     for n_a in (3, 2):
@@ -34,7 +37,10 @@ def _two_group_qp(N: int, seed: int = 0):
     nom = nominal_prediction(A, B, k, Kf, N)
     cb = ConstraintBuilder(5, 4, 2, N)
     for i in range(1, N + 1):
-        cb.state(i, np.eye(5), -np.full(5, 3.0), np.full(5, 3.0), "X")
+        lo = -np.full(5, 3.0)
+        if crossed and i == 1:
+            lo[1] = 3.0 + 1.0
+        cb.state(i, np.eye(5), lo, np.full(5, 3.0), "X")
     for j in range(N):
         cb.input(j, np.eye(4), -np.ones(4), np.ones(4), "U")
     qp = CondensedLBMPC(nom, Q, R, P, 2, 1e-3, cb.build())
@@ -61,7 +67,7 @@ def test_per_group_hessian_cost_and_bounds_equal_the_full_qp(N: int) -> None:
         qp.set_learned_model(A_l, B_l, k_l)
         dq.set_learned_model(A_l, B_l, k_l)
         for a in range(dq.G):
-            idx = dq._mu_idx[a]
+            idx = dq.mu_index[a]
             np.testing.assert_allclose(dq.hessians[a], qp.hessian[np.ix_(idx, idx)],
                                        rtol=1e-11, atol=1e-11)
         x_hat, x_s = rng.standard_normal(5), rng.standard_normal(5)
@@ -74,14 +80,13 @@ def test_per_group_hessian_cost_and_bounds_equal_the_full_qp(N: int) -> None:
         assert bool(flags & K.STAGE_FIXED_VIOLATED) == (not qp.fixed_rows_ok(x_hat, 1e-9))
         bL, bU = qp.bounds(x_hat)
         for a, rows in enumerate(dq.rows):
-            np.testing.assert_allclose(v[a], v_full[dq._mu_idx[a]], rtol=1e-11, atol=1e-11)
+            np.testing.assert_allclose(v[a], v_full[dq.mu_index[a]], rtol=1e-11, atol=1e-11)
             np.testing.assert_allclose(lo[a, : rows.size], bL[rows], rtol=0, atol=1e-14)
             np.testing.assert_allclose(hi[a, : rows.size], bU[rows], rtol=0, atol=1e-14)
 
 
 def test_stage_flags_crossed_bounds_and_violated_fixed_rows() -> None:
-    qp, dq, *_ = _two_group_qp(3)
-    dq._lo_b[0, 0] = dq._hi_b[0, 0] + 1.0  # a crossed pair
+    qp, dq, *_ = _two_group_qp(3, crossed=True)  # a crossed pair: group 0's first row
     v = np.zeros((dq.G, dq.n_var_a))
     lo, hi = np.zeros((dq.G, dq.r_max)), np.zeros((dq.G, dq.r_max))
     x = np.zeros(5)
@@ -89,7 +94,7 @@ def test_stage_flags_crossed_bounds_and_violated_fixed_rows() -> None:
     assert flags & K.STAGE_CROSSED and lo[0, 0] == hi[0, 0]
     # x̄_1 = A x̂ + B K x̂ + ... beyond X for a huge x̂: the rows μ cannot move are violated.
     far = np.full(5, 50.0)
-    assert qp._rows_fixed.size > 0
+    assert qp.fixed_rows.size > 0
     assert dq.stage(far, x, np.zeros(4), np.zeros(2), v, lo, hi, 1e-9) & K.STAGE_FIXED_VIOLATED
     assert not qp.fixed_rows_ok(far, 1e-9)
 
@@ -145,16 +150,15 @@ def test_learned_block_equals_the_oracle_and_detects_no_change() -> None:
     beta = rng.uniform(o.beta_min, o.beta_max)
     ABk0 = rng.standard_normal((10, 14))
     used, block, ABk = np.full(12, np.nan), np.empty((10, 14)), np.empty((10, 14))
-    assert K.learned_block(beta, used, ABk0, o._param, o._row, o._col, o._scale, block, ABk) == 2
+    assert K.learned_block(beta, used, ABk0, *o.coordinates, block, ABk) == 2
     F, H, z = o.matrices(beta)
     np.testing.assert_allclose(block, np.concatenate([F, H, z[:, None]], axis=1), atol=1e-15)
     np.testing.assert_allclose(ABk, ABk0 + block, atol=0)
     np.testing.assert_array_equal(used, beta)
     block[:] = -1.0
-    assert K.learned_block(beta, used, ABk0, o._param, o._row, o._col, o._scale, block, ABk) == 0
+    assert K.learned_block(beta, used, ABk0, *o.coordinates, block, ABk) == 0
     assert np.all(block == -1.0)  # unchanged β: nothing written
-    assert K.learned_block(np.zeros(12), used, ABk0, o._param, o._row, o._col, o._scale, block,
-                           ABk) == 1
+    assert K.learned_block(np.zeros(12), used, ABk0, *o.coordinates, block, ABk) == 1
     np.testing.assert_array_equal(ABk, ABk0)
 
 

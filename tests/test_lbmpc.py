@@ -102,8 +102,8 @@ def test_condensed_optimum_equals_uncondensed_cvxpy_reference() -> None:
         np.testing.assert_allclose(info.c, c_ref, atol=2e-4)
         np.testing.assert_allclose(info.theta, th_ref, atol=2e-3)
         res = ctrl.last_qp_result
-        assert res is not None and res.y is not None
-        n_active += int(np.count_nonzero(np.abs(res.y) > 1e-9) > 0)
+        assert res is not None and res.dual_rows is not None
+        n_active += int(np.count_nonzero(np.abs(res.dual_rows) > 1e-9) > 0)
     assert n_active >= 5  # the cases exercise active constraints, not only LQR
 
 
@@ -177,15 +177,15 @@ def test_safe_preset_optimum_equals_an_independent_reference() -> None:
         np.testing.assert_allclose(info.u, u_ref, atol=2e-4)
         np.testing.assert_allclose(info.disturbance, d)
         res = ctrl.last_qp_result
-        assert res is not None and res.y is not None
-        n_active += int(np.count_nonzero(np.abs(res.y) > 1e-9) > 0)
+        assert res is not None and res.dual_rows is not None
+        n_active += int(np.count_nonzero(np.abs(res.dual_rows) > 1e-9) > 0)
     assert n_active >= 4
 
 
 def _kkt_residuals(ctrl: LBMPCController, info) -> tuple[float, float, float]:
     qp = ctrl.qp
     res = ctrl.last_qp_result
-    mu, y = np.asarray(res.x), np.asarray(res.y)
+    mu, y = np.asarray(res.x), np.asarray(res.dual_rows)
     v1 = qp.lsq_target(info.x_hat, info.x_s, info.u_s, info.setpoint)
     v = -2.0 * qp.W1.T @ v1
     bL, bU = qp.bounds(info.x_hat)
@@ -223,7 +223,7 @@ def test_linear_mpc_with_inactive_constraints_is_lqr() -> None:
         x = st.x_s(sp) + 0.02 * rng.standard_normal(10)
         info = ctrl.solve_at(x, sp, np.zeros(12))
         assert info.status is StepStatus.OPTIMAL
-        np.testing.assert_array_equal(ctrl.last_qp_result.y, 0.0)  # nothing active
+        np.testing.assert_array_equal(ctrl.last_qp_result.dual_rows, 0.0)  # nothing active
         np.testing.assert_allclose(info.u, st.u_s(sp) + K @ (x - st.x_s(sp)), atol=1e-8)
         np.testing.assert_allclose(info.theta, sp, atol=1e-10)
         np.testing.assert_array_equal(info.F, 0.0)
@@ -415,7 +415,7 @@ def test_failed_solver_falls_back_to_the_shifted_plan() -> None:
     def fail() -> QPResult:
         return QPResult(QPStatus.MAX_ITER, None, float("nan"), 1000, 0.0, "daqp")
 
-    ctrl._solver.solve = fail  # type: ignore[method-assign]
+    ctrl.qp_solver.solve = fail  # type: ignore[method-assign]
     # From the predicted x̄_1 the shifted plan is the old plan one step on.
     second = ctrl.solve_at(first.x_bar[1], sp, np.zeros(12))
     assert second.status is StepStatus.FALLBACK_SHIFTED and second.qp_status == "max_iter"
@@ -425,7 +425,7 @@ def test_failed_solver_falls_back_to_the_shifted_plan() -> None:
     def boom() -> QPResult:
         raise RuntimeError("backend crashed")
 
-    ctrl._solver.solve = boom  # type: ignore[method-assign]
+    ctrl.qp_solver.solve = boom  # type: ignore[method-assign]
     third = ctrl.solve_at(second.x_bar[1], sp, np.zeros(12))
     assert third.status is StepStatus.FALLBACK_SHIFTED and "backend crashed" in third.message
     # A state far from the plan: the shifted plan is rejected, feedback takes over.
@@ -673,10 +673,13 @@ class _BadBetaEKF(DualEKF):
 @pytest.mark.parametrize("bad", ["long", "short", "nan", "raise"])
 def test_a_bad_beta_keeps_the_last_one_used(bad: str) -> None:
     base = quad.make_controller("lbmpc", preset="paper")
-    e = base.estimator
-    est = _BadBetaEKF(e._model, e._oracle, e._K, e._tuning)
+    from lbmpc.quadrotor.learning import quadrotor_ekf_tuning
+
+    o = base.estimator.oracle
+    est = _BadBetaEKF(quad.nominal_model(), o, quad.observer_gain_quadrotor(),
+                      quadrotor_ekf_tuning(o))
     ctrl = LBMPCController(base.params, est, base.oracle)
-    assert ctrl._trusted_beta
+    assert ctrl.compiled_oracle
     y0 = quad.nominal_model().C @ np.r_[0, 0, 0, 0, 0, 0, 0, 0, 1.0, 0]
     ctrl.reset(y0)
     for _ in range(3):

@@ -20,6 +20,12 @@ def test_readme_example_learns_the_unmodelled_force(capsys):
     traj, ctrl = namespace["traj"], namespace["ctrl"]
     # Offset-free: the learned z cancels the unmodelled 0.01 m/s per step.
     assert abs(traj.x_true[-1, 0] - 1.0) < 5e-3  # type: ignore[attr-defined]
-    assert abs(ctrl.beta[1] - 0.01) < 1e-3  # type: ignore[attr-defined]
+    assert abs(ctrl.beta[0] - 0.01) < 1e-3  # type: ignore[attr-defined]
     assert np.all(traj.info["status"] == "optimal")  # type: ignore[attr-defined]
-    assert "final position" in capsys.readouterr().out
+
+
+def test_readme_example_is_the_example_file():
+    """The README shows examples/own_system.py (run by tests/test_examples.py) as it is."""
+    example = (README.parent / "examples" / "own_system.py").read_text()
+    (block,) = _python_blocks()
+    assert block.strip() in example

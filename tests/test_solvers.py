@@ -45,7 +45,7 @@ def random_qp(seed: int, n: int = 12, m: int = 30, bounds: bool = True) -> dict:
 
 def kkt_residuals(d: dict, r: QPResult) -> dict[str, float]:
     """Stationarity, primal feasibility, dual sign and complementarity residuals."""
-    x, y = r.x, r.y
+    x, y = r.x, r.dual_rows
     assert x is not None and y is not None
     Ux = d["U"] @ x
     grad = d["W"] @ x + d["v"] + d["U"].T @ y
@@ -60,9 +60,9 @@ def kkt_residuals(d: dict, r: QPResult) -> dict[str, float]:
         np.max(y_lo * np.where(np.isfinite(lo), Ux - lo, 0.0), initial=0.0),
     )
     if "lb" in d:
-        assert r.z is not None
-        grad = grad + r.z
-        z_hi, z_lo = np.maximum(r.z, 0.0), np.maximum(-r.z, 0.0)
+        assert r.dual_bounds is not None
+        grad = grad + r.dual_bounds
+        z_hi, z_lo = np.maximum(r.dual_bounds, 0.0), np.maximum(-r.dual_bounds, 0.0)
         primal = max(primal, np.max(x - d["ub"]), np.max(d["lb"] - x))
         dual = max(dual, np.max(z_lo[~np.isfinite(d["lb"])], initial=0.0))
         comp = max(
@@ -94,7 +94,7 @@ def test_kkt_residuals(name: str, seed: int) -> None:
     assert x is not None
     assert r.objective == pytest.approx(0.5 * x @ d["W"] @ x + d["v"] @ x, rel=1e-12)
     # Some constraints must actually be active for this to be a real test.
-    assert np.count_nonzero(np.abs(r.y) > 1e-6) >= 2  # type: ignore[arg-type]
+    assert np.count_nonzero(np.abs(r.dual_rows) > 1e-6) >= 2  # type: ignore[arg-type]
 
 
 @pytest.mark.parametrize("seed", [3, 4])

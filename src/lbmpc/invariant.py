@@ -199,6 +199,13 @@ def tighten_by_disturbance(X: Polytope, D: ConvexSet) -> Polytope:
     ------
     EmptySetError
         If ``X`` is empty, or ``X ⊖ D`` is.
+
+    Examples
+    --------
+    >>> X = Polytope.from_bounds([-1.0, -1.0], [1.0, 1.0])
+    >>> P = tighten_by_disturbance(X, Box.symmetric([0.1, 0.2]))
+    >>> P.bounding_box().upper
+    array([0.9, 0.8])
     """
     _check_set(D, X.dim, "D")
     _require_nonempty(X, "X")
@@ -295,6 +302,20 @@ def outer_approximation(
     -------
     Polytope
         In ``R^{n + nθ}``, rows in the block order of :func:`eq11_blocks`.
+
+    Examples
+    --------
+    An integrator ``x⁺ = x + u`` with ``|x| ≤ 1``, ``|u| ≤ 0.5``, ``|d| ≤ 0.1``, and θ the
+    set point:
+
+    >>> from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
+    >>> model = LinearAffineModel([[1.0]], [[1.0]], [[1.0]])
+    >>> K_bar, _ = dlqr_paper(model.A, model.B, [[1.0]], [[1.0]])
+    >>> X, U = Polytope.from_bounds([-1.0], [1.0]), Polytope.from_bounds([-0.5], [0.5])
+    >>> D = Box([-0.1], [0.1])
+    >>> omega = outer_approximation(model, K_bar, X, U, D, steady_state_parametrization(model, [0]))
+    >>> omega.dim, omega.contains([0.0, 0.5]), omega.contains([0.0, 1.0])
+    (2, True, False)
     """
     blocks = eq11_blocks(model, K_bar, X, U, D, steady)
     P = Polytope(np.vstack([b.F for b in blocks]), np.concatenate([b.h for b in blocks]))
@@ -623,6 +644,20 @@ def maximal_invariant_set(
     Returns
     -------
     InvariantSetResult
+
+    Examples
+    --------
+    The integrator of :func:`outer_approximation`, whose Ω on ``(x, θ)`` is finitely
+    determined:
+
+    >>> from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
+    >>> model = LinearAffineModel([[1.0]], [[1.0]], [[1.0]])
+    >>> K_bar, _ = dlqr_paper(model.A, model.B, [[1.0]], [[1.0]])
+    >>> X, U = Polytope.from_bounds([-1.0], [1.0]), Polytope.from_bounds([-0.5], [0.5])
+    >>> res = maximal_invariant_set(model, K_bar, X, U, Box([-0.1], [0.1]),
+    ...                             steady_state_parametrization(model, [0]))
+    >>> res.status, res.converged, res.polytope.contains([0.5, 0.5])
+    (<InvariantSetStatus.CONVERGED: 'converged'>, True, True)
     """
     t0 = time.perf_counter()
     dyn = augmented_dynamics(model, K_bar, steady)

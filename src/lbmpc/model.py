@@ -288,6 +288,17 @@ def zoh_discretize(
     -------
     Ad, Bd, kd : numpy.ndarray
         Discrete-time matrices.
+
+    Examples
+    --------
+    A double integrator under gravity, sampled at 10 Hz:
+
+    >>> Ad, Bd, kd = zoh_discretize([[0.0, 1.0], [0.0, 0.0]], [[0.0], [1.0]], [0.0, -9.81], 0.1)
+    >>> Ad
+    array([[1. , 0.1],
+           [0. , 1. ]])
+    >>> Bd.ravel(), kd
+    (array([0.005, 0.1  ]), array([-0.04905, -0.981  ]))
     """
     Ac = as_square(A, "A")
     n = Ac.shape[0]
@@ -322,6 +333,13 @@ class SteadyState:
     x0 : ndarray, shape (n,)
     u0 : ndarray, shape (m,)
     y0 : ndarray, shape (p,)
+
+    Examples
+    --------
+    >>> m = LinearAffineModel([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], [[1.0, 0.0]])
+    >>> ss = steady_state_parametrization(m, theta_outputs=[0])  # θ: the position
+    >>> ss.n_theta, ss.x_s([2.0]), ss.u_s([2.0]), ss.y_s([2.0])
+    (1, array([2., 0.]), array([0.]), array([2.]))
     """
 
     Lambda: FloatArray
@@ -387,6 +405,18 @@ def steady_state_parametrization(
     SteadyStateError
         If (6) has no solution (``-k`` is not in the range of the matrix), or the
         requested ``theta_outputs`` cannot parametrise the solutions.
+
+    Examples
+    --------
+    A falling mass held by its input: every steady state has the input that cancels
+    gravity, and θ picks the position.
+
+    >>> m = LinearAffineModel([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], [[1.0, 0.0]],
+    ...                       k=[-0.04905, -0.981])  # zoh_discretize's example
+    >>> ss = steady_state_parametrization(m, theta_outputs=[0])
+    >>> ss.x_s([1.5]), ss.u_s([1.5]).round(6)
+    (array([1.5, 0. ]), array([9.81]))
+
     """
     n, m, p = model.n_states, model.n_inputs, model.n_outputs
     M = np.zeros((n + p, n + m + p))

@@ -60,7 +60,21 @@ STATUSES = ("running", "complete", "incomplete", "interrupted", "failed")
 
 
 class IncompleteOutputError(ValueError):
-    """A file or folder the manifest does not vouch for (truncated, stale or unfinished)."""
+    """A file or folder the manifest does not vouch for (truncated, stale or unfinished).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> folder = OutputFolder.create(pathlib.Path(tmp.name) / "run", command="lbmpc example")
+    >>> _ = folder.write_text("a.txt", "a\\n")  # the run has not finished
+    >>> try:
+    ...     check_file(folder.path / "a.txt")
+    ... except IncompleteOutputError as exc:
+    ...     print(type(exc).__name__, "-", str(exc).split(": ", 1)[1])
+    IncompleteOutputError - its folder is running; the files in it may be missing, stale or truncated
+    >>> tmp.cleanup()
+    """
 
 
 # ----------------------------------------------------------------------------- provenance
@@ -95,6 +109,12 @@ def provenance(command: str | None = None) -> dict[str, Any]:
     dict
         ``lbmpc_version``, ``git_commit`` (None outside a checkout), ``python``, ``date``,
         ``command``.
+
+    Examples
+    --------
+    >>> p = provenance("lbmpc demo")
+    >>> sorted(p), p["command"]
+    (['command', 'date', 'git_commit', 'lbmpc_version', 'python'], 'lbmpc demo')
     """
     from lbmpc import __version__
 
@@ -126,6 +146,23 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[IO
         Text or binary.
     **kwargs
         Passed to :func:`open` (``newline``, ``encoding``).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> path = pathlib.Path(tmp.name) / "data.txt"
+    >>> with atomic_open(path) as fh:
+    ...     _ = fh.write("old\\n")
+    >>> try:
+    ...     with atomic_open(path) as fh:
+    ...         _ = fh.write("half a fil")
+    ...         raise KeyboardInterrupt  # Ctrl-C while writing
+    ... except KeyboardInterrupt:
+    ...     pass
+    >>> path.read_text(), sorted(p.name for p in path.parent.iterdir())  # the old file, alone
+    ('old\\n', ['data.txt'])
+    >>> tmp.cleanup()
     """
     if mode not in ("w", "wb"):
         raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
@@ -145,7 +182,18 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[IO
 
 
 def atomic_write(path: str | Path, data: str | bytes) -> Path:
-    """Write ``data`` (text or bytes) to ``path`` atomically; return the path."""
+    """Write ``data`` (text or bytes) to ``path`` atomically; return the path.
+
+    The folders on the way are created.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> atomic_write(pathlib.Path(tmp.name) / "sub" / "a.bin", b"\\x00\\x01").read_bytes()
+    b'\\x00\\x01'
+    >>> tmp.cleanup()
+    """
     p = Path(path)
     if isinstance(data, bytes):
         with atomic_open(p, "wb") as fh:
@@ -157,7 +205,25 @@ def atomic_write(path: str | Path, data: str | bytes) -> Path:
 
 
 def json_text(data: Any) -> str:
-    """Indented JSON with NaN and infinities written as null (JSON has neither)."""
+    """Indented JSON with NaN and infinities written as null (JSON has neither).
+
+    NumPy scalars and arrays are written as numbers and lists; other objects as their
+    ``str``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> print(json_text({"x": np.array([1.0, np.nan]), "n": np.int64(3), "inf": float("inf")}))
+    {
+      "x": [
+        1.0,
+        null
+      ],
+      "n": 3,
+      "inf": null
+    }
+    <BLANKLINE>
+    """
 
     def clean(v: Any) -> Any:
         if isinstance(v, float) and (v != v or v in (float("inf"), float("-inf"))):
@@ -216,6 +282,17 @@ class Manifest:
     data : dict
         Its content: ``status``, ``command``, ``options``, ``config``, ``provenance``,
         ``files`` (name → ``{"bytes", "rows", "sha256", ...}``), ``reason``.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> with OutputFolder.create(pathlib.Path(tmp.name) / "run", command="lbmpc example") as out:
+    ...     _ = out.write_text("a.csv", "t\\n0\\n", rows=1)
+    >>> man = read_manifest(out.path)
+    >>> man.status, man.data["command"], man.files["a.csv"]["rows"]
+    ('complete', 'lbmpc example', 1)
+    >>> tmp.cleanup()
     """
 
     path: Path
@@ -239,6 +316,18 @@ def read_manifest(folder: str | Path) -> Manifest | None:
     ------
     IncompleteOutputError
         If the manifest exists but is not valid JSON.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> read_manifest(tmp.name) is None  # not an output folder
+    True
+    >>> OutputFolder.create(pathlib.Path(tmp.name) / "run", command="lbmpc example").finish("failed", "why")
+    >>> man = read_manifest(pathlib.Path(tmp.name) / "run")
+    >>> man.status, man.data["reason"]
+    ('failed', 'why')
+    >>> tmp.cleanup()
     """
     p = Path(folder) / MANIFEST_NAME
     if not p.is_file():
@@ -254,7 +343,24 @@ def read_manifest(folder: str | Path) -> Manifest | None:
 
 def find_manifest(path: str | Path) -> tuple[Manifest, Path] | None:
     """The manifest of the run that holds the file ``path`` and the run's folder: the
-    nearest ``manifest.json`` in its folder or above (a run may have sub-folders)."""
+    nearest ``manifest.json`` in its folder or above (a run may have sub-folders).
+
+    Returns
+    -------
+    (Manifest, Path) or None
+        None when no folder above ``path`` has a manifest.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> with OutputFolder.create(pathlib.Path(tmp.name) / "run", command="lbmpc example") as out:
+    ...     _ = out.write_text("figures/a.svg", "<svg/>")
+    >>> man, root = find_manifest(out.path / "figures" / "a.svg")
+    >>> root == out.path.resolve(), sorted(man.files)
+    (True, ['figures/a.svg'])
+    >>> tmp.cleanup()
+    """
     p = Path(path).resolve()
     for folder in p.parents:
         man = read_manifest(folder)
@@ -274,6 +380,21 @@ def check_file(path: str | Path, *, rows: int | None = None) -> Manifest:
     IncompleteOutputError
         If there is no manifest, the folder is not complete, the file is not listed, or
         its size, checksum or row count differ (a truncated or replaced file).
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> with OutputFolder.create(pathlib.Path(tmp.name) / "run", command="lbmpc example") as out:
+    ...     path = out.write_text("a.csv", "t\\n0\\n1\\n", rows=2)
+    >>> check_file(path, rows=2).status
+    'complete'
+    >>> _ = path.write_text("t\\n0\\n")  # truncated after the run
+    >>> check_file(path)
+    Traceback (most recent call last):
+    ...
+    lbmpc.outputs.IncompleteOutputError: ...: 4 bytes, the manifest recorded 6 with another checksum; ...
+    >>> tmp.cleanup()
     """
     p = Path(path)
     found = find_manifest(p)
@@ -316,6 +437,19 @@ def check_output_dir(path: str | Path, *, overwrite: bool = False, option: str =
         If the folder cannot be written.
     FileExistsError
         If it holds files and ``overwrite`` is false, or holds files but no manifest.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> tmp = tempfile.TemporaryDirectory()
+    >>> check_output_dir(pathlib.Path(tmp.name) / "new").name  # need not exist yet
+    'new'
+    >>> _ = (pathlib.Path(tmp.name) / "notes.txt").write_text("mine")
+    >>> check_output_dir(tmp.name, overwrite=True)  # not an lbmpc folder: not cleared
+    Traceback (most recent call last):
+    ...
+    FileExistsError: --out ... holds files but no manifest.json: it is not an lbmpc results folder, ...
+    >>> tmp.cleanup()
     """
     p = Path(path)
     if p.exists() and not p.is_dir():

@@ -252,6 +252,16 @@ class Box:
     ----------
     lower, upper : array_like, shape (n,)
         Finite bounds with ``lower ≤ upper``.
+
+    Examples
+    --------
+    >>> B = Box([-1.0, 0.0], [1.0, 2.0])
+    >>> B.center, B.half_widths
+    (array([0., 1.]), array([1., 1.]))
+    >>> B.contains([0.5, 1.5]), B.support([1.0, 1.0])  # h_B(d) = max over B of d'x
+    (True, 3.0)
+    >>> B.to_polytope().n_rows
+    4
     """
 
     lower: FloatArray
@@ -336,6 +346,16 @@ class Zonotope:
     ----------
     center : array_like, shape (n,)
     generators : array_like, shape (n, g)
+
+    Examples
+    --------
+    >>> Z = Zonotope([0.0, 0.0], [[1.0, 0.5], [0.0, 0.5]])  # a parallelogram
+    >>> Z.support([[1.0, 0.0], [0.0, 1.0]])
+    array([1.5, 0.5])
+    >>> Z.contains([1.2, 0.4]), Z.contains([0.0, 0.6])
+    (True, False)
+    >>> Z.to_polytope().n_rows
+    4
     """
 
     center: FloatArray
@@ -433,6 +453,19 @@ class Polytope:
     -----
     The arrays are copied and made read-only. The representation is kept as given
     (no normalisation); :meth:`remove_redundant` returns a minimal, row-normalised one.
+
+    Examples
+    --------
+    The triangle ``x1 + x2 ≤ 1, x1 ≥ 0, x2 ≥ 0``:
+
+    >>> T = Polytope([[1.0, 1.0], [-1.0, 0.0], [0.0, -1.0]], [1.0, 0.0, 0.0])
+    >>> T.contains([0.25, 0.25]), T.contains([1.0, 1.0])
+    (True, False)
+    >>> T.support([1.0, 2.0]), T.is_bounded()
+    (2.0, True)
+    >>> Polytope.from_bounds([0.0, 0.0], [2.0, 1.0]).intersect(T).n_rows
+    7
+
     """
 
     F: FloatArray

@@ -15,9 +15,14 @@ the constant ``‖v₁‖²``. Note the paper writes (29) without the ½; this m
 the ½ convention throughout (``W₂ = W/2``).
 
 Multipliers follow one sign convention for every backend (the one of DAQP and
-OSQP): with ``y`` for the rows of ``U`` and ``z`` for the simple bounds,
+OSQP): with ``y`` (:attr:`QPResult.dual_rows`) for the rows of ``U`` and ``z``
+(:attr:`QPResult.dual_bounds`) for the simple bounds,
 
     W μ + v + U'y + z = 0,   y_i > 0 only if row i is at b_U, y_i < 0 only at b_L.
+
+(qpsolvers names its duals differently: its ``y`` is for equality rows, ``z`` for
+inequality rows and ``z_box`` for the bounds; the rows of ``U`` here are two-sided and
+hold both, hence the explicit names.)
 
 The MPC loop uses a persistent :class:`QPSolver` (osqp-python pattern): construct
 once with the problem data (which fixes the dimensions), then per control period
@@ -33,11 +38,12 @@ import io
 import os
 import sys
 import time
+import warnings
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import numpy as np
 import scipy.linalg as sla
@@ -48,6 +54,8 @@ from lbmpc._validation import FloatArray, as_matrix, as_vector
 __all__ = [
     "DEFAULT_SOLVER",
     "SOLVERS",
+    "SUCCESS_STATUSES",
+    "QPData",
     "QPResult",
     "QPSolver",
     "QPStatus",
@@ -79,7 +87,9 @@ class QPStatus(Enum):
     NUMERICAL_ERROR = "numerical_error"
 
 
-_SUCCESS = frozenset({QPStatus.OPTIMAL, QPStatus.OPTIMAL_INACCURATE})
+#: The statuses whose point is usable (:attr:`QPResult.success`).
+SUCCESS_STATUSES: frozenset[QPStatus] = frozenset({QPStatus.OPTIMAL, QPStatus.OPTIMAL_INACCURATE})
+_SUCCESS = SUCCESS_STATUSES
 
 
 def _readonly(arr: FloatArray | None) -> FloatArray | None:
@@ -113,10 +123,20 @@ class QPResult:
         Wall-clock seconds measured around the backend call only.
     solver : str
         Registry name of the backend.
-    y : ndarray or None
-        Multipliers of the rows of ``U`` (sign convention in the module docstring).
-    z : ndarray or None
-        Multipliers of the simple bounds (None if the problem has none).
+    dual_rows : ndarray or None
+        Multipliers of the (two-sided) rows ``b_L ≤ Uμ ≤ b_U``, one per row of ``U``:
+        > 0 at the upper side, < 0 at the lower side (sign convention in the module
+        docstring). Called ``y`` before; note that qpsolvers' ``y`` means the duals of
+        equality rows, its ``z`` those of inequality rows.
+    dual_bounds : ndarray or None
+        Multipliers of the simple bounds ``lb ≤ μ ≤ ub`` (None if the problem has none;
+        qpsolvers' ``z_box``). Called ``z`` before.
+
+    Examples
+    --------
+    >>> res = solve_qp([[2.0]], [-4.0], [[1.0]], [-1.0], [1.0])  # min x² − 4x, |x| ≤ 1
+    >>> float(res.x[0]), round(float(res.dual_rows[0]), 9), res.dual_bounds
+    (1.0, 2.0, None)
     """
 
     status: QPStatus
@@ -125,13 +145,48 @@ class QPResult:
     iterations: int
     solve_time: float
     solver: str
-    y: FloatArray | None = None
-    z: FloatArray | None = None
+    dual_rows: FloatArray | None = None
+    dual_bounds: FloatArray | None = None
 
     @property
     def success(self) -> bool:
         """True when ``x`` is an (approximately) optimal point."""
         return self.status in _SUCCESS
+
+    @property
+    def y(self) -> FloatArray | None:
+        """Deprecated: :attr:`dual_rows` (qpsolvers' ``y`` would be equality duals)."""
+        warnings.warn("QPResult.y is deprecated: use QPResult.dual_rows (the multipliers of "
+                      "the rows of U)", DeprecationWarning, stacklevel=2)
+        return self.dual_rows
+
+    @property
+    def z(self) -> FloatArray | None:
+        """Deprecated: :attr:`dual_bounds` (qpsolvers' ``z`` would be inequality duals)."""
+        warnings.warn("QPResult.z is deprecated: use QPResult.dual_bounds (the multipliers "
+                      "of the simple bounds)", DeprecationWarning, stacklevel=2)
+        return self.dual_bounds
+
+
+class QPData(NamedTuple):
+    """The problem (29)–(30) a solver holds now (:meth:`QPSolver.qp_data`): copies.
+
+    ``W`` (n, n), ``v`` (n,), ``U`` (m, n), ``b_L`` and ``b_U`` (m,), as the backend
+    has them: where bounds crossed, ``b_L`` is ``min(b_L, b_U)`` (and :meth:`QPSolver.solve`
+    reports infeasibility without calling the backend).
+
+    Examples
+    --------
+    >>> s = make_solver("daqp", W=[[2.0]], v=[-4.0], U=[[1.0]], b_L=[-1.0], b_U=[1.0])
+    >>> s.qp_data().b_U.tolist()
+    [1.0]
+    """
+
+    W: FloatArray
+    v: FloatArray
+    U: FloatArray
+    b_L: FloatArray
+    b_U: FloatArray
 
 
 def lsq_to_qp(W1: ArrayLike, v1: ArrayLike) -> tuple[FloatArray, FloatArray]:
@@ -296,6 +351,11 @@ class QPSolver(ABC):
         """Whether the problem carries simple bounds lb ≤ μ ≤ ub."""
         return self._has_bounds
 
+    def qp_data(self) -> QPData:
+        """The current ``W, v, U, b_L, b_U`` (copies; for inspection, e.g. a reference solve)."""
+        return QPData(self._W.copy(), self._v.copy(), self._U.copy(), self._bL.copy(),
+                      self._bU.copy())
+
     def update(
         self,
         *,
@@ -315,7 +375,7 @@ class QPSolver(ABC):
         n, m = self._n, self._m
         if (lb is not None or ub is not None) and not self._has_bounds:
             raise ValueError("lb/ub cannot be updated: the solver was set up without bounds")
-        self._update_fast(
+        self.update_unchecked(
             W=None if W is None else as_matrix(W, "W", n, n),
             v=None if v is None else as_vector(v, "v", n),
             b_L=None if b_L is None else _bound_vector(b_L, "b_L", m, -np.inf),
@@ -325,7 +385,7 @@ class QPSolver(ABC):
             ub=None if ub is None else _bound_vector(ub, "ub", n, np.inf),
         )
 
-    def _update_fast(
+    def update_unchecked(
         self,
         W: FloatArray | None = None,
         v: FloatArray | None = None,
@@ -337,10 +397,19 @@ class QPSolver(ABC):
     ) -> None:
         """:meth:`update` without argument checks, for callers that validated once.
 
-        Internal hot path (the LBMPC controller's per-step update): the arrays must be
-        float64 with the set-up shapes, finite (``W``, ``v``, ``U``) or NaN-free
-        (bounds; ``lb``/``ub`` only on a solver set up with them); nothing is checked
-        here. Copied into the buffers, crossed bounds recorded, one backend update.
+        The hot path of a control loop (the LBMPC controller's per-step update): the
+        arrays must be float64 with the set-up shapes, finite (``W``, ``v``, ``U``) or
+        NaN-free (bounds; ``lb``/``ub`` only on a solver set up with them); nothing is
+        checked here (wrong data give wrong answers or a backend error, not a
+        ValueError). Copied into the buffers, crossed bounds recorded, one backend
+        update.
+
+        Examples
+        --------
+        >>> s = make_solver("daqp", W=[[2.0]], v=[0.0], U=[[1.0]], b_L=[-1.0], b_U=[1.0])
+        >>> s.update_unchecked(v=np.array([-4.0]))
+        >>> float(s.solve().x[0])
+        1.0
         """
         changed: set[str] = set()
         for name, value, buf in (("W", W, self._W), ("v", v, self._v), ("U", U, self._U),
@@ -354,7 +423,7 @@ class QPSolver(ABC):
         if changed:
             self._update(changed)
 
-    def _update_lsq_fast(
+    def update_lsq_unchecked(
         self,
         W1: FloatArray | None = None,
         v1: FloatArray | None = None,
@@ -364,10 +433,18 @@ class QPSolver(ABC):
     ) -> None:
         """:meth:`update_lsq` (plus bounds, in one backend update) without checks.
 
-        Internal hot path like :meth:`_update_fast`; needs a solver set up with
-        :meth:`from_lsq`. ``W``, if given with ``W1``, is ``2 W₁'W₁`` computed by the
-        caller (the condensed Hessian); otherwise it is formed from ``W₁`` as in
-        :meth:`update_lsq`. ``v = −2 W₁'v₁``.
+        A hot path like :meth:`update_unchecked` (same contract on the arrays); needs a
+        solver set up with :meth:`from_lsq`. ``W``, if given with ``W1``, is ``2 W₁'W₁``
+        computed by the caller (the condensed Hessian); otherwise it is formed from
+        ``W₁`` as in :meth:`update_lsq`. ``v = −2 W₁'v₁``.
+
+        Examples
+        --------
+        >>> s = make_lsq_solver("daqp", W1=[[1.0]], v1=[0.0], U=[[1.0]], b_L=[-1.0],
+        ...                     b_U=[1.0])
+        >>> s.update_lsq_unchecked(v1=np.array([2.0]))
+        >>> float(s.solve().x[0])
+        1.0
         """
         W1b, v1b = self._W1, self._v1
         if W1b is None or v1b is None:
@@ -384,7 +461,7 @@ class QPSolver(ABC):
         else:
             W = None
         v = -2.0 * (W1b.T @ v1b) if (W1 is not None or v1 is not None) else None
-        self._update_fast(W=W, v=v, b_L=b_L, b_U=b_U)
+        self.update_unchecked(W=W, v=v, b_L=b_L, b_U=b_U)
 
     def _sanitise_bounds(self) -> None:
         """Record crossed bounds (b_L > b_U or lb > ub) and hide them from the backend.
@@ -438,8 +515,8 @@ class QPSolver(ABC):
             iterations=int(iters),
             solve_time=float(elapsed),
             solver=self.name,
-            y=_readonly(y),
-            z=_readonly(z) if self._has_bounds else None,
+            dual_rows=_readonly(y),
+            dual_bounds=_readonly(z) if self._has_bounds else None,
         )
 
     def reset_warm_start(self) -> None:  # noqa: B027 - optional hook, default no-op
@@ -482,11 +559,29 @@ class DAQPSolver(QPSolver):
     factorisation (~4× at N = 15). If ``W`` is not positive definite it is passed as
     is, and DAQP reports it.
 
+    The adapter setting ``least_distance=False`` (not passed to DAQP) turns that off:
+    DAQP is given ``W``, ``v``, ``U`` and factors ``W`` itself (a reference for the
+    least-distance path; :attr:`least_distance` says which form is in use).
+
     The least-squares form is converted with :func:`lsq_to_qp`: the Python API of
     daqp 0.11 takes only the Hessian, not ``W₁``.
+
+    Examples
+    --------
+    >>> d = dict(W=[[2.0]], v=[-4.0], U=[[1.0]], b_L=[-1.0], b_U=[1.0])
+    >>> make_solver("daqp", **d).least_distance
+    True
+    >>> raw = make_solver("daqp", least_distance=False, **d)
+    >>> raw.least_distance, float(raw.solve().x[0])
+    (False, 1.0)
     """
 
     name = "daqp"
+
+    @property
+    def least_distance(self) -> bool:
+        """Whether DAQP works on the least-distance form computed by this adapter."""
+        return self._R is not None
 
     def _setup(self) -> None:
         import daqp
@@ -504,7 +599,8 @@ class DAQPSolver(QPSolver):
         self._fill_bounds()
         self._sense0 = np.zeros(nb + m, dtype=np.int32)
         # Least-distance form computed here (see the class docstring).
-        self._ldp_ok = nb == 0 and m > 0 and not self._settings.get("eps_prox")
+        wanted = bool(self._settings.pop("least_distance", True))
+        self._ldp_ok = wanted and nb == 0 and m > 0 and not self._settings.get("eps_prox")
         self._R: FloatArray | None = None  # Cholesky factor while in that form
         self._eye = np.eye(n)
         self._Ut = np.empty((m, n))  # U R⁻¹ (C order; its transpose is Fortran order)
@@ -594,7 +690,8 @@ class DAQPSolver(QPSolver):
         """Clear DAQP's working set (all constraints inactive)."""
         self._model.update(sense=self._sense0)
 
-    _STATUS: ClassVar[dict[int, QPStatus]] = {
+    #: DAQP's exit flags → :class:`QPStatus` (unknown flags: NUMERICAL_ERROR).
+    STATUS: ClassVar[dict[int, QPStatus]] = {
         1: QPStatus.OPTIMAL,
         2: QPStatus.OPTIMAL,  # soft-optimal; this module sets no soft constraints
         -1: QPStatus.INFEASIBLE,
@@ -612,7 +709,7 @@ class DAQPSolver(QPSolver):
         t0 = time.perf_counter()
         x, _fval, flag, info = self._model.solve()
         elapsed = time.perf_counter() - t0
-        status = self._STATUS.get(int(flag), QPStatus.NUMERICAL_ERROR)
+        status = self.STATUS.get(int(flag), QPStatus.NUMERICAL_ERROR)
         if status not in _SUCCESS:
             return status, None, int(info["iterations"]), elapsed, None, None
         lam = np.asarray(info["lam"], dtype=np.float64)
@@ -971,7 +1068,13 @@ SOLVERS: dict[str, type[QPSolver]] = _build_registry()
 
 
 def available_solvers() -> tuple[str, ...]:
-    """Names of the installed backends, the default first."""
+    """Names of the installed backends, the default first.
+
+    Examples
+    --------
+    >>> available_solvers()[0] == DEFAULT_SOLVER
+    True
+    """
     return tuple(SOLVERS)
 
 
@@ -1101,7 +1204,7 @@ def solve_soft_qp(
 ) -> SoftQPResult:
     """(29)–(30) with the rows of positive weight softened by an exact (L1) penalty.
 
-    Solves
+    Solves::
 
         min  ½ μ'Wμ + v'μ + Σ_r ρ w_r s_r + ½ σ Σ_r s_r²
         s.t. b_L,r − s_r ≤ U_r μ ≤ b_U,r + s_r,  s_r ≥ 0     (w_r > 0: soft)

@@ -18,7 +18,7 @@ below). Unknown tables or keys, values of the wrong type and impossible ranges a
     save_trajectories = false # NPZ per flight beside the store
 
     [controllers.lbmpc]       # optional: a label's kind and make_controller options
-    kind = "lbmpc"            # default: the label, if it is a kind ("lbmpc", "linear")
+    kind = "lbmpc"            # default: the label, if it is a kind ("lbmpc", "linear", "offset_free")
     preset = "safe"
 
     [truth]                   # multipliers of the base truth's values (1 = unchanged)
@@ -98,7 +98,7 @@ __all__ = [
 ]
 
 #: Controller kinds a campaign can fly.
-CONTROLLER_KINDS: tuple[str, ...] = ("lbmpc", "linear")
+CONTROLLER_KINDS: tuple[str, ...] = ("lbmpc", "linear", "offset_free")
 
 _DIST_KINDS = ("uniform", "normal", "integers", "choice")
 

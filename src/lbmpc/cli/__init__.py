@@ -23,6 +23,7 @@ import importlib
 import math
 import os
 import sys
+import warnings
 from collections.abc import Iterator, Sequence
 from typing import Any, TextIO
 
@@ -32,7 +33,7 @@ __all__ = ["COMPILE_NOTICE", "SUBCOMMANDS", "HelpFormatter", "build_parser", "co
 #: Subcommand modules under :mod:`lbmpc.cli`, in the order ``--help`` lists them.
 SUBCOMMANDS: tuple[str, ...] = (
     "demo", "simulate", "sets", "check_model", "step", "mislearning", "ground_effect", "hover",
-    "report", "campaign",
+    "report", "campaign", "study",
 )
 
 
@@ -147,7 +148,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.print_help()
         return 2
     try:
-        with compile_notice():
+        with compile_notice(), warnings.catch_warnings():
+            # Each command reports every flight's fallbacks and projections itself
+            # (lbmpc.simulation.health), so the controllers' warnings would say it twice.
+            from lbmpc.mpc.controller import LBMPCWarning
+
+            warnings.simplefilter("ignore", LBMPCWarning)
             return int(args.func(args))
     except KeyboardInterrupt:  # the output folder's manifest says "interrupted"
         print(f"\nlbmpc {args.command}: interrupted", file=sys.stderr)

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "HEALTH_PREFIX",
+    "ControllerFlag",
     "ProgressBar",
     "SeedFn",
     "SeedSweepError",
@@ -31,6 +32,7 @@ __all__ = [
     "add_sweep_options",
     "check_duration",
     "command_name",
+    "controller_flags",
     "controller_options",
     "experiment_config",
     "figure_formats",
@@ -290,58 +292,44 @@ def _terminal_set_arg(text: str) -> str:
     return text
 
 
-def _solver_choices() -> tuple[str, ...]:
-    """The installed QP backends (the solver registry), the default first."""
-    from lbmpc.solvers import available_solvers
+@dataclass(frozen=True)
+class ControllerFlag:
+    """A controller option as a CLI flag, made from a field of
+    :class:`~lbmpc.quadrotor.controllers.ControllerOptions` (the one list of options).
 
-    return available_solvers()
+    Its default is None (so that a TOML value is only overridden by a flag given); the
+    help states the option's effective default.
+    """
+
+    flag: str
+    option: str
+    type: Any
+    choices: tuple[str, ...] | None
+    help: str
+    switch: bool  # an on/off flag (--x / --no-x)
+    lbmpc_only: bool
 
 
-#: Controller options of the controller issue, as CLI flags: (flag, option, type, choices, help).
-#: Their defaults are None (a TOML value is only overridden by a flag given), so each help
-#: states the default. ``--solver``'s choices are the installed backends and
-#: ``--horizon`` takes an integer >= 1 (both filled in by :func:`add_scenario_options`).
-_CONTROLLER_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
-    ("--horizon", "horizon", int, None, "MPC horizon N (default 15)"),
-    ("--solver", "solver", str, None,
-     "QP solver backend, one of the installed ones (default daqp; pip install -e \".[solvers]\" "
-     "adds quadprog, osqp and clarabel)"),
-    ("--terminal-set", "terminal_set", _terminal_set_arg, ("outer", "exact"),
-     "terminal set: outer, the outer approximation ω of eq. 11 (default), or exact, the "
-     "maximal invariant set Ω, which is empty at the full D: it needs --disturbance-scale "
-     "0.28 or less and takes about 1.5 min to compute. TOML: terminal_set = \"outer\" (the "
-     "earlier \"omega\" and \"Omega\" are read as outer and exact)"),
-    ("--tightening", "tightening", str, ("first_step", "tube"),
-     "constraint tightening: the paper's first step (eq. 15, default) or the tubes of the "
-     "original LBMPC"),
-    ("--qp-form", "qp_form", str, ("qp", "lsq"),
-     "QP (29, default) or least-squares (27) form"),
-    ("--target", "target", str, ("learned", "paper", "nominal"),
-     "steady-state target (default learned)"),
-    ("--theta-weight", "theta_weight", float, None,
-     "weight ε of the θ regulariser (default 0.001)"),
-    ("--disturbance-scale", "disturbance_scale", float, None,
-     "multiplier of the disturbance box D (default 1)"),
-    ("--preset", "preset", str, ("safe", "paper"),
-     "safety features all on (safe) or off (paper); default paper for the paper's "
-     "experiments (step, mislearning, ground-effect, hover, report), safe elsewhere"),
-)
-#: The safety options of make_quadrotor_controller (on/off flags; None: the preset's).
-_SAFETY_FLAGS: tuple[tuple[str, str, str], ...] = (
-    ("--robust-estimator", "robust_estimator",
-     "screen the measurements (per-channel gate, stale and implausible values)"),
-    ("--offset-free", "offset_free", "estimate a thrust disturbance (offset-free height)"),
-    ("--recovery", "recovery", "recovery QP when the QP is infeasible"),
-    ("--tilt-limit", "tilt_limit", "limit the tilt when the thrust margin is short"),
-    ("--braking-limits", "braking_limits",
-     "the safe X and U, speed caps and stopping limits at the end of every plan"),
-)
-#: Options that only LBMPC takes (linear MPC is LBMPC with learning off).
-_LBMPC_ONLY_FLAGS: tuple[tuple[str, str, Any, tuple[str, ...] | None, str], ...] = (
-    ("--upsilon-scale", "upsilon_scale", float, None,
-     "multiplier of the dual EKF's Υ (default 1; mislearning 1e4); TOML: [controller.lbmpc] "
-     "upsilon_scale"),
-)
+def controller_flags() -> list[ControllerFlag]:
+    """The controller flags, one per CLI-visible field of ``ControllerOptions``, in order."""
+    from lbmpc.quadrotor.controllers import SAFETY_OPTIONS, ControllerOptions
+
+    out = []
+    for name, typ, default, spec in ControllerOptions.specs():
+        if not spec.flag:
+            continue
+        if typ is bool:
+            shown = "as --preset" if name in SAFETY_OPTIONS else default
+            help_ = f"{spec.help} (default: {shown})"
+        else:
+            help_ = f"{spec.help} (default {default:g})" if typ is float else (
+                f"{spec.help} (default {default})")
+        argtype: Any = {int: positive_int, float: float, str: str}.get(typ, typ)
+        if name == "terminal_set":
+            argtype = _terminal_set_arg
+        out.append(ControllerFlag("--" + name.replace("_", "-"), name, argtype, spec.allowed(),
+                                  help_, typ is bool, spec.lbmpc_only))
+    return out
 
 
 def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
@@ -371,15 +359,15 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
     parser.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
     parser.add_argument("--no-progress", action="store_true",
                         help="do not draw progress bars (on stderr)")
-    group = parser.add_argument_group("controller options (both MPCs unless noted)")
-    for flag, name, typ, choices, help_ in _CONTROLLER_FLAGS + _LBMPC_ONLY_FLAGS:
-        if name == "solver":
-            choices = _solver_choices()
-        group.add_argument(flag, type=positive_int if name == "horizon" else typ,
-                           choices=choices, default=None, help=help_)
-    for flag, _name, help_ in _SAFETY_FLAGS:
-        group.add_argument(flag, action=argparse.BooleanOptionalAction, default=None,
-                           help=f"{help_} (default: as --preset)")
+    group = parser.add_argument_group("controller options (both MPCs unless noted; the fields "
+                                      "of lbmpc.quadrotor.controllers.ControllerOptions)")
+    for f in controller_flags():
+        help_ = f"{f.help}; LBMPC only" if f.lbmpc_only else f.help
+        if f.switch:
+            group.add_argument(f.flag, action=argparse.BooleanOptionalAction, default=None,
+                               help=help_)
+        else:
+            group.add_argument(f.flag, type=f.type, choices=f.choices, default=None, help=help_)
 
 
 def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
@@ -395,9 +383,9 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
 def controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
                        kinds: Sequence[str] = ("lbmpc", "linear")) -> dict[str, dict[str, Any]]:
     """Options per controller kind: the config's, overridden by the flags given."""
-    common = {name: getattr(args, name, None) for _f, name, *_ in _CONTROLLER_FLAGS}
-    common.update({name: getattr(args, name, None) for _f, name, _h in _SAFETY_FLAGS})
-    only = {name: getattr(args, name, None) for _f, name, *_ in _LBMPC_ONLY_FLAGS}
+    flags = controller_flags()
+    common = {f.option: getattr(args, f.option, None) for f in flags if not f.lbmpc_only}
+    only = {f.option: getattr(args, f.option, None) for f in flags if f.lbmpc_only}
     out: dict[str, dict[str, Any]] = {}
     for kind in kinds:
         over = dict(common)  # options_for keeps the ones this kind takes

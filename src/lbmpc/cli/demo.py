@@ -39,8 +39,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--repeats", type=positive_int, default=None, metavar="N",
                    help=f"number of up-and-down steps (default {StepScenario().repeats})")
     p.add_argument("--controllers", nargs="+", default=list(DEMO_CONTROLLERS), metavar="KIND",
-                   choices=("lbmpc", "linear", "lqr"),
-                   help="one or more controllers to fly, each one of lbmpc, linear, lqr "
+                   choices=("lbmpc", "linear", "offset_free", "lqr"),
+                   help="one or more controllers to fly, each one of lbmpc, linear, offset_free "
+                   "(offset-free MPC), lqr "
                    f"(default: {' '.join(DEMO_CONTROLLERS)}); plural because it takes several, "
                    "where `lbmpc simulate --controller` flies one")
     p.add_argument("--config", metavar="TOML", default=None,

@@ -120,6 +120,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--config-dir", default=None,
                    help="folder with <scenario>.toml files (step.toml, mislearning.toml, "
                    "ground-effect.toml, hover.toml) to use instead of the defaults")
+    p.add_argument("--study", default=None, metavar="DIR",
+                   help="add the map of `lbmpc study learning` in DIR: its conclusion, heatmaps, "
+                   "and for each step claim not reproduced the cells where it does (or why none)")
     p.add_argument("--quick", action="store_true",
                    help="shortened scenarios (a smoke test; the verdicts are not the paper's)")
     p.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
@@ -182,7 +185,9 @@ def _load_saved(out: Path) -> tuple[dict[str, Any], list[dict[str, Any]] | None]
 def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
                  per_seed: list[dict[str, Any]] | None, *, quick: bool = False,
                  configs: dict[str, str] | None = None,
-                 provenance: Mapping[str, Any] | None = None) -> list[ReportBlock]:
+                 provenance: Mapping[str, Any] | None = None,
+                 study: Mapping[str, Any] | None = None,
+                 study_dir: Path | None = None) -> list[ReportBlock]:
     """The report's content (shared by the Markdown and the HTML rendering).
 
     Parameters
@@ -202,6 +207,9 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
     provenance : mapping, optional
         :func:`lbmpc.outputs.provenance` of the command (computed here by default); the
         footer of the report.
+    study, study_dir : mapping and Path, optional
+        ``study.json`` of ``lbmpc study learning`` and its folder: the mismatch map's
+        section, and the claims not reproduced set against it.
     """
     n_ok = sum(c.reproduced is True for c in claims)
     n_no = sum(c.reproduced is False for c in claims)
@@ -254,8 +262,33 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
                                       "configuration and each run's metrics."))
         for _key, tbl in tables:
             blocks += tbl
+    if study is not None:
+        blocks += _study_blocks(claims, study, study_dir)
     blocks.append(provenance_block(provenance if provenance is not None
                                    else outputs.provenance()))
+    return blocks
+
+
+def _study_blocks(claims: list[Claim], study: Mapping[str, Any],
+                  study_dir: Path | None) -> list[ReportBlock]:
+    """The map of ``lbmpc study learning``: conclusion, heatmaps, claims against it."""
+    from lbmpc.campaign.study import CellSummary, claims_against_map
+
+    summaries = [CellSummary.from_dict(d) for d in study.get("summaries", [])]
+    blocks = [ReportBlock("h2", "When does the learning help? (the mismatch map)"),
+              ReportBlock("p", f"From `lbmpc study learning` ({study_dir}): the step manoeuvre "
+                          "over a grid of model mismatch, several seeds per cell, LBMPC against "
+                          "its baselines on the same truth, noise and set points.")]
+    blocks += [ReportBlock("p", para) for para in study.get("conclusions", [])]
+    if study_dir is not None:
+        for fig in sorted(study_dir.glob("heatmap_*.png")) + sorted(study_dir.glob("beta.png")):
+            blocks.append(ReportBlock("img", fig.stem.replace("_", " "), path=str(fig)))
+    not_reproduced = [c for c in claims if c.reproduced is False]
+    notes = claims_against_map([c.key for c in not_reproduced], summaries)
+    if not_reproduced:
+        blocks.append(ReportBlock("h3", "The claims not reproduced, against the map"))
+        blocks.append(ReportBlock("table", headers=("claim", "in the mismatch map"),
+                                  rows=tuple((c.claim, notes[c.key]) for c in not_reproduced)))
     return blocks
 
 
@@ -267,6 +300,9 @@ def run(args: argparse.Namespace) -> int:
     limits = health_limits(args)
     if args.config_dir is not None and not Path(args.config_dir).is_dir():
         raise FileNotFoundError(f"--config-dir {args.config_dir} is not a folder")
+    if args.study is not None and not (Path(args.study) / "study.json").is_file():
+        raise FileNotFoundError(f"--study {args.study}: no study.json there (run `lbmpc study "
+                                "learning --out DIR` first)")
     folder = (OutputFolder.reopen(args.out, options=_options(args)) if args.from_results
               else open_output(args))
     with folder:
@@ -313,9 +349,14 @@ def _run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLim
     print()
     healths = flight_healths(summaries)
     code = health_report(args, healths, limits, out=folder)
+    study, study_dir = None, None
+    if args.study is not None:
+        study_dir = Path(args.study)
+        study = _read_checked(study_dir / "study.json")
     claims = evaluate_claims(summaries)
     write_json(out / "claims.json", [c.to_dict() for c in claims])
-    blocks = build_blocks(out, claims, summaries, per_seed, quick=args.quick, configs=configs)
+    blocks = build_blocks(out, claims, summaries, per_seed, quick=args.quick, configs=configs,
+                          study=study, study_dir=study_dir)
     md = atomic_write(out / "report.md", render_markdown(blocks, relative_to=out))
     page = atomic_write(out / "report.html", render_html(blocks, title="LBMPC reproduction report"))
     print()

@@ -36,9 +36,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
         "metrics (JSON) and a figure (PNG).",
     )
     add_run_options(p, duration=20.0, out="results/simulate")
-    p.add_argument("--controller", default="lqr", choices=("lbmpc", "linear", "lqr"),
+    p.add_argument("--controller", default="lqr", choices=("lbmpc", "linear", "offset_free", "lqr"),
                    help="the one controller to fly: lbmpc (the paper's LBMPC), linear (linear "
-                   "MPC: LBMPC with learning off) or lqr (LQR with the estimator, the quickest; "
+                   "MPC: LBMPC with learning off), offset_free (offset-free MPC: linear MPC with "
+                   "a disturbance estimate) or lqr (LQR with the estimator, the quickest; "
                    "default: lqr). `lbmpc demo --controllers` flies several")
     p.add_argument("--scenario", default="hover", choices=("hover", "step"),
                    help="hover: hold --setpoint from a hover there (default); step: the paper's "

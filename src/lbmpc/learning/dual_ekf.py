@@ -82,6 +82,14 @@ class EKFTuning:
         Parameter random-walk covariance Υ (symmetric PSD).
     delta : float
         δ > 0 of eq. (23).
+
+    Examples
+    --------
+    One parameter, one measured channel:
+
+    >>> t = EKFTuning(Xi=[[1.0]], P2_0=[[0.0]], P3_0=[[0.05]], Upsilon=[[0.0]], delta=1e-3)
+    >>> t.P3_0, t.P3_0.flags.writeable
+    (array([[0.05]]), False)
     """
 
     Xi: FloatArray
@@ -173,6 +181,24 @@ class MeasurementScreen:
         Measurements used by the re-initialisation (≥ 2).
     reinit_inflation : float, default 4
         Multiplier of the fit's covariance for ``P_e`` after a re-initialisation (≥ 1).
+
+    Examples
+    --------
+    A dual EKF on the scalar integrator ``x⁺ = x + u`` that screens its one channel
+    (plausible within ±10):
+
+    >>> from lbmpc.model import LinearAffineModel
+    >>> from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
+    >>> oracle = AffineOracle(1, 1, [OracleParameter("z", (OracleEntry("z", 0),), -1.0, 1.0)])
+    >>> tuning = EKFTuning(Xi=[[1.0]], P2_0=[[0.0]], P3_0=[[0.05]], Upsilon=[[0.0]], delta=1e-3)
+    >>> ekf = DualEKF(LinearAffineModel([[1.0]], [[1.0]], [[1.0]]), oracle, [[0.5]], tuning,
+    ...               screen=MeasurementScreen(lower=[-10.0], upper=[10.0]))
+    >>> _ = ekf.update([50.0], [0.0])
+    >>> ekf.last_status, ekf.last_message
+    (('implausible',), 'measurement rejected: y0 implausible')
+    >>> _ = ekf.update([float("nan")], [0.0])
+    >>> ekf.last_status, ekf.n_rejected
+    (('missing',), 2)
     """
 
     noise_std: ArrayLike | None = None
@@ -382,6 +408,24 @@ class DualEKF:
     ``update``) with ``beta``: what :class:`lbmpc.mpc.controller.LBMPCController` needs with an
     oracle. An oracle without parameters (``AffineOracle(n, m, [])``, with ``P2_0`` of
     shape (n, 0) and empty ``P3_0``, ``Upsilon``) makes it a screened state observer.
+
+    Examples
+    --------
+    The plant ``x⁺ = x + u + 0.05`` modelled as ``x⁺ = x + u``: the oracle's ``z`` learns
+    the missing 0.05 from the measurements.
+
+    >>> from lbmpc.model import LinearAffineModel
+    >>> from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
+    >>> oracle = AffineOracle(1, 1, [OracleParameter("z", (OracleEntry("z", 0),), -1.0, 1.0)])
+    >>> tuning = EKFTuning(Xi=[[1.0]], P2_0=[[0.0]], P3_0=[[0.05]], Upsilon=[[0.0]], delta=1e-3)
+    >>> ekf = DualEKF(LinearAffineModel([[1.0]], [[1.0]], [[1.0]]), oracle, [[0.5]], tuning)
+    >>> x = 0.0
+    >>> for _ in range(100):
+    ...     x_hat, beta = ekf.update([x], [0.0])
+    ...     x += 0.05
+    >>> round(float(beta[0]), 2), bool(abs(x_hat[0] - x) < 0.01)  # β, and x̂ tracks x
+    (0.05, True)
+
     """
 
     def __init__(
@@ -483,7 +527,7 @@ class DualEKF:
         self._kernel_const = (
             own(aug.C), own(self._K), own(self._CtXi), own(Xi), own(self._Ups),
             own(np.array([o.beta_min, o.beta_max])),
-            own(np.array([o._param, o._row, o._col]), np.int64), own(o._scale))
+            own(np.array(o.coordinates[:3]), np.int64), own(o.coordinates.scale))
         self._kernel_screen = (own(self._Pe_ss), own(self._W), own(self._R_meas),
                                own(np.array([lo, hi])))
         self._fcfg = own(np.array([float(sc.gate_sigma), self._delta]))
@@ -689,7 +733,7 @@ class DualEKF:
         self._refresh_model()
 
     def _refresh_model(self) -> None:
-        self._ABk = self._ABk0 + self._oracle_aug._block(self._beta)
+        self._ABk = self._ABk0 + self._oracle_aug.block(self._beta)
 
     def update(self, y: ArrayLike, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """One step of eq. (19)–(25) with measurement y[n] and applied input u[n].

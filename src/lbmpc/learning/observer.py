@@ -138,6 +138,17 @@ def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> Float
     Returns
     -------
     ndarray, shape (n, p)
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> A, C = np.array([[1.0, 0.1], [0.0, 1.0]]), np.array([[1.0, 0.0]])
+    >>> K_hat = observer_gain(A, C, [0.5, 0.6])
+    >>> K_hat
+    array([[0.9],
+           [2. ]])
+    >>> np.sort(np.linalg.eigvals(A - K_hat @ C))
+    array([0.5, 0.6])
     """
     Am = as_square(A, "A")
     n = Am.shape[0]

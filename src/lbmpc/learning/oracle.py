@@ -14,7 +14,7 @@ without Python loops over the entries.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -23,6 +23,7 @@ from lbmpc._validation import FloatArray, as_vector
 
 __all__ = [
     "AffineOracle",
+    "OracleCoordinates",
     "OracleEntry",
     "OracleParameter",
     "Target",
@@ -45,6 +46,11 @@ class OracleEntry:
         Column index, 0-based: a state for F, an input for H; must be 0 for z.
     scale : float, default 1.0
         Multiplier of β_i (non-zero, finite).
+
+    Examples
+    --------
+    >>> OracleEntry("H", 1, 0, scale=0.5)  # H[1, 0] += 0.5 β_i
+    OracleEntry(target='H', row=1, col=0, scale=0.5)
     """
 
     target: Target
@@ -65,12 +71,43 @@ class OracleParameter:
         At least one entry.
     lower, upper : float
         Bounds β_min,i ≤ β_i ≤ β_max,i (finite, lower ≤ upper; 0 need not lie inside).
+
+    Examples
+    --------
+    One parameter that moves the same entry of z in two rows, with opposite signs:
+
+    >>> p = OracleParameter("dz", (OracleEntry("z", 0), OracleEntry("z", 1, scale=-1.0)), -0.1, 0.1)
+    >>> AffineOracle(2, 1, [p]).evaluate([0.0, 0.0], [0.0], [0.05])
+    array([ 0.05, -0.05])
+
     """
 
     name: str
     entries: tuple[OracleEntry, ...]
     lower: float
     upper: float
+
+
+class OracleCoordinates(NamedTuple):
+    """The oracle's entries as coordinate arrays (one element per entry moved by a β_i).
+
+    Entry ``e`` adds ``scale[e] · β[param[e]]`` to ``T[row[e], col[e]]`` of the block
+    ``T = [F | H | z]`` (n × (n + m + 1)). Read-only arrays, in the order of the
+    parameters and of their entries; the compiled kernels of the controller and of the
+    dual EKF take them as they are.
+
+    Examples
+    --------
+    >>> o = AffineOracle(2, 1, [OracleParameter("dz", (OracleEntry("z", 1),), -0.1, 0.1)])
+    >>> c = o.coordinates
+    >>> c.param.tolist(), c.row.tolist(), c.col.tolist(), c.scale.tolist()
+    ([0], [1], [3], [1.0])
+    """
+
+    param: np.ndarray
+    row: np.ndarray
+    col: np.ndarray
+    scale: FloatArray
 
 
 def _readonly(arr: np.ndarray) -> np.ndarray:
@@ -212,6 +249,12 @@ class AffineOracle:
         return len(self.parameters)
 
     @property
+    def coordinates(self) -> OracleCoordinates:
+        """The entries as coordinate arrays ``(param, row, col, scale)`` (read-only,
+        :class:`OracleCoordinates`): ``T(β)[row[e], col[e]] += scale[e] β[param[e]]``."""
+        return OracleCoordinates(self._param, self._row, self._col, self._scale)
+
+    @property
     def F_mask(self) -> np.ndarray:
         """Boolean n × n pattern of the entries of F that some β_i moves."""
         return self._mask()[:, : self.n_states]
@@ -271,9 +314,19 @@ class AffineOracle:
         T = self._G_dense.dot(b).reshape(n, n + m + 1)
         return T[:, :n], T[:, n : n + m], T[:, n + m]
 
-    def _block(self, b: FloatArray) -> FloatArray:
-        """``[F | H | z]`` at β as one n × (n + m + 1) array (hot path, no checks)."""
-        return self._G_dense.dot(b).reshape(self.n_states, self.n_states + self.n_inputs + 1)
+    def block(self, beta: FloatArray) -> FloatArray:
+        """``[F | H | z]`` at β as one n × (n + m + 1) array.
+
+        For hot paths: ``beta`` must be a float array of shape (p,); it is not checked
+        (:meth:`matrices` checks it).
+
+        Examples
+        --------
+        >>> o = AffineOracle(2, 1, [OracleParameter("dz", (OracleEntry("z", 1),), -0.1, 0.1)])
+        >>> o.block(np.array([0.05])).tolist()
+        [[0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.05]]
+        """
+        return self._G_dense.dot(beta).reshape(self.n_states, self.n_states + self.n_inputs + 1)
 
     def jacobian(self, x: ArrayLike, u: ArrayLike) -> FloatArray:
         """M = ∂(F x + H u + z)/∂β at (x, u), eq. (24); independent of β.

@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -48,13 +49,22 @@ __all__ = [
     "CondensedLBMPC",
     "ConstraintRows",
     "LearnedPrediction",
+    "LsqTargetMaps",
     "NominalPrediction",
+    "RowData",
     "learned_prediction",
     "nominal_prediction",
     "psd_sqrt",
 ]
 
 _SQRT2 = math.sqrt(2.0)
+
+
+def _view(a: np.ndarray) -> np.ndarray:
+    """A read-only view of ``a`` (the owner keeps writing ``a`` itself)."""
+    v = a.view()
+    v.setflags(write=False)
+    return v
 
 
 def psd_sqrt(M: ArrayLike, name: str = "M") -> FloatArray:
@@ -366,6 +376,54 @@ class ConstraintBuilder:
 # --------------------------------------------------------------------------- the QP
 
 
+class RowData(NamedTuple):
+    """Bounds of a set of rows of (15) as affine functions of ``x̂`` and the shift Δ.
+
+    Row ``r`` holds when ``lo[r] + S_lo[r] Δ − E[r] x̂ ≤ (U μ)[r] ≤ hi[r] + S_hi[r] Δ − E[r] x̂``
+    (for the fixed rows, whose ``U`` row is zero: ``lo + S_lo Δ ≤ E x̂ ≤ hi + S_hi Δ``).
+    Read-only views (:meth:`CondensedLBMPC.row_data`).
+
+    Examples
+    --------
+    >>> rows = ConstraintBuilder(1, 1, 1, 1)
+    >>> rows.input(0, np.eye(1), np.array([-1.0]), np.array([1.0]), "U")
+    >>> nom = nominal_prediction([[1.0]], [[1.0]], [0.0], [[0.0]], 1)
+    >>> qp = CondensedLBMPC(nom, [[1.0]], [[1.0]], [[1.0]], 1, 1e-3, rows.build())
+    >>> qp.row_data().hi.tolist(), qp.row_data(fixed=True).E.shape
+    ([1.0], (0, 1))
+    """
+
+    E: FloatArray
+    lo: FloatArray
+    hi: FloatArray
+    S_lo: FloatArray
+    S_hi: FloatArray
+
+
+class LsqTargetMaps(NamedTuple):
+    """The affine maps of v₁ (27) (:meth:`CondensedLBMPC.target_maps`), read-only views.
+
+    With ``Nn = N n`` state rows, ``Nm = N m`` input rows and the θ rows:
+    ``v₁[:Nn+Nm] = Vx x̂ + v0``, plus ``Vxs x_s`` on the state rows, ``Vus u_s`` on the
+    input rows, and ``v₁[Nn+Nm:] = sqrt_eps θ_sp``. ``Vx`` and ``v0`` of the state rows
+    follow the learned model (:meth:`CondensedLBMPC.set_learned_model`).
+
+    Examples
+    --------
+    >>> rows = ConstraintBuilder(1, 1, 1, 1)
+    >>> nom = nominal_prediction([[1.0]], [[1.0]], [0.0], [[0.0]], 1)
+    >>> qp = CondensedLBMPC(nom, [[1.0]], [[1.0]], [[1.0]], 1, 1e-2, rows.build())
+    >>> round(qp.target_maps().sqrt_eps, 6), qp.target_maps().Vx.shape
+    (0.1, (2, 1))
+    """
+
+    Vx: FloatArray
+    v0: FloatArray
+    Vxs: FloatArray
+    Vus: FloatArray
+    sqrt_eps: float
+
+
 class CondensedLBMPC:
     """The condensed QP of eq. (12)–(15) in μ = (c_0, …, c_{N−1}, θ).
 
@@ -387,6 +445,10 @@ class CondensedLBMPC:
         ε > 0 of the θ regulariser (makes the QP strictly convex in θ).
     constraints : ConstraintRows
         The rows of (15) on ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``.
+    structured : bool, default True
+        Use the compiled refresh of :meth:`set_learned_model` when the nominal maps are
+        block Toeplitz (:attr:`structured`); False always runs the generic block
+        recursion (the reference the compiled path is tested against).
 
     Notes
     -----
@@ -404,6 +466,8 @@ class CondensedLBMPC:
         n_theta: int,
         theta_weight: float,
         constraints: ConstraintRows,
+        *,
+        structured: bool = True,
     ) -> None:
         self.nominal = nominal
         n, m, N = nominal.n_states, nominal.n_inputs, nominal.horizon
@@ -422,7 +486,6 @@ class CondensedLBMPC:
         SRbar = np.kron(np.eye(N), SR)
         # Input part of W₁ and of the Hessian: constant (ǔ does not depend on β).
         self._Wu = SRbar @ nominal.Uc  # (N m, N m)
-        self._SRbar = SRbar
         self._H_const = np.zeros((self.n_var, self.n_var))
         self._H_const[: N * m, : N * m] = 2.0 * (self._Wu.T @ self._Wu)
         self._H_const[N * m :, N * m :] = 2.0 * self.theta_weight * np.eye(self.n_theta)
@@ -443,7 +506,7 @@ class CondensedLBMPC:
         self._M_flat = self._plan_maps[nx + N * m :]  # a contiguous view: all of x̃
         self._M = self._M_flat.reshape(N + 1, n, w)  # x̃ maps, refreshed by set_learned_model
         # --- per-step workspace of set_learned_model (allocated once) -----------------
-        self._toeplitz = _is_block_toeplitz(nominal.Uc, N, m)
+        self._toeplitz = bool(structured) and _is_block_toeplitz(nominal.Uc, N, m)
         # Learned model of the last refresh; the x̃ maps are recomputed from it on demand.
         self._learned: tuple[FloatArray, FloatArray, FloatArray] | None = None
         self._M_stale = False
@@ -452,11 +515,6 @@ class CondensedLBMPC:
         self._Hs_buf = np.empty((N * m, N * m))
         self._z = np.empty(w)  # (x̂, c, 1) of the plan
         self._z[-1] = 1.0
-        # Block-diagonal S_Q as one matrix, for v₁ in one matvec.
-        SQbar = np.zeros((N * n, N * n))
-        for j in range(N):
-            SQbar[j * n : (j + 1) * n, j * n : (j + 1) * n] = self._SQ_blocks[j]
-        self._SQbar = SQbar
         # v₁ is affine in (x̂, x_s, u_s, θ_sp): v₁ = V_x x̂ + V_s (x_s, u_s) + v₀ (+ √ε θ_sp).
         # The x_s and u_s maps are constant; the x̂ map and v₀ of the state rows depend
         # on β and are refreshed by set_learned_model.
@@ -619,6 +677,46 @@ class CondensedLBMPC:
         """Current least-squares matrix W₁ of (27)."""
         return self._W1
 
+    @property
+    def structured(self) -> bool:
+        """Whether :meth:`set_learned_model` takes the compiled structured refresh (the
+        nominal maps are block Toeplitz and ``structured=True``); what the per-group
+        split (:mod:`lbmpc.mpc.decoupled`) builds on."""
+        return self._toeplitz
+
+    @property
+    def input_map(self) -> FloatArray:
+        """The map of the planned inputs, ``ǔ_j = input_map[j] @ (x̂, c, 1)``: shape
+        (N, m, n + N m + 1), read-only (constant in β)."""
+        return _view(self._G)
+
+    def target_maps(self) -> LsqTargetMaps:
+        """The affine maps of v₁ (27) in ``(x̂, x_s, u_s, θ_sp)`` (:class:`LsqTargetMaps`,
+        read-only views of the current ones: :meth:`lsq_target` evaluates them)."""
+        return LsqTargetMaps(_view(self._Vx), _view(self._v0), _view(self._Vxs),
+                             _view(self._Vus), self._sqrt_eps)
+
+    @property
+    def qp_rows(self) -> np.ndarray:
+        """Indices into ``constraints`` of the rows passed to the solver (the rows of
+        :attr:`U`, labelled :attr:`qp_labels`), read-only."""
+        return _view(self._rows_qp)
+
+    @property
+    def fixed_rows(self) -> np.ndarray:
+        """Indices into ``constraints`` of the rows μ cannot move (checked by
+        :meth:`fixed_rows_ok`, labelled :attr:`fixed_labels`), read-only."""
+        return _view(self._rows_fixed)
+
+    def row_data(self, fixed: bool = False) -> RowData:
+        """The bound maps of the QP rows (or, ``fixed=True``, of the fixed rows):
+        :class:`RowData` of read-only views (:meth:`bounds` evaluates them)."""
+        if fixed:
+            return RowData(_view(self._E_fixed), _view(self._lo_fixed), _view(self._hi_fixed),
+                           _view(self._S_lo_fixed), _view(self._S_hi_fixed))
+        return RowData(_view(self._E), _view(self._lo), _view(self._hi), _view(self._S_lo),
+                       _view(self._S_hi))
+
     def learned_maps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Current ``(Tx, Tc, t)`` of ``x̃ = Tx x̂ + Tc c + t`` (copies, (N+1) n rows)."""
         n, N, m = self.n, self.N, self.m
@@ -656,15 +754,6 @@ class CondensedLBMPC:
             raise ValueError(f"delta must have shape ({self.n_shift},), got {d.shape}")
         return d
 
-    def shifted_bounds(self, delta: FloatArray | None) -> tuple[FloatArray, FloatArray,
-                                                                  FloatArray, FloatArray]:
-        """``(lo, hi, lo_fixed, hi_fixed)`` of the QP and fixed rows at the shift Δ (fresh)."""
-        d = self._delta(delta)
-        if d is None:
-            return self._lo.copy(), self._hi.copy(), self._lo_fixed.copy(), self._hi_fixed.copy()
-        return (self._lo + self._S_lo @ d, self._hi + self._S_hi @ d,
-                self._lo_fixed + self._S_lo_fixed @ d, self._hi_fixed + self._S_hi_fixed @ d)
-
     def bounds(self, x_hat: FloatArray,
                delta: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
         """Row bounds ``(b_L, b_U)`` of (30) at the estimate ``x̂`` (buffers, reused).
@@ -698,7 +787,7 @@ class CondensedLBMPC:
         viol = np.maximum(lo - v, v - hi)
         return max(float(viol.max()), 0.0)
 
-    def _qp_rows_violation(self, mu: FloatArray) -> float:
+    def qp_rows_violation(self, mu: FloatArray) -> float:
         """Largest violation of the QP rows by μ at the x̂ of the last :meth:`bounds` call.
 
         The controller's hot path: uses the bounds ``b_L, b_U`` already computed for this

@@ -1,6 +1,6 @@
 """The modified LBMPC of paper IV-C, eq. (12)–(16), condensed as in section VI.
 
-At every control period the controller solves
+At every control period the controller solves::
 
     min_{c, θ}  ‖x̃_N − x_s‖²_P + Σ_{j<N} ‖x̃_j − x_s‖²_Q + ‖ǔ_j − u_s‖²_R  (+ ε‖θ − θ_sp‖²)
     s.t.        x̃_0 = x̄_0 = x̂                                                   (13)
@@ -101,6 +101,7 @@ from lbmpc.sets import Box, ConvexSet, Polytope, as_convex_set, as_polytope, sup
 from lbmpc.solvers import (
     DEFAULT_SOLVER,
     QPResult,
+    QPSolver,
     available_solvers,
     make_lsq_solver,
     make_solver,
@@ -109,7 +110,10 @@ from lbmpc.solvers import (
 )
 
 __all__ = [
+    "CompiledQPPath",
     "Estimator",
+    "FullLSQPath",
+    "FullQPPath",
     "InputLimits",
     "LBMPCController",
     "LBMPCFallbackError",
@@ -119,6 +123,7 @@ __all__ = [
     "LBMPCStrictError",
     "LBMPCWarning",
     "Oracle",
+    "QPPath",
     "SetpointProjectionError",
     "SetpointProjectionWarning",
     "StepStatus",
@@ -128,6 +133,8 @@ __all__ = [
     "largest_exact_scale",
     "lbmpc_parameters",
     "learned_steady_state",
+    "make_qp_path",
+    "split_qp",
     "terminal_set_name",
 ]
 
@@ -179,7 +186,18 @@ class TerminalSetError(ValueError):
 
 
 class LBMPCWarning(UserWarning):
-    """Base class of the controller's run-time warnings (filter them all with it)."""
+    """Base class of the controller's run-time warnings (filter them all with it).
+
+    Examples
+    --------
+    >>> import warnings
+    >>> issubclass(LBMPCFallbackWarning, LBMPCWarning), issubclass(SetpointProjectionWarning,
+    ...                                                            LBMPCWarning)
+    (True, True)
+    >>> with warnings.catch_warnings():
+    ...     warnings.simplefilter("ignore", LBMPCWarning)  # silence all of the controller's
+    ...     warnings.warn("a fallback", LBMPCFallbackWarning)
+    """
 
 
 class LBMPCFallbackWarning(LBMPCWarning):
@@ -196,7 +214,30 @@ class LBMPCFallbackWarning(LBMPCWarning):
 
 class SetpointProjectionWarning(LBMPCWarning):
     """A set point is not an admissible steady state: its projection is tracked
-    (:meth:`LBMPCController.admissible_setpoint`). Warned once per controller."""
+    (:meth:`LBMPCController.admissible_setpoint`). Warned once per controller.
+
+    Examples
+    --------
+    A set point outside X (``|x1| ≤ 2``) is tracked as its projection:
+
+    >>> import warnings
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> ctrl = LBMPCController(params, LuenbergerObserver(model, observer_gain(model.A, model.C,
+    ...                                                                        [0.5, 0.6])))
+    >>> ctrl.reset([0.0])
+    >>> with warnings.catch_warnings(record=True) as caught:
+    ...     warnings.simplefilter("always")
+    ...     _ = ctrl.step([0.0], [5.0])
+    >>> [w.category.__name__ for w in caught], bool(ctrl.last.setpoint[0] < 2.0)
+    (['SetpointProjectionWarning'], True)
+    """
 
 
 class LBMPCStrictError(RuntimeError):
@@ -212,6 +253,29 @@ class LBMPCStrictError(RuntimeError):
         ``"setpoint_projection"``.
     info : LBMPCStepInfo
         The step's info (its ``u`` is the command the step would have returned).
+
+    Examples
+    --------
+    With ``strict=True`` the projected set point of :class:`SetpointProjectionWarning`
+    raises instead, once the step is done:
+
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> ctrl = LBMPCController(params, LuenbergerObserver(model, observer_gain(model.A, model.C,
+    ...                                                                        [0.5, 0.6])),
+    ...                        strict=True)
+    >>> ctrl.reset([0.0])
+    >>> try:
+    ...     ctrl.step([0.0], [5.0])
+    ... except LBMPCStrictError as exc:
+    ...     print(type(exc).__name__, exc.cause, exc.info is ctrl.last)
+    SetpointProjectionError setpoint_projection True
     """
 
     def __init__(self, message: str, *, cause: str, info: Any) -> None:
@@ -419,6 +483,24 @@ class LBMPCParameters:
         paper's step manoeuvre infeasible by estimation noise alone). Not tightened by D.
     viability_from : int or None
         First stage with the viability rows (None: N, the last only).
+
+    Examples
+    --------
+    Made by :func:`lbmpc_parameters`, which computes what is not given; a value with
+    read-only arrays:
+
+    >>> import dataclasses
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> params.horizon, params.K.shape, params.K.flags.writeable, params.terminal.dim
+    (10, (1, 2), False, 3)
+    >>> dataclasses.replace(params, horizon=5).horizon
+    5
     """
 
     model: LinearAffineModel
@@ -850,7 +932,17 @@ class _Target:
 
 
 class StepStatus(enum.StrEnum):
-    """What the applied command came from."""
+    """What the applied command came from.
+
+    Examples
+    --------
+    A string enum: it compares equal to its value, as the trajectory files store it.
+
+    >>> StepStatus.OPTIMAL == "optimal", StepStatus("fallback_feedback").name
+    (True, 'FALLBACK_FEEDBACK')
+    >>> [s.value for s in StepStatus if s.value.startswith("fallback")]
+    ['fallback_shifted', 'fallback_recovery', 'fallback_feedback']
+    """
 
     OPTIMAL = "optimal"
     FALLBACK_SHIFTED = "fallback_shifted"
@@ -923,6 +1015,26 @@ class LBMPCStepInfo:
         Solver iterations.
     t_estimate, t_build, t_solve, t_total : float
         Seconds: estimator update, QP data update, solver call, whole step.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> ctrl = LBMPCController(params, LuenbergerObserver(model, observer_gain(model.A, model.C,
+    ...                                                                        [0.5, 0.6])))
+    >>> ctrl.reset([0.0])
+    >>> u = ctrl.step([0.0], [1.0])
+    >>> info = ctrl.last
+    >>> info.status, info.qp_status, info.estimate_status, info.message
+    (<StepStatus.OPTIMAL: 'optimal'>, 'optimal', 'ok', '')
+    >>> info.x_s, info.u_plan.shape, bool(np.array_equal(info.u, u))
+    (array([1., 0.]), (10, 1), True)
     """
 
     status: StepStatus
@@ -957,6 +1069,354 @@ class LBMPCStepInfo:
 
 def _join(a: str, b: str) -> str:
     return f"{a}; {b}" if a and b else (a or b)
+
+
+# --------------------------------------------------------------------------- QP paths
+
+
+class QPPath(Protocol):
+    """How the controller's QP is kept up to date and solved: one implementation per
+    path, chosen once when the controller is built (:func:`make_qp_path`).
+
+    ``name`` is :attr:`LBMPCController.qp_path`: ``"per_group"`` and ``"one_group"``
+    (:class:`CompiledQPPath`: the per-group QPs of :mod:`lbmpc.mpc.decoupled`, DAQP
+    on each), ``"full"`` (:class:`FullQPPath`, :class:`FullLSQPath`: the full condensed
+    QP through any backend of :mod:`lbmpc.solvers`, QP or least-squares form). Each step
+    calls :meth:`update` once, then :meth:`solve`, and :meth:`violation` on the point;
+    :meth:`set_learned` when the learned model moved, :meth:`recover` after a failure.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> LBMPCController(params, obs).qp_path  # 11 variables, one group: compiled
+    'one_group'
+    >>> LBMPCController(params, obs, solver="quadprog").qp_path
+    'full'
+    """
+
+    #: ``"per_group"``, ``"one_group"`` or ``"full"``.
+    name: str
+    #: The backend object: :class:`lbmpc.mpc.decoupled.DecoupledDAQP` or a
+    #: :class:`lbmpc.solvers.QPSolver`.
+    solver: Any
+    #: The per-group QPs (:class:`lbmpc.mpc.decoupled.DecoupledQP`), None on the full path.
+    groups: Any
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """Bring the QP to the learned model ``[A+F | B+H | k+z]`` (n, n + m + 1)."""
+        ...
+
+    def condensed(self) -> CondensedLBMPC:
+        """The full condensed QP, up to date with the last :meth:`set_learned`."""
+        ...
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """Costs and bounds at ``x̂`` (and the Hessian if ``model_changed``) to the
+        backend; whether the rows μ cannot move hold (to ``tol``)."""
+        ...
+
+    def solve(self) -> QPResult:
+        """Solve the QP of the last :meth:`update` (full-QP layout)."""
+        ...
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the QP rows by the solution ``mu`` of :meth:`solve`."""
+        ...
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The recovery QP after a failed :meth:`solve` (state rows soft): μ or None,
+        and a note for the info."""
+        ...
+
+    def reset_warm_start(self) -> None:
+        """Forget the backend's warm (hot) start."""
+        ...
+
+
+class CompiledQPPath:
+    """The per-group QPs (:class:`~lbmpc.mpc.decoupled.DecoupledQP`), refreshed by the
+    compiled kernels and solved by :class:`~lbmpc.mpc.decoupled.DecoupledDAQP`
+    (:class:`QPPath` ``"per_group"``, or ``"one_group"`` for a QP that does not separate).
+
+    Parameters
+    ----------
+    qp : CondensedLBMPC
+        The full QP (brought up to date only on :meth:`condensed`).
+    groups : DecoupledQP
+        Its per-group QPs, at the learned model ``ABk``.
+    solver : DecoupledDAQP
+        The DAQP models of the groups.
+    soft_weights : ndarray
+        Recovery weight of each row of ``qp.U`` (0: hard).
+    ABk : ndarray
+        The learned model ``[A+F | B+H | k+z]`` of ``groups``; ``qp`` is brought to it on
+        the first :meth:`condensed` (read then: the array may change in place until).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)  # one group (the quadrotor: three, "per_group")
+    >>> ctrl.qp_path, ctrl.qp_groups.G, type(ctrl.qp_solver).__name__
+    ('one_group', 1, 'DecoupledDAQP')
+    """
+
+    def __init__(self, qp: CondensedLBMPC, groups: Any, solver: Any,
+                 soft_weights: FloatArray, ABk: FloatArray) -> None:
+        self.name = "per_group" if groups.G > 1 else "one_group"
+        self.solver = solver
+        self.groups = groups
+        self._qp = qp
+        self._ABk: FloatArray | None = ABk  # the model the full QP lags behind (None: none)
+        self._weights = [soft_weights[r] for r in groups.rows]
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """Refresh the per-group QPs; the full QP on demand (:meth:`condensed`)."""
+        self.groups.set_learned_block(ABk)
+        self._ABk = ABk
+
+    def condensed(self) -> CondensedLBMPC:
+        """The full QP at the learned model of the last :meth:`set_learned`."""
+        ABk = self._ABk
+        if ABk is not None:
+            qp = self._qp
+            n, m = qp.n, qp.m
+            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+            self._ABk = None
+        return self._qp
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """Per-group costs and bounds in place (one kernel), then the DAQP updates."""
+        solver = self.solver
+        flags = self.groups.stage(x_hat, x_s, u_s, theta_sp, solver.v, solver.blower,
+                                  solver.bupper, tol, delta)
+        solver.crossed = bool(flags & STAGE_CROSSED)
+        solver.update(model_changed)
+        return not flags & STAGE_FIXED_VIOLATED
+
+    def solve(self) -> QPResult:
+        """Every group solved, the result laid out as the full QP's."""
+        result: QPResult = self.solver.solve()
+        return result
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the group rows (the groups' own solutions, i.e. ``mu``)."""
+        return float(self.solver.violation())
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The groups whose QP failed, solved soft; the others keep their solution. With
+        violated fixed rows (x̂ outside X) and every group feasible: the QP's plan."""
+        solver = self.solver
+        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+        if not bad:
+            if fixed_ok:
+                return None, ""
+            mu = solver.assembled()
+            return mu, "recovery: x̂ outside X; the QP of the other rows is feasible"
+        if not solver.recover(bad, self._weights):
+            return None, "recovery QP failed"
+        names = ", ".join(str(a) for a in bad)
+        return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
+                                    f"(largest violation {solver.last_slack:.3g})")
+
+    def reset_warm_start(self) -> None:
+        """Clear every group's working set."""
+        self.solver.reset_warm_start()
+
+
+class FullQPPath:
+    """The full condensed QP through a :class:`lbmpc.solvers.QPSolver` in the QP form
+    (29)–(30) (:class:`QPPath` ``"full"``).
+
+    Parameters
+    ----------
+    qp : CondensedLBMPC
+        The QP (at the current learned model).
+    solver : QPSolver
+        Set up with its Hessian and rows.
+    soft_weights : ndarray
+        Recovery weight of each row of ``qp.U`` (0: hard).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs, solver="quadprog")
+    >>> ctrl.qp_path, ctrl.qp_groups is None, ctrl.qp_solver.name
+    ('full', True, 'quadprog')
+    """
+
+    name = "full"
+    groups = None
+
+    def __init__(self, qp: CondensedLBMPC, solver: QPSolver, soft_weights: FloatArray) -> None:
+        self.solver = solver
+        self._qp = qp
+        self._weights = soft_weights
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """Refresh the learned part of the condensed QP (:meth:`CondensedLBMPC.set_learned_model`)."""
+        n, m = self._qp.n, self._qp.m
+        self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+
+    def condensed(self) -> CondensedLBMPC:
+        """The condensed QP (always up to date on this path)."""
+        return self._qp
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """``v = −2 W₁'v₁``, the bounds (and W) to the backend, unchecked (the data were
+        checked when the QP was built and x̂ is finite)."""
+        qp = self._qp
+        bL, bU = qp.bounds(x_hat, delta)
+        v1 = qp.lsq_target(x_hat, x_s, u_s, theta_sp)
+        v = -2.0 * (qp.W1.T @ v1)
+        if model_changed:
+            self.solver.update_unchecked(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+        else:
+            self.solver.update_unchecked(v=v, b_L=bL, b_U=bU)
+        return qp.fixed_rows_ok(x_hat, tol, delta)
+
+    def solve(self) -> QPResult:
+        """The backend's solve."""
+        return self.solver.solve()
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the QP rows by ``mu`` at the bounds of :meth:`update`."""
+        return self._qp.qp_rows_violation(mu)
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The whole QP with its state rows soft (:func:`lbmpc.solvers.solve_soft_qp`)."""
+        qp = self._qp
+        bL, bU = qp.bounds(x_hat, delta)
+        v = -2.0 * (qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, theta_sp))
+        # The soft QP's own backend: DAQP (the default) unless another was chosen.
+        soft = solve_soft_qp(qp.hessian, v, qp.U, bL.copy(), bU.copy(), self._weights,
+                             solver=self.solver.name)
+        if not soft.success:
+            return None, "recovery QP failed"
+        return np.asarray(soft.x), (f"recovery: state rows softened (largest violation "
+                                    f"{soft.max_violation:.3g})")
+
+    def reset_warm_start(self) -> None:
+        """The backend's :meth:`~lbmpc.solvers.QPSolver.reset_warm_start`."""
+        self.solver.reset_warm_start()
+
+
+class FullLSQPath(FullQPPath):
+    """:class:`FullQPPath` with the backend set up in the least-squares form (27)–(28)
+    (:func:`lbmpc.solvers.make_lsq_solver`): ``W₁``, ``v₁`` are handed over instead of
+    ``W``, ``v`` (the objective reported is ``‖W₁μ − v₁‖²``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs, qp_form="lsq")
+    >>> ctrl.qp_path, ctrl.qp_form
+    ('full', 'lsq')
+    """
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """``v₁``, the bounds (and ``W₁`` with its Hessian) to the backend, unchecked."""
+        qp = self._qp
+        bL, bU = qp.bounds(x_hat, delta)
+        v1 = qp.lsq_target(x_hat, x_s, u_s, theta_sp)
+        # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
+        self.solver.update_lsq_unchecked(W1=qp.W1 if model_changed else None, v1=v1.copy(),
+                                         b_L=bL, b_U=bU, W=qp.hessian if model_changed else None)
+        return qp.fixed_rows_ok(x_hat, tol, delta)
+
+
+def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
+                 ABk: FloatArray, *, solver: str, qp_form: str, settings: dict[str, Any],
+                 soft_weights: FloatArray) -> QPPath:
+    """The :class:`QPPath` of a controller, its QP brought to the learned model ``ABk``.
+
+    The compiled per-group path (:func:`split_qp`) with DAQP in the QP form (no
+    ``eps_prox``) when the QP splits (or is small) and every group's DAQP model takes;
+    otherwise the full QP through backend ``solver`` in ``qp_form``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> qp = LBMPCController(params, obs).qp
+    >>> ABk = np.hstack([model.A, model.B, model.k[:, None]])  # no learning: the nominal model
+    >>> path = make_qp_path(qp, params, None, ABk, solver="daqp", qp_form="lsq", settings={},
+    ...                     soft_weights=np.ones(qp.U.shape[0]))
+    >>> type(path).__name__, path.name
+    ('FullLSQPath', 'full')
+    """
+    n, m = qp.n, qp.m
+    if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
+        groups = split_qp(qp, params, oracle)
+        if groups is not None:
+            from lbmpc.mpc.decoupled import DecoupledDAQP
+
+            groups.set_learned_block(ABk)
+            try:
+                return CompiledQPPath(qp, groups, DecoupledDAQP(groups, settings),
+                                      soft_weights, ABk)
+            except ValueError:  # a group DAQP does not take: solve the full QP
+                pass
+    qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+    bL, bU = qp.bounds(np.zeros(n))
+    if qp_form == "lsq":
+        W1 = qp.W1
+        return FullLSQPath(qp, make_lsq_solver(solver, W1=W1, v1=np.zeros(W1.shape[0]), U=qp.U,
+                                               b_L=bL, b_U=bU, **settings), soft_weights)
+    return FullQPPath(qp, make_solver(solver, W=qp.hessian, v=np.zeros(qp.n_var), U=qp.U,
+                                      b_L=bL, b_U=bU, **settings), soft_weights)
 
 
 # --------------------------------------------------------------------------- controller
@@ -1141,11 +1601,6 @@ class LBMPCController:
         self._soft_weights = self._row_weights(constraints, prio)
         settings = dict(solver_settings or {})
         self._settings = settings
-        # Exact split into independent QPs (lbmpc.mpc.decoupled) when the problem allows it.
-        self._dq: Any = None
-        self._qp_stale = False
-        if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
-            self._dq = _decoupled_qp(self._qp, params, learned)
         # Admissible set points: θ whose nominal steady state satisfies x_s ∈ X ⊖ D ⊖ D
         # (and S ⊖ D for a viability set S) and u_s ∈ U: sitting at x_s, the predicted
         # states deviate from x_s by about one step of model error (D) and must still
@@ -1181,32 +1636,17 @@ class LBMPCController:
                            float(params.theta_weight))
         self._oracle_args: tuple[np.ndarray, ...] | None = None
         if self._trusted_beta:
-            o: Any = learned
-            self._oracle_args = (own(o._param, np.int64), own(o._row, np.int64),
-                                 own(o._col, np.int64), own(o._scale))
+            o: Any = learned  # an AffineOracle (checked by _trusted_beta)
+            co = o.coordinates
+            self._oracle_args = (own(co.param, np.int64), own(co.row, np.int64),
+                                 own(co.col, np.int64), own(co.scale))
         self._nan_target = (np.full(n, np.nan), np.full(m, np.nan))
-        self._set_model(*self._zeros)
-        W1 = self._qp.W1
-        v1 = np.zeros(W1.shape[0])
-        bL, bU = self._qp.bounds(np.zeros(n))
-        self._solver: Any
-        if self._dq is not None:
-            from lbmpc.mpc.decoupled import DecoupledDAQP
-
-            try:
-                self._solver = DecoupledDAQP(self._dq, settings)
-            except ValueError:  # a group DAQP does not take: solve the full QP
-                self._dq = None
-                self._qp_stale = False
-                self._set_model(*self._zeros)
-        if self._dq is not None:
-            pass
-        elif qp_form == "lsq":
-            self._solver = make_lsq_solver(solver, W1=W1, v1=v1, U=self._qp.U, b_L=bL, b_U=bU,
-                                           **settings)
-        else:
-            self._solver = make_solver(solver, W=self._qp.hessian, v=np.zeros(self._qp.n_var),
-                                       U=self._qp.U, b_L=bL, b_U=bU, **settings)
+        self._write_model(*self._zeros)
+        # The QP path (compiled per-group QPs or the full QP), chosen once.
+        self._path: QPPath = make_qp_path(
+            self._qp, params, learned, self._ABk_l, solver=solver, qp_form=qp_form,
+            settings=settings, soft_weights=self._soft_weights)
+        self._solver: Any = self._path.solver  # also read by benchmarks/bench_step.py
         self._model_dirty = False
         self._prev_mu: FloatArray | None = None
         self._last_result: QPResult | None = None
@@ -1225,7 +1665,7 @@ class LBMPCController:
         w[w == 0] = 1.0
         hard = np.array([lab in ("U", "U-KR") for lab in rows.labels], dtype=bool)
         w[hard] = 0.0
-        return np.asarray(w[self._qp._rows_qp], dtype=np.float64)
+        return np.asarray(w[self._qp.qp_rows], dtype=np.float64)
 
     def _warm_up(self) -> None:
         """Compile (or load from the disk cache, ~10 ms each) every kernel of the step
@@ -1248,27 +1688,43 @@ class LBMPCController:
         self._prev_mu = None
         self._theta_last = None
         self._last_result = None
-        self._solver.reset_warm_start()
+        self._path.reset_warm_start()
 
     # ------------------------------------------------------------------ properties
     @property
     def qp(self) -> CondensedLBMPC:
         """The condensed QP (eq. 26–30) for the current learned model."""
-        if self._qp_stale:
-            # Decoupled mode refreshes only the per-group QPs; the full one on demand.
-            n, m, ABk = self.n, self.m, self._ABk_l
-            self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
-            self._qp_stale = False
-        return self._qp
+        # The compiled path refreshes only the per-group QPs; the full one on demand.
+        return self._path.condensed()
 
     @property
     def qp_path(self) -> str:
         """How the QP is solved: ``"per_group"`` (independent per-axis QPs, compiled),
         ``"one_group"`` (a QP that does not separate, compiled as one group) or
-        ``"full"`` (the full condensed QP through numpy and the backend's adapter)."""
-        if self._dq is None:
-            return "full"
-        return "per_group" if self._dq.G > 1 else "one_group"
+        ``"full"`` (the full condensed QP through numpy and the backend's adapter):
+        the ``name`` of the controller's :class:`QPPath`."""
+        return self._path.name
+
+    @property
+    def qp_solver(self) -> Any:
+        """The QP backend object of the path (:class:`QPPath`): a
+        :class:`lbmpc.mpc.decoupled.DecoupledDAQP` on the compiled path, else the
+        :class:`lbmpc.solvers.QPSolver` (e.g. ``qp_solver.qp_data()`` for the QP it holds)."""
+        return self._path.solver
+
+    @property
+    def qp_groups(self) -> Any:
+        """The per-group QPs (:class:`lbmpc.mpc.decoupled.DecoupledQP`) of the compiled
+        path, None on the full path."""
+        return self._path.groups
+
+    @property
+    def compiled_oracle(self) -> bool:
+        """Whether β is mapped to the learned model by a compiled kernel (an
+        :class:`~lbmpc.learning.oracle.AffineOracle` with a
+        :class:`~lbmpc.learning.dual_ekf.DualEKF` of the same oracle, whose β is checked
+        and clipped there), rather than by ``oracle.matrices``."""
+        return self._trusted_beta
 
     @property
     def limit_blas_threads(self) -> bool:
@@ -1284,7 +1740,7 @@ class LBMPCController:
     @property
     def decoupled(self) -> bool:
         """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.mpc.decoupled`)."""
-        return self._dq is not None and self._dq.G > 1
+        return self._path.name == "per_group"
 
     @property
     def last(self) -> LBMPCStepInfo | None:
@@ -1341,27 +1797,20 @@ class LBMPCController:
         self._theta_last = None
         self._beta_used.fill(np.nan)
         self._last = None
-        self._solver.reset_warm_start()
+        self._path.reset_warm_start()
         self._initialised = True
 
-    def _set_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
-        """The learned model ``[A+F | B+H | k+z]`` from the oracle's matrices; refresh."""
+    def _write_model(self, F: FloatArray, H: FloatArray, z: FloatArray) -> None:
+        """The learned model ``[A+F | B+H | k+z]`` from the oracle's matrices into ``_ABk_l``."""
         n, m = self.n, self.m
         ABk = self._ABk_l
         np.add(self._ABk0[:, :n], F, out=ABk[:, :n])
         np.add(self._ABk0[:, n : n + m], H, out=ABk[:, n : n + m])
         np.add(self._ABk0[:, n + m], z, out=ABk[:, n + m])
-        self._refresh_learned()
 
     def _refresh_learned(self) -> None:
-        """Bring the QP (per-group or full) to the learned model in ``_ABk_l``."""
-        ABk = self._ABk_l
-        if self._dq is not None:
-            self._dq.set_learned_block(ABk)
-            self._qp_stale = True
-        else:
-            n, m = self.n, self.m
-            self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+        """Bring the QP (per-group or full: the path's) to the learned model in ``_ABk_l``."""
+        self._path.set_learned(self._ABk_l)
         self._model_dirty = True
 
     # ------------------------------------------------------------------ the step
@@ -1616,9 +2065,7 @@ class LBMPCController:
         d: FloatArray, lo_t: FloatArray, hi_t: FloatArray, delta: FloatArray,
     ) -> LBMPCStepInfo:
         """The QP, or a fallback, from ``x̂``; never raises."""
-        qp = self._qp
-        dq = self._dq
-        solver = self._solver
+        path = self._path
         status = StepStatus.OPTIMAL
         qp_status, message, iterations = "not_solved", "", 0
         mu: FloatArray | None = None
@@ -1640,33 +2087,13 @@ class LBMPCController:
             x_s, u_s = self._target(F, H, z, sp, self._oracle_zero, self._ABk_l)
             # One update call per step: each call makes DAQP refresh its internal (LDP)
             # form. The data were checked when the QP was built (shapes fixed, x̂
-            # finite), so the solvers' unchecked hot paths are used.
-            dirty = self._model_dirty
-            if dq is not None:
-                # Independent per-axis QPs (lbmpc.mpc.decoupled): costs and bounds in place.
-                flags = dq.stage(x_hat, x_s, u_s, sp, solver.v, solver.blower, solver.bupper,
-                                 self.feasibility_tol, dl)
-                solver.crossed = bool(flags & STAGE_CROSSED)
-                solver.update(dirty)
-                fixed_ok = not flags & STAGE_FIXED_VIOLATED
-            else:
-                bL, bU = qp.bounds(x_hat, dl)
-                v1 = qp.lsq_target(x_hat, x_s, u_s, sp)
-                if self.qp_form == "lsq":
-                    # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
-                    solver._update_lsq_fast(W1=qp.W1 if dirty else None, v1=v1.copy(),
-                                            b_L=bL, b_U=bU, W=qp.hessian if dirty else None)
-                else:
-                    v = -2.0 * (qp.W1.T @ v1)
-                    if dirty:
-                        solver._update_fast(W=qp.hessian, v=v, b_L=bL, b_U=bU)
-                    else:
-                        solver._update_fast(v=v, b_L=bL, b_U=bU)
-                fixed_ok = qp.fixed_rows_ok(x_hat, self.feasibility_tol, dl)
+            # finite), so the path uses the solvers' unchecked hot paths.
+            fixed_ok = path.update(x_hat, x_s, u_s, sp, dl, self._model_dirty,
+                                   self.feasibility_tol)
             self._model_dirty = False
             t_built = time.perf_counter()
             t_build = t_built - t_start
-            res = solver.solve()
+            res = path.solve()
             solved = True
             t_solve = time.perf_counter() - t_built
             self._last_result = res
@@ -1674,7 +2101,7 @@ class LBMPCController:
             iterations = res.iterations
             if res.success and res.x is not None:
                 # Fixed rows: checked above; only the QP rows can be violated here.
-                viol = solver.violation() if dq is not None else qp._qp_rows_violation(res.x)
+                viol = path.violation(res.x)
                 if viol > self.feasibility_tol:
                     message = f"solver point violates (15) by {viol:.3g}"
                 elif not fixed_ok:
@@ -1759,31 +2186,7 @@ class LBMPCController:
         the whole QP soft. Returns μ (or None) and a note for the info.
         """
         try:
-            if self._dq is not None:
-                solver = self._solver
-                bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
-                if not bad:
-                    if fixed_ok:
-                        return None, ""
-                    mu = solver.assembled()
-                    return mu, "recovery: x̂ outside X; the QP of the other rows is feasible"
-                weights = self._soft_weights
-                ok = solver.recover(bad, [weights[r] for r in self._dq.rows])
-                if not ok:
-                    return None, "recovery QP failed"
-                names = ", ".join(str(a) for a in bad)
-                return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
-                                            f"(largest violation {solver.last_slack:.3g})")
-            qp = self._qp
-            bL, bU = qp.bounds(x_hat, delta)
-            v = -2.0 * (qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, sp))
-            # The soft QP's own backend: DAQP (the default) unless another was chosen.
-            soft = solve_soft_qp(qp.hessian, v, qp.U, bL.copy(), bU.copy(), self._soft_weights,
-                                 solver=self.solver_name)
-            if not soft.success:
-                return None, "recovery QP failed"
-            return np.asarray(soft.x), (f"recovery: state rows softened (largest violation "
-                                        f"{soft.max_violation:.3g})")
+            return self._path.recover(x_hat, delta, fixed_ok, x_s, u_s, sp)
         except Exception as exc:  # the recovery must never raise either
             return None, f"recovery QP failed ({type(exc).__name__}: {exc})"
 
@@ -1836,7 +2239,8 @@ class LBMPCController:
             F, H, z = (frozen_array(a) for a in self._oracle.matrices(beta))
         self._oracle_zero = not (F.any() or H.any() or z.any())
         self._FHz = (F, H, z)
-        self._set_model(F, H, z)
+        self._write_model(F, H, z)
+        self._refresh_learned()
         self._beta_used = beta.copy()
 
     def _shifted_plan(self, x_hat: FloatArray, delta: FloatArray | None) -> FloatArray | None:
@@ -1885,15 +2289,34 @@ class LBMPCController:
         return np.asarray(np.clip(u, lo_t + d, hi_t + d))
 
 
-def _decoupled_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
+def split_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
     """A :class:`lbmpc.mpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
     if it does not separate and has at most :data:`ONE_GROUP_MAX_VARIABLES` variables;
     None if the compiled path does not apply (maps not block Toeplitz, no QP rows, a
-    group without rows, a larger QP that does not separate)."""
+    group without rows, a larger QP that does not separate).
+
+    :func:`make_qp_path` calls it (by this module's name: replace it, e.g. with a function
+    returning None, to build controllers on the full QP).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)
+    >>> split_qp(ctrl.qp, ctrl.params, None).G  # does not separate, small: one group
+    1
+    """
     from lbmpc.mpc.decoupled import DecoupledQP, find_groups
 
     md = params.model
-    if not qp._toeplitz or qp.U.shape[0] == 0:
+    if not qp.structured or qp.U.shape[0] == 0:
         return None
     groups = find_groups(md.A, md.B, params.K, params.Q, params.R, params.P, qp.U,
                          params.horizon, params.steady.n_theta, oracle)

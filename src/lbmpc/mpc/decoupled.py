@@ -28,13 +28,14 @@ import numpy as np
 from lbmpc._validation import FloatArray
 from lbmpc.mpc import _kernels as _k
 from lbmpc.mpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction, psd_sqrt
-from lbmpc.solvers import _SUCCESS, DAQPSolver, QPResult, QPStatus, solve_soft_qp
+from lbmpc.solvers import SUCCESS_STATUSES, DAQPSolver, QPData, QPResult, QPStatus, solve_soft_qp
 
 __all__ = ["DecoupledDAQP", "DecoupledQP", "find_groups"]
 
 
 _SQRT2 = math.sqrt(2.0)
-_STATUS = DAQPSolver._STATUS
+_STATUS = DAQPSolver.STATUS
+_SUCCESS = SUCCESS_STATUSES
 
 
 def _all_finite(a: FloatArray) -> bool:
@@ -163,7 +164,7 @@ class DecoupledQP:
             width = N * npd + N * ma + nta
             empty = ConstraintRows(np.zeros((0, width)), np.zeros(0), np.zeros(0), ())
             sub = CondensedLBMPC(nom, Qp, R[np.ix_(I_, I_)], Pp, nta, qp.theta_weight, empty)
-            if not sub._toeplitz:
+            if not sub.structured:
                 raise ValueError("the per-group nominal maps are not block Toeplitz")
             subs.append(sub)
             # √2 S_Q, √2 S_P: W₁ and V are kept scaled by √2, so that products of
@@ -177,7 +178,7 @@ class DecoupledQP:
         Nn, Nm = N * npd, N * ma
         # ǔ_j of each group on (x̂_g, c_0, 1): input of the learned recursion.
         cols = np.r_[np.arange(npd + ma), npd + Nm]
-        self._Gr = np.ascontiguousarray(np.stack([s_._G[:, :, cols] for s_ in subs]))
+        self._Gr = np.ascontiguousarray(np.stack([s_.input_map[:, :, cols] for s_ in subs]))
         # Constant rows of √2 [W₁ | −V] (ǔ rows, θ rows) on (μ_g | e_g), e_g =
         # (x̂_g, 1, x_s,g, u_s,g, θ_sp,g): their part of the Hessian and of Cvt.
         ne = 2 * npd + 1 + ma + nta
@@ -185,12 +186,13 @@ class DecoupledQP:
         nr = Nm + nta
         WV = np.zeros((G, nr, nv + ne))
         for a, s_ in enumerate(subs):
-            WV[a, :, :nv] = s_._W1[Nn:]
+            WV[a, :, :nv] = s_.W1[Nn:]
+            tm = s_.target_maps()
             V = WV[a, :, nv:]  # −V
-            V[:Nm, :npd] = -s_._Vx[Nn:]
-            V[:Nm, npd] = -s_._v0[Nn:]
-            V[:Nm, 2 * npd + 1 : 2 * npd + 1 + ma] = -s_._Vus
-            V[Nm:, 2 * npd + 1 + ma :] = -s_._sqrt_eps * np.eye(nta)
+            V[:Nm, :npd] = -tm.Vx[Nn:]
+            V[:Nm, npd] = -tm.v0[Nn:]
+            V[:Nm, 2 * npd + 1 : 2 * npd + 1 + ma] = -tm.Vus
+            V[Nm:, 2 * npd + 1 + ma :] = -tm.sqrt_eps * np.eye(nta)
         WV *= _SQRT2
         X = np.matmul(WV.transpose(0, 2, 1), WV[:, :, :nv])
         self._H_const = np.ascontiguousarray(X[:, :nv])
@@ -230,27 +232,21 @@ class DecoupledQP:
         q = qp.n_shift
         Slo_b = np.zeros((G, self.r_max, q))
         Shi_b = np.zeros((G, self.r_max, q))
-        row_idx = np.zeros((G, self.r_max), dtype=np.intp)
+        qr = qp.row_data()
         for a, r_ in enumerate(self.rows):
             U_b[a, : r_.size] = qp.U[np.ix_(r_, mu_idx[a])]
-            E_b[a, : r_.size] = qp._E[r_]
-            lo_b[a, : r_.size] = qp._lo[r_]
-            hi_b[a, : r_.size] = qp._hi[r_]
-            Slo_b[a, : r_.size] = qp._S_lo[r_]
-            Shi_b[a, : r_.size] = qp._S_hi[r_]
-            row_idx[a, : r_.size] = r_
+            E_b[a, : r_.size] = qr.E[r_]
+            lo_b[a, : r_.size] = qr.lo[r_]
+            hi_b[a, : r_.size] = qr.hi[r_]
+            Slo_b[a, : r_.size] = qr.S_lo[r_]
+            Shi_b[a, : r_.size] = qr.S_hi[r_]
         self.U_b = U_b
         self._E_b, self._lo_b, self._hi_b = E_b, lo_b, hi_b
         self._Slo_b, self._Shi_b = Slo_b, Shi_b
         self._n_rows = np.array([r_.size for r_ in self.rows], dtype=np.int64)
-        self._row_idx = row_idx
-        self._fixed = (np.ascontiguousarray(qp._E_fixed), np.ascontiguousarray(qp._lo_fixed),
-                       np.ascontiguousarray(qp._hi_fixed), np.ascontiguousarray(qp._S_lo_fixed),
-                       np.ascontiguousarray(qp._S_hi_fixed))
+        # Private writable copies (one kernel specialisation, see _kernels.owned).
+        self._fixed = tuple(_k.owned(a) for a in qp.row_data(fixed=True))
         self._zero_delta = np.zeros(q)
-        self._ABk = np.ascontiguousarray(np.concatenate([A, B, k[:, None]], axis=1),
-                                         dtype=np.float64)
-        self.have_model = False
 
     @staticmethod
     def row_groups(qp: CondensedLBMPC, groups: list[Group]) -> list[np.ndarray]:
@@ -279,16 +275,22 @@ class DecoupledQP:
         Entries of A_l and B_l that link two groups are ignored (they are zero for every
         learned model: the groups were found from the patterns of A, B and the oracle).
         """
-        self._ABk = np.ascontiguousarray(ABk, dtype=np.float64)
-        _k.refresh_groups(self._ABk, self._S_idx, self._I_idx, self._Gr, self._SQ, self._SP,
-                          self._H_const, self._H, self._SG, self._NV, self._blocks,
-                          self._hessian_versions)
-        self.have_model = True
+        _k.refresh_groups(np.ascontiguousarray(ABk, dtype=np.float64), self._S_idx, self._I_idx,
+                          self._Gr, self._SQ, self._SP, self._H_const, self._H, self._SG,
+                          self._NV, self._blocks, self._hessian_versions)
 
     @property
     def hessians(self) -> FloatArray:
         """Per-group Hessians, (G, nv, nv)."""
         return self._H
+
+    @property
+    def mu_index(self) -> np.ndarray:
+        """Where each group's variables sit in μ of the full QP, (G, nv), read-only:
+        ``μ[mu_index[g]]`` is group g's ``μ_g``."""
+        view = self._mu_idx.view()
+        view.setflags(write=False)
+        return view
 
     @property
     def hessian_versions(self) -> np.ndarray:
@@ -442,7 +444,8 @@ class DecoupledDAQP:
         mu.setflags(write=False)
         y.setflags(write=False)
         return QPResult(status=QPStatus.OPTIMAL, x=mu, objective=float(fval),
-                        iterations=int(iters), solve_time=elapsed, solver=self.name, y=y, z=None)
+                        iterations=int(iters), solve_time=elapsed, solver=self.name,
+                        dual_rows=y, dual_bounds=None)
 
     def assembled(self) -> FloatArray:
         """μ of the full QP from the groups' current solutions (after :meth:`solve` and
@@ -481,20 +484,23 @@ class DecoupledDAQP:
         for mdl, s in zip(self._models, self._sense0, strict=True):
             mdl.update(sense=s)
 
-    # Full-QP views (for inspection, e.g. the benchmark's cvxpy reference): assembled.
     @property
-    def _W(self) -> FloatArray:
+    def models(self) -> list[Any]:
+        """The per-group ``daqp.Model`` objects, in group order (the list itself: the
+        solver uses whatever it holds, e.g. a stand-in for a failure test)."""
+        return self._models
+
+    def qp_data(self) -> QPData:
+        """The full QP the groups make now, assembled (copies; for inspection, e.g. the
+        benchmark's cvxpy reference), as :meth:`lbmpc.solvers.QPSolver.qp_data`."""
         dq = self.dq
         W = np.zeros((dq.qp.n_var, dq.qp.n_var))
         for a in range(dq.G):
             W[np.ix_(dq._mu_idx[a], dq._mu_idx[a])] = dq.hessians[a]
-        return W
-
-    @property
-    def _v(self) -> FloatArray:
-        out = np.zeros(self.dq.qp.n_var)
-        out[self.dq._mu_idx] = self.v
-        return out
+        v = np.zeros(dq.qp.n_var)
+        v[dq._mu_idx] = self.v
+        return QPData(W, v, np.array(dq.qp.U), self._full_bounds(self.blower),
+                      self._full_bounds(self.bupper))
 
     def _full_bounds(self, per_group: FloatArray) -> FloatArray:
         dq = self.dq
@@ -503,10 +509,19 @@ class DecoupledDAQP:
             out[r_] = per_group[a, : r_.size]
         return out
 
+    # The names benchmarks/bench_step.py reads (ctrl._solver._W, ...); use qp_data().
+    @property
+    def _W(self) -> FloatArray:
+        return self.qp_data().W
+
+    @property
+    def _v(self) -> FloatArray:
+        return self.qp_data().v
+
     @property
     def _bL(self) -> FloatArray:
-        return self._full_bounds(self.blower)
+        return self.qp_data().b_L
 
     @property
     def _bU(self) -> FloatArray:
-        return self._full_bounds(self.bupper)
+        return self.qp_data().b_U

@@ -32,7 +32,22 @@ __all__ = ["Controller", "LQRController", "StepInfo", "initial_estimate"]
 
 @runtime_checkable
 class Controller(Protocol):
-    """What the closed-loop runner needs of a controller."""
+    """What the closed-loop runner needs of a controller: ``reset``, ``step`` and ``last``.
+
+    :class:`LQRController`, :class:`lbmpc.mpc.controller.LBMPCController` and any object
+    with these three members fit (``isinstance(obj, Controller)``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> class Proportional:  # u = 2 (setpoint - y)
+    ...     last = None
+    ...     def reset(self, y0): pass
+    ...     def step(self, y, setpoint):
+    ...         return 2.0 * (np.asarray(setpoint) - np.asarray(y))
+    >>> isinstance(Proportional(), Controller), isinstance(object(), Controller)
+    (True, False)
+    """
 
     def reset(self, y0: ArrayLike) -> None:
         """Initialise the internal estimate from the first measurement."""
@@ -104,6 +119,20 @@ class LQRController:
     -----
     A :meth:`step` before :meth:`reset` resets from its measurement first (as LBMPC
     does); if that measurement has a non-finite channel it is a RuntimeError.
+
+    Examples
+    --------
+    A double integrator held at a position set point, the command clipped to ±1:
+
+    >>> from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
+    >>> from lbmpc.learning.observer import observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]], [[1.0, 0.0]])
+    >>> K, _ = dlqr_paper(model.A, model.B, np.eye(2), np.eye(1))
+    >>> ctrl = LQRController(model, steady_state_parametrization(model, [0]), K,
+    ...                      observer_gain(model.A, model.C, [0.5, 0.6]), [-1.0], [1.0])
+    >>> ctrl.reset([0.0])
+    >>> ctrl.step([0.0], [5.0]), ctrl.last.status  # far from the set point: saturated
+    (array([1.]), 'clipped')
     """
 
     def __init__(

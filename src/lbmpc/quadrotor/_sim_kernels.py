@@ -44,6 +44,7 @@ __all__ = [
     "ground_effect",
     "inside_envelope",
     "integrate_period",
+    "integrate_period_lag",
     "level_thrust",
     "propagate_batch",
     "rhs",
@@ -252,6 +253,65 @@ def _integrate(
 
 
 @_jit
+def _rk4_lag(
+    p: FloatArray, s: State, c1: float, c2: float, ua: float, um: float, ub: float,
+    wx: float, wy: float, wz: float, fx: float, fy: float, fz: float, h: float,
+) -> State:
+    """:func:`_rk4` with the thrust command at the stage times: ``ua`` at the start, ``um``
+    at the midpoint (stages 2, 3), ``ub`` at the end (the rotor lag's exact values)."""
+    hh = 0.5 * h
+    k1 = _rhs(p, s, c1, c2, ua, wx, wy, wz, fx, fy, fz)
+    k2 = _rhs(p, _axpy(s, hh, k1), c1, c2, um, wx, wy, wz, fx, fy, fz)
+    k3 = _rhs(p, _axpy(s, hh, k2), c1, c2, um, wx, wy, wz, fx, fy, fz)
+    k4 = _rhs(p, _axpy(s, h, k3), c1, c2, ub, wx, wy, wz, fx, fy, fz)
+    h6 = h / 6.0
+    return (
+        s[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
+        s[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
+        s[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
+        s[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
+        s[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
+        s[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
+        s[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
+        s[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
+        s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
+        s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
+    )
+
+
+@_jit
+def _integrate_lag(
+    a: FloatArray, c1: float, c2: float, u3: float, uf: float, q: float, p: FloatArray,
+    W: FloatArray, F: FloatArray, h: float, n_sub: int, ground: bool,
+) -> tuple[int, bool]:
+    """:func:`_integrate` with a first-order lag on the thrust command.
+
+    The thrust command reaching the vehicle is ``u3 + (uf − u3) e^(−t/τ)`` over the
+    period (``uf`` its value at the start, ``q = e^(−h/(2τ))``), evaluated exactly at
+    each RK4 stage time.
+    """
+    w_rows = W.shape[0] > 1
+    f_rows = F.shape[0] > 1
+    z_ground = p[P_Z_GROUND]
+    dev = uf - u3
+    q2 = q * q
+    s = _load(a)
+    for i in range(n_sub):
+        iw = i if w_rows else 0
+        jf = i if f_rows else 0
+        s = _rk4_lag(p, s, c1, c2, u3 + dev, u3 + dev * q, u3 + dev * q2, W[iw, 0], W[iw, 1],
+                     W[iw, 2], F[jf, 0], F[jf, 1], F[jf, 2], h)
+        dev *= q2
+        if ground and s[8] < z_ground:
+            _store(s, a)
+            a[8] = z_ground
+            a[9] = 0.0
+            return i + 1, True
+    _store(s, a)
+    return n_sub, False
+
+
+@_jit
 def _rows_ok(W: FloatArray, F: FloatArray, n_sub: int) -> bool:
     """Whether the wind/force arrays have 3 columns and 1 or ≥ n_sub rows."""
     for A in (W, F):
@@ -321,6 +381,38 @@ def integrate_period(
             or (y.shape[0] > 0 and (y.shape[0] != 5 or cfg.shape[0] < E_STD + 5))):
         return SIM_BAD_INPUT, 0, False
     n_done, touched = _integrate(s, c1, c2, u3, p, W, F, h, n_sub, check)
+    for j in range(y.shape[0]):
+        y[j] = s[2 * j] + cfg[E_STD + j] * y[j]
+    for j in range(10):
+        if not math.isfinite(s[j]):
+            return SIM_NON_FINITE, n_done, touched
+    if touched:
+        return SIM_GROUND_CONTACT, n_done, touched
+    if check and not _inside(s, cfg):
+        return SIM_OUT_OF_BOUNDS, n_done, touched
+    return SIM_OK, n_done, touched
+
+
+@_jit
+def integrate_period_lag(
+    s: FloatArray, c1: float, c2: float, u3: float, uf: float, q: float, p: FloatArray,
+    W: FloatArray, F: FloatArray, h: float, n_sub: int, cfg: FloatArray, y: FloatArray,
+    check: bool,
+) -> tuple[int, int, bool]:
+    """:func:`integrate_period` with the rotors' first-order lag on the thrust command.
+
+    ``uf`` is the lagged thrust command at the start of the period and
+    ``q = exp(−h / (2 τ))`` for the time constant τ; the command over the period is
+    ``u3 + (uf − u3) exp(−t/τ)``. Returns as :func:`integrate_period` (the lagged command
+    at the end of the period is ``u3 + (uf − u3) q^(2 n_done)``).
+    """
+    if not (math.isfinite(c1) and math.isfinite(c2) and math.isfinite(u3)
+            and math.isfinite(uf) and math.isfinite(q)):
+        return SIM_BAD_INPUT, 0, False
+    if (not _rows_ok(W, F, n_sub) or cfg.shape[0] < 4
+            or (y.shape[0] > 0 and (y.shape[0] != 5 or cfg.shape[0] < E_STD + 5))):
+        return SIM_BAD_INPUT, 0, False
+    n_done, touched = _integrate_lag(s, c1, c2, u3, uf, q, p, W, F, h, n_sub, check)
     for j in range(y.shape[0]):
         y[j] = s[2 * j] + cfg[E_STD + j] * y[j]
     for j in range(10):

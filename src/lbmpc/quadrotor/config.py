@@ -16,9 +16,17 @@ parameters (:class:`lbmpc.quadrotor.simulator.QuadrotorTruth`). Every table is o
     [controller.lbmpc]    # options for one controller kind only (override the above)
     upsilon_scale = 1.0   # the EKF's Υ multiplier: here only (also for mislearning)
 
+    [controller.offset_free]  # the offset-free MPC baseline
+    disturbance_model = "full"
+
     [plant]               # simulator options
     noise_std = [0.002, 0.003, 0.002, 0.003, 0.002]
     substeps = 25
+    measurement_delay = 0     # unmodelled effects, all off by default (samples, s, fraction)
+    command_delay = 0
+    rotor_time_constant = 0.0
+    battery_sag = 0.0
+    battery_sag_time = 600.0
 
     [truth]               # QuadrotorTruth fields; unset fields keep the defaults
     thrust_ratio = 0.9373
@@ -43,7 +51,6 @@ Spellings:
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 import re
 import tomllib
@@ -68,7 +75,7 @@ __all__ = [
 ]
 
 #: Controller kinds a ``[controller.<kind>]`` table may name.
-CONTROLLER_KINDS: tuple[str, ...] = ("lbmpc", "linear", "lqr")
+CONTROLLER_KINDS: tuple[str, ...] = ("lbmpc", "linear", "offset_free", "lqr")
 
 #: Top-level tables a configuration file may have.
 _TABLES: tuple[str, ...] = ("scenario", "controller", "plant", "truth")
@@ -87,6 +94,12 @@ _PLANT_KEYS: dict[str, str] = {
     "noise_std": "vector5",
     "wind": "vector3",
     "disturbance_force": "vector3",
+    # Unmodelled effects, off by default (QuadrotorSimulator; docs/quadrotor-numbers.md).
+    "measurement_delay": "int",
+    "command_delay": "int",
+    "rotor_time_constant": "float",
+    "battery_sag": "float",
+    "battery_sag_time": "float",
 }
 
 T = TypeVar("T")
@@ -227,6 +240,8 @@ def plant_options_from_mapping(data: Mapping[str, Any], *, where: str = "[plant]
         kind = _PLANT_KEYS[key]
         if kind == "int":
             out[key] = _coerce(value, int, f"{where} {key}")
+        elif kind == "float":
+            out[key] = _coerce(value, float, f"{where} {key}")
         else:
             n = int(kind[-1])
             out[key] = _coerce(value, tuple[(float,) * n], f"{where} {key}")  # type: ignore[misc]
@@ -234,16 +249,15 @@ def plant_options_from_mapping(data: Mapping[str, Any], *, where: str = "[plant]
 
 
 def controller_option_names(kind: str) -> frozenset[str]:
-    """Options ``make_controller(kind, ...)`` accepts."""
+    """Options ``make_controller(kind, ...)`` accepts: the fields of
+    :class:`~lbmpc.quadrotor.controllers.ControllerOptions` for the MPCs."""
     if kind == "lqr":
         return frozenset({"multiplier", "robust_estimator"})
     if kind not in CONTROLLER_KINDS:
         raise ConfigError(f"unknown controller kind {kind!r}; allowed: {', '.join(CONTROLLER_KINDS)}")
-    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+    from lbmpc.quadrotor.controllers import ControllerOptions
 
-    params = inspect.signature(make_quadrotor_controller).parameters
-    # ``estimator`` is an object, not something a file can describe.
-    return frozenset(p for p in params if p not in ("kind", "estimator"))
+    return frozenset(name for name, *_ in ControllerOptions.specs())
 
 
 def _controller_tables(data: Mapping[str, Any], source: str) -> dict[str, dict[str, Any]]:
@@ -282,31 +296,23 @@ def _controller_tables(data: Mapping[str, Any], source: str) -> dict[str, dict[s
         # The common options are MPC options: they do not apply to the LQR.
         merged = {} if kind == "lqr" else dict(checked_common)
         merged.update(_check_controller_types(own, kind_where))
+        if kind != "lqr":
+            _check_values(merged, kind_where)
         out[kind] = merged
     return out
 
 
-_CONTROLLER_TYPES: dict[str, Any] = {
-    "preset": str,
-    "robust_estimator": bool,
-    "offset_free": bool,
-    "recovery": bool,
-    "tilt_limit": bool,
-    "braking_limits": bool,
-    "disturbance_scale": float,
-    "horizon": int,
-    "solver": str,
-    "terminal_set": str,
-    "tightening": str,
-    "upsilon_scale": float,
-    "learning": bool,
-    "qp_form": str,
-    "target": str,
-    "theta_weight": float,
-    "multiplier": float,
-    "solver_settings": dict,
-    "estimator_options": dict,
-}
+#: Options of the LQR (the MPCs' are the fields of ControllerOptions).
+_LQR_TYPES: dict[str, Any] = {"multiplier": float, "robust_estimator": bool}
+
+
+def _controller_types() -> dict[str, Any]:
+    """Type of each controller option: the fields of ControllerOptions, the LQR's."""
+    from lbmpc.quadrotor.controllers import ControllerOptions
+
+    out: dict[str, Any] = {name: typ for name, typ, _d, _s in ControllerOptions.specs()}
+    out.update(_LQR_TYPES)
+    return out
 
 
 def check_controller_options(kind: str, options: Mapping[str, Any], where: str) -> dict[str, Any]:
@@ -326,13 +332,15 @@ def check_controller_options(kind: str, options: Mapping[str, Any], where: str) 
 
 
 def _controller_choices() -> dict[str, tuple[str, ...]]:
-    """The allowed values of the string-valued controller options."""
-    from lbmpc.mpc.controller import QP_FORMS, TARGETS, TERMINAL_SETS, TIGHTENINGS
-    from lbmpc.quadrotor.controllers import QUADROTOR_PRESETS
-    from lbmpc.solvers import available_solvers
+    """The allowed values of the string-valued controller options (ControllerOptions)."""
+    from lbmpc.quadrotor.controllers import ControllerOptions
 
-    return {"terminal_set": TERMINAL_SETS, "tightening": TIGHTENINGS, "qp_form": QP_FORMS,
-            "target": TARGETS, "preset": tuple(QUADROTOR_PRESETS), "solver": available_solvers()}
+    out = {}
+    for name, _typ, _default, spec in ControllerOptions.specs():
+        allowed = spec.allowed()
+        if allowed is not None:
+            out[name] = allowed
+    return out
 
 
 def _check_choice(key: str, value: str, where: str) -> str:
@@ -350,14 +358,22 @@ def _check_choice(key: str, value: str, where: str) -> str:
     return value
 
 
-_CHOICE_KEYS: frozenset[str] = frozenset(
-    {"terminal_set", "tightening", "qp_form", "target", "preset", "solver"})
+def _check_values(options: Mapping[str, Any], where: str) -> None:
+    """The MPC options' values, checked by ControllerOptions (e.g. ``horizon >= 1``)."""
+    from lbmpc.quadrotor.controllers import ControllerOptions
+
+    try:
+        ControllerOptions(**options)
+    except (TypeError, ValueError) as exc:
+        raise ConfigError(f"{where}: {exc}") from None
 
 
 def _check_controller_types(options: dict[str, Any], where: str) -> dict[str, Any]:
     out: dict[str, Any] = {}
+    types_ = _controller_types()
+    choices = _controller_choices()
     for key, value in options.items():
-        ann = _CONTROLLER_TYPES.get(key)
+        ann = types_.get(key)
         if ann is dict:
             if not isinstance(value, dict):
                 raise ConfigError(f"{where} {key}: expected a table, got {_type_name(value)}")
@@ -366,7 +382,7 @@ def _check_controller_types(options: dict[str, Any], where: str) -> dict[str, An
             out[key] = value
         else:
             out[key] = _coerce(value, ann, f"{where} {key}")
-            if key in _CHOICE_KEYS:
+            if key in choices:
                 out[key] = _check_choice(key, out[key], where)
     return out
 

@@ -1,13 +1,17 @@
-"""Ready controllers for the quadrotor: LBMPC and linear MPC with the paper's numbers and
-the project's safety presets, the clipped LQR, and the tilt limit.
+"""Ready controllers for the quadrotor: LBMPC, linear MPC and offset-free MPC with the
+paper's numbers and the project's safety presets, the clipped LQR, and the tilt limit.
 
 Built on the generic :class:`lbmpc.mpc.controller.LBMPCController`.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+import types
+import typing
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -15,7 +19,10 @@ import numpy as np
 from lbmpc._validation import FloatArray, check_positive
 from lbmpc.model import dlqr_paper
 from lbmpc.mpc.controller import (
-    DEFAULT_SOLVER,
+    QP_FORMS,
+    TARGETS,
+    TERMINAL_SETS,
+    TIGHTENINGS,
     Estimator,
     LBMPCController,
     exact_terminal_error,
@@ -23,8 +30,9 @@ from lbmpc.mpc.controller import (
     lbmpc_parameters,
     terminal_set_name,
 )
-from lbmpc.quadrotor.learning import measurement_screen, observer_gain_quadrotor
+from lbmpc.quadrotor.learning import DISTURBANCE_MODELS, measurement_screen, observer_gain_quadrotor
 from lbmpc.quadrotor.vehicle import (
+    HORIZON,
     HOVER_THRUST,
     MULT_PREDICTION,
     OUTPUT_NAMES,
@@ -36,8 +44,13 @@ from lbmpc.quadrotor.vehicle import (
     steady_state,
 )
 from lbmpc.sets import Box, Polytope
+from lbmpc.solvers import DEFAULT_SOLVER
 
-__all__ = ["QUADROTOR_PRESETS", "TiltLimit", "make_controller", "make_quadrotor_controller"]
+__all__ = ["MPC_KINDS", "QUADROTOR_PRESETS", "SAFETY_OPTIONS", "ControllerOptions", "OptionSpec",
+           "TiltLimit", "make_controller", "make_quadrotor_controller"]
+
+#: The MPC kinds of :func:`make_quadrotor_controller` (all take :class:`ControllerOptions`).
+MPC_KINDS: tuple[str, ...] = ("lbmpc", "linear", "offset_free")
 
 
 @dataclass(frozen=True)
@@ -89,12 +102,15 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
 
     Parameters
     ----------
-    kind : {"lbmpc", "linear", "lqr"}
+    kind : {"lbmpc", "linear", "offset_free", "lqr"}
         ``"lbmpc"``: the paper's learning-based MPC; ``"linear"``: the same MPC with
-        learning disabled (F = H = z = 0), the paper's baseline; ``"lqr"``: clipped LQR
+        learning disabled (F = H = z = 0), the paper's baseline; ``"offset_free"``: linear
+        MPC with a disturbance model and its estimate (Pannocchia–Rawlings offset-free
+        MPC, the practitioner's fix for a steady offset; see
+        :func:`make_quadrotor_controller`); ``"lqr"``: clipped LQR
         ``u = u_s + K(x̂ − x_s)`` with the Luenberger observer (no constraints handled).
     **options
-        For ``"lbmpc"`` and ``"linear"``, the options of
+        For the MPC kinds, the options of
         :func:`lbmpc.quadrotor.controllers.make_quadrotor_controller` (``horizon``, ``solver``,
         ``terminal_set``, ``tightening``, ``upsilon_scale``, ``learning``, ...).
         ``"lqr"`` takes ``multiplier`` (of R, default 8) and ``robust_estimator``
@@ -104,6 +120,12 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
     Returns
     -------
     Controller
+
+    Examples
+    --------
+    >>> ctrl = make_controller("offset_free", preset="paper")
+    >>> ctrl.estimator.input_disturbance.shape
+    (3,)
     """
     if kind == "lqr":
         from lbmpc.mpc.lqr import LQRController
@@ -117,11 +139,11 @@ def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
         screen = measurement_screen() if options.get("robust_estimator", True) else None
         return LQRController(model, steady_state(), K, observer_gain_quadrotor(), U_LOWER, U_UPPER,
                              screen=screen, channel_names=OUTPUT_NAMES)
-    if kind in ("lbmpc", "linear"):
+    if kind in MPC_KINDS:
         from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
         return make_quadrotor_controller(kind=kind, **options)
-    raise ValueError(f"kind must be one of 'lbmpc', 'linear', 'lqr', got {kind!r}")
+    raise ValueError(f"kind must be one of 'lbmpc', 'linear', 'offset_free', 'lqr', got {kind!r}")
 
 
 #: Presets of :func:`make_quadrotor_controller`: which safety features are on.
@@ -136,37 +158,60 @@ QUADROTOR_PRESETS: dict[str, dict[str, bool]] = {
 }
 
 
-def make_quadrotor_controller(
-    kind: str = "lbmpc",
-    *,
-    horizon: int | None = None,
-    solver: str = DEFAULT_SOLVER,
-    terminal_set: str = "outer",
-    tightening: str = "first_step",
-    upsilon_scale: float = 1.0,
-    learning: bool | None = None,
-    qp_form: str = "qp",
-    target: str = "learned",
-    theta_weight: float = 1e-3,
-    disturbance_scale: float = 1.0,
-    solver_settings: dict[str, Any] | None = None,
-    estimator: Estimator | None = None,
-    estimator_options: dict[str, Any] | None = None,
-    preset: str = "safe",
-    robust_estimator: bool | None = None,
-    offset_free: bool | None = None,
-    recovery: bool | None = None,
-    tilt_limit: bool | None = None,
-    braking_limits: bool | None = None,
-) -> LBMPCController:
-    """A ready LBMPC or linear MPC for the quadrotor of ``docs/quadrotor-numbers.md``.
+@dataclass(frozen=True)
+class OptionSpec:
+    """How a field of :class:`ControllerOptions` appears on the command line.
+
+    Attributes
+    ----------
+    help : str
+        One line for ``--help`` (the default is added to it).
+    choices : tuple of str or callable, optional
+        Allowed values, or a function returning them (the installed QP backends).
+    flag : bool
+        Whether the CLI has a ``--name`` flag for it (dict-valued options are TOML only).
+    lbmpc_only : bool
+        Whether only LBMPC takes it on the CLI (linear MPC is LBMPC with learning off).
+    """
+
+    help: str
+    choices: tuple[str, ...] | Callable[[], tuple[str, ...]] | None = None
+    flag: bool = True
+    lbmpc_only: bool = False
+
+    def allowed(self) -> tuple[str, ...] | None:
+        """The allowed values (None: any value of the field's type)."""
+        return self.choices() if callable(self.choices) else self.choices
+
+
+def _spec(help_: str, **kw: Any) -> dict[str, OptionSpec]:
+    return {"spec": OptionSpec(help_, **kw)}
+
+
+def _solvers() -> tuple[str, ...]:
+    from lbmpc.solvers import available_solvers
+
+    return available_solvers()
+
+
+#: The five safety options a preset sets (None in :class:`ControllerOptions`: the preset's).
+SAFETY_OPTIONS: tuple[str, ...] = ("robust_estimator", "offset_free", "recovery", "tilt_limit",
+                                   "braking_limits")
+
+
+@dataclass(frozen=True)
+class ControllerOptions:
+    """The options of the quadrotor's LBMPC and linear MPC, typed and checked.
+
+    The one list of them: :func:`make_quadrotor_controller` takes them, the CLI's
+    controller flags (``--horizon``, ``--no-tilt-limit``, ...) and the TOML
+    ``[controller]`` keys and their types are made from these fields (see
+    :meth:`specs`). Each is checked on construction; a bad value raises ValueError or
+    TypeError naming the option.
 
     Parameters
     ----------
-    kind : {"lbmpc", "linear"}
-        ``"linear"`` is the paper's baseline: the same controller with the oracle off
-        (F = H = z = 0) and the estimator's learning disabled.
-    horizon : int, optional
+    horizon : int
         N (default :data:`lbmpc.quadrotor.HORIZON` = 15).
     solver : str
         QP backend (default DAQP).
@@ -191,11 +236,18 @@ def make_quadrotor_controller(
         on (paper IV-B, IV-C: the reason for ω and the first-step tightening); a
         smaller D makes both options usable.
     solver_settings : dict, optional
-    estimator : Estimator, optional
-        Use this estimator instead of the quadrotor dual EKF.
     estimator_options : dict, optional
         Extra keyword arguments for :func:`lbmpc.quadrotor.learning.quadrotor_ekf_tuning`
         (e.g. ``delta``).
+    disturbance_model : {"full", "inputs", "thrust", "frozen"}
+        The disturbance model of the ``"offset_free"`` kind (the other kinds ignore it):
+        ``"full"`` (default) d on the three inputs and biases on the two tilt channels,
+        n_d = 5 = the measured outputs, offset-free for any constant disturbance;
+        ``"inputs"`` d on the three inputs only (n_d = 3 = the tracked outputs; removes
+        thrust and attitude-trim offsets, not a steady horizontal force); ``"thrust"``
+        the thrust only; ``"frozen"`` the full structure with a zero disturbance gain
+        (d̂ = 0: the same commands as linear MPC). See
+        :func:`lbmpc.quadrotor.learning.offset_free_gains`.
     preset : {"safe", "paper"}
         Defaults of the five safety options below: all on (``"safe"``, the default) or
         all off (``"paper"``: the paper's formulation, as the reproduction runs it).
@@ -210,6 +262,7 @@ def make_quadrotor_controller(
         learn (a thrust loss, a mass change) is removed, for LBMPC and linear MPC alike.
         For LBMPC the two vertical parameters β7 and β12 are then not learned (the
         disturbance estimate takes their place; learned together they drift against it).
+        Not used by the ``"offset_free"`` kind, whose estimate is ``disturbance_model``.
     recovery : bool, optional
         Recovery QP when the QP is infeasible (see :class:`LBMPCController`), with the
         height's rows weighted 10× the others.
@@ -223,28 +276,203 @@ def make_quadrotor_controller(
         the speeds, tilt, attitude rate and thrust command limited to where the nominal
         model's one-step error stays inside D (measured with ``lbmpc check-model``).
 
+    Examples
+    --------
+    >>> opts = ControllerOptions(horizon=20, preset="paper")
+    >>> opts.horizon, opts.safety()["tilt_limit"]
+    (20, False)
+    >>> opts.replace(tilt_limit=True).safety()["tilt_limit"]
+    True
+    >>> ControllerOptions(terminal_set="omega").terminal_set  # an earlier spelling
+    'outer'
+    """
+
+    horizon: int = field(default=HORIZON, metadata=_spec("MPC horizon N"))
+    solver: str = field(default=DEFAULT_SOLVER, metadata=_spec(
+        "QP solver backend, one of the installed ones (pip install -e \".[solvers]\" adds "
+        "quadprog, osqp and clarabel)", choices=_solvers))
+    terminal_set: str = field(default="outer", metadata=_spec(
+        "terminal set: outer, the outer approximation ω of eq. 11, or exact, the maximal "
+        "invariant set Ω, which is empty at the full D: it needs --disturbance-scale 0.28 or "
+        "less. TOML: terminal_set = \"outer\" (the earlier \"omega\" and \"Omega\" are read as "
+        "outer and exact)", choices=TERMINAL_SETS))
+    tightening: str = field(default="first_step", metadata=_spec(
+        "constraint tightening: the paper's first step (eq. 15) or the tubes of the original "
+        "LBMPC", choices=TIGHTENINGS))
+    qp_form: str = field(default="qp", metadata=_spec(
+        "QP (29) or least-squares (27) form", choices=QP_FORMS))
+    target: str = field(default="learned", metadata=_spec(
+        "steady-state target", choices=TARGETS))
+    theta_weight: float = field(default=1e-3, metadata=_spec("weight ε of the θ regulariser"))
+    disturbance_scale: float = field(default=1.0, metadata=_spec(
+        "multiplier of the disturbance box D"))
+    preset: str = field(default="safe", metadata=_spec(
+        "safety features all on (safe) or off (paper); the paper's experiments (step, "
+        "mislearning, ground-effect, hover, report) fly paper unless told",
+        choices=tuple(QUADROTOR_PRESETS)))
+    robust_estimator: bool | None = field(default=None, metadata=_spec(
+        "screen the measurements (per-channel gate, stale and implausible values)"))
+    offset_free: bool | None = field(default=None, metadata=_spec(
+        "estimate a thrust disturbance (offset-free height)"))
+    recovery: bool | None = field(default=None, metadata=_spec(
+        "recovery QP when the QP is infeasible"))
+    tilt_limit: bool | None = field(default=None, metadata=_spec(
+        "limit the tilt when the thrust margin is short"))
+    braking_limits: bool | None = field(default=None, metadata=_spec(
+        "the safe X and U, speed caps and stopping limits at the end of every plan"))
+    upsilon_scale: float = field(default=1.0, metadata=_spec(
+        "multiplier of the dual EKF's Υ (mislearning: 1e4); TOML: [controller.lbmpc] "
+        "upsilon_scale", lbmpc_only=True))
+    learning: bool | None = field(default=None, metadata=_spec(
+        "learning on or off (default: on for LBMPC, off for linear MPC)", flag=False))
+    solver_settings: dict[str, Any] | None = field(default=None, metadata=_spec(
+        "settings passed to the QP backend", flag=False))
+    estimator_options: dict[str, Any] | None = field(default=None, metadata=_spec(
+        "extra arguments of the quadrotor EKF tuning (e.g. delta)", flag=False))
+    disturbance_model: str = field(default="full", metadata=_spec(
+        "disturbance model of the offset_free kind: full (pitch, roll, thrust inputs and "
+        "the two tilt biases, n_d = 5 outputs), inputs (the three inputs), thrust, or "
+        "frozen (zero disturbance gain: linear MPC's commands)", choices=DISTURBANCE_MODELS))
+
+    def __post_init__(self) -> None:
+        hints = typing.get_type_hints(type(self))
+        for f in fields(self):
+            value = getattr(self, f.name)
+            kind = _base_type(hints[f.name])
+            if value is None and kind is not int and f.default is None:
+                continue
+            if kind is bool:
+                if not isinstance(value, bool | np.bool_):
+                    raise TypeError(f"{f.name} must be True, False or None, got {value!r}")
+                object.__setattr__(self, f.name, bool(value))
+            elif kind is int:
+                if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+                    raise ValueError(f"{f.name} must be an integer >= 1, got {value!r}")
+                object.__setattr__(self, f.name, int(value))
+            elif kind is float:
+                if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+                    raise TypeError(f"{f.name} must be a number, got {value!r}")
+                object.__setattr__(self, f.name, check_positive(float(value), f.name))
+            elif kind is str:
+                if f.name == "terminal_set":
+                    value = terminal_set_name(value)  # the earlier spellings map to the new
+                    object.__setattr__(self, f.name, value)
+                allowed = f.metadata["spec"].allowed()
+                if f.name == "solver" and (not isinstance(value, str) or value not in (allowed or ())):
+                    raise ValueError(f"solver: unknown QP backend {value!r}; installed: "
+                                     f"{', '.join(allowed or ())} (pip install -e \".[solvers]\" "
+                                     "adds quadprog, osqp and clarabel)")
+                if not isinstance(value, str) or (allowed is not None and value not in allowed):
+                    raise ValueError(f"{f.name} must be one of "
+                                     f"{', '.join(repr(a) for a in allowed or ())}, got {value!r}")
+            elif kind is dict and not isinstance(value, Mapping):
+                raise TypeError(f"{f.name} must be a mapping or None, got {value!r}")
+
+    @classmethod
+    def specs(cls) -> list[tuple[str, type, Any, OptionSpec]]:
+        """``(name, type, default, spec)`` of each option, in order (``type`` without None)."""
+        hints = typing.get_type_hints(cls)
+        return [(f.name, _base_type(hints[f.name]), f.default, f.metadata["spec"])
+                for f in fields(cls)]
+
+    def replace(self, **changes: Any) -> ControllerOptions:
+        """A copy with ``changes`` (checked); unknown names are a TypeError naming them."""
+        unknown = sorted(set(changes) - {f.name for f in fields(self)})
+        if unknown:
+            raise TypeError(f"unknown controller option(s) {', '.join(unknown)}; allowed: "
+                            f"{', '.join(f.name for f in fields(self))}")
+        return dataclasses.replace(self, **changes)
+
+    def safety(self) -> dict[str, bool]:
+        """The five safety options: the preset's, with the ones given here."""
+        chosen = dict(QUADROTOR_PRESETS[self.preset])
+        for name in SAFETY_OPTIONS:
+            value = getattr(self, name)
+            if value is not None:
+                chosen[name] = value
+        return chosen
+
+
+def _base_type(annotation: Any) -> type:
+    """``int`` of ``int``, ``bool`` of ``bool | None``, ``dict`` of ``dict[str, Any] | None``."""
+    args = [a for a in typing.get_args(annotation) if a is not type(None)]
+    base = args[0] if typing.get_origin(annotation) in (typing.Union, types.UnionType) else annotation
+    origin = typing.get_origin(base)
+    return origin if origin is not None else base
+
+
+def make_quadrotor_controller(
+    kind: str = "lbmpc",
+    options: ControllerOptions | None = None,
+    *,
+    estimator: Estimator | None = None,
+    **overrides: Any,
+) -> LBMPCController:
+    """A ready LBMPC, linear MPC or offset-free MPC for the quadrotor of ``docs/quadrotor-numbers.md``.
+
+    Every option is a field of :class:`ControllerOptions` (which documents them and from
+    which the CLI flags and the TOML ``[controller]`` keys are made); ``options`` gives
+    them all at once and ``overrides`` (keyword arguments named like the fields) change
+    some of them.
+
+    Parameters
+    ----------
+    kind : {"lbmpc", "linear", "offset_free"}
+        ``"linear"`` is the paper's baseline: the same controller with the oracle off
+        (F = H = z = 0) and the estimator's learning disabled. ``"offset_free"`` is linear
+        MPC (no learning) with a disturbance model and its estimate (Notes).
+    options : ControllerOptions, optional
+        The options (default ``ControllerOptions()``).
+    estimator : Estimator, optional
+        Use this estimator instead of the quadrotor dual EKF.
+    **overrides
+        Fields of :class:`ControllerOptions` to change, e.g. ``horizon=20``.
+
     Returns
     -------
     LBMPCController
+
+    Notes
+    -----
+    *Offset-free MPC* (Pannocchia & Rawlings 2003; Maeder, Borrelli & Morari 2009). The
+    estimator's model is ``x⁺ = A x + B (u + d) + k``, ``y = C x + C_b b`` with constant
+    d (one per input: an attitude trim, a thrust loss or mass change) and, for
+    ``disturbance_model="full"``, constant biases b on the two tilt measurements. A
+    steady horizontal force (wind) needs a steady tilt that the nominal model says
+    accelerates the vehicle: it is explained as a tilt bias plus the pitch or roll
+    disturbance that cancels the command holding it. n_d = 5 = p (the measured outputs)
+    and ``rank [[A − I, B_d], [C, C_b]] = n + n_d``
+    (:func:`lbmpc.quadrotor.learning.offset_free_detectability`), so at any steady
+    state of the loop the estimator's output error is zero and the tracked outputs
+    (x1, x2, x3, no bias) reach the set point. The controller is the same QP as linear
+    MPC, planned on the effective input ``u + d̂`` (the input box moves with d̂; the
+    target is the nominal one). Everything else (horizon, weights, sets, tightening,
+    terminal set, preset) is the same as for ``"linear"``.
+
+    Examples
+    --------
+    >>> ctrl = make_quadrotor_controller("offset_free", preset="paper", disturbance_model="inputs")
+    >>> ctrl.estimator.disturbance_model.inputs
+    (0, 1, 2)
     """
     from lbmpc import invariant
     from lbmpc import quadrotor as quad
     from lbmpc.quadrotor.learning import quadrotor_oracle
 
-    if kind not in ("lbmpc", "linear"):
-        raise ValueError(f"kind must be 'lbmpc' or 'linear', got {kind!r}")
-    terminal = terminal_set_name(terminal_set)
-    if preset not in QUADROTOR_PRESETS:
-        raise ValueError(f"preset must be one of {tuple(QUADROTOR_PRESETS)}, got {preset!r}")
-    chosen = dict(QUADROTOR_PRESETS[preset])
-    for name, value in (("robust_estimator", robust_estimator), ("offset_free", offset_free),
-                        ("recovery", recovery), ("tilt_limit", tilt_limit),
-                        ("braking_limits", braking_limits)):
-        if value is not None:
-            chosen[name] = bool(value)
-    N = quad.HORIZON if horizon is None else int(horizon)
-    learn = (kind == "lbmpc") if learning is None else bool(learning)
-    check_positive(upsilon_scale, "upsilon_scale")
+    if kind not in MPC_KINDS:
+        raise ValueError(f"kind must be 'lbmpc', 'linear' or 'offset_free', got {kind!r}")
+    if options is not None and not isinstance(options, ControllerOptions):
+        raise TypeError(f"options must be a ControllerOptions, got {type(options).__name__}")
+    opts = (options or ControllerOptions()).replace(**overrides)
+    terminal = opts.terminal_set
+    chosen = opts.safety()
+    N = opts.horizon
+    learn = (kind == "lbmpc") if opts.learning is None else bool(opts.learning)
+    if kind == "offset_free" and learn:
+        raise ValueError("learning must be off (None or False) for kind='offset_free': it is "
+                         "linear MPC with a disturbance estimate")
+    upsilon_scale, disturbance_scale = opts.upsilon_scale, opts.disturbance_scale
+    tightening, theta_weight = opts.tightening, opts.theta_weight
     model = quad.nominal_model()
     steady = quad.steady_state()
     g = quad.gains()
@@ -281,7 +509,7 @@ def make_quadrotor_controller(
         from lbmpc.learning.dual_ekf import DualEKF, EKFTuning
         from lbmpc.quadrotor.learning import quadrotor_ekf_tuning
 
-        base = quadrotor_ekf_tuning(oracle, **(estimator_options or {}))
+        base = quadrotor_ekf_tuning(oracle, **(opts.estimator_options or {}))
         P3_0, Ups = np.array(base.P3_0), upsilon_scale * np.array(base.Upsilon)
         if chosen["offset_free"]:
             # β7 (thrust gain) and β12 (vertical offset) explain a hover offset exactly
@@ -294,19 +522,42 @@ def make_quadrotor_controller(
                 Ups[i, :] = Ups[:, i] = 0.0
         tuning = EKFTuning(Xi=base.Xi, P2_0=base.P2_0, P3_0=P3_0, Upsilon=Ups,
                            delta=base.delta)
-        estimator = DualEKF(
-            model, oracle, quad.observer_gain_quadrotor(offset_free=chosen["offset_free"]),
-            tuning, learning=learn,
-            screen=quad.measurement_screen() if chosen["robust_estimator"] else None,
-            disturbance=quad.thrust_disturbance() if chosen["offset_free"] else None,
-            channel_names=quad.OUTPUT_NAMES)
+        if kind == "offset_free":
+            estimator = _offset_free_estimator(model, oracle, tuning, opts.disturbance_model,
+                                               chosen["robust_estimator"])
+        else:
+            estimator = DualEKF(
+                model, oracle, quad.observer_gain_quadrotor(offset_free=chosen["offset_free"]),
+                tuning, learning=learn,
+                screen=quad.measurement_screen() if chosen["robust_estimator"] else None,
+                disturbance=quad.thrust_disturbance() if chosen["offset_free"] else None,
+                channel_names=quad.OUTPUT_NAMES)
     elif hasattr(estimator, "learning"):
         estimator.learning = learn
     priority = np.ones(model.n_states)
     priority[8:10] = 10.0  # height first (the ground, the ceiling)
     return LBMPCController(
-        params, estimator, oracle, solver=solver, qp_form=qp_form, target=target,
-        solver_settings=solver_settings,
+        params, estimator, oracle, solver=opts.solver, qp_form=opts.qp_form, target=opts.target,
+        solver_settings=opts.solver_settings,
         input_limits=quad.TiltLimit() if chosen["tilt_limit"] else None,
         recovery=chosen["recovery"], recovery_priority=priority,
     )
+
+
+def _offset_free_estimator(model: Any, oracle: Any, tuning: Any, disturbance_model: str,
+                           robust: bool) -> Any:
+    """The estimator of the ``"offset_free"`` kind: a dual EKF with learning off, the input
+    disturbances of ``disturbance_model`` and (``"full"``) the tilt biases."""
+    from lbmpc.learning.dual_ekf import DualEKF
+    from lbmpc.quadrotor import learning as ql
+
+    K_hat, L_b = ql.offset_free_gains(disturbance_model)
+    kwargs: dict[str, Any] = {
+        "learning": False, "screen": measurement_screen() if robust else None,
+        "disturbance": ql.offset_free_disturbance(disturbance_model),
+        "channel_names": OUTPUT_NAMES,
+    }
+    if L_b.shape[0]:
+        return ql.OffsetFreeEKF(model, oracle, K_hat, tuning, bias_gain=L_b,
+                                bias_channels=(1, 3), bias_bound=ql.TILT_BIAS_BOUND, **kwargs)
+    return DualEKF(model, oracle, K_hat, tuning, **kwargs)

@@ -39,6 +39,7 @@ from lbmpc.simulation.metrics import constraint_violation, rms_error, step_metri
 
 __all__ = [
     "MPC_CONTROLLERS",
+    "MPC_KINDS",
     "PAPER_PRESET",
     "GroundEffectScenario",
     "HoverScenario",
@@ -67,6 +68,10 @@ ProgressFactory = Callable[[str], Callable[[int, int], None] | None]
 #: The controllers every scenario compares, in plotting order: the paper's LBMPC and
 #: its baseline, the same MPC with learning off.
 MPC_CONTROLLERS: tuple[str, ...] = ("lbmpc", "linear")
+#: Every MPC kind a scenario can fly (``controllers=``): the two above and the
+#: offset-free MPC baseline (:func:`lbmpc.quadrotor.make_controller`). The scenarios'
+#: summaries compare LBMPC with linear MPC; a third kind is flown, plotted and measured.
+MPC_KINDS: tuple[str, ...] = (*MPC_CONTROLLERS, "offset_free")
 
 #: Controller preset of the paper's experiments (:func:`paper_options`).
 PAPER_PRESET: str = "paper"
@@ -197,7 +202,7 @@ def paper_options(kind: str, options: Mapping[str, Any] | None) -> dict[str, Any
     flies them with the project's safety features.
     """
     out = dict(options or {})
-    if kind in MPC_CONTROLLERS:
+    if kind in MPC_KINDS:
         out.setdefault("preset", PAPER_PRESET)
     return out
 

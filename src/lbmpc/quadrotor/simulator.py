@@ -27,7 +27,7 @@ Translation
 The thrust acts along the body z axis, rotated by ``R = R_pitch(θ1) · R_roll(θ2)``
 with ``R_pitch(θ1) = R_y(θ1)`` and ``R_roll(θ2) = R_x(−θ2)`` (roll is taken positive
 when it tilts the thrust towards +x2, so that the linearisation at hover reads
-ẍ1 = +g θ1 and ẍ2 = +g θ2 as in the nominal model, A[1,2] = g·dt = 0.2453). Then
+ẍ1 = +g θ1 and ẍ2 = +g θ2 as in the nominal model, A[1,2] = g·dt = 0.2453). Then::
 
     R e3 = (sin θ1 cos θ2,  sin θ2,  cos θ1 cos θ2)        (a unit vector)
 
@@ -93,6 +93,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from enum import Enum
@@ -284,10 +285,13 @@ class QuadrotorTruth:
 
     Notes
     -----
-    What the simulator deliberately does *not* model: rotor dynamics (the attitude
-    loop's fit includes them), tilt dependence of the ground effect, yaw, the
-    motion-capture latency, and the coupling of vertical speed into rotor thrust
-    beyond the isotropic drag.
+    What the simulator deliberately does *not* model by default: rotor dynamics (the
+    attitude loop's fit includes them), tilt dependence of the ground effect, yaw, the
+    motion-capture and radio latency, battery sag over a flight, and the coupling of
+    vertical speed into rotor thrust beyond the isotropic drag. Latency, the rotors'
+    lag of the collective thrust and battery sag are options of
+    :class:`QuadrotorSimulator` (off by default; ``docs/quadrotor-numbers.md``,
+    "Unmodelled effects").
     """
 
     mass: float = MASS
@@ -905,6 +909,27 @@ class _RunState:
     n_steps: int = 0
     status: SimStatus = SimStatus.OK
     last_y: FloatArray = field(default_factory=lambda: np.zeros(5))
+    # Unmodelled effects (QuadrotorSimulator options): commands on their way, noise-free
+    # outputs not yet delivered, the rotors' lagged thrust command (NaN: the first command).
+    commands: deque[tuple[float, float, float]] = field(default_factory=deque)
+    outputs: deque[FloatArray] = field(default_factory=deque)
+    lagged_thrust: float = math.nan
+    battery_scale: float = 1.0
+
+
+def _check_delay(value: object, name: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or int(value) < 0:
+        raise ValueError(f"{name} must be an integer >= 0 (samples), got {value!r}")
+    return int(value)
+
+
+def _check_nonnegative(value: object, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float | np.floating):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and v >= 0.0):
+        raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
+    return v
 
 
 class QuadrotorSimulator:
@@ -931,6 +956,38 @@ class QuadrotorSimulator:
         Box beyond which the run ends as OUT_OF_BOUNDS.
     seed : int or numpy.random.SeedSequence, optional
         Seed of the simulator's own :class:`numpy.random.Generator`.
+    measurement_delay : int, default 0
+        Motion-capture latency in control periods: the measurement returned by ``step``
+        ``i`` is of the state ``k`` periods earlier (of the initial state while there is
+        none), with this period's noise. Order of magnitude: motion-capture processing
+        and transport take a few to about 20 ms, so 1 period (25 ms) is the order.
+    command_delay : int, default 0
+        Radio latency in control periods: the command of ``step`` ``i`` acts in period
+        ``i + k`` (the first command is held until then). A radio link takes a few to
+        about 30 ms; with the measurement delay the loop's total latency is a few tens of
+        ms. (:class:`lbmpc.quadrotor.faults.CommandDelay` is the same delay as a fault
+        that starts mid-flight.)
+    rotor_time_constant : float, default 0
+        τ [s] of a first-order lag of the collective thrust command,
+        ``ũ̇3 = (u3 − ũ3) / τ``, evaluated exactly over the period; the tilt
+        compensation and the saturation act on ``ũ3``. 0: none. It models the motors'
+        spin-up (rotor speed lag; thrust ∝ ω², so to first order around hover the thrust
+        lags with the same τ). Order of magnitude 20–50 ms for small quadrotors:
+        k_m = 20 1/s (τ = 50 ms) for the AscTec Hummingbird in Michael, Mellinger,
+        Lindsey & Kumar, "The GRASP multiple micro-UAV testbed", IEEE RAM 17(3), 2010.
+        The attitude loop's fit already contains the rotor dynamics, so only the
+        collective thrust gets the lag. The lagged command starts at the first command.
+    battery_sag : float, default 0
+        Fraction of the thrust per command lost by ``battery_sag_time`` after ``reset``
+        (linear ramp, then held): the force is scaled by
+        ``1 − battery_sag · min(t / battery_sag_time, 1)`` (times :attr:`thrust_scale`),
+        set at the start of each period. Order of magnitude: a 3-cell LiPo falls from
+        about 12.6 V to 11.4 V under load over a flight, and the thrust per command of a
+        low-level loop without voltage compensation roughly with V² (a few to ~15 %;
+        see :class:`QuadrotorTruth`'s ``thrust_ratio`` for the 3 % of a fresh battery).
+        Must lie in [0, 1).
+    battery_sag_time : float, default 600
+        Duration of that ramp [s] (a 10 min flight).
 
     Notes
     -----
@@ -970,6 +1027,11 @@ class QuadrotorSimulator:
         disturbance_force: VectorInput | None = None,
         envelope: Envelope | None = None,
         seed: int | np.random.SeedSequence | None = None,
+        measurement_delay: int = 0,
+        command_delay: int = 0,
+        rotor_time_constant: float = 0.0,
+        battery_sag: float = 0.0,
+        battery_sag_time: float = 600.0,
     ) -> None:
         self._truth = _check_truth(truth)
         self._dt, self._substeps, self._h = _check_substeps(dt, substeps)
@@ -990,6 +1052,16 @@ class QuadrotorSimulator:
         self._params = _truth_parameters(self._truth, self._thrust_scale)
         self._rng = np.random.default_rng(seed)
         self._run: _RunState | None = None
+        self._measurement_delay = _check_delay(measurement_delay, "measurement_delay")
+        self._command_delay = _check_delay(command_delay, "command_delay")
+        self._tau = _check_nonnegative(rotor_time_constant, "rotor_time_constant")
+        # e^(−h/(2τ)): the lag's factor over half a sub-step.
+        self._lag_q = math.exp(-0.5 * self._h / self._tau) if self._tau > 0.0 else 1.0
+        self._sag = _check_nonnegative(battery_sag, "battery_sag")
+        if self._sag >= 1.0:
+            raise ValueError(f"battery_sag must lie in [0, 1), got {battery_sag!r}")
+        self._sag_time = check_positive(_check_nonnegative(battery_sag_time, "battery_sag_time"),
+                                        "battery_sag_time")
         self._warm_up()
 
     def _warm_up(self) -> None:
@@ -1000,6 +1072,10 @@ class QuadrotorSimulator:
         _sk.integrate_period(s, 0.0, 0.0, 0.0, self._params.copy(), self._wind.rows.copy(),
                              self._force.rows.copy(), self._h, self._substeps,
                              self._cfg.copy(), np.zeros(5), True)
+        if self._tau > 0.0:
+            _sk.integrate_period_lag(s, 0.0, 0.0, 0.0, 0.0, self._lag_q, self._params.copy(),
+                                     self._wind.rows.copy(), self._force.rows.copy(), self._h,
+                                     self._substeps, self._cfg.copy(), np.zeros(5), True)
         _sk.ground_effect(self._params, DEFAULT_HEIGHT)
 
     # -- read-only views -------------------------------------------------------------
@@ -1028,6 +1104,37 @@ class QuadrotorSimulator:
     def envelope(self) -> Envelope:
         """The out-of-bounds box."""
         return self._envelope
+
+    @property
+    def measurement_delay(self) -> int:
+        """Motion-capture latency [control periods]."""
+        return self._measurement_delay
+
+    @property
+    def command_delay(self) -> int:
+        """Radio latency [control periods]."""
+        return self._command_delay
+
+    @property
+    def rotor_time_constant(self) -> float:
+        """τ of the collective thrust's lag [s] (0: none)."""
+        return self._tau
+
+    @property
+    def battery_sag(self) -> tuple[float, float]:
+        """``(battery_sag, battery_sag_time)``: the thrust lost and over how long."""
+        return self._sag, self._sag_time
+
+    @property
+    def battery_scale(self) -> float:
+        """The battery's factor on the thrust in the last period (1 without sag)."""
+        return self._require_run().battery_scale
+
+    @property
+    def lagged_thrust(self) -> float:
+        """The rotors' lagged thrust command at the end of the last period [N] (the command
+        itself without a lag; NaN before the first step)."""
+        return self._require_run().lagged_thrust
 
     @property
     def rng(self) -> np.random.Generator:
@@ -1165,6 +1272,11 @@ class QuadrotorSimulator:
             self._rng = np.random.default_rng(seed)
         self._run = _RunState(s=s)
         self._run.last_y = self._measure(s)
+        if self._measurement_delay:
+            first = s[0:10:2].copy()
+            self._run.outputs.extend(first for _ in range(self._measurement_delay))
+        if self._sag:
+            self._params[_sk.P_SCALE] = self._thrust_scale
         return self._run.last_y.copy()
 
     def step(self, u: ArrayLike) -> FloatArray:
@@ -1194,6 +1306,15 @@ class QuadrotorSimulator:
         if run.status is not SimStatus.OK:
             raise RuntimeError(f"the run has ended ({run.status.value}); call reset()")
         t = run.t
+        if self._command_delay:
+            line = run.commands
+            if not line:
+                line.extend((c1, c2, c3) for _ in range(self._command_delay))
+            line.append((c1, c2, c3))
+            c1, c2, c3 = line.popleft()
+        if self._sag:
+            run.battery_scale = 1.0 - self._sag * min(t / self._sag_time, 1.0)
+            self._params[_sk.P_SCALE] = self._thrust_scale * run.battery_scale
         if self._timed:
             times: FloatArray = t + self._offsets
             self._wind.fill(times)
@@ -1202,9 +1323,21 @@ class QuadrotorSimulator:
         # generator's stream is part of "same seed, same run". The kernel turns it into
         # the measurement of the new state.
         y = self._rng.standard_normal(5)
-        code, n_done, touched = _sk.integrate_period(
-            run.s, c1, c2, c3, self._params, self._wind.rows, self._force.rows, self._h,
-            self._substeps, self._cfg, y, True)
+        draw = y.copy() if self._measurement_delay else y
+        if self._tau > 0.0:
+            uf = c3 if math.isnan(run.lagged_thrust) else run.lagged_thrust
+            code, n_done, touched = _sk.integrate_period_lag(
+                run.s, c1, c2, c3, uf, self._lag_q, self._params, self._wind.rows,
+                self._force.rows, self._h, self._substeps, self._cfg, y, True)
+            run.lagged_thrust = c3 + (uf - c3) * self._lag_q ** (2 * n_done)
+        else:
+            code, n_done, touched = _sk.integrate_period(
+                run.s, c1, c2, c3, self._params, self._wind.rows, self._force.rows, self._h,
+                self._substeps, self._cfg, y, True)
+            run.lagged_thrust = c3
+        if self._measurement_delay:
+            run.outputs.append(run.s[0:10:2].copy())
+            y = run.outputs.popleft() + self._noise_std * draw
         if code == _sk.SIM_BAD_INPUT:  # pragma: no cover - u and the rows are validated
             raise RuntimeError("the integration kernel rejected its arguments")
         # On touchdown the run ends at the end of that sub-step (its start plus h).

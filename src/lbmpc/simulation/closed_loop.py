@@ -106,6 +106,14 @@ class SetpointSchedule:
         Switching times in seconds, strictly increasing, ``times[0] == 0``.
     values : array_like, shape (k, q)
         Set point after each switch (for the quadrotor ``(x1, x2, x3)`` in metres).
+
+    Examples
+    --------
+    >>> s = SetpointSchedule([0.0, 2.0], [[0.0], [1.0]])  # 0 until t = 2 s, then 1
+    >>> s.at(1.0), s.at(2.5)
+    (array([0.]), array([1.]))
+    >>> SetpointSchedule.constant([1.0, 2.0]).at(100.0)
+    array([1., 2.])
     """
 
     times: FloatArray
@@ -325,6 +333,23 @@ class Trajectory:
         Run description: plant status, the final state (``x_final``, the state after the
         last command, e.g. on the ground), controller, seed, schedule, signal names,
         wall time.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> t = np.arange(3) * 0.1
+    >>> traj = Trajectory(t=t, x_true=np.zeros((3, 2)), y=np.zeros((3, 1)),
+    ...                   x_hat=np.zeros((3, 2)), u=np.ones((3, 1)), setpoint=np.ones((3, 1)),
+    ...                   info={"status": np.array(["ok", "ok", "clipped"])})
+    >>> len(traj), traj.dt
+    (3, 0.1)
+    >>> [c.name for c in traj.columns()]
+    ['t', 'x1', 'x2', 'x1_hat', 'x2_hat', 'y1_meas', 'u1', 'r1', 'status']
+    >>> with tempfile.TemporaryDirectory() as tmp:
+    ...     path = traj.save_csv(pathlib.Path(tmp) / "run.csv")
+    ...     back = Trajectory.load_csv(path)
+    >>> back.info["status"].tolist(), np.array_equal(back.u, traj.u)
+    (['ok', 'ok', 'clipped'], True)
     """
 
     t: FloatArray
@@ -574,6 +599,29 @@ def run_closed_loop(
     signals : SignalNames, optional
         Names and units of x, y, u and the set point for the trajectory's files
         (default: the plant's ``signals`` attribute if it has one, else ``x1…``, ``y1…``).
+
+    Returns
+    -------
+    Trajectory
+        One row per control period flown.
+
+    Examples
+    --------
+    Clipped LQR on a double integrator, 10 s to a set point 1 m away:
+
+    >>> from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
+    >>> from lbmpc.learning.observer import observer_gain
+    >>> from lbmpc.mpc.lqr import LQRController
+    >>> from lbmpc.simulation.plants import LinearAffinePlant
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]], [[1.0, 0.0]],
+    ...                           dt=0.05)
+    >>> K, _ = dlqr_paper(model.A, model.B, np.eye(2), np.eye(1))
+    >>> ctrl = LQRController(model, steady_state_parametrization(model, [0]), K,
+    ...                      observer_gain(model.A, model.C, [0.5, 0.6]), [-1.0], [1.0])
+    >>> traj = run_closed_loop(LinearAffinePlant(model), ctrl, SetpointSchedule.constant([1.0]), 10.0)
+    >>> len(traj), traj.meta["plant_status"], round(float(traj.x_true[-1, 0]), 2)
+    (200, 'ok', 1.0)
+
     """
     check_positive(duration, "duration")
     dt = float(plant.dt)

@@ -59,6 +59,13 @@ class HealthLimits:
         Largest share of the steps in fallback, in [0, 1] (1 accepts any).
     allow_unsafe : bool
         Accept ground contact, an early end and samples outside X (still reported).
+
+    Examples
+    --------
+    >>> h = FlightHealth("mine", "ground_contact", 3, 4, samples_outside_x=1, max_excess=0.2,
+    ...                  worst_state="x3")
+    >>> len(h.problems(HealthLimits())), h.problems(HealthLimits(allow_unsafe=True))
+    (2, [])
     """
 
     max_fallback_share: float = DEFAULT_MAX_FALLBACK_SHARE
@@ -100,6 +107,18 @@ class FlightHealth:
         Times the estimator restarted from the measurements.
     estimator_failures : int
         Steps in which the estimator failed.
+
+    Examples
+    --------
+    >>> h = FlightHealth("mine", "ok", 40, 40, samples_outside_x=0, max_excess=0.0,
+    ...                  worst_state="", fallback_steps={"fallback_shifted": 1})
+    >>> h.completed, h.n_fallback, h.fallback_share, h.problems()
+    (True, 1, 0.025, [])
+    >>> print(h.summary_line())
+    mine: plant ok (40/40 steps), 0 samples outside X, fallback 1 steps (shifted 1),
+    estimator rejected 0 channel-samples in 0 steps
+    >>> FlightHealth.from_dict(h.to_dict()) == h
+    True
     """
 
     controller: str
@@ -196,6 +215,23 @@ def flight_health(traj: Trajectory, x_lower: ArrayLike, x_upper: ArrayLike, *,
         The label (default ``traj.meta["controller"]``).
     state_names : sequence of str, optional
         Names of the state coordinates (default: the trajectory's signal names).
+
+    Returns
+    -------
+    FlightHealth
+
+    Examples
+    --------
+    A flight whose last sample and final state leave X = [-1, 1]:
+
+    >>> from lbmpc.simulation.closed_loop import Trajectory
+    >>> x = np.array([[0.0], [0.5], [1.2]])
+    >>> traj = Trajectory(t=np.arange(3) * 0.1, x_true=x, y=x, x_hat=x, u=np.zeros((3, 1)),
+    ...                   setpoint=np.zeros((3, 1)), meta={"x_final": [1.5]})
+    >>> h = flight_health(traj, [-1.0], [1.0], controller="mine")
+    >>> h.samples_outside_x, h.max_excess, h.worst_state
+    (2, 0.5, 'x1')
+
     """
     n = traj.x_true.shape[1]
     lo = as_vector(x_lower, "x_lower", n)

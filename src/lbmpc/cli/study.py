@@ -1,0 +1,167 @@
+"""``lbmpc study learning``: when does the learning help? A map over model mismatch."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import io
+import math
+import sys
+from typing import Any
+
+from lbmpc.cli._common import (
+    add_output_options,
+    add_sweep_options,
+    open_output,
+    positive_int,
+    sweep_settings,
+)
+
+__all__ = ["register", "run"]
+
+
+def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = subparsers.add_parser(
+        "study",
+        help="studies on the campaign engine: `study learning`, the map of where learning helps",
+        description="`lbmpc study learning` flies the paper's step manoeuvre with LBMPC and its "
+        "baselines over a grid of model mismatch (attitude-loop gain and damping ±30 %, "
+        "latency 0–3 samples, thrust ratio ±10 %, drag 0–2×), several seeds per cell, and "
+        "writes heatmaps of the overshoot reduction, tracking RMS and settling time with 95 % "
+        "intervals, β trajectories and a written conclusion (study.md, study.html).",
+    )
+    sub = p.add_subparsers(dest="study", metavar="STUDY", required=True)
+    q = sub.add_parser("learning", help="the map of where learning helps",
+                       description=p.description)
+    q.add_argument("--out", default="results/study-learning", metavar="DIR",
+                   help="output folder (default %(default)s)")
+    add_output_options(q)
+    q.add_argument("--quick", action="store_true",
+                   help="a smoke test: two cells, one seed, four steps (about a minute)")
+    q.add_argument("--seeds", type=positive_int, default=None, metavar="N",
+                   help="noise seeds per cell (default 4; --quick 1)")
+    q.add_argument("--seed", type=int, default=0, help="first seed (default %(default)s)")
+    q.add_argument("--mismatches", nargs="+", default=None, metavar="KIND",
+                   help="mismatch kinds (default: all of attitude_gain, attitude_damping, "
+                   "latency, thrust_ratio, drag)")
+    q.add_argument("--baselines", nargs="+", default=["linear"], metavar="KIND",
+                   help="controller kinds LBMPC is compared with (default linear)")
+    q.add_argument("--manoeuvres", nargs="+", default=None, choices=("step", "close"),
+                   help="the 3.5 s steps and/or the closer-spaced 2.5 s steps (default both; "
+                   "--quick step)")
+    add_sweep_options(q)
+    q.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
+    q.set_defaults(func=run)
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    from lbmpc.campaign.study import StudySettings
+
+    changes: dict[str, Any] = {"seed": args.seed, "controllers": ("lbmpc", *args.baselines)}
+    if args.seeds is not None:
+        changes["seeds"] = args.seeds
+    if args.mismatches is not None:
+        changes["mismatches"] = tuple(args.mismatches)
+        changes["sizes"] = None
+    if args.manoeuvres is not None:
+        changes["manoeuvres"] = tuple(args.manoeuvres)
+    try:
+        if args.quick:
+            return StudySettings.quick(**changes)
+        return StudySettings(**changes)
+    except ValueError as exc:
+        raise ValueError(str(exc).replace("mismatches:", "--mismatches:")) from None
+
+
+def _rows_csv(rows: list[dict[str, Any]]) -> str:
+    cols = [k for k in rows[0] if k not in ("beta", "beta_t")] if rows else []
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=cols, extrasaction="ignore", lineterminator="\n")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def _fmt(ci: tuple[float, float, float], unit: str = "") -> str:
+    m, lo, hi = ci
+    if not math.isfinite(m):
+        return "—"
+    return f"{m:.1f}{unit}" + (f" [{lo:.1f}, {hi:.1f}]" if math.isfinite(lo) else "")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fly the study, write its files; exit 1 if a flight failed or ended unsafe."""
+    from lbmpc.campaign import study
+    from lbmpc.quadrotor.plotting import save_figure
+    from lbmpc.quadrotor.report import ReportBlock, provenance_block, render_html, render_markdown
+
+    settings = _settings(args)
+    executor = dataclasses.replace(sweep_settings(args), description="study flights")
+    with open_output(args, config={"settings": _jsonable(settings)}) as folder:
+        out = folder.path
+        rows = study.run_study(settings, executor=executor)
+        summaries = study.summarise_study(rows)
+        text = study.conclusions(summaries, rows)
+        folder.write_text("rows.csv", _rows_csv(rows))
+        folder.write_json("study.json", {"settings": _jsonable(settings), "rows": rows,
+                                         "summaries": [s.to_dict() for s in summaries],
+                                         "conclusions": text})
+        blocks = [ReportBlock("h1", "When does the learning help?"),
+                  ReportBlock("p", "The paper's step manoeuvre over a grid of model mismatch, "
+                              f"{settings.seeds} noise seeds per cell, every controller on the "
+                              "same truth, noise and set points; the later steps (4 onwards). "
+                              "Overshoot reduction: 100 (os_baseline − os_LBMPC) / os_baseline, "
+                              "seed by seed; differences are LBMPC minus the baseline; 95 % "
+                              "Student-t intervals over the seeds.")]
+        blocks += [ReportBlock("p", para) for para in text]
+        for man in settings.manoeuvres:
+            for base in settings.controllers[1:]:
+                name = f"heatmap_{man}_{base}.png"
+                save_figure(study.plot_heatmaps(summaries, settings, man, base), out / name)
+                blocks.append(ReportBlock("img", f"LBMPC vs {base}, {man} manoeuvre", path=str(out / name)))
+                cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base]
+                blocks.append(ReportBlock(
+                    "table", headers=("mismatch", "overshoot LBMPC / baseline [%]",
+                                      "reduction [%] (95 % CI)", "RMS x1 diff [cm]",
+                                      "settling diff [s]", "verdict"),
+                    rows=tuple((study.MISMATCHES[s.mismatch].label + " "
+                                + study.MISMATCHES[s.mismatch].describe(s.size),
+                                f"{s.overshoot_lbmpc_pct:.2f} / {s.overshoot_baseline_pct:.2f}",
+                                _fmt(s.overshoot_reduction_pct), _fmt(s.rms_diff_cm),
+                                _fmt(s.settle_diff_s), s.verdict) for s in cells)))
+        picks = _beta_picks(summaries)
+        if picks:
+            save_figure(study.plot_beta(rows, picks), out / "beta.png")
+            blocks.append(ReportBlock("img", "β1–β7 of LBMPC (first seed) in the cells of the "
+                                      "largest and smallest overshoot reduction: the mechanism",
+                                      path=str(out / "beta.png")))
+        from lbmpc.outputs import provenance
+
+        blocks.append(provenance_block(provenance()))
+        folder.write_text("study.md", render_markdown(blocks, relative_to=out))
+        folder.write_text("study.html", render_html(blocks, title="LBMPC: when does learning help?"))
+        print("\n\n".join(t.replace("**", "") for t in text))
+        unsafe = sum(s.unsafe for s in summaries)
+        folder.update(unsafe_flights=unsafe)
+    print(f"wrote {out}/study.md, study.html, study.json, rows.csv and the figures")
+    if unsafe:
+        print(f"lbmpc study: error: {unsafe} flights did not end with the plant ok (rows.csv)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+def _beta_picks(summaries: list[Any]) -> list[Any]:
+    ok = [s for s in summaries if math.isfinite(s.overshoot_reduction_pct[0])]
+    if not ok:
+        return []
+    best = max(ok, key=lambda s: s.overshoot_reduction_pct[0])
+    worst = min(ok, key=lambda s: s.overshoot_reduction_pct[0])
+    return [best] if best is worst else [best, worst]
+
+
+def _jsonable(settings: Any) -> dict[str, Any]:
+    d = dataclasses.asdict(settings)
+    d["sizes"] = {k: list(settings.sizes_of(k)) for k in settings.mismatches}
+    return d
