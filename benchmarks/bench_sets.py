@@ -148,16 +148,16 @@ def excess(P: Any, Q: Any) -> float:
     """
     import numpy as np
 
-    from lbmpc.sets import _IncrementalLP, _lp_max
+    from lbmpc.sets import IncrementalLP, lp_max
 
     F, h = np.asarray(P.F), np.asarray(P.h)
-    lp = _IncrementalLP(P.dim)
+    lp = IncrementalLP(P.dim)
     lp.add_rows(F, h)
     worst = -np.inf
     for f, hq in zip(np.asarray(Q.F), np.asarray(Q.h), strict=True):
         status, val, _ = lp.maximize(f)
         if status == "optimal" and val - float(hq) > 1e-11:
-            status, val, _ = _lp_max(f, F, h)
+            status, val, _ = lp_max(f, F, h)
         if status != "optimal":
             return float("inf")
         worst = max(worst, val - float(hq))

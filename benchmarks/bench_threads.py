@@ -73,7 +73,8 @@ def _generic_case() -> tuple[Any, Any, Any]:
 
     from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    from lbmpc.mpc.controller import LBMPCController, lbmpc_parameters
+    from lbmpc.mpc.controller import LBMPCController
+    from lbmpc.mpc.problem import lbmpc_parameters
     from lbmpc.simulation.plants import LinearAffinePlant
 
     rng = np.random.default_rng(11)
@@ -131,7 +132,7 @@ def _guard_cost() -> dict[str, Any]:
     as they are and with every BLAS library at 2 threads."""
     import numpy as np
 
-    from lbmpc.mpc.controller import _blas_switches
+    from lbmpc.mpc.controller import blas_thread_switches
 
     make, _, sp = _generic_case()
     ctrl = make(True)
@@ -149,7 +150,7 @@ def _guard_cost() -> dict[str, Any]:
             out = min(out, (time.perf_counter() - t0) / 20_000 * 1e6)
         return out
 
-    blas = _blas_switches()
+    blas = blas_thread_switches()
     saved = [int(get()) for get, _ in blas]
     as_is = best(True) - best(False)
     for _, put in blas:

@@ -87,7 +87,7 @@ def test_exact_terminal_set_error_is_in_cli_terms_and_quick(tmp_path, capsys) ->
 
 
 def test_library_raises_terminal_set_error_with_the_bound() -> None:
-    from lbmpc.mpc.controller import TerminalSetError
+    from lbmpc.mpc.problem import TerminalSetError
     from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
     with pytest.raises(TerminalSetError) as info:
@@ -98,7 +98,7 @@ def test_library_raises_terminal_set_error_with_the_bound() -> None:
 
 
 def test_library_accepts_the_old_spellings() -> None:
-    from lbmpc.mpc.controller import TERMINAL_SET_ALIASES, terminal_set_name
+    from lbmpc.mpc.problem import TERMINAL_SET_ALIASES, terminal_set_name
 
     assert terminal_set_name("omega") == "outer" and terminal_set_name("Omega") == "exact"
     assert TERMINAL_SET_ALIASES == {"omega": "outer", "Omega": "exact"}

@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-import lbmpc.mpc.controller as lb
+import lbmpc.mpc.qp_paths as qp_paths
 from lbmpc import quadrotor as quad
 from lbmpc.mpc.controller import LBMPCController, StepStatus
 from lbmpc.mpc.decoupled import find_groups
@@ -21,7 +21,7 @@ from lbmpc.simulation.closed_loop import step_manoeuvre
 def _full_path(build: Any, *args: object, **kw: object) -> LBMPCController:
     """``build(*args, **kw)`` with the compiled path switched off (the full QP, one solver)."""
     mp = pytest.MonkeyPatch()
-    mp.setattr(lb, "split_qp", lambda *a, **k: None)
+    mp.setattr(qp_paths, "split_qp", lambda *a, **k: None)
     try:
         ctrl = build(*args, **kw)
     finally:
@@ -178,7 +178,7 @@ def _two_axis_controller() -> LBMPCController:
     from lbmpc.learning.observer import observer_gain
     from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
-    from lbmpc.mpc.controller import lbmpc_parameters
+    from lbmpc.mpc.problem import lbmpc_parameters
     from lbmpc.sets import Box, Polytope
 
     dt = 0.1
@@ -244,7 +244,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     from lbmpc.learning.observer import observer_gain
     from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
     from lbmpc.model import LinearAffineModel, dlqr_paper, steady_state_parametrization
-    from lbmpc.mpc.controller import lbmpc_parameters
+    from lbmpc.mpc.problem import lbmpc_parameters
     from lbmpc.sets import Box, Polytope
     from lbmpc.simulation.plants import LinearAffinePlant
 
@@ -271,8 +271,8 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     a = build()
     assert a.qp_groups is not None and a.qp_groups.G == 1 and not a.decoupled
     assert a.qp_path == "one_group"
-    # A large one-group QP stays with the full QP (faster there, lbmpc.ONE_GROUP_MAX_VARIABLES).
-    assert build(horizon=lb.ONE_GROUP_MAX_VARIABLES).qp_groups is None
+    # A large one-group QP stays with the full QP (faster there, lbmpc.mpc.qp_paths.ONE_GROUP_MAX_VARIABLES).
+    assert build(horizon=qp_paths.ONE_GROUP_MAX_VARIABLES).qp_groups is None
     b = _full_path(build)
     rng = np.random.default_rng(12)
     for _ in range(20):

@@ -55,7 +55,8 @@ def test_module_doctests(name: str) -> None:
 def test_the_module_list_is_complete() -> None:
     # Guard against the walk silently finding nothing (a moved package, a broken __path__).
     for expected in ("lbmpc.model", "lbmpc.sets", "lbmpc.invariant", "lbmpc.learning.dual_ekf",
-                     "lbmpc.mpc.controller", "lbmpc.solvers", "lbmpc.simulation.closed_loop",
+                     "lbmpc.mpc.controller", "lbmpc.mpc.problem", "lbmpc.mpc.target",
+                     "lbmpc.mpc.qp_paths", "lbmpc.solvers", "lbmpc.simulation.closed_loop",
                      "lbmpc.outputs", "lbmpc.quadrotor.simulator"):
         assert expected in MODULES
 

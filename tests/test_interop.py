@@ -18,13 +18,12 @@ from lbmpc.mpc.controller import (
     LBMPCController,
     LBMPCFallbackError,
     LBMPCFallbackWarning,
-    LBMPCParameters,
     LBMPCStrictError,
     SetpointProjectionError,
     SetpointProjectionWarning,
     StepStatus,
-    lbmpc_parameters,
 )
+from lbmpc.mpc.problem import LBMPCParameters, lbmpc_parameters
 from lbmpc.sets import Box, EmptySetError, Polytope, as_polytope
 from lbmpc.simulation.closed_loop import Plant, SetpointSchedule, run_closed_loop
 from lbmpc.simulation.plants import LinearAffinePlant

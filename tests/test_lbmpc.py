@@ -8,8 +8,10 @@ import pytest
 from lbmpc import quadrotor as quad
 from lbmpc.learning.dual_ekf import DualEKF
 from lbmpc.model import LinearAffineModel, steady_state_parametrization
-from lbmpc.mpc.controller import LBMPCController, StepStatus, lbmpc_parameters, learned_steady_state
+from lbmpc.mpc.controller import LBMPCController, StepStatus
 from lbmpc.mpc.lqr import Controller
+from lbmpc.mpc.problem import lbmpc_parameters
+from lbmpc.mpc.target import learned_steady_state
 from lbmpc.quadrotor.controllers import make_quadrotor_controller
 from lbmpc.quadrotor.learning import quadrotor_oracle
 from lbmpc.sets import Box, Polytope
@@ -53,7 +55,7 @@ def _cvxpy_reference(ctrl: LBMPCController, x_hat, beta, sp):
     md, st = p.model, p.steady
     n, m, N, nt = 10, 3, p.horizon, st.n_theta
     F, H, z = quadrotor_oracle().matrices(beta)
-    # Target: learned eq. (6) with positions pinned (module docstring of lbmpc.mpc.controller).
+    # Target: learned eq. (6) with positions pinned (module docstring of lbmpc.mpc.target).
     M = np.zeros((n + nt, n + m))
     M[:n, :n] = md.A + F - np.eye(n)
     M[:n, n:] = md.B + H

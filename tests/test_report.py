@@ -216,10 +216,10 @@ def test_every_comparison_says_who_is_compared():
 
 
 def test_step_lists_are_one_based():
-    from lbmpc.quadrotor.report import _steps_label, step_blocks
+    from lbmpc.quadrotor.report import step_blocks, steps_label
 
-    assert _steps_label([3, 4, 5, 7]) == "4–6, 8"
-    assert _steps_label([0]) == "1"
+    assert steps_label([3, 4, 5, 7]) == "4–6, 8"
+    assert steps_label([0]) == "1"
     blocks = step_blocks(dict(_step_summary(0.5, 1.5), per_step=_per_step([1, -1, 1, -1], 0.5, 1.5)))
     per_step, groups, _extra = (b for b in blocks if b.kind == "table")
     assert [r[0] for r in per_step.rows] == ["1", "2", "3", "4"]

@@ -22,7 +22,8 @@ from lbmpc.learning.dual_ekf import (
 from lbmpc.learning.observer import observer_gain
 from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
 from lbmpc.model import LinearAffineModel, steady_state_parametrization
-from lbmpc.mpc.controller import LBMPCController, StepStatus, lbmpc_parameters
+from lbmpc.mpc.controller import LBMPCController, StepStatus
+from lbmpc.mpc.problem import lbmpc_parameters
 from lbmpc.quadrotor.learning import quadrotor_ekf_tuning, quadrotor_oracle
 from lbmpc.sets import Box, Polytope
 from lbmpc.simulation.plants import LinearAffinePlant

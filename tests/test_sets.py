@@ -296,21 +296,21 @@ def test_projection_matches_vertex_hull(seed: int):
 @pytest.mark.parametrize("use_highspy", [True, False])
 def test_incremental_lp_matches_cold_lps(use_highspy: bool):
     """One warm-started model gives the values and statuses of a fresh linprog per LP."""
-    from lbmpc.sets import _IncrementalLP, _lp_max
+    from lbmpc.sets import IncrementalLP, lp_max
 
     rng = np.random.default_rng(3)
     for dim in (2, 3, 5):
         P = random_polytope(rng, dim, n_points=30)
         F, h = np.asarray(P.F), np.asarray(P.h)
         half = F.shape[0] // 2
-        lp = _IncrementalLP(dim, use_highspy=use_highspy)
+        lp = IncrementalLP(dim, use_highspy=use_highspy)
         assert lp.maximize(np.zeros(dim))[0] == "optimal"  # no rows: R^n
         assert lp.maximize(np.ones(dim))[0] == "unbounded"
         lp.add_rows(F[:half], h[:half])
         lp.add_rows(F[half:], h[half:])
         assert lp.n_rows == F.shape[0]
         for c in rng.normal(size=(20, dim)):
-            st_ref, v_ref, _ = _lp_max(c, F, h)
+            st_ref, v_ref, _ = lp_max(c, F, h)
             st, v, x = lp.maximize(c)
             assert st == st_ref == "optimal"
             assert v == pytest.approx(v_ref, abs=1e-9)
@@ -318,7 +318,7 @@ def test_incremental_lp_matches_cold_lps(use_highspy: bool):
         # Relaxing a row (h = +inf) removes it; restoring it gives the old values back.
         c = F[0]
         lp.set_rhs(0, np.inf)
-        st_ref, v_ref, _ = _lp_max(c, F[1:], h[1:])
+        st_ref, v_ref, _ = lp_max(c, F[1:], h[1:])
         st, v, _ = lp.maximize(c)
         assert st == st_ref and (st == "unbounded" or v == pytest.approx(v_ref, abs=1e-9))
         lp.set_rhs(0, float(h[0]))
@@ -327,7 +327,7 @@ def test_incremental_lp_matches_cold_lps(use_highspy: bool):
         lp.add_rows(-F[:1], -(h[:1] + 1.0))
         assert lp.maximize(c)[0] == "infeasible"
     # Unbounded sets.
-    lp = _IncrementalLP(2, use_highspy=use_highspy)
+    lp = IncrementalLP(2, use_highspy=use_highspy)
     lp.add_rows(np.array([[-1.0, 0.0], [0.0, -1.0]]), np.zeros(2))
     assert lp.maximize(np.array([1.0, 0.0]))[0] == "unbounded"
     st, v, _ = lp.maximize(np.array([-1.0, -2.0]))

@@ -60,6 +60,26 @@ def test_settings_are_checked():
         StudySettings(mismatches=("wind",))
     with pytest.raises(ValueError, match="start with 'lbmpc'"):
         StudySettings(controllers=("linear", "lbmpc"))
+    with pytest.raises(ValueError, match="tunings must be"):
+        StudySettings(tunings=("loose",))
+
+
+def test_the_matched_tuning_reaches_the_estimator():
+    from lbmpc import quadrotor as quad
+    from lbmpc.quadrotor.learning import quadrotor_ekf_tuning
+
+    assert quadrotor_ekf_tuning(noise="matched").Xi[4, 4] == pytest.approx(0.002**2)
+    with pytest.raises(ValueError, match="noise must be one of"):
+        quadrotor_ekf_tuning(noise="loud")
+    cells = StudySettings.quick(tunings=("paper", "matched")).cells()
+    assert [c.tuning for c in cells] == ["paper", "paper", "matched", "matched"]
+    # The study hands the tuning to the estimators: the same cell flies differently.
+    settings = StudySettings.quick(tunings=("paper", "matched"))
+    paper, matched = (fly_cell(settings, StudyCell("attitude_gain", 0.7, "step", t), 0)
+                      for t in ("paper", "matched"))
+    assert [r["tuning"] for r in matched] == ["matched", "matched"]
+    assert paper[0]["overshoot_pct"] != matched[0]["overshoot_pct"]
+    assert quad.make_controller("linear", estimator_options={"noise": "matched"}).estimator.learning is False
 
 
 def test_quick_study_command_writes_its_map(tmp_path, capsys):
@@ -77,8 +97,13 @@ def test_quick_study_command_writes_its_map(tmp_path, capsys):
     assert "When does the learning help?" in page and "**" not in page
     assert "one seed" in capsys.readouterr().out
     rows = (out / "rows.csv").read_text().splitlines()
-    assert rows[0].startswith("manoeuvre,mismatch,size,seed,controller") and len(rows) == 5
-    assert np.isfinite(float(rows[1].split(",")[5]))  # the overshoot of the later steps
+    assert rows[0].startswith("tuning,manoeuvre,mismatch,size,seed,controller") and len(rows) == 5
+    assert np.isfinite(float(rows[1].split(",")[6]))  # the overshoot of the later steps
+    # Re-analysed from its rows without flying: the same summaries.
+    again = tmp_path / "again"
+    assert main(["study", "learning", "--from-results", str(out), "--out", str(again),
+                 "--no-progress"]) == 0
+    assert json.loads((again / "study.json").read_text())["summaries"] == data["summaries"]
 
 
 def test_claims_not_reproduced_are_set_against_the_map():

@@ -61,10 +61,10 @@ _EXPORTS: dict[str, str] = {
     "observer_gain": "lbmpc.learning.observer",
     # the controller and its options
     "LBMPCController": "lbmpc.mpc.controller",
-    "LBMPCParameters": "lbmpc.mpc.controller",
+    "LBMPCParameters": "lbmpc.mpc.problem",
     "LBMPCStepInfo": "lbmpc.mpc.controller",
     "StepStatus": "lbmpc.mpc.controller",
-    "lbmpc_parameters": "lbmpc.mpc.controller",
+    "lbmpc_parameters": "lbmpc.mpc.problem",
     "LBMPCWarning": "lbmpc.mpc.controller",
     "LBMPCFallbackWarning": "lbmpc.mpc.controller",
     "SetpointProjectionWarning": "lbmpc.mpc.controller",
@@ -160,15 +160,14 @@ if TYPE_CHECKING:  # the names, for type checkers and IDEs
     from lbmpc.mpc.controller import (
         LBMPCController,
         LBMPCFallbackWarning,
-        LBMPCParameters,
         LBMPCStepInfo,
         LBMPCStrictError,
         LBMPCWarning,
         SetpointProjectionWarning,
         StepStatus,
-        lbmpc_parameters,
     )
     from lbmpc.mpc.lqr import Controller, LQRController
+    from lbmpc.mpc.problem import LBMPCParameters, lbmpc_parameters
     from lbmpc.sets import Box, Polytope, Zonotope
     from lbmpc.simulation.closed_loop import (
         Plant,

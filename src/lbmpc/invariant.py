@@ -45,10 +45,10 @@ from lbmpc.sets import (
     Box,
     ConvexSet,
     EmptySetError,
+    IncrementalLP,
     Polytope,
     Zonotope,
-    _IncrementalLP,
-    _lp_max,
+    lp_max,
     support,
 )
 
@@ -749,7 +749,7 @@ class _RowSet:
                 if box is not None and float(box.support(G[i])) <= g[i] + tol:
                     cand[i] = False
                     continue
-                status, val, _ = _lp_max(G[i], self.F, self.h)
+                status, val, _ = lp_max(G[i], self.F, self.h)
                 if status == "infeasible":
                     return False
                 if status == "optimal" and val <= g[i] + tol:
@@ -762,7 +762,7 @@ class _RowSet:
             [np.zeros(self.F.shape[0], dtype=bool), np.ones(G.shape[0], dtype=bool)]
         )
         # Empty? One LP: the pruning LPs below only see sets with a row left out.
-        status, _, _ = _lp_max(np.zeros(F.shape[1]), F, h)
+        status, _, _ = lp_max(np.zeros(F.shape[1]), F, h)
         if status == "infeasible":
             return False
         keep = np.ones(F.shape[0], dtype=bool)
@@ -774,7 +774,7 @@ class _RowSet:
                 continue  # witness still valid: row i is not redundant
             A = np.vstack([F[others], F[i : i + 1]])
             b = np.concatenate([h[others], [h[i] + 1.0]])
-            status, val, x = _lp_max(F[i], A, b)
+            status, val, x = lp_max(F[i], A, b)
             if status == "optimal" and val <= h[i] + tol:
                 keep[i] = False
             elif status == "optimal" and x is not None:
@@ -796,7 +796,7 @@ class _LazyRowSet:
     older rows are not re-tested at every step, as :class:`_RowSet` does (for the
     quadrotor that re-testing and its bounding-box screen took 14,000 of its 16,300
     LPs). A minimal representation is computed once, by :meth:`polytope`. All LPs run
-    on one warm-started HiGHS model (:class:`lbmpc.sets._IncrementalLP`).
+    on one warm-started HiGHS model (:class:`lbmpc.sets.IncrementalLP`).
 
     A candidate is kept iff ``max G_i z > g_i + tol`` over the current rows, as in
     :class:`_RowSet` (whose bounding-box screen only drops rows that fail this test
@@ -807,7 +807,7 @@ class _LazyRowSet:
 
     def __init__(self, F: FloatArray, h: FloatArray, tol: float) -> None:
         self.tol = tol
-        self.lp = _IncrementalLP(F.shape[1])
+        self.lp = IncrementalLP(F.shape[1])
         # Per row: the argmax that showed it cuts the set (a point violating it), or NaN.
         self.W: FloatArray = np.zeros((0, F.shape[1]))
         self.fresh = np.zeros(0, dtype=bool)

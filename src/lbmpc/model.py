@@ -11,7 +11,7 @@ Sign convention of the LQR gains
 :func:`dlqr` follows python-control (and MATLAB): it returns ``(K, S, E)`` for the
 control law ``u = −K x``. The paper writes its gains as ``u = K x`` (``A + BK`` stable,
 eq. 16); :func:`dlqr_paper` returns that gain, ``−K``, with the DARE solution. Every gain
-this package stores (:func:`lbmpc.quadrotor.gains`, :class:`lbmpc.mpc.controller.LBMPCParameters`,
+this package stores (:func:`lbmpc.quadrotor.gains`, :class:`lbmpc.mpc.problem.LBMPCParameters`,
 :class:`lbmpc.mpc.lqr.LQRController`) is in the paper's convention.
 """
 
@@ -503,7 +503,7 @@ def dlqr(
     ``S = A'SA − (A'SB + N)(R + B'SB)⁻¹(B'SA + N') + Q``,
     ``K = (R + B'SB)⁻¹(B'SA + N')`` and ``E`` are the eigenvalues of ``A − BK``. The
     same as ``control.dlqr(A, B, Q, R[, N])``. For the paper's sign (``u = K x``, the
-    gains of eq. 16 and of :class:`lbmpc.mpc.controller.LBMPCParameters`) use :func:`dlqr_paper`.
+    gains of eq. 16 and of :class:`lbmpc.mpc.problem.LBMPCParameters`) use :func:`dlqr_paper`.
 
     Parameters
     ----------

@@ -37,9 +37,9 @@ from numpy.typing import ArrayLike
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-try:  # one warm-started HiGHS model for many LPs (_IncrementalLP); linprog without it
+try:  # one warm-started HiGHS model for many LPs (IncrementalLP); linprog without it
     import highspy as _highspy
-except ImportError:  # pragma: no cover - then _IncrementalLP solves by linprog
+except ImportError:  # pragma: no cover - then IncrementalLP solves by linprog
     _highspy = None  # type: ignore[assignment]
 
 from lbmpc._validation import (
@@ -55,11 +55,13 @@ __all__ = [
     "Box",
     "ConvexSet",
     "EmptySetError",
+    "IncrementalLP",
     "Polytope",
     "UnboundedSetError",
     "Zonotope",
     "as_convex_set",
     "as_polytope",
+    "lp_max",
     "support",
 ]
 
@@ -106,12 +108,19 @@ def support(S: ConvexSet, directions: ArrayLike) -> FloatArray:
 # --------------------------------------------------------------------------- LP helper
 
 
-def _lp_max(
+def lp_max(
     c: FloatArray, F: FloatArray, h: FloatArray
 ) -> tuple[str, float, FloatArray | None]:
     """Maximise ``c·x`` over ``{F x ≤ h}``; return (status, value, argmax).
 
-    status is ``"optimal"``, ``"unbounded"`` or ``"infeasible"``.
+    status is ``"optimal"``, ``"unbounded"`` or ``"infeasible"`` (one scipy ``linprog``
+    call with HiGHS; :class:`IncrementalLP` for many LPs over nearly the same rows).
+
+    Examples
+    --------
+    >>> st, val, x = lp_max(np.array([1.0, 1.0]), np.vstack([np.eye(2), -np.eye(2)]), np.ones(4))
+    >>> st, round(val, 9)
+    ('optimal', 2.0)
     """
     n = c.size
     if F.shape[0] == 0:
@@ -132,26 +141,26 @@ def _lp_max(
     raise RuntimeError(f"linprog (HiGHS) failed: status {res.status}, {res.message}")
 
 
-class _IncrementalLP:
+class IncrementalLP:
     """``max c·x`` over ``{F x ≤ h}`` for many ``c`` and a changing row set, on one HiGHS model.
 
     The Ω recursion and redundancy removal solve thousands of LPs over nearly the same
-    rows. :func:`_lp_max` builds a new model each time (``linprog``: checks, presolve, a
+    rows. :func:`lp_max` builds a new model each time (``linprog``: checks, presolve, a
     cold start); here rows are added to one model, right-hand sides changed in place,
     and each solve starts from the previous optimal basis (presolve off), which takes a
     few simplex iterations. Without :mod:`highspy` every solve falls back to
-    :func:`_lp_max` on the same rows, with the same results.
+    :func:`lp_max` on the same rows, with the same results.
 
-    Results are those of :func:`_lp_max`: status ``"optimal"``, ``"unbounded"`` or
+    Results are those of :func:`lp_max`: status ``"optimal"``, ``"unbounded"`` or
     ``"infeasible"``, the value and a maximiser. A solve HiGHS does not finish (a
-    numerical failure, an unexpected status) is repeated by :func:`_lp_max`.
+    numerical failure, an unexpected status) is repeated by :func:`lp_max`.
 
     Parameters
     ----------
     dim : int
         Number of variables ``n``.
     use_highspy : bool
-        False forces the :func:`_lp_max` path (for tests).
+        False forces the :func:`lp_max` path (for tests).
     """
 
     def __init__(self, dim: int, *, use_highspy: bool = True) -> None:
@@ -217,7 +226,7 @@ class _IncrementalLP:
             self._hs.changeRowBounds(int(i), -inf, float(value) if np.isfinite(value) else inf)
 
     def maximize(self, c: FloatArray) -> tuple[str, float, FloatArray | None]:
-        """``max c·x`` over the current rows, as :func:`_lp_max`."""
+        """``max c·x`` over the current rows, as :func:`lp_max`."""
         c = np.asarray(c, dtype=np.float64)
         if self._hs is None or self._n == 0:
             return self._fallback(c)
@@ -238,7 +247,7 @@ class _IncrementalLP:
 
     def _fallback(self, c: FloatArray) -> tuple[str, float, FloatArray | None]:
         live = np.isfinite(self.h)
-        return _lp_max(c, self.F[live], self.h[live])
+        return lp_max(c, self.F[live], self.h[live])
 
 
 # --------------------------------------------------------------------------- Box
@@ -580,7 +589,7 @@ class Polytope:
         """True if no point satisfies ``F x ≤ h`` (one LP)."""
         if self.n_rows == 0:
             return False
-        status, _, _ = _lp_max(np.zeros(self.dim), np.asarray(self.F), np.asarray(self.h))
+        status, _, _ = lp_max(np.zeros(self.dim), np.asarray(self.F), np.asarray(self.h))
         return status == "infeasible"
 
     def is_bounded(self) -> bool:
@@ -649,7 +658,7 @@ class Polytope:
         out = np.empty(d.shape[0])
         F, h = np.asarray(self.F), np.asarray(self.h)
         for i, di in enumerate(d):
-            status, val, _ = _lp_max(di, F, h)
+            status, val, _ = lp_max(di, F, h)
             if status == "infeasible":
                 raise EmptySetError("the support function of an empty polytope is undefined")
             out[i] = val
@@ -658,7 +667,7 @@ class Polytope:
     def support_point(self, direction: ArrayLike) -> FloatArray:
         """A maximiser of ``d·x`` over the polytope."""
         d = as_vector(direction, "direction", self.dim)
-        status, _, x = _lp_max(d, np.asarray(self.F), np.asarray(self.h))
+        status, _, x = lp_max(d, np.asarray(self.F), np.asarray(self.h))
         if status == "infeasible":
             raise EmptySetError("support_point needs a non-empty polytope")
         if status == "unbounded" or x is None:
@@ -868,7 +877,7 @@ class Polytope:
             Fo, ho = F[keep], h[keep]
             A = np.vstack([Fo, F[i : i + 1]])
             b = np.concatenate([ho, [h[i] + 1.0]])
-            status, val, _ = _lp_max(F[i], A, b)
+            status, val, _ = lp_max(F[i], A, b)
             if status == "infeasible":  # cannot happen for a non-empty P; be safe
                 return Polytope.empty(self.dim)
             if not (status == "optimal" and val <= h[i] + tol):
@@ -954,7 +963,7 @@ def _surjective_image_low_dim(P: Polytope, M: FloatArray) -> Polytope:
         return Polytope.from_bounds([lo], [hi])
 
     def extreme(d: FloatArray) -> FloatArray:
-        status, _, x = _lp_max(M.T @ d, np.asarray(P.F), np.asarray(P.h))
+        status, _, x = lp_max(M.T @ d, np.asarray(P.F), np.asarray(P.h))
         if status != "optimal" or x is None:
             raise UnboundedSetError("the image is unbounded")
         return np.asarray(M @ x)

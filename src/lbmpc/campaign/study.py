@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "LEARNED_MOTION_PCT",
     "MIN_BASELINE_OVERSHOOT_PCT",
     "MISMATCHES",
     "CellSummary",
@@ -111,6 +112,7 @@ class StudyCell:
     mismatch: str
     size: float
     manoeuvre: str = "step"  # "step" (3.5 s holds) or "close" (the closer-spaced steps)
+    tuning: str = "paper"  # the EKF's Ξ: the paper's, or "matched" to the sensor noise
 
     @property
     def label(self) -> str:
@@ -139,6 +141,9 @@ class StudySettings:
         Up-and-down pairs of the step manoeuvre (6: 12 steps, steps 4+ are "later").
     preset : str
         The controllers' preset (``"paper"``: the paper's formulation, as the claims).
+    tunings : tuple of str
+        The estimators' measurement noise Ξ: ``"paper"`` and/or ``"matched"`` to the
+        simulated motion capture (:data:`lbmpc.quadrotor.learning.EKF_NOISE_MODELS`).
     """
 
     mismatches: tuple[str, ...] = tuple(MISMATCHES)
@@ -149,6 +154,7 @@ class StudySettings:
     manoeuvres: tuple[str, ...] = ("step", "close")
     repeats: int = 6
     preset: str = "paper"
+    tunings: tuple[str, ...] = ("paper",)
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.mismatches) - set(MISMATCHES))
@@ -162,6 +168,9 @@ class StudySettings:
         bad = sorted(set(self.manoeuvres) - {"step", "close"})
         if bad or not self.manoeuvres:
             raise ValueError(f"manoeuvres must be 'step' and/or 'close', got {self.manoeuvres!r}")
+        bad = sorted(set(self.tunings) - {"paper", "matched"})
+        if bad or not self.tunings:
+            raise ValueError(f"tunings must be 'paper' and/or 'matched', got {self.tunings!r}")
         if int(self.repeats) < 2:
             raise ValueError(f"repeats must be >= 2 (steps 4+ are measured), got {self.repeats!r}")
 
@@ -178,8 +187,8 @@ class StudySettings:
 
     def cells(self) -> list[StudyCell]:
         """Every cell, manoeuvre-major, in the order of the settings."""
-        return [StudyCell(m, float(s), man) for man in self.manoeuvres for m in self.mismatches
-                for s in self.sizes_of(m)]
+        return [StudyCell(m, float(s), man, tun) for tun in self.tunings for man in self.manoeuvres
+                for m in self.mismatches for s in self.sizes_of(m)]
 
     def scenario(self, cell: StudyCell, seed: int) -> Any:
         from lbmpc.quadrotor.scenarios import StepScenario
@@ -219,7 +228,10 @@ def fly_cell(settings: StudySettings, cell: StudyCell, seed: int, *,
     sc = settings.scenario(cell, seed)
     rows = []
     for kind in settings.controllers:
-        ctrl = quad.make_controller(kind, **paper_options(kind, {"preset": settings.preset}))
+        opts: dict[str, Any] = {"preset": settings.preset}
+        if cell.tuning != "paper":
+            opts["estimator_options"] = {"noise": cell.tuning}
+        ctrl = quad.make_controller(kind, **paper_options(kind, opts))
         plant: Any = make_plant(mm.truth(cell.size))
         faults = mm.faults(cell.size)
         if faults:
@@ -229,7 +241,8 @@ def fly_cell(settings: StudySettings, cell: StudyCell, seed: int, *,
                                meta={"controller": kind}, signals=quad.signal_names())
         m = summarise_run(traj)
         row: dict[str, Any] = {
-            "manoeuvre": cell.manoeuvre, "mismatch": cell.mismatch, "size": cell.size,
+            "tuning": cell.tuning, "manoeuvre": cell.manoeuvre, "mismatch": cell.mismatch,
+            "size": cell.size,
             "seed": seed, "controller": kind,
             "overshoot_pct": _later_mean(m["steps"], "overshoot_pct", sc.later_from),
             "overshoot_first_pct": _first_mean(m["steps"], "overshoot_pct", sc.later_from),
@@ -298,6 +311,10 @@ def _mean_ci(values: Sequence[float]) -> tuple[float, float, float]:
     return (mean, mean - half, mean + half)
 
 
+#: β1–β6 moving by at least this share of their bounds [%] is learning at work; less, and a
+#: difference between LBMPC and a baseline comes from the baseline.
+LEARNED_MOTION_PCT = 10.0
+
 #: Below this mean overshoot of the baseline [% of the step] there is nothing for the
 #: learning to reduce: 0.1 % of the 2 m step is 2 mm, the motion-capture noise; a relative
 #: reduction of a smaller overshoot says nothing (its ratio explodes).
@@ -325,6 +342,7 @@ class CellSummary:
     settle_diff_s: tuple[float, float, float]
     unsafe: int = 0  # flights of either controller that did not end "ok"
     first_reduction_pct: float = math.nan  # the same reduction on steps 1–3 (mean over seeds)
+    tuning: str = "paper"  # the estimators' Ξ (StudyCell.tuning)
 
     @property
     def verdict(self) -> str:
@@ -363,14 +381,20 @@ class CellSummary:
         return cls(**kw)
 
 
+def _num(value: Any) -> float:
+    """A row's number; JSON's null (a NaN written by :func:`lbmpc.outputs.json_text`) is NaN."""
+    return math.nan if value is None else float(value)
+
+
 def summarise_study(rows: Sequence[Mapping[str, Any]]) -> list[CellSummary]:
     """One :class:`CellSummary` per cell and baseline."""
-    groups: dict[tuple[str, str, float], dict[str, dict[int, Mapping[str, Any]]]] = {}
+    groups: dict[tuple[str, str, float, str], dict[str, dict[int, Mapping[str, Any]]]] = {}
     for r in rows:
-        key = (str(r["manoeuvre"]), str(r["mismatch"]), float(r["size"]))
+        key = (str(r["manoeuvre"]), str(r["mismatch"]), float(r["size"]),
+               str(r.get("tuning", "paper")))
         groups.setdefault(key, {}).setdefault(str(r["controller"]), {})[int(r["seed"])] = r
     out = []
-    for (man, mm, size), by_ctrl in groups.items():
+    for (man, mm, size, tuning), by_ctrl in groups.items():
         lb = by_ctrl.get("lbmpc", {})
         for base, rb in by_ctrl.items():
             if base == "lbmpc":
@@ -378,19 +402,19 @@ def summarise_study(rows: Sequence[Mapping[str, Any]]) -> list[CellSummary]:
             seeds = sorted(set(lb) & set(rb))
             red, rms, st, first = [], [], [], []
             for s in seeds:
-                ol, ob = float(lb[s]["overshoot_pct"]), float(rb[s]["overshoot_pct"])
+                ol, ob = _num(lb[s]["overshoot_pct"]), _num(rb[s]["overshoot_pct"])
                 red.append(100.0 * (ob - ol) / ob if ob > 1e-9 else math.nan)
-                fl = float(lb[s].get("overshoot_first_pct", math.nan))
-                fb = float(rb[s].get("overshoot_first_pct", math.nan))
+                fl = _num(lb[s].get("overshoot_first_pct"))
+                fb = _num(rb[s].get("overshoot_first_pct"))
                 first.append(100.0 * (fb - fl) / fb if fb > 1e-9 else math.nan)
-                rms.append(100.0 * (float(lb[s]["rms_x1_m"]) - float(rb[s]["rms_x1_m"])))
-                st.append(float(lb[s]["settling_s"]) - float(rb[s]["settling_s"]))
+                rms.append(100.0 * (_num(lb[s]["rms_x1_m"]) - _num(rb[s]["rms_x1_m"])))
+                st.append(_num(lb[s]["settling_s"]) - _num(rb[s]["settling_s"]))
             unsafe = sum(str(x[s]["plant_status"]) != "ok" for s in seeds for x in (lb, rb))
             out.append(CellSummary(
                 man, mm, size, base, len(seeds),
-                float(np.mean([lb[s]["overshoot_pct"] for s in seeds])) if seeds else math.nan,
-                float(np.mean([rb[s]["overshoot_pct"] for s in seeds])) if seeds else math.nan,
-                _mean_ci(red), _mean_ci(rms), _mean_ci(st), unsafe, _mean_ci(first)[0]))
+                float(np.mean([_num(lb[s]["overshoot_pct"]) for s in seeds])) if seeds else math.nan,
+                float(np.mean([_num(rb[s]["overshoot_pct"]) for s in seeds])) if seeds else math.nan,
+                _mean_ci(red), _mean_ci(rms), _mean_ci(st), unsafe, _mean_ci(first)[0], tuning))
     return out
 
 
@@ -403,12 +427,15 @@ def conclusions(summaries: Sequence[CellSummary], rows: Sequence[Mapping[str, An
     attitude parameters β1–β6 moved in the cell of the largest reduction.
     """
     paras = []
-    keys = sorted({(s.manoeuvre, s.baseline) for s in summaries})
-    for man, base in keys:
-        cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base]
+    keys = sorted({(s.tuning, s.manoeuvre, s.baseline) for s in summaries})
+    for tuning, man, base in keys:
+        cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base
+                 and s.tuning == tuning]
         helps = [s for s in cells if s.verdict == "helps"]
         hurts = [s for s in cells if s.verdict == "hurts"]
         what = "the 3.5 s steps" if man == "step" else "the closer-spaced (2.5 s) steps"
+        if tuning != "paper":
+            what += f", the EKF's Ξ {tuning} to the sensor noise"
         text = [f"**{what}, LBMPC against {_name(base)}** ({len(cells)} cells, "
                 f"{cells[0].n_seeds if cells else 0} seeds each):"]
         if helps:
@@ -420,10 +447,24 @@ def conclusions(summaries: Sequence[CellSummary], rows: Sequence[Mapping[str, An
                         f"{m:.0f} % (95 % CI {lo:.0f} … {hi:.0f} %; {best.overshoot_lbmpc_pct:.2f} % "
                         f"vs {best.overshoot_baseline_pct:.2f} % of the step).")
             moved = _beta_motion(rows, best)
-            if moved is not None:
+            linear = next((x for x in summaries if x.baseline == "linear"
+                           and (x.tuning, x.manoeuvre, x.mismatch, x.size)
+                           == (best.tuning, best.manoeuvre, best.mismatch, best.size)), None)
+            if (base != "linear" and linear is not None
+                    and best.overshoot_baseline_pct > 2.0 * max(linear.overshoot_baseline_pct, 0.05)):
+                text.append(f"Most of that difference is {_name(base)}'s own overshoot "
+                            f"({best.overshoot_baseline_pct:.2f} % of the step, linear MPC's "
+                            f"{linear.overshoot_baseline_pct:.2f} % in the same cell), not the "
+                            "learning.")
+            elif moved is not None and moved >= LEARNED_MOTION_PCT:
                 text.append(f"There the attitude parameters β1–β6 moved by up to {moved:.0f} % of "
                             "their bound during the flight (figure: β trajectories): the learned "
                             "model corrects the attitude loop the nominal model gets wrong.")
+            elif moved is not None:
+                text.append(f"There β1–β6 moved by at most {moved:.0f} % of their bound: the "
+                            f"difference comes from {_name(base)}'s own overshoot "
+                            f"({best.overshoot_baseline_pct:.2f} % of the step), not from "
+                            "learning.")
         else:
             text.append("no cell shows a lower overshoot with learning at 95 % confidence.")
         if hurts:
@@ -467,7 +508,7 @@ def _beta_motion(rows: Sequence[Mapping[str, Any]], cell: CellSummary) -> float 
     for r in rows:
         if (r["controller"] == "lbmpc" and r["manoeuvre"] == cell.manoeuvre
                 and r["mismatch"] == cell.mismatch and float(r["size"]) == cell.size
-                and "beta" in r):
+                and r.get("tuning", "paper") == cell.tuning and "beta" in r):
             beta = np.asarray(r["beta"], dtype=float)[:, :6]
             bound = np.maximum(np.abs(quadrotor_oracle().beta_max[:6]),
                                np.abs(quadrotor_oracle().beta_min[:6]))
@@ -479,7 +520,7 @@ def _beta_motion(rows: Sequence[Mapping[str, Any]], cell: CellSummary) -> float 
 
 
 def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, manoeuvre: str,
-                  baseline: str) -> Any:
+                  baseline: str, tuning: str = "paper") -> Any:
     """Overshoot reduction, tracking-RMS and settling-time differences: rows the mismatch
     types, columns their sizes, each cell annotated with its mean and 95 % interval."""
     from matplotlib.colors import TwoSlopeNorm
@@ -487,7 +528,7 @@ def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, man
     from lbmpc.quadrotor.plotting import new_figure
 
     cells = {(s.mismatch, s.size): s for s in summaries
-             if s.manoeuvre == manoeuvre and s.baseline == baseline}
+             if s.manoeuvre == manoeuvre and s.baseline == baseline and s.tuning == tuning}
     mms = list(settings.mismatches)
     ncol = max(len(settings.sizes_of(m)) for m in mms)
     panels: tuple[tuple[str, Callable[[CellSummary], tuple[float, float, float]], str], ...] = (
@@ -495,15 +536,18 @@ def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, man
         ("tracking RMS x1, LBMPC − baseline [cm]", lambda s: s.rms_diff_cm, "RdBu_r"),
         ("settling time, LBMPC − baseline [s]", lambda s: s.settle_diff_s, "RdBu_r"),
     )
-    fig = new_figure(1, 3, size=(15.0, 1.2 + 0.75 * len(mms)))
-    for ax, (title, get, cmap) in zip(fig.axes, panels, strict=True):
+    fig = new_figure(1, 3, size=(19.0, 1.4 + 0.8 * len(mms)))
+    for k, (ax, (title, get, cmap)) in enumerate(zip(fig.axes, panels, strict=True)):
         grid = np.full((len(mms), ncol), np.nan)
         for i, m in enumerate(mms):
             for j, size in enumerate(settings.sizes_of(m)):
                 s = cells.get((m, float(size)))
-                if s is not None:
+                # A relative reduction of no overshoot is no number: the cell stays blank.
+                if s is not None and not (k == 0 and s.verdict == "no overshoot to reduce"):
                     grid[i, j] = get(s)[0]
         lim = float(np.nanmax(np.abs(grid))) if np.isfinite(grid).any() else 1.0
+        if k == 0:
+            lim = min(lim, 100.0)  # beyond ±100 % the colour saturates
         ax.imshow(np.ma.masked_invalid(grid), cmap=cmap, aspect="auto",
                   norm=TwoSlopeNorm(vcenter=0.0, vmin=-lim - 1e-12, vmax=lim + 1e-12))
         for i, m in enumerate(mms):
@@ -512,14 +556,19 @@ def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, man
                 if s is None:
                     continue
                 mean, lo, hi = get(s)
-                ci = f"\n[{lo:.2g}, {hi:.2g}]" if math.isfinite(lo) else ""
-                ax.text(j, i, f"{MISMATCHES[m].describe(size)}\n{mean:.2g}{ci}", ha="center",
-                        va="center", fontsize=7)
+                if k == 0 and s.verdict == "no overshoot to reduce":
+                    body = "no overshoot\nto reduce"
+                else:
+                    ci = f"\n[{lo:.2g}, {hi:.2g}]" if math.isfinite(lo) else ""
+                    body = f"{mean:.2g}{ci}"
+                ax.text(j, i, f"{MISMATCHES[m].describe(size)}\n{body}", ha="center",
+                        va="center", fontsize=6.5)
         ax.set_yticks(range(len(mms)), [MISMATCHES[m].label for m in mms], fontsize=8)
         ax.set_xticks(range(ncol), [f"size {k + 1}" for k in range(ncol)], fontsize=8)
         ax.set_title(title, fontsize=9)
     fig.suptitle(f"LBMPC vs {_name(baseline)}, {'3.5 s' if manoeuvre == 'step' else '2.5 s'} "
-                 "steps, later steps (4 onwards); mean and 95 % interval over the seeds",
+                 f"steps, EKF Ξ {tuning}, later steps (4 onwards); mean and 95 % interval over "
+                 "the seeds",
                  fontsize=10)
     return fig
 
@@ -536,7 +585,7 @@ def plot_beta(rows: Sequence[Mapping[str, Any]], picks: Sequence[CellSummary]) -
         for r in rows:
             if (r["controller"] == "lbmpc" and r["manoeuvre"] == cell.manoeuvre
                     and r["mismatch"] == cell.mismatch and float(r["size"]) == cell.size
-                    and "beta" in r):
+                    and r.get("tuning", "paper") == cell.tuning and "beta" in r):
                 beta = np.asarray(r["beta"], dtype=float) / bound
                 for k in range(7):
                     ax.plot(r["beta_t"], beta[:, k], lw=1.0, label=f"β{k + 1}")
@@ -583,10 +632,11 @@ def claims_against_map(claim_keys: Sequence[str], summaries: Sequence[CellSummar
         return (f"{MISMATCHES[s.mismatch].label} {MISMATCHES[s.mismatch].describe(s.size)} "
                 f"({m:.0f} %{ci})")
 
-    step = [s for s in summaries if s.baseline == "linear" and s.manoeuvre == "step"
+    paper = [s for s in summaries if s.tuning == "paper" and s.baseline == "linear"]
+    step = [s for s in paper if s.manoeuvre == "step"
             and math.isfinite(s.overshoot_reduction_pct[0])]
-    close = {(s.mismatch, s.size): s for s in summaries if s.baseline == "linear"
-             and s.manoeuvre == "close" and math.isfinite(s.overshoot_reduction_pct[0])}
+    close = {(s.mismatch, s.size): s for s in paper
+             if s.manoeuvre == "close" and math.isfinite(s.overshoot_reduction_pct[0])}
     out = {}
     for key in claim_keys:
         if key == "step.overshoot":

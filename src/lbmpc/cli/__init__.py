@@ -120,7 +120,7 @@ def compile_notice(stream: TextIO | None = None) -> Iterator[None]:
 
 
 def terminal_set_advice(exc: Any) -> str:
-    """The error of an empty exact terminal set (:class:`lbmpc.mpc.controller.TerminalSetError`) in
+    """The error of an empty exact terminal set (:class:`lbmpc.mpc.problem.TerminalSetError`) in
     the command line's and the TOML file's terms."""
     scale = float(exc.disturbance_scale)
     top = exc.max_disturbance_scale
@@ -161,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (ValueError, TypeError, FileNotFoundError, FileExistsError, NotADirectoryError,
             IsADirectoryError, PermissionError, KeyError, ConnectionError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
-        lbmpc_module = sys.modules.get("lbmpc.mpc.controller")  # loaded if it raised the error
+        lbmpc_module = sys.modules.get("lbmpc.mpc.problem")  # loaded if it raised the error
         if lbmpc_module is not None and isinstance(exc, lbmpc_module.TerminalSetError):
             msg = terminal_set_advice(exc)
         print(f"lbmpc {args.command}: error: {msg}", file=sys.stderr)

@@ -284,7 +284,7 @@ class ProgressBar:
 
 def _terminal_set_arg(text: str) -> str:
     """argparse type of ``--terminal-set``: an earlier spelling gets a pointer to the new one."""
-    from lbmpc.mpc.controller import TERMINAL_SET_ALIASES
+    from lbmpc.mpc.problem import TERMINAL_SET_ALIASES
 
     if text in TERMINAL_SET_ALIASES:
         new = TERMINAL_SET_ALIASES[text]

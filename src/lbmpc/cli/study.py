@@ -6,8 +6,11 @@ import argparse
 import csv
 import dataclasses
 import io
+import itertools
+import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from lbmpc.cli._common import (
@@ -37,6 +40,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     q.add_argument("--out", default="results/study-learning", metavar="DIR",
                    help="output folder (default %(default)s)")
     add_output_options(q)
+    q.add_argument("--from-results", default=None, metavar="DIR",
+                   help="do not fly: recompute the summaries, conclusion, figures and report "
+                   "from the rows of an earlier study in DIR (its study.json) into --out")
     q.add_argument("--quick", action="store_true",
                    help="a smoke test: two cells, one seed, four steps (about a minute)")
     q.add_argument("--seeds", type=positive_int, default=None, metavar="N",
@@ -47,6 +53,9 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    "latency, thrust_ratio, drag)")
     q.add_argument("--baselines", nargs="+", default=["linear"], metavar="KIND",
                    help="controller kinds LBMPC is compared with (default linear)")
+    q.add_argument("--tunings", nargs="+", default=None, choices=("paper", "matched"),
+                   help="the EKF's measurement noise Ξ: the paper's and/or matched to the "
+                   "simulated motion capture (default: both; --quick paper)")
     q.add_argument("--manoeuvres", nargs="+", default=None, choices=("step", "close"),
                    help="the 3.5 s steps and/or the closer-spaced 2.5 s steps (default both; "
                    "--quick step)")
@@ -66,6 +75,10 @@ def _settings(args: argparse.Namespace) -> Any:
         changes["sizes"] = None
     if args.manoeuvres is not None:
         changes["manoeuvres"] = tuple(args.manoeuvres)
+    if args.tunings is not None:
+        changes["tunings"] = tuple(args.tunings)
+    elif not args.quick:
+        changes["tunings"] = ("paper", "matched")
     try:
         if args.quick:
             return StudySettings.quick(**changes)
@@ -96,11 +109,23 @@ def run(args: argparse.Namespace) -> int:
     from lbmpc.quadrotor.plotting import save_figure
     from lbmpc.quadrotor.report import ReportBlock, provenance_block, render_html, render_markdown
 
-    settings = _settings(args)
+    earlier = None
+    if args.from_results is not None:
+        from lbmpc.outputs import check_file
+
+        source = Path(args.from_results) / "study.json"
+        if not source.is_file():
+            raise FileNotFoundError(f"--from-results {args.from_results}: no study.json there")
+        check_file(source)
+        earlier = json.loads(source.read_text())
+        settings = _settings_from(earlier["settings"])
+    else:
+        settings = _settings(args)
     executor = dataclasses.replace(sweep_settings(args), description="study flights")
     with open_output(args, config={"settings": _jsonable(settings)}) as folder:
         out = folder.path
-        rows = study.run_study(settings, executor=executor)
+        rows = (earlier["rows"] if earlier is not None
+                else study.run_study(settings, executor=executor))
         summaries = study.summarise_study(rows)
         text = study.conclusions(summaries, rows)
         folder.write_text("rows.csv", _rows_csv(rows))
@@ -115,21 +140,24 @@ def run(args: argparse.Namespace) -> int:
                               "seed by seed; differences are LBMPC minus the baseline; 95 % "
                               "Student-t intervals over the seeds.")]
         blocks += [ReportBlock("p", para) for para in text]
-        for man in settings.manoeuvres:
-            for base in settings.controllers[1:]:
-                name = f"heatmap_{man}_{base}.png"
-                save_figure(study.plot_heatmaps(summaries, settings, man, base), out / name)
-                blocks.append(ReportBlock("img", f"LBMPC vs {base}, {man} manoeuvre", path=str(out / name)))
-                cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base]
-                blocks.append(ReportBlock(
-                    "table", headers=("mismatch", "overshoot LBMPC / baseline [%]",
-                                      "reduction [%] (95 % CI)", "RMS x1 diff [cm]",
-                                      "settling diff [s]", "verdict"),
-                    rows=tuple((study.MISMATCHES[s.mismatch].label + " "
-                                + study.MISMATCHES[s.mismatch].describe(s.size),
-                                f"{s.overshoot_lbmpc_pct:.2f} / {s.overshoot_baseline_pct:.2f}",
-                                _fmt(s.overshoot_reduction_pct), _fmt(s.rms_diff_cm),
-                                _fmt(s.settle_diff_s), s.verdict) for s in cells)))
+        for tun, man, base in itertools.product(settings.tunings, settings.manoeuvres,
+                                                settings.controllers[1:]):
+            name = (f"heatmap_{man}_{base}.png" if tun == "paper"
+                    else f"heatmap_{man}_{base}_{tun}.png")
+            save_figure(study.plot_heatmaps(summaries, settings, man, base, tun), out / name)
+            blocks.append(ReportBlock("img", f"LBMPC vs {base}, {man} manoeuvre, EKF Ξ {tun}",
+                                      path=str(out / name)))
+            cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base
+                     and s.tuning == tun]
+            blocks.append(ReportBlock(
+                "table", headers=("mismatch", "overshoot LBMPC / baseline [%]",
+                                  "reduction [%] (95 % CI)", "RMS x1 diff [cm]",
+                                  "settling diff [s]", "verdict"),
+                rows=tuple((study.MISMATCHES[s.mismatch].label + " "
+                            + study.MISMATCHES[s.mismatch].describe(s.size),
+                            f"{s.overshoot_lbmpc_pct:.2f} / {s.overshoot_baseline_pct:.2f}",
+                            _fmt(s.overshoot_reduction_pct), _fmt(s.rms_diff_cm),
+                            _fmt(s.settle_diff_s), s.verdict) for s in cells)))
         picks = _beta_picks(summaries)
         if picks:
             save_figure(study.plot_beta(rows, picks), out / "beta.png")
@@ -159,6 +187,15 @@ def _beta_picks(summaries: list[Any]) -> list[Any]:
     best = max(ok, key=lambda s: s.overshoot_reduction_pct[0])
     worst = min(ok, key=lambda s: s.overshoot_reduction_pct[0])
     return [best] if best is worst else [best, worst]
+
+
+def _settings_from(data: dict[str, Any]) -> Any:
+    """The StudySettings written by :func:`_jsonable` (lists back to tuples)."""
+    from lbmpc.campaign.study import StudySettings
+
+    kw: dict[str, Any] = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
+    kw["sizes"] = {k: tuple(v) for k, v in (data.get("sizes") or {}).items()}
+    return StudySettings(**kw)
 
 
 def _jsonable(settings: Any) -> dict[str, Any]:

@@ -11,29 +11,27 @@ At every control period the controller solves::
 (cost on the learned prediction, constraints on the nominal one, the same ǔ in both),
 condensed to μ = (c, θ) by :mod:`lbmpc.mpc.condensing`, and applies ``u = ǔ_0``.
 
+Where things are (the rooms of :mod:`lbmpc.mpc`)
+------------------------------------------------
+:mod:`lbmpc.mpc.problem`
+    The problem (12)–(15): :class:`~lbmpc.mpc.problem.LBMPCParameters`,
+    :func:`~lbmpc.mpc.problem.lbmpc_parameters`, the terminal sets, the constraint rows.
+:mod:`lbmpc.mpc.condensing`
+    The condensed QP (26)–(30) on μ = (c, θ).
+:mod:`lbmpc.mpc.target`
+    The steady-state target of the cost.
+:mod:`lbmpc.mpc.qp_paths`
+    How the QP is refreshed and solved (compiled per group or full), and the recovery QP.
+This module
+    The controller: the step, the estimator ordering, the fallbacks and their order, the
+    step's info, the warnings and strict errors.
+
 Design choices (where the paper leaves room)
 --------------------------------------------
 Steady-state target (the bars on ``x̄_s, ū_s`` in (12)).
-    IV-C says the controller tracks ``x_s`` with the ``u_s`` that holds it under the
-    *learned* model, ``(A+F)x_s + (B+H)u_s + k + z = x_s``, solved by pseudo-inverse.
-    The cost (12) is evaluated on the learned prediction x̃, so its target must be an
-    equilibrium of the learned model: otherwise the zero-cost plan does not exist at
-    the set point and the optimum has a steady-state offset. With the quadrotor
-    oracle, however, z also acts on the lateral velocity rows (``z[1]``, ``z[5]``),
-    which no input reaches directly: for those, no ``u_s`` holds the set point with
-    zero tilt and the literal formula leaves a residual. The default target
-    (``target="learned"``) therefore solves the learned version of eq. (6) by
-    pseudo-inverse, in ``(x_s, u_s)`` jointly, with the tracked outputs pinned to the
-    set point:
-
-        [(A+F) − I, B+H; Π⁺C, 0] (x_s, u_s) = (−(k+z), θ_sp + Π⁺y0),
-
-    i.e. the positions are the set point and the attitude states/inputs are whatever
-    holds them under the learned model. When the literal formula has an exact
-    solution this *is* that solution; with learning off it is the nominal
-    ``(x_s(θ_sp), u_s(θ_sp))``. ``target="paper"`` gives the literal formula
-    (``x_s = Λθ_sp + x0``, ``u_s = (B+H)⁺((I − A − F)x_s − k − z)``) and
-    ``target="nominal"`` the nominal steady state ignoring the oracle.
+    The cost tracks an equilibrium of the *learned* model (``target="learned"``, the
+    default; ``"paper"`` and ``"nominal"`` are the alternatives): see
+    :mod:`lbmpc.mpc.target`.
 
 θ in the cost.
     θ appears only in ω (15), so the Hessian of (12) is singular in θ. The controller
@@ -55,7 +53,8 @@ Failures at run time never raise out of :meth:`LBMPCController.step`.
     (zero in deviation coordinates), if it satisfies every constraint of (15) from the
     current x̂, else (2) ``u = u_s(θ_last) + K̄(x̂ − x_s(θ_last))`` (the
     terminal-set law of (7) toward the last feasible θ) clipped to U. The info says
-    which (``status``) and why (``qp_status``, ``message``). Non-finite
+    which (``status``) and why (``qp_status``, ``message``). The recovery QP between
+    (1) and (2) (``recovery=True``) is the QP path's (:mod:`lbmpc.mpc.qp_paths`). Non-finite
     measurements are passed to the estimator, which rejects them (prediction-only
     step, see :mod:`lbmpc.learning.dual_ekf`). Wrong shapes and non-finite set points raise.
     A fallback or a projected set point warns once per cause and controller
@@ -90,99 +89,33 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
+from lbmpc._validation import FloatArray, as_vector, check_positive, frozen_array
 from lbmpc.learning.observer import Estimator, check_estimator
-from lbmpc.model import LinearAffineModel, SteadyState, dlqr_paper
 from lbmpc.mpc import _kernels as _kern
-from lbmpc.mpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
-from lbmpc.mpc.condensing import CondensedLBMPC, ConstraintBuilder, nominal_prediction
+from lbmpc.mpc.condensing import CondensedLBMPC, nominal_prediction
 from lbmpc.mpc.lqr import initial_estimate
-from lbmpc.sets import Box, ConvexSet, Polytope, as_convex_set, as_polytope, support
-from lbmpc.solvers import (
-    DEFAULT_SOLVER,
-    QPResult,
-    QPSolver,
-    available_solvers,
-    make_lsq_solver,
-    make_solver,
-    solve_qp,
-    solve_soft_qp,
-)
+from lbmpc.mpc.problem import QP_FORMS, LBMPCParameters, Oracle, build_constraints, input_box_shift
+from lbmpc.mpc.qp_paths import QPPath, make_qp_path
+from lbmpc.mpc.target import SteadyStateTarget
+from lbmpc.solvers import DEFAULT_SOLVER, QPResult, available_solvers, solve_qp
 
 __all__ = [
-    "CompiledQPPath",
     "Estimator",
-    "FullLSQPath",
-    "FullQPPath",
     "InputLimits",
     "LBMPCController",
     "LBMPCFallbackError",
     "LBMPCFallbackWarning",
-    "LBMPCParameters",
     "LBMPCStepInfo",
     "LBMPCStrictError",
     "LBMPCWarning",
-    "Oracle",
-    "QPPath",
     "SetpointProjectionError",
     "SetpointProjectionWarning",
     "StepStatus",
-    "TerminalSetError",
-    "exact_terminal_error",
-    "input_box_shift",
-    "largest_exact_scale",
-    "lbmpc_parameters",
-    "learned_steady_state",
-    "make_qp_path",
-    "split_qp",
-    "terminal_set_name",
+    "blas_thread_switches",
 ]
 
-#: Terminal sets by name: ``"outer"``, the outer approximation ω of eq. (11), and
-#: ``"exact"``, the maximal output-admissible disturbance-invariant set Ω (IV-A).
-TERMINAL_SETS = ("outer", "exact")
-#: The earlier spellings, still accepted everywhere (Python, TOML): ``"omega"`` is
-#: ``"outer"`` and ``"Omega"`` is ``"exact"``.
-TERMINAL_SET_ALIASES: dict[str, str] = {"omega": "outer", "Omega": "exact"}
-
-
-def terminal_set_name(value: str) -> str:
-    """The name in :data:`TERMINAL_SETS` of a terminal-set spelling (old ones included).
-
-    Raises
-    ------
-    ValueError
-        For any other value; the message lists the names.
-    """
-    if isinstance(value, str):
-        if value in TERMINAL_SETS:
-            return value
-        if value in TERMINAL_SET_ALIASES:
-            return TERMINAL_SET_ALIASES[value]
-    raise ValueError(f"terminal_set must be one of {', '.join(TERMINAL_SETS)} (or the earlier "
-                     f"spellings {', '.join(TERMINAL_SET_ALIASES)}), got {value!r}")
-
-
-class TerminalSetError(ValueError):
-    """The exact terminal set Ω (``terminal_set="exact"``) is empty or was not found.
-
-    Attributes
-    ----------
-    status : str
-        Status of the Ω computation (``"empty"``, ``"time cap"``, ...).
-    disturbance_scale : float
-        The multiplier of D it was computed for.
-    max_disturbance_scale : float or None
-        The largest multiplier of D for which Ω is not empty (one LP; None if not known).
-        Computing Ω near it takes a while (about 1.5 min for the quadrotor at 0.28).
-    """
-
-    def __init__(self, message: str, *, status: str, disturbance_scale: float,
-                 max_disturbance_scale: float | None) -> None:
-        super().__init__(message)
-        self.status = status
-        self.disturbance_scale = disturbance_scale
-        self.max_disturbance_scale = max_disturbance_scale
+# The estimator protocol (x_hat, reset, update; β optional) is lbmpc.learning.observer.Estimator,
+# re-exported here.
 
 
 class LBMPCWarning(UserWarning):
@@ -222,6 +155,7 @@ class SetpointProjectionWarning(LBMPCWarning):
 
     >>> import warnings
     >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
     >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
     >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
@@ -260,6 +194,7 @@ class LBMPCStrictError(RuntimeError):
     raises instead, once the step is done:
 
     >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
     >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
     >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
@@ -292,23 +227,23 @@ class SetpointProjectionError(LBMPCStrictError):
     """``strict=True``: a set point was projected (see :class:`SetpointProjectionWarning`)."""
 
 
-#: (get, set) of the thread count of each BLAS library in the process (filled on first use).
-_BLAS_SWITCHES: tuple[tuple[Callable[[], Any], Callable[[int], Any]], ...] | None = None
-
-
 def _lib_threads(lib: Any) -> int:
     """Thread count of a threadpoolctl library controller (1 when it does not say)."""
     return int(lib.get_num_threads() or 1)
 
 
-def _blas_switches() -> tuple[tuple[Callable[[], Any], Callable[[int], Any]], ...]:
+@functools.lru_cache(maxsize=1)
+def blas_thread_switches() -> tuple[tuple[Callable[[], Any], Callable[[int], Any]], ...]:
     """``(get_num_threads, set_num_threads)`` of every BLAS library threadpoolctl finds,
-    looked up once per process (~20 ms): OpenBLAS (pthreads) through its own C functions
-    (~0.1 µs a call warm, ~0.7 µs in a control loop), any other through threadpoolctl's
-    controller. Empty when threadpoolctl is missing or fails."""
-    global _BLAS_SWITCHES
-    if _BLAS_SWITCHES is not None:
-        return _BLAS_SWITCHES
+    looked up once per process (~20 ms, then cached): OpenBLAS (pthreads) through its own
+    C functions (~0.1 µs a call warm, ~0.7 µs in a control loop), any other through
+    threadpoolctl's controller. Empty when threadpoolctl is missing or fails.
+
+    Examples
+    --------
+    >>> all(get() >= 1 for get, _set in blas_thread_switches())
+    True
+    """
     switches: list[tuple[Callable[[], Any], Callable[[int], Any]]] = []
     try:
         from threadpoolctl import ThreadpoolController  # type: ignore[import-untyped]
@@ -334,56 +269,7 @@ def _blas_switches() -> tuple[tuple[Callable[[], Any], Callable[[int], Any]], ..
                 switches.append((get, put))
     except Exception:  # BLAS threads are an optimisation: never fail for them
         switches = []
-    _BLAS_SWITCHES = tuple(switches)
-    return _BLAS_SWITCHES
-
-
-def largest_exact_scale(model: Any, K_bar: ArrayLike, X: Polytope, U: Polytope, D: ConvexSet,
-                        steady: Any, lam: float = 0.99) -> float:
-    """Largest α with Ω(αD) ≠ ∅: the tightened steady-state set of (8) is affine in α.
-
-    :func:`lbmpc.invariant.state_constraints` without D and with D give the right-hand
-    sides at α = 0 and α = 1 (F∞(αD) = αF∞(D)); one LP in (x, θ, α) maximises α.
-    """
-    from scipy.optimize import linprog
-
-    from lbmpc import invariant
-
-    P0 = invariant.state_constraints(model, K_bar, X, U, steady, lam=lam)
-    P1 = invariant.state_constraints(model, K_bar, X, U, steady, lam=lam, D=D)
-    if P0.F.shape != P1.F.shape or not np.allclose(P0.F, P1.F):
-        raise ValueError("state_constraints changed shape with D")  # pragma: no cover
-    slope = P1.h - P0.h
-    n = P0.F.shape[1]
-    c = np.zeros(n + 1)
-    c[-1] = -1.0
-    res = linprog(c, A_ub=np.hstack([P0.F, -slope[:, None]]), b_ub=P0.h,
-                  bounds=[(None, None)] * n + [(0.0, 1e6)], method="highs")
-    return float(res.x[-1]) if res.status == 0 else 0.0
-
-
-def exact_terminal_error(status: str, scale: float, max_scale: float | None,
-                         what: str = "for this model") -> TerminalSetError:
-    """The :class:`TerminalSetError` of an exact Ω that could not be used: ``status`` of
-    its computation, the ``scale`` of D asked for and, if known, the largest that works."""
-    if max_scale is not None and max_scale < scale:
-        why = (f"it is empty at disturbance_scale {scale:g} and exists only for "
-               f"disturbance_scale <= {math.floor(max_scale * 1000) / 1000:.3f}")
-    else:
-        why = f"status: {status}"
-    return TerminalSetError(
-        f"the exact terminal set Ω {what} could not be computed ({why}); use "
-        "terminal_set 'outer' (the outer approximation ω of eq. 11, the default) or a "
-        "smaller disturbance_scale", status=status, disturbance_scale=scale,
-        max_disturbance_scale=max_scale)
-
-
-TIGHTENINGS = ("first_step", "tube")
-QP_FORMS = ("qp", "lsq")
-TARGETS = ("learned", "paper", "nominal")
-#: Largest QP (number of variables N m + n_θ) that takes the compiled path as one group
-#: when it does not separate (above it the full QP through numpy is faster, measured).
-ONE_GROUP_MAX_VARIABLES = 64
+    return tuple(switches)
 
 
 def _all_finite(a: FloatArray) -> bool:
@@ -404,528 +290,6 @@ def _fast_vector(value: ArrayLike, name: str, length: int, *, finite: bool) -> F
     if arr is None or arr.shape != (length,) or (finite and not _all_finite(arr)):
         return as_vector(value, name, length, finite=finite, copy=True)
     return arr
-
-
-# --------------------------------------------------------------------------- protocols
-
-
-class Oracle(Protocol):
-    """What the controller needs of an oracle (:class:`lbmpc.learning.oracle.AffineOracle`)."""
-
-    @property
-    def n_params(self) -> int:
-        """len(β)."""
-        ...
-
-    def matrices(self, beta: ArrayLike) -> tuple[FloatArray, FloatArray, FloatArray]:
-        """F(β), H(β), z(β) of eq. (5)."""
-        ...
-
-
-# The estimator protocol (x_hat, reset, update; β optional) is lbmpc.learning.observer.Estimator,
-# re-exported here.
-
-
-# --------------------------------------------------------------------------- parameters
-
-
-@dataclass(frozen=True, eq=False)
-class LBMPCParameters:
-    """Everything that defines the optimisation problem (12)–(15); arrays read-only.
-
-    Attributes
-    ----------
-    model : LinearAffineModel
-        Nominal model (A, B, C, k).
-    steady : SteadyState
-        Steady-state parametrisation of eq. (6); θ of the QP lives in its space.
-    Q : ndarray (n, n)
-        Stage state weight of (12).
-    R : ndarray (m, m)
-        Stage input weight of (12), as used (for the quadrotor ``8·R_base``).
-    P : ndarray (n, n)
-        Terminal weight; eq. (16) with K.
-    K : ndarray (m, n)
-        Prediction gain (``ǔ = K x̄ + c``), LQR for (A, B, Q, R).
-    K_bar : ndarray (m, n)
-        Terminal-set gain of ω / Ω (used only there and in the feedback fallback).
-    X, U : Polytope
-        State and input constraint sets. A :class:`~lbmpc.sets.Box` or a pair
-        ``(lower, upper)`` of vectors is accepted and converted
-        (:func:`lbmpc.sets.as_polytope`; an infinite bound of X adds no row, U's must be
-        finite).
-    D : ConvexSet
-        One-step disturbance set (a :class:`~lbmpc.sets.Box` for the quadrotor; a pair
-        ``(lower, upper)`` is converted to one).
-    terminal : Polytope
-        Terminal set on ``(x, θ)``: ω of eq. (11) or Ω.
-    terminal_name : str
-        The set's name: ``"omega"`` (ω, ``terminal_set="outer"``), ``"Omega"`` (Ω,
-        ``terminal_set="exact"``) or ``"custom"``.
-    horizon : int
-        N.
-    tightening : str
-        ``"first_step"`` (paper, eq. 15) or ``"tube"`` (original LBMPC).
-    theta_weight : float
-        ε of the θ regulariser.
-    terminal_shift : ndarray (terminal rows, 2m) or None
-        How the terminal set's right-hand side moves with a change ``Δ = (Δ lower, Δ
-        upper)`` of the input box (:func:`input_box_shift`): set for ω when U is a box,
-        None (the terminal set does not move) otherwise.
-    viability : Polytope or None
-        A viable subset S of X applied to the last predicted states (``x̄_i ∈ S`` for
-        i ≥ ``viability_from``), e.g. the stopping limits of
-        :func:`lbmpc.invariant.stopping_constraints` (the speed toward a wall limited by
-        the distance to it) and speed caps. Every plan ends where the vehicle can still
-        stop inside X, so it starts braking early enough for the dynamics' lag (an
-        attitude loop). Not on the first stages, whose states no input of this step can
-        move (measured: on x̄_1, a plan riding S at x̄_2 made 10 % of the steps of the
-        paper's step manoeuvre infeasible by estimation noise alone). Not tightened by D.
-    viability_from : int or None
-        First stage with the viability rows (None: N, the last only).
-
-    Examples
-    --------
-    Made by :func:`lbmpc_parameters`, which computes what is not given; a value with
-    read-only arrays:
-
-    >>> import dataclasses
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> params.horizon, params.K.shape, params.K.flags.writeable, params.terminal.dim
-    (10, (1, 2), False, 3)
-    >>> dataclasses.replace(params, horizon=5).horizon
-    5
-    """
-
-    model: LinearAffineModel
-    steady: SteadyState
-    Q: FloatArray
-    R: FloatArray
-    P: FloatArray
-    K: FloatArray
-    K_bar: FloatArray
-    X: Polytope
-    U: Polytope
-    D: ConvexSet
-    terminal: Polytope
-    terminal_name: str
-    horizon: int
-    tightening: str = "first_step"
-    theta_weight: float = 1e-3
-    terminal_shift: FloatArray | None = None
-    viability: Polytope | None = None
-    viability_from: int | None = None
-
-    def __post_init__(self) -> None:
-        n, m = self.model.n_states, self.model.n_inputs
-        nt = self.steady.n_theta
-        set_ = object.__setattr__
-        set_(self, "X", as_polytope(self.X, "X", n))
-        set_(self, "U", as_polytope(self.U, "U", m, finite=True))
-        set_(self, "D", as_convex_set(self.D, "D", n))
-        if self.terminal_shift is not None:
-            set_(self, "terminal_shift", frozen_array(as_matrix(
-                self.terminal_shift, "terminal_shift", self.terminal.n_rows, 2 * m)))
-        set_(self, "Q", frozen_array(as_square(self.Q, "Q", n)))
-        set_(self, "R", frozen_array(as_square(self.R, "R", m)))
-        set_(self, "P", frozen_array(as_square(self.P, "P", n)))
-        set_(self, "K", frozen_array(as_matrix(self.K, "K", m, n)))
-        set_(self, "K_bar", frozen_array(as_matrix(self.K_bar, "K_bar", m, n)))
-        for name, S, dim in (("X", self.X, n), ("U", self.U, m), ("D", self.D, n),
-                             ("terminal", self.terminal, n + nt)):
-            if S.dim != dim:
-                raise ValueError(f"{name} must have dimension {dim}, got {S.dim}")
-        if self.viability is not None and self.viability.dim != n:
-            raise ValueError(f"viability must have dimension {n}, got {self.viability.dim}")
-        if int(self.horizon) < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
-        set_(self, "horizon", int(self.horizon))
-        if self.tightening not in TIGHTENINGS:
-            raise ValueError(f"tightening must be one of {TIGHTENINGS}, got {self.tightening!r}")
-        if self.viability_from is not None and not (
-                isinstance(self.viability_from, (int, np.integer))
-                and 1 <= int(self.viability_from) <= self.horizon):
-            raise ValueError(f"viability_from must be None or an integer in [1, horizon="
-                             f"{self.horizon}], got {self.viability_from!r}")
-        set_(self, "theta_weight", check_positive(self.theta_weight, "theta_weight"))
-
-
-def lbmpc_parameters(
-    model: LinearAffineModel,
-    steady: SteadyState,
-    *,
-    Q: ArrayLike,
-    R: ArrayLike,
-    X: Polytope | Box | tuple[ArrayLike, ArrayLike],
-    U: Polytope | Box | tuple[ArrayLike, ArrayLike],
-    D: ConvexSet | tuple[ArrayLike, ArrayLike],
-    horizon: int,
-    K: ArrayLike | None = None,
-    P: ArrayLike | None = None,
-    K_bar: ArrayLike | None = None,
-    R_terminal: ArrayLike | None = None,
-    terminal_set: str | Polytope = "outer",
-    tightening: str = "first_step",
-    theta_weight: float = 1e-3,
-    omega_max_seconds: float = 60.0,
-    omega_kwargs: dict[str, Any] | None = None,
-    viability: Polytope | None = None,
-    viability_from: int | None = None,
-) -> LBMPCParameters:
-    """Build :class:`LBMPCParameters` for any linear affine model, computing what is not given.
-
-    Parameters
-    ----------
-    model, steady
-        Nominal model and its steady-state parametrisation (eq. 6).
-    Q, R : array_like
-        Stage weights of (12) (R as used in the cost).
-    X, U : Polytope, Box or (array_like, array_like)
-        Constraint sets; a pair ``(lower, upper)`` of vectors is the box between them
-        (:func:`lbmpc.sets.as_polytope`: an infinite bound of X adds no row, U's bounds
-        must be finite).
-    D : ConvexSet or (array_like, array_like)
-        One-step disturbance set; a pair ``(lower, upper)`` is a :class:`~lbmpc.sets.Box`.
-    horizon : int
-        N.
-    K, P : array_like, optional
-        Default: ``dlqr_paper(A, B, Q, R)`` (u = K x), i.e. K from the DARE and P from eq. (16).
-    K_bar : array_like, optional
-        Terminal-set gain; default LQR for (A, B, Q, R_terminal).
-    R_terminal : array_like, optional
-        Input weight for K̄ (default R: then K̄ = K).
-    terminal_set : {"outer", "exact"} or Polytope
-        ω of eq. (11) (``"outer"``, the default), the exact Ω (``"exact"``; raises
-        :class:`TerminalSetError` if it cannot be computed), or a polytope on (x, θ)
-        given by the user. The earlier spellings ``"omega"`` and ``"Omega"`` are accepted.
-    tightening : {"first_step", "tube"}
-    theta_weight : float
-        ε of the θ regulariser.
-    omega_max_seconds : float
-        Time cap for Ω.
-    omega_kwargs : dict, optional
-        Extra arguments for :func:`lbmpc.invariant.maximal_invariant_set`.
-    viability : Polytope, optional
-        A viable set on the last predicted states (:class:`LBMPCParameters`).
-    viability_from : int, optional
-        First stage with the viability rows (default N: the last only).
-
-    Raises
-    ------
-    TypeError, ValueError
-        A set of the wrong kind or dimension (the message names it).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> params.X.n_rows, params.U.n_rows, params.terminal_name
-    (4, 2, 'omega')
-    """
-    from lbmpc import invariant
-
-    X = as_polytope(X, "X", model.n_states)
-    U = as_polytope(U, "U", model.n_inputs, finite=True)
-    D = as_convex_set(D, "D", model.n_states)
-
-    Km, Pm = dlqr_paper(model.A, model.B, Q, R) if (K is None or P is None) else (K, P)
-    if K is not None:
-        Km = as_matrix(K, "K", model.n_inputs, model.n_states)
-    if P is not None:
-        Pm = as_square(P, "P", model.n_states)
-    if K_bar is None:
-        K_bar, _ = dlqr_paper(model.A, model.B, Q, R if R_terminal is None else R_terminal)
-    T_shift: FloatArray | None = None
-    chosen_set = terminal_set if isinstance(terminal_set, Polytope) else terminal_set_name(terminal_set)
-    if isinstance(chosen_set, Polytope):
-        T, name = chosen_set, "custom"
-    elif chosen_set == "outer":
-        S_U = input_box_shift(U)
-        if S_U is None:
-            T = invariant.outer_approximation(model, K_bar, X, U, D, steady,
-                                              remove_redundant=True)
-        else:
-            T, T_shift = invariant.outer_approximation_with_shift(
-                model, K_bar, X, U, D, steady, S_U, remove_redundant=True)
-        name = "omega"
-    else:
-        res = invariant.maximal_invariant_set(
-            model, K_bar, X, U, D, steady, max_seconds=omega_max_seconds,
-            **(omega_kwargs or {}),
-        )
-        if not res.converged or res.is_empty:
-            raise exact_terminal_error(res.status.value, 1.0, None)
-        T, name = res.polytope, "Omega"
-    return LBMPCParameters(
-        model=model, steady=steady, Q=np.asarray(Q), R=np.asarray(R), P=np.asarray(Pm),
-        K=np.asarray(Km), K_bar=np.asarray(K_bar), X=X, U=U, D=D, terminal=T,
-        terminal_name=name, horizon=horizon, tightening=tightening, theta_weight=theta_weight,
-        terminal_shift=T_shift, viability=viability,
-        viability_from=None if viability_from is None else int(viability_from),
-    )
-
-
-# --------------------------------------------------------------------------- constraints
-
-
-def input_box_shift(U: Polytope) -> FloatArray | None:
-    """How the rows of a box U move when its bounds move: ``Δh = S (Δlower, Δupper)``.
-
-    For ``U = {lower ≤ u ≤ upper}`` written with rows ``c·u_k ≤ h`` (c > 0) and
-    ``−c·u_k ≤ h``, ``S`` has ``c`` in the column of ``Δupper_k`` and ``−c`` in that of
-    ``Δlower_k``. Returns None if some row of U is not axis-aligned (not a box): a
-    time-varying input box is then not available.
-    """
-    m = U.dim
-    S = np.zeros((U.n_rows, 2 * m))
-    for i, f in enumerate(np.asarray(U.F)):
-        nz = np.flatnonzero(f)
-        if nz.size != 1:
-            return None
-        k = int(nz[0])
-        c = float(f[k])
-        if c > 0:
-            S[i, m + k] = c
-        else:
-            S[i, k] = c  # −|c|·u_k ≤ h = −|c|·lower: Δh = −|c|·Δlower
-    return S
-
-
-def _two_sided(
-    F: FloatArray, h: FloatArray, S: FloatArray | None = None, q: int = 0,
-) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-    """Rows ``F x ≤ h (+ S Δ)`` as double-sided rows ``lo (+ S_lo Δ) ≤ G x ≤ hi (+ S_hi Δ)``.
-
-    Opposite pairs are merged, so a box gives one row per coordinate (what active-set
-    solvers like best: no pair of parallel rows that could both be active). Rows are
-    normalised; exact duplicates keep the tighter bound when they move alike (else both
-    stay). Zero rows are dropped (``0 ≤ h_i`` holds or the set is empty, which the set
-    constructions report) unless they move with Δ: those stay as rows that no
-    variable can change (e.g. "the steady input lies in U_t").
-    """
-    F = np.asarray(F, dtype=np.float64)
-    h = np.asarray(h, dtype=np.float64)
-    q = q if S is None else int(np.asarray(S).shape[1])
-    Sm = np.zeros((F.shape[0], q)) if S is None else np.asarray(S, dtype=np.float64)
-    norms = np.linalg.norm(F, axis=1)
-    moving = np.any(Sm != 0.0, axis=1)
-    rows: dict[bytes, int] = {}
-    G: list[FloatArray] = []
-    lo: list[float] = []
-    hi: list[float] = []
-    s_lo: list[FloatArray] = []
-    s_hi: list[FloatArray] = []
-    zero_q = np.zeros(q)
-    for f, b, sv, nrm, mv in zip(F, h, Sm, norms, moving, strict=True):
-        if nrm == 0.0:
-            if mv:
-                G.append(np.zeros(F.shape[1]))
-                lo.append(-np.inf)
-                hi.append(float(b))
-                s_lo.append(zero_q)
-                s_hi.append(sv.copy())
-            continue
-        fn, bn, sn = f / nrm, b / nrm, sv / nrm
-        key = np.round(fn, 12) + 0.0  # + 0.0 turns -0.0 into 0.0
-        k_pos, k_neg = key.tobytes(), (-key + 0.0).tobytes()
-        if k_pos in rows and np.array_equal(s_hi[rows[k_pos]], sn):
-            i = rows[k_pos]
-            hi[i] = min(hi[i], bn)
-        elif k_neg in rows and lo[rows[k_neg]] == -np.inf:
-            i = rows[k_neg]
-            lo[i] = -bn
-            s_lo[i] = -sn
-        elif k_neg in rows and np.array_equal(s_lo[rows[k_neg]], -sn):
-            i = rows[k_neg]
-            lo[i] = max(lo[i], -bn)
-        else:
-            if k_pos not in rows:
-                rows[k_pos] = len(G)
-            G.append(fn)
-            lo.append(-np.inf)
-            hi.append(bn)
-            s_lo.append(zero_q)
-            s_hi.append(sn)
-    if not G:
-        return (np.zeros((0, F.shape[1])), np.zeros(0), np.zeros(0), np.zeros((0, q)),
-                np.zeros((0, q)))
-    return np.array(G), np.array(lo), np.array(hi), np.array(s_lo), np.array(s_hi)
-
-
-def _build_constraints(params: LBMPCParameters) -> Any:
-    """The rows of (15) (or the tube variant) on ``w = (x̄_1..x̄_N, ǔ_0..ǔ_{N−1}, θ)``.
-
-    Rows that come from U move with the input box (``S_lo``, ``S_hi`` on
-    ``Δ = (Δlower, Δupper)``, 2m entries) when U is a box; the others do not.
-    """
-    from lbmpc import invariant
-
-    n, m = params.model.n_states, params.model.n_inputs
-    nt, N = params.steady.n_theta, params.horizon
-    X, U, D, T = params.X, params.U, params.D, params.terminal
-    S_U = input_box_shift(U)
-    q = 2 * m if S_U is not None else 0
-    b = ConstraintBuilder(n, m, nt, N, n_shift=q)
-    S_T = params.terminal_shift if q else None
-    V = params.viability
-    first_v = N if params.viability_from is None else params.viability_from
-    if params.tightening == "first_step":
-        XD = invariant.tighten_by_disturbance(X, D)
-        # X ⊖ D ⊆ X row by row when h_D(F_i) ≥ 0 (D ∋ 0): then x̄_1 ∈ X is implied.
-        skip_x1 = bool(np.all(support(D, X.F) >= 0.0)) if X.n_rows else True
-
-        def with_viability(P: Polytope, i: int) -> Polytope:
-            # On the stages of S, one set of rows: a row of S parallel to one of X
-            # (a speed cap) tightens it instead of adding a row (_two_sided merges).
-            if V is None or i < first_v:
-                return P
-            return Polytope(np.vstack([P.F, V.F]), np.concatenate([P.h, V.h]))
-
-        Gd, lod, hid, _, _ = _two_sided(*_fh(with_viability(XD, 1)))
-        b.state(1, Gd, lod, hid, "X-D")
-        Gx, lox, hix, _, _ = _two_sided(X.F, X.h)
-        if V is not None:
-            Gv, lov, hiv, _, _ = _two_sided(*_fh(with_viability(X, N)))
-        for i in range(1 if skip_x1 else 0, N):
-            if V is not None and i + 1 >= first_v:
-                b.state(i + 1, Gv, lov, hiv, "X")
-            else:
-                b.state(i + 1, Gx, lox, hix, "X")
-        Gu, lou, hiu, slu, shu = _two_sided(U.F, U.h, S_U)
-        for j in range(N):
-            b.input(j, Gu, lou, hiu, "U", S_lo=slu if q else None, S_hi=shu if q else None)
-        Gt, lot, hit, slt, sht = _two_sided(T.F, T.h, S_T, q)
-        b.state(1, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:],
-                S_lo=slt if q else None, S_hi=sht if q else None)
-    else:
-        # Original LBMPC: x̄_i ∈ X ⊖ R_i, ǔ_i ∈ U ⊖ K R_i, (x̄_N, θ) ∈ T ⊖ (R_N × {0}),
-        # with R_i = ⊕_{j<i} (A+BK)^j D (support functions, lbmpc.invariant).
-        A, B, K = params.model.A, params.model.B, params.K
-        tube = invariant.tube_tightening(A, B, K, X, U, D, N)
-        for i in range(1, N + 1):
-            G_, lo_, hi_, _, _ = _two_sided(tube.Fx, tube.hx[i])
-            b.state(i, G_, lo_, hi_, "X-R")
-        for j in range(N):
-            G_, lo_, hi_, sl_, sh_ = _two_sided(
-                tube.Fu, tube.hu[j], S_U if tube.Fu.shape == U.F.shape else None, q)
-            b.input(j, G_, lo_, hi_, "U-KR", S_lo=sl_ if q else None, S_hi=sh_ if q else None)
-        # Tighten only the x part of the terminal rows: h_i − h_{R_N}(F_i,x).
-        Tx = Polytope(T.F[:, :n], T.h)
-        tt = invariant.tube_tightening(A, B, K, Tx, U, D, N)
-        Gt, lot, hit, slt, sht = _two_sided(T.F, tt.hx[N], S_T, q)
-        b.state(N, Gt[:, :n], lot, hit, "terminal", F_theta=Gt[:, n:],
-                S_lo=slt if q else None, S_hi=sht if q else None)
-    if V is not None and params.tightening != "first_step":
-        Gs, los, his, _, _ = _two_sided(V.F, V.h)
-        for i in range(first_v, N + 1):
-            b.state(i, Gs, los, his, "viability")
-    return b.build()
-
-
-def _fh(P: Polytope) -> tuple[FloatArray, FloatArray]:
-    return P.F, P.h
-
-
-# --------------------------------------------------------------------------- target
-
-
-def learned_steady_state(
-    model: LinearAffineModel,
-    steady: SteadyState,
-    F: FloatArray,
-    H: FloatArray,
-    z: FloatArray,
-    theta_sp: FloatArray,
-    target: str = "learned",
-) -> tuple[FloatArray, FloatArray]:
-    """The target ``(x̄_s, ū_s)`` of (12) for set point ``θ_sp`` (see the module docstring).
-
-    Parameters
-    ----------
-    model, steady
-        Nominal model and steady-state parametrisation.
-    F, H, z : ndarray
-        Oracle of the current step.
-    theta_sp : ndarray (n_θ,)
-        Set point.
-    target : {"learned", "paper", "nominal"}
-        ``"learned"``: learned eq. (6) with the tracked outputs pinned to the set point;
-        ``"paper"``: ``x_s = Λθ_sp + x0`` and the pseudo-inverse ``u_s`` of IV-C;
-        ``"nominal"``: ``x_s(θ_sp), u_s(θ_sp)`` ignoring the oracle.
-    """
-    n, m = model.n_states, model.n_inputs
-    return _Target(model, steady, target)(
-        as_matrix(F, "F", n, n, copy=True), as_matrix(H, "H", n, m, copy=True),
-        as_vector(z, "z", n, copy=True), as_vector(theta_sp, "theta_sp", steady.n_theta, copy=True))
-
-
-class _Target:
-    """Precomputed pieces of :func:`learned_steady_state` (the per-step solve is one LU)."""
-
-    def __init__(self, model: LinearAffineModel, steady: SteadyState, kind: str) -> None:
-        if kind not in TARGETS:
-            raise ValueError(f"target must be one of {TARGETS}, got {kind!r}")
-        self.kind = kind
-        self.model, self.steady = model, steady
-        n, m, nt = model.n_states, model.n_inputs, steady.n_theta
-        self.n, self.m, self.nt = n, m, nt
-        # Tracked-output selector S with S x_s(θ) = θ: Π⁺C if that works, else Λ⁺.
-        Pi_pinv = np.asarray(np.linalg.pinv(steady.Pi), dtype=np.float64)
-        S: FloatArray = Pi_pinv @ model.C
-        s0: FloatArray = Pi_pinv @ steady.y0
-        if not np.allclose(S @ steady.Lambda, np.eye(nt), atol=1e-8):
-            S = np.asarray(np.linalg.pinv(steady.Lambda), dtype=np.float64)
-            s0 = S @ steady.x0
-        self.S, self.s0 = np.ascontiguousarray(S), np.ascontiguousarray(s0, dtype=np.float64)
-        self.M = np.zeros((n + nt, n + m))
-        self.M[:n, :n] = model.A - np.eye(n)
-        self.M[:n, n:] = model.B
-        self.M[n:, :n] = S
-        self._ABk0 = np.concatenate([model.A, model.B, model.k[:, None]], axis=1)
-
-    def warm_up(self, ABk: FloatArray, theta_sp: FloatArray) -> None:
-        """Load the compiled solve of the learned target (see ``LBMPCController._warm_up``)."""
-        _kern.learned_target(ABk, self.S, self.s0, theta_sp, np.empty(self.n), np.empty(self.m))
-
-    def __call__(
-        self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
-        oracle_zero: bool | None = None, ABk: FloatArray | None = None,
-    ) -> tuple[FloatArray, FloatArray]:
-        """The target (fresh arrays); ``ABk`` (optional) is ``[A+F | B+H | k+z]``."""
-        st, md, n = self.steady, self.model, self.n
-        if oracle_zero is None:
-            oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
-        if self.kind == "nominal" or oracle_zero:
-            # Learning off: the learned and nominal targets coincide by construction.
-            return st.Lambda @ theta_sp + st.x0, st.Psi @ theta_sp + st.u0
-        if self.kind == "paper":
-            x_s = st.Lambda @ theta_sp + st.x0
-            r = x_s - (md.A + F) @ x_s - md.k - z
-            u_s = np.asarray(np.linalg.lstsq(md.B + H, r, rcond=None)[0], dtype=np.float64)
-            return x_s, u_s
-        if ABk is None:
-            ABk = np.concatenate([md.A + F, md.B + H, (md.k + z)[:, None]], axis=1)
-        x_s, u_s = np.empty(n), np.empty(self.m)
-        # Square system: LU with partial pivoting (compiled); singular or not square:
-        # the least-squares (pseudo-inverse) solution.
-        if _kern.learned_target(ABk, self.S, self.s0, theta_sp, x_s, u_s):
-            return x_s, u_s
-        M = self.M.copy()  # its last n_θ rows (S, 0) never change
-        M[:n] += ABk[:, : M.shape[1]] - self._ABk0[:, : M.shape[1]]
-        rhs = np.concatenate([-ABk[:, -1], theta_sp + self.s0])
-        sol = np.asarray(np.linalg.lstsq(M, rhs, rcond=None)[0], dtype=np.float64)
-        return sol[:n], sol[n:]
 
 
 # --------------------------------------------------------------------------- info
@@ -1019,6 +383,7 @@ class LBMPCStepInfo:
     Examples
     --------
     >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
     >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
     >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
@@ -1071,354 +436,6 @@ def _join(a: str, b: str) -> str:
     return f"{a}; {b}" if a and b else (a or b)
 
 
-# --------------------------------------------------------------------------- QP paths
-
-
-class QPPath(Protocol):
-    """How the controller's QP is kept up to date and solved: one implementation per
-    path, chosen once when the controller is built (:func:`make_qp_path`).
-
-    ``name`` is :attr:`LBMPCController.qp_path`: ``"per_group"`` and ``"one_group"``
-    (:class:`CompiledQPPath`: the per-group QPs of :mod:`lbmpc.mpc.decoupled`, DAQP
-    on each), ``"full"`` (:class:`FullQPPath`, :class:`FullLSQPath`: the full condensed
-    QP through any backend of :mod:`lbmpc.solvers`, QP or least-squares form). Each step
-    calls :meth:`update` once, then :meth:`solve`, and :meth:`violation` on the point;
-    :meth:`set_learned` when the learned model moved, :meth:`recover` after a failure.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> LBMPCController(params, obs).qp_path  # 11 variables, one group: compiled
-    'one_group'
-    >>> LBMPCController(params, obs, solver="quadprog").qp_path
-    'full'
-    """
-
-    #: ``"per_group"``, ``"one_group"`` or ``"full"``.
-    name: str
-    #: The backend object: :class:`lbmpc.mpc.decoupled.DecoupledDAQP` or a
-    #: :class:`lbmpc.solvers.QPSolver`.
-    solver: Any
-    #: The per-group QPs (:class:`lbmpc.mpc.decoupled.DecoupledQP`), None on the full path.
-    groups: Any
-
-    def set_learned(self, ABk: FloatArray) -> None:
-        """Bring the QP to the learned model ``[A+F | B+H | k+z]`` (n, n + m + 1)."""
-        ...
-
-    def condensed(self) -> CondensedLBMPC:
-        """The full condensed QP, up to date with the last :meth:`set_learned`."""
-        ...
-
-    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
-               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
-               tol: float) -> bool:
-        """Costs and bounds at ``x̂`` (and the Hessian if ``model_changed``) to the
-        backend; whether the rows μ cannot move hold (to ``tol``)."""
-        ...
-
-    def solve(self) -> QPResult:
-        """Solve the QP of the last :meth:`update` (full-QP layout)."""
-        ...
-
-    def violation(self, mu: FloatArray) -> float:
-        """Largest violation of the QP rows by the solution ``mu`` of :meth:`solve`."""
-        ...
-
-    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
-                x_s: FloatArray, u_s: FloatArray,
-                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
-        """The recovery QP after a failed :meth:`solve` (state rows soft): μ or None,
-        and a note for the info."""
-        ...
-
-    def reset_warm_start(self) -> None:
-        """Forget the backend's warm (hot) start."""
-        ...
-
-
-class CompiledQPPath:
-    """The per-group QPs (:class:`~lbmpc.mpc.decoupled.DecoupledQP`), refreshed by the
-    compiled kernels and solved by :class:`~lbmpc.mpc.decoupled.DecoupledDAQP`
-    (:class:`QPPath` ``"per_group"``, or ``"one_group"`` for a QP that does not separate).
-
-    Parameters
-    ----------
-    qp : CondensedLBMPC
-        The full QP (brought up to date only on :meth:`condensed`).
-    groups : DecoupledQP
-        Its per-group QPs, at the learned model ``ABk``.
-    solver : DecoupledDAQP
-        The DAQP models of the groups.
-    soft_weights : ndarray
-        Recovery weight of each row of ``qp.U`` (0: hard).
-    ABk : ndarray
-        The learned model ``[A+F | B+H | k+z]`` of ``groups``; ``qp`` is brought to it on
-        the first :meth:`condensed` (read then: the array may change in place until).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> ctrl = LBMPCController(params, obs)  # one group (the quadrotor: three, "per_group")
-    >>> ctrl.qp_path, ctrl.qp_groups.G, type(ctrl.qp_solver).__name__
-    ('one_group', 1, 'DecoupledDAQP')
-    """
-
-    def __init__(self, qp: CondensedLBMPC, groups: Any, solver: Any,
-                 soft_weights: FloatArray, ABk: FloatArray) -> None:
-        self.name = "per_group" if groups.G > 1 else "one_group"
-        self.solver = solver
-        self.groups = groups
-        self._qp = qp
-        self._ABk: FloatArray | None = ABk  # the model the full QP lags behind (None: none)
-        self._weights = [soft_weights[r] for r in groups.rows]
-
-    def set_learned(self, ABk: FloatArray) -> None:
-        """Refresh the per-group QPs; the full QP on demand (:meth:`condensed`)."""
-        self.groups.set_learned_block(ABk)
-        self._ABk = ABk
-
-    def condensed(self) -> CondensedLBMPC:
-        """The full QP at the learned model of the last :meth:`set_learned`."""
-        ABk = self._ABk
-        if ABk is not None:
-            qp = self._qp
-            n, m = qp.n, qp.m
-            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
-            self._ABk = None
-        return self._qp
-
-    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
-               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
-               tol: float) -> bool:
-        """Per-group costs and bounds in place (one kernel), then the DAQP updates."""
-        solver = self.solver
-        flags = self.groups.stage(x_hat, x_s, u_s, theta_sp, solver.v, solver.blower,
-                                  solver.bupper, tol, delta)
-        solver.crossed = bool(flags & STAGE_CROSSED)
-        solver.update(model_changed)
-        return not flags & STAGE_FIXED_VIOLATED
-
-    def solve(self) -> QPResult:
-        """Every group solved, the result laid out as the full QP's."""
-        result: QPResult = self.solver.solve()
-        return result
-
-    def violation(self, mu: FloatArray) -> float:
-        """Largest violation of the group rows (the groups' own solutions, i.e. ``mu``)."""
-        return float(self.solver.violation())
-
-    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
-                x_s: FloatArray, u_s: FloatArray,
-                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
-        """The groups whose QP failed, solved soft; the others keep their solution. With
-        violated fixed rows (x̂ outside X) and every group feasible: the QP's plan."""
-        solver = self.solver
-        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
-        if not bad:
-            if fixed_ok:
-                return None, ""
-            mu = solver.assembled()
-            return mu, "recovery: x̂ outside X; the QP of the other rows is feasible"
-        if not solver.recover(bad, self._weights):
-            return None, "recovery QP failed"
-        names = ", ".join(str(a) for a in bad)
-        return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
-                                    f"(largest violation {solver.last_slack:.3g})")
-
-    def reset_warm_start(self) -> None:
-        """Clear every group's working set."""
-        self.solver.reset_warm_start()
-
-
-class FullQPPath:
-    """The full condensed QP through a :class:`lbmpc.solvers.QPSolver` in the QP form
-    (29)–(30) (:class:`QPPath` ``"full"``).
-
-    Parameters
-    ----------
-    qp : CondensedLBMPC
-        The QP (at the current learned model).
-    solver : QPSolver
-        Set up with its Hessian and rows.
-    soft_weights : ndarray
-        Recovery weight of each row of ``qp.U`` (0: hard).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> ctrl = LBMPCController(params, obs, solver="quadprog")
-    >>> ctrl.qp_path, ctrl.qp_groups is None, ctrl.qp_solver.name
-    ('full', True, 'quadprog')
-    """
-
-    name = "full"
-    groups = None
-
-    def __init__(self, qp: CondensedLBMPC, solver: QPSolver, soft_weights: FloatArray) -> None:
-        self.solver = solver
-        self._qp = qp
-        self._weights = soft_weights
-
-    def set_learned(self, ABk: FloatArray) -> None:
-        """Refresh the learned part of the condensed QP (:meth:`CondensedLBMPC.set_learned_model`)."""
-        n, m = self._qp.n, self._qp.m
-        self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
-
-    def condensed(self) -> CondensedLBMPC:
-        """The condensed QP (always up to date on this path)."""
-        return self._qp
-
-    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
-               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
-               tol: float) -> bool:
-        """``v = −2 W₁'v₁``, the bounds (and W) to the backend, unchecked (the data were
-        checked when the QP was built and x̂ is finite)."""
-        qp = self._qp
-        bL, bU = qp.bounds(x_hat, delta)
-        v1 = qp.lsq_target(x_hat, x_s, u_s, theta_sp)
-        v = -2.0 * (qp.W1.T @ v1)
-        if model_changed:
-            self.solver.update_unchecked(W=qp.hessian, v=v, b_L=bL, b_U=bU)
-        else:
-            self.solver.update_unchecked(v=v, b_L=bL, b_U=bU)
-        return qp.fixed_rows_ok(x_hat, tol, delta)
-
-    def solve(self) -> QPResult:
-        """The backend's solve."""
-        return self.solver.solve()
-
-    def violation(self, mu: FloatArray) -> float:
-        """Largest violation of the QP rows by ``mu`` at the bounds of :meth:`update`."""
-        return self._qp.qp_rows_violation(mu)
-
-    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
-                x_s: FloatArray, u_s: FloatArray,
-                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
-        """The whole QP with its state rows soft (:func:`lbmpc.solvers.solve_soft_qp`)."""
-        qp = self._qp
-        bL, bU = qp.bounds(x_hat, delta)
-        v = -2.0 * (qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, theta_sp))
-        # The soft QP's own backend: DAQP (the default) unless another was chosen.
-        soft = solve_soft_qp(qp.hessian, v, qp.U, bL.copy(), bU.copy(), self._weights,
-                             solver=self.solver.name)
-        if not soft.success:
-            return None, "recovery QP failed"
-        return np.asarray(soft.x), (f"recovery: state rows softened (largest violation "
-                                    f"{soft.max_violation:.3g})")
-
-    def reset_warm_start(self) -> None:
-        """The backend's :meth:`~lbmpc.solvers.QPSolver.reset_warm_start`."""
-        self.solver.reset_warm_start()
-
-
-class FullLSQPath(FullQPPath):
-    """:class:`FullQPPath` with the backend set up in the least-squares form (27)–(28)
-    (:func:`lbmpc.solvers.make_lsq_solver`): ``W₁``, ``v₁`` are handed over instead of
-    ``W``, ``v`` (the objective reported is ``‖W₁μ − v₁‖²``).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> ctrl = LBMPCController(params, obs, qp_form="lsq")
-    >>> ctrl.qp_path, ctrl.qp_form
-    ('full', 'lsq')
-    """
-
-    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
-               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
-               tol: float) -> bool:
-        """``v₁``, the bounds (and ``W₁`` with its Hessian) to the backend, unchecked."""
-        qp = self._qp
-        bL, bU = qp.bounds(x_hat, delta)
-        v1 = qp.lsq_target(x_hat, x_s, u_s, theta_sp)
-        # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
-        self.solver.update_lsq_unchecked(W1=qp.W1 if model_changed else None, v1=v1.copy(),
-                                         b_L=bL, b_U=bU, W=qp.hessian if model_changed else None)
-        return qp.fixed_rows_ok(x_hat, tol, delta)
-
-
-def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
-                 ABk: FloatArray, *, solver: str, qp_form: str, settings: dict[str, Any],
-                 soft_weights: FloatArray) -> QPPath:
-    """The :class:`QPPath` of a controller, its QP brought to the learned model ``ABk``.
-
-    The compiled per-group path (:func:`split_qp`) with DAQP in the QP form (no
-    ``eps_prox``) when the QP splits (or is small) and every group's DAQP model takes;
-    otherwise the full QP through backend ``solver`` in ``qp_form``.
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> qp = LBMPCController(params, obs).qp
-    >>> ABk = np.hstack([model.A, model.B, model.k[:, None]])  # no learning: the nominal model
-    >>> path = make_qp_path(qp, params, None, ABk, solver="daqp", qp_form="lsq", settings={},
-    ...                     soft_weights=np.ones(qp.U.shape[0]))
-    >>> type(path).__name__, path.name
-    ('FullLSQPath', 'full')
-    """
-    n, m = qp.n, qp.m
-    if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
-        groups = split_qp(qp, params, oracle)
-        if groups is not None:
-            from lbmpc.mpc.decoupled import DecoupledDAQP
-
-            groups.set_learned_block(ABk)
-            try:
-                return CompiledQPPath(qp, groups, DecoupledDAQP(groups, settings),
-                                      soft_weights, ABk)
-            except ValueError:  # a group DAQP does not take: solve the full QP
-                pass
-    qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
-    bL, bU = qp.bounds(np.zeros(n))
-    if qp_form == "lsq":
-        W1 = qp.W1
-        return FullLSQPath(qp, make_lsq_solver(solver, W1=W1, v1=np.zeros(W1.shape[0]), U=qp.U,
-                                               b_L=bL, b_U=bU, **settings), soft_weights)
-    return FullQPPath(qp, make_solver(solver, W=qp.hessian, v=np.zeros(qp.n_var), U=qp.U,
-                                      b_L=bL, b_U=bU, **settings), soft_weights)
-
-
 # --------------------------------------------------------------------------- controller
 
 
@@ -1448,7 +465,7 @@ class LBMPCController:
     qp_form : {"qp", "lsq"}
         Pass the QP as (29)–(30) or as the least-squares problem (27)–(28).
     target : {"learned", "paper", "nominal"}
-        Steady-state target of the cost, see the module docstring.
+        Steady-state target of the cost (:mod:`lbmpc.mpc.target`).
     feasibility_tol : float
         A solver point violating a row of (15) by more than this is rejected.
     solver_settings : dict, optional
@@ -1485,7 +502,7 @@ class LBMPCController:
     ``decoupled`` is then True): the same solution up to round-off, with μ, the row
     multipliers and the objective reported as for the full QP (``iterations`` summed
     over the groups). A QP that does not separate takes the same compiled path as one
-    group if it has at most :data:`ONE_GROUP_MAX_VARIABLES` variables (``decoupled``
+    group if it has at most :data:`~lbmpc.mpc.qp_paths.ONE_GROUP_MAX_VARIABLES` variables (``decoupled``
     False; :attr:`qp_path` says which path). The paths give the same solution up to
     round-off on well-conditioned QPs (on very ill-conditioned ones, e.g. Q/R ≳ 1e12,
     their round-off can differ enough to change a status). ``qp`` is the full condensed
@@ -1507,6 +524,7 @@ class LBMPCController:
     Linear MPC of a double integrator with a Luenberger observer (no oracle):
 
     >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
     >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
     >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
     >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
@@ -1576,9 +594,9 @@ class LBMPCController:
 
         self._trusted_beta = (isinstance(learned, AffineOracle) and isinstance(estimator, DualEKF)
                               and estimator.oracle.n_params == learned.n_params)
-        self._target = _Target(md, params.steady, target)
+        self._target = SteadyStateTarget(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
-        constraints = _build_constraints(params)
+        constraints = build_constraints(params)
         self._qp = CondensedLBMPC(
             nominal, params.Q, params.R, params.P, nt, params.theta_weight, constraints,
         )
@@ -1733,7 +751,7 @@ class LBMPCController:
 
     @limit_blas_threads.setter
     def limit_blas_threads(self, on: bool) -> None:
-        switches = _blas_switches() if on else ()
+        switches = blas_thread_switches() if on else ()
         self._blas_gets = tuple(get for get, _ in switches)
         self._blas_puts = tuple(put for _, put in switches)
 
@@ -2287,54 +1305,3 @@ class LBMPCController:
         else:
             u = u_s
         return np.asarray(np.clip(u, lo_t + d, hi_t + d))
-
-
-def split_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
-    """A :class:`lbmpc.mpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
-    if it does not separate and has at most :data:`ONE_GROUP_MAX_VARIABLES` variables;
-    None if the compiled path does not apply (maps not block Toeplitz, no QP rows, a
-    group without rows, a larger QP that does not separate).
-
-    :func:`make_qp_path` calls it (by this module's name: replace it, e.g. with a function
-    returning None, to build controllers on the full QP).
-
-    Examples
-    --------
-    >>> import numpy as np
-    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
-    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
-    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
-    ...                           [[1.0, 0.0]], dt=0.05)
-    >>> params = lbmpc_parameters(
-    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
-    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
-    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> ctrl = LBMPCController(params, obs)
-    >>> split_qp(ctrl.qp, ctrl.params, None).G  # does not separate, small: one group
-    1
-    """
-    from lbmpc.mpc.decoupled import DecoupledQP, find_groups
-
-    md = params.model
-    if not qp.structured or qp.U.shape[0] == 0:
-        return None
-    groups = find_groups(md.A, md.B, params.K, params.Q, params.R, params.P, qp.U,
-                         params.horizon, params.steady.n_theta, oracle)
-    if groups is None:
-        # Not separable: the whole system as one group, the compiled path, if the QP is
-        # small. Measured (median step, µs, one group vs the full QP through numpy and
-        # DAQPSolver's least-distance form) for (n, m, N) → variables: (2,1,20) → 21:
-        # 150 vs 280; (4,1,15) → 16: 155 vs 290; (20,2,15) → 32: 646 vs 784; (10,3,15)
-        # → 48: 405 vs 500; but (6,2,40) → 82: 929 vs 791; (20,5,15) → 80: 1473 vs
-        # 1308; (10,3,30) → 93: 1386 vs 1072 (DAQP factoring a large Hessian itself).
-        n, m, nt = md.n_states, md.n_inputs, params.steady.n_theta
-        if qp.n_var > ONE_GROUP_MAX_VARIABLES:
-            return None
-        groups = [(np.arange(n), np.arange(m), np.arange(nt))]
-    try:
-        if any(r.size == 0 for r in DecoupledQP.row_groups(qp, groups)):
-            return None  # a group without constraint rows: nothing to gain, keep it whole
-        return DecoupledQP(qp, md.A, md.B, md.k, params.K, params.Q, params.R, params.P,
-                           groups)
-    except ValueError:
-        return None

@@ -41,7 +41,7 @@ Spellings:
 
 * ``terminal_set`` is ``"outer"`` (ω of eq. 11, the default) or ``"exact"`` (Ω); the
   earlier spellings ``"omega"`` and ``"Omega"`` are still accepted and read as
-  ``"outer"`` and ``"exact"`` (:data:`lbmpc.mpc.controller.TERMINAL_SET_ALIASES`).
+  ``"outer"`` and ``"exact"`` (:data:`lbmpc.mpc.problem.TERMINAL_SET_ALIASES`).
 * ``upsilon_scale`` (the dual EKF's Υ multiplier, LBMPC only) lives in
   ``[controller.lbmpc]`` for every scenario; the mis-learning scenario takes its value
   from there. ``[scenario] upsilon_scale`` (an earlier layout) is an error that says
@@ -344,7 +344,7 @@ def _controller_choices() -> dict[str, tuple[str, ...]]:
 
 
 def _check_choice(key: str, value: str, where: str) -> str:
-    from lbmpc.mpc.controller import TERMINAL_SET_ALIASES
+    from lbmpc.mpc.problem import TERMINAL_SET_ALIASES
 
     if key == "terminal_set" and value in TERMINAL_SET_ALIASES:
         return TERMINAL_SET_ALIASES[value]  # the earlier spellings omega / Omega

@@ -18,18 +18,17 @@ import numpy as np
 
 from lbmpc._validation import FloatArray, check_positive
 from lbmpc.model import dlqr_paper
-from lbmpc.mpc.controller import (
+from lbmpc.mpc.controller import Estimator, LBMPCController
+from lbmpc.mpc.problem import (
     QP_FORMS,
-    TARGETS,
     TERMINAL_SETS,
     TIGHTENINGS,
-    Estimator,
-    LBMPCController,
     exact_terminal_error,
     largest_exact_scale,
     lbmpc_parameters,
     terminal_set_name,
 )
+from lbmpc.mpc.target import TARGETS
 from lbmpc.quadrotor.learning import DISTURBANCE_MODELS, measurement_screen, observer_gain_quadrotor
 from lbmpc.quadrotor.vehicle import (
     HORIZON,

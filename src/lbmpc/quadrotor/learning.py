@@ -31,9 +31,10 @@ from lbmpc.quadrotor.vehicle import (
     nominal_model,
 )
 
-__all__ = ["DISTURBANCE_MODELS", "TILT_BIAS_BOUND", "OffsetFreeEKF", "measurement_screen",
-           "observer_gain_quadrotor", "offset_free_detectability", "offset_free_disturbance",
-           "offset_free_gains", "quadrotor_ekf_tuning", "quadrotor_oracle", "thrust_disturbance"]
+__all__ = ["DISTURBANCE_MODELS", "EKF_NOISE_MODELS", "TILT_BIAS_BOUND", "OffsetFreeEKF",
+           "measurement_screen", "observer_gain_quadrotor", "offset_free_detectability",
+           "offset_free_disturbance", "offset_free_gains", "quadrotor_ekf_tuning", "quadrotor_oracle",
+           "thrust_disturbance"]
 
 
 #: Fractional bound on β1–β6 (facts: ±5% of the nominal entry).
@@ -140,8 +141,13 @@ def quadrotor_oracle(A: ArrayLike | None = None, B: ArrayLike | None = None) -> 
     return AffineOracle(10, 3, tuple(params))
 
 
+#: Measurement-noise models of :func:`quadrotor_ekf_tuning`: the paper's Ξ, or Ξ matched to
+#: the simulated motion capture (:data:`MOCAP_NOISE_STD`, 2 mm and 3 mrad).
+EKF_NOISE_MODELS: tuple[str, ...] = ("paper", "matched")
+
+
 def quadrotor_ekf_tuning(oracle: AffineOracle | None = None,
-                         delta: float = DEFAULT_DELTA) -> EKFTuning:
+                         delta: float = DEFAULT_DELTA, noise: str = "paper") -> EKFTuning:
     """The quadrotor tuning of ``docs/quadrotor-numbers.md`` ("Dual EKF tuning").
 
     Ξ = diag(0.01, 0.01, 0.01, 0.01, 0.0075); P2[0] = 0;
@@ -155,7 +161,17 @@ def quadrotor_ekf_tuning(oracle: AffineOracle | None = None,
         The 12-parameter oracle; default :func:`lbmpc.quadrotor.learning.quadrotor_oracle`.
     delta : float
         δ of eq. (23).
+    noise : {"paper", "matched"}
+        Ξ: the paper's (its measurement covariance, ~10 cm of noise per channel), or the
+        variances of the simulated motion capture (``MOCAP_NOISE_STD²``).
+
+    Examples
+    --------
+    >>> float(quadrotor_ekf_tuning().Xi[0, 0]), float(quadrotor_ekf_tuning(noise="matched").Xi[0, 0])
+    (0.01, 4e-06)
     """
+    if noise not in EKF_NOISE_MODELS:
+        raise ValueError(f"noise must be one of {EKF_NOISE_MODELS}, got {noise!r}")
     if oracle is None:
         from lbmpc.quadrotor.learning import quadrotor_oracle
 
@@ -169,7 +185,8 @@ def quadrotor_ekf_tuning(oracle: AffineOracle | None = None,
     magnitude = np.maximum(np.abs(oracle.beta_max), np.abs(oracle.beta_min))
     P3_0 = np.diag(weights * magnitude)
     return EKFTuning(
-        Xi=np.diag([0.01, 0.01, 0.01, 0.01, 0.0075]),
+        Xi=(np.diag([0.01, 0.01, 0.01, 0.01, 0.0075]) if noise == "paper"
+            else np.diag(np.square(MOCAP_NOISE_STD))),
         P2_0=np.zeros((10, 12)),
         P3_0=P3_0,
         Upsilon=0.1 * P3_0,

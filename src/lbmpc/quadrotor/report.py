@@ -41,6 +41,7 @@ __all__ = [
     "seed_count_text",
     "seeds_block",
     "step_blocks",
+    "steps_label",
     "summary_blocks",
 ]
 
@@ -513,7 +514,7 @@ def provenance_block(prov: Mapping[str, Any]) -> ReportBlock:
     return ReportBlock("footer", headers=("field", "value"), rows=rows)
 
 
-def _steps_label(indices: Sequence[int]) -> str:
+def steps_label(indices: Sequence[int]) -> str:
     """0-based step indices as 1-based ranges: ``[3, 4, 5, 7]`` -> ``"4–6, 8"``."""
     nums = sorted(int(i) + 1 for i in indices)
     parts: list[str] = []
@@ -568,7 +569,7 @@ def step_blocks(s: Mapping[str, Any], *, variant: str = "") -> list[ReportBlock]
     groups = []
     for name, g in (("first steps", s.get("first") or {}), ("later steps", s.get("later") or {})):
         if g:
-            groups.append((f"{_steps_label(g.get('steps', []))} ({name})",
+            groups.append((f"{steps_label(g.get('steps', []))} ({name})",
                            _f(g.get("overshoot_pct_lbmpc")), _f(g.get("overshoot_pct_linear")),
                            _f(g.get("overshoot_reduction_pct"), ".0f")))
     p4 = s.get("paper_step_4")

@@ -312,7 +312,7 @@ def stopping_set() -> Any:
     the speed toward each wall is limited by the distance to it; and the speeds are
     capped where the nominal model stays valid (:data:`SAFE_BOUNDS`). The controller
     applies them to the last :data:`STOPPING_LAST_STAGES` predicted states
-    (:attr:`lbmpc.mpc.controller.LBMPCParameters.viability`): every plan ends where the vehicle
+    (:attr:`lbmpc.mpc.problem.LBMPCParameters.viability`): every plan ends where the vehicle
     can still stop inside X.
     """
     from lbmpc.invariant import stopping_constraints

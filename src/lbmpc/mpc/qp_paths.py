@@ -1,0 +1,449 @@
+"""How the controller's condensed QP is kept up to date and solved: the QP paths.
+
+One :class:`QPPath` per controller, chosen once by :func:`make_qp_path`:
+:class:`CompiledQPPath` (the per-group QPs of :mod:`lbmpc.mpc.decoupled`, found by
+:func:`split_qp`, refreshed by the compiled kernels and solved by DAQP: ``"per_group"``,
+or ``"one_group"`` for a small QP that does not separate), or :class:`FullQPPath` /
+:class:`FullLSQPath` (the full condensed QP of :mod:`lbmpc.mpc.condensing` through any
+backend of :mod:`lbmpc.solvers`, QP or least-squares form: ``"full"``).
+
+The recovery QP of the fallbacks lives here too (:meth:`QPPath.recover`): after a failed
+solve, the QP with its state rows softened (exact L1 penalty, input rows hard), per group
+on the compiled path (only the groups that failed), whole on the full path. The other
+fallbacks (the shifted plan, the feedback law) and their order are the controller's
+(:class:`lbmpc.mpc.controller.LBMPCController`).
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+from lbmpc._validation import FloatArray
+from lbmpc.mpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
+from lbmpc.mpc.condensing import CondensedLBMPC
+from lbmpc.mpc.problem import LBMPCParameters, Oracle
+from lbmpc.solvers import QPResult, QPSolver, make_lsq_solver, make_solver, solve_soft_qp
+
+__all__ = [
+    "ONE_GROUP_MAX_VARIABLES",
+    "CompiledQPPath",
+    "FullLSQPath",
+    "FullQPPath",
+    "QPPath",
+    "make_qp_path",
+    "split_qp",
+]
+
+#: Largest QP (number of variables N m + n_θ) that takes the compiled path as one group
+#: when it does not separate (above it the full QP through numpy is faster, measured).
+ONE_GROUP_MAX_VARIABLES = 64
+
+
+class QPPath(Protocol):
+    """How the controller's QP is kept up to date and solved: one implementation per
+    path, chosen once when the controller is built (:func:`make_qp_path`).
+
+    ``name`` is :attr:`lbmpc.mpc.controller.LBMPCController.qp_path`: ``"per_group"`` and ``"one_group"``
+    (:class:`CompiledQPPath`: the per-group QPs of :mod:`lbmpc.mpc.decoupled`, DAQP
+    on each), ``"full"`` (:class:`FullQPPath`, :class:`FullLSQPath`: the full condensed
+    QP through any backend of :mod:`lbmpc.solvers`, QP or least-squares form). Each step
+    calls :meth:`update` once, then :meth:`solve`, and :meth:`violation` on the point;
+    :meth:`set_learned` when the learned model moved, :meth:`recover` after a failure.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> LBMPCController(params, obs).qp_path  # 11 variables, one group: compiled
+    'one_group'
+    >>> LBMPCController(params, obs, solver="quadprog").qp_path
+    'full'
+    """
+
+    #: ``"per_group"``, ``"one_group"`` or ``"full"``.
+    name: str
+    #: The backend object: :class:`lbmpc.mpc.decoupled.DecoupledDAQP` or a
+    #: :class:`lbmpc.solvers.QPSolver`.
+    solver: Any
+    #: The per-group QPs (:class:`lbmpc.mpc.decoupled.DecoupledQP`), None on the full path.
+    groups: Any
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """Bring the QP to the learned model ``[A+F | B+H | k+z]`` (n, n + m + 1)."""
+        ...
+
+    def condensed(self) -> CondensedLBMPC:
+        """The full condensed QP, up to date with the last :meth:`set_learned`."""
+        ...
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """Costs and bounds at ``x̂`` (and the Hessian if ``model_changed``) to the
+        backend; whether the rows μ cannot move hold (to ``tol``)."""
+        ...
+
+    def solve(self) -> QPResult:
+        """Solve the QP of the last :meth:`update` (full-QP layout)."""
+        ...
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the QP rows by the solution ``mu`` of :meth:`solve`."""
+        ...
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The recovery QP after a failed :meth:`solve` (state rows soft): μ or None,
+        and a note for the info."""
+        ...
+
+    def reset_warm_start(self) -> None:
+        """Forget the backend's warm (hot) start."""
+        ...
+
+
+class CompiledQPPath:
+    """The per-group QPs (:class:`~lbmpc.mpc.decoupled.DecoupledQP`), refreshed by the
+    compiled kernels and solved by :class:`~lbmpc.mpc.decoupled.DecoupledDAQP`
+    (:class:`QPPath` ``"per_group"``, or ``"one_group"`` for a QP that does not separate).
+
+    Parameters
+    ----------
+    qp : CondensedLBMPC
+        The full QP (brought up to date only on :meth:`condensed`).
+    groups : DecoupledQP
+        Its per-group QPs, at the learned model ``ABk``.
+    solver : DecoupledDAQP
+        The DAQP models of the groups.
+    soft_weights : ndarray
+        Recovery weight of each row of ``qp.U`` (0: hard).
+    ABk : ndarray
+        The learned model ``[A+F | B+H | k+z]`` of ``groups``; ``qp`` is brought to it on
+        the first :meth:`condensed` (read then: the array may change in place until).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)  # one group (the quadrotor: three, "per_group")
+    >>> ctrl.qp_path, ctrl.qp_groups.G, type(ctrl.qp_solver).__name__
+    ('one_group', 1, 'DecoupledDAQP')
+    """
+
+    def __init__(self, qp: CondensedLBMPC, groups: Any, solver: Any,
+                 soft_weights: FloatArray, ABk: FloatArray) -> None:
+        self.name = "per_group" if groups.G > 1 else "one_group"
+        self.solver = solver
+        self.groups = groups
+        self._qp = qp
+        self._ABk: FloatArray | None = ABk  # the model the full QP lags behind (None: none)
+        self._weights = [soft_weights[r] for r in groups.rows]
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """Refresh the per-group QPs; the full QP on demand (:meth:`condensed`)."""
+        self.groups.set_learned_block(ABk)
+        self._ABk = ABk
+
+    def condensed(self) -> CondensedLBMPC:
+        """The full QP at the learned model of the last :meth:`set_learned`."""
+        ABk = self._ABk
+        if ABk is not None:
+            qp = self._qp
+            n, m = qp.n, qp.m
+            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+            self._ABk = None
+        return self._qp
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """Per-group costs and bounds in place (one kernel), then the DAQP updates."""
+        solver = self.solver
+        flags = self.groups.stage(x_hat, x_s, u_s, theta_sp, solver.v, solver.blower,
+                                  solver.bupper, tol, delta)
+        solver.crossed = bool(flags & STAGE_CROSSED)
+        solver.update(model_changed)
+        return not flags & STAGE_FIXED_VIOLATED
+
+    def solve(self) -> QPResult:
+        """Every group solved, the result laid out as the full QP's."""
+        result: QPResult = self.solver.solve()
+        return result
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the group rows (the groups' own solutions, i.e. ``mu``)."""
+        return float(self.solver.violation())
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The groups whose QP failed, solved soft; the others keep their solution. With
+        violated fixed rows (x̂ outside X) and every group feasible: the QP's plan."""
+        solver = self.solver
+        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+        if not bad:
+            if fixed_ok:
+                return None, ""
+            mu = solver.assembled()
+            return mu, "recovery: x̂ outside X; the QP of the other rows is feasible"
+        if not solver.recover(bad, self._weights):
+            return None, "recovery QP failed"
+        names = ", ".join(str(a) for a in bad)
+        return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
+                                    f"(largest violation {solver.last_slack:.3g})")
+
+    def reset_warm_start(self) -> None:
+        """Clear every group's working set."""
+        self.solver.reset_warm_start()
+
+
+class FullQPPath:
+    """The full condensed QP through a :class:`lbmpc.solvers.QPSolver` in the QP form
+    (29)–(30) (:class:`QPPath` ``"full"``).
+
+    Parameters
+    ----------
+    qp : CondensedLBMPC
+        The QP (at the current learned model).
+    solver : QPSolver
+        Set up with its Hessian and rows.
+    soft_weights : ndarray
+        Recovery weight of each row of ``qp.U`` (0: hard).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs, solver="quadprog")
+    >>> ctrl.qp_path, ctrl.qp_groups is None, ctrl.qp_solver.name
+    ('full', True, 'quadprog')
+    """
+
+    name = "full"
+    groups = None
+
+    def __init__(self, qp: CondensedLBMPC, solver: QPSolver, soft_weights: FloatArray) -> None:
+        self.solver = solver
+        self._qp = qp
+        self._weights = soft_weights
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """Refresh the learned part of the condensed QP (:meth:`CondensedLBMPC.set_learned_model`)."""
+        n, m = self._qp.n, self._qp.m
+        self._qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+
+    def condensed(self) -> CondensedLBMPC:
+        """The condensed QP (always up to date on this path)."""
+        return self._qp
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """``v = −2 W₁'v₁``, the bounds (and W) to the backend, unchecked (the data were
+        checked when the QP was built and x̂ is finite)."""
+        qp = self._qp
+        bL, bU = qp.bounds(x_hat, delta)
+        v1 = qp.lsq_target(x_hat, x_s, u_s, theta_sp)
+        v = -2.0 * (qp.W1.T @ v1)
+        if model_changed:
+            self.solver.update_unchecked(W=qp.hessian, v=v, b_L=bL, b_U=bU)
+        else:
+            self.solver.update_unchecked(v=v, b_L=bL, b_U=bU)
+        return qp.fixed_rows_ok(x_hat, tol, delta)
+
+    def solve(self) -> QPResult:
+        """The backend's solve."""
+        return self.solver.solve()
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the QP rows by ``mu`` at the bounds of :meth:`update`."""
+        return self._qp.qp_rows_violation(mu)
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The whole QP with its state rows soft (:func:`lbmpc.solvers.solve_soft_qp`)."""
+        qp = self._qp
+        bL, bU = qp.bounds(x_hat, delta)
+        v = -2.0 * (qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, theta_sp))
+        # The soft QP's own backend: DAQP (the default) unless another was chosen.
+        soft = solve_soft_qp(qp.hessian, v, qp.U, bL.copy(), bU.copy(), self._weights,
+                             solver=self.solver.name)
+        if not soft.success:
+            return None, "recovery QP failed"
+        return np.asarray(soft.x), (f"recovery: state rows softened (largest violation "
+                                    f"{soft.max_violation:.3g})")
+
+    def reset_warm_start(self) -> None:
+        """The backend's :meth:`~lbmpc.solvers.QPSolver.reset_warm_start`."""
+        self.solver.reset_warm_start()
+
+
+class FullLSQPath(FullQPPath):
+    """:class:`FullQPPath` with the backend set up in the least-squares form (27)–(28)
+    (:func:`lbmpc.solvers.make_lsq_solver`): ``W₁``, ``v₁`` are handed over instead of
+    ``W``, ``v`` (the objective reported is ``‖W₁μ − v₁‖²``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs, qp_form="lsq")
+    >>> ctrl.qp_path, ctrl.qp_form
+    ('full', 'lsq')
+    """
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """``v₁``, the bounds (and ``W₁`` with its Hessian) to the backend, unchecked."""
+        qp = self._qp
+        bL, bU = qp.bounds(x_hat, delta)
+        v1 = qp.lsq_target(x_hat, x_s, u_s, theta_sp)
+        # W = 2 W₁'W₁ is the condensed Hessian, already up to date.
+        self.solver.update_lsq_unchecked(W1=qp.W1 if model_changed else None, v1=v1.copy(),
+                                         b_L=bL, b_U=bU, W=qp.hessian if model_changed else None)
+        return qp.fixed_rows_ok(x_hat, tol, delta)
+
+
+def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
+                 ABk: FloatArray, *, solver: str, qp_form: str, settings: dict[str, Any],
+                 soft_weights: FloatArray) -> QPPath:
+    """The :class:`QPPath` of a controller, its QP brought to the learned model ``ABk``.
+
+    The compiled per-group path (:func:`split_qp`) with DAQP in the QP form (no
+    ``eps_prox``) when the QP splits (or is small) and every group's DAQP model takes;
+    otherwise the full QP through backend ``solver`` in ``qp_form``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> qp = LBMPCController(params, obs).qp
+    >>> ABk = np.hstack([model.A, model.B, model.k[:, None]])  # no learning: the nominal model
+    >>> path = make_qp_path(qp, params, None, ABk, solver="daqp", qp_form="lsq", settings={},
+    ...                     soft_weights=np.ones(qp.U.shape[0]))
+    >>> type(path).__name__, path.name
+    ('FullLSQPath', 'full')
+    """
+    n, m = qp.n, qp.m
+    if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
+        groups = split_qp(qp, params, oracle)
+        if groups is not None:
+            from lbmpc.mpc.decoupled import DecoupledDAQP
+
+            groups.set_learned_block(ABk)
+            try:
+                return CompiledQPPath(qp, groups, DecoupledDAQP(groups, settings),
+                                      soft_weights, ABk)
+            except ValueError:  # a group DAQP does not take: solve the full QP
+                pass
+    qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+    bL, bU = qp.bounds(np.zeros(n))
+    if qp_form == "lsq":
+        W1 = qp.W1
+        return FullLSQPath(qp, make_lsq_solver(solver, W1=W1, v1=np.zeros(W1.shape[0]), U=qp.U,
+                                               b_L=bL, b_U=bU, **settings), soft_weights)
+    return FullQPPath(qp, make_solver(solver, W=qp.hessian, v=np.zeros(qp.n_var), U=qp.U,
+                                      b_L=bL, b_U=bU, **settings), soft_weights)
+
+
+def split_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
+    """A :class:`lbmpc.mpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
+    if it does not separate and has at most :data:`ONE_GROUP_MAX_VARIABLES` variables;
+    None if the compiled path does not apply (maps not block Toeplitz, no QP rows, a
+    group without rows, a larger QP that does not separate).
+
+    :func:`make_qp_path` calls it (by this module's name: replace it, e.g. with a function
+    returning None, to build controllers on the full QP).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)
+    >>> split_qp(ctrl.qp, ctrl.params, None).G  # does not separate, small: one group
+    1
+    """
+    from lbmpc.mpc.decoupled import DecoupledQP, find_groups
+
+    md = params.model
+    if not qp.structured or qp.U.shape[0] == 0:
+        return None
+    groups = find_groups(md.A, md.B, params.K, params.Q, params.R, params.P, qp.U,
+                         params.horizon, params.steady.n_theta, oracle)
+    if groups is None:
+        # Not separable: the whole system as one group, the compiled path, if the QP is
+        # small. Measured (median step, µs, one group vs the full QP through numpy and
+        # DAQPSolver's least-distance form) for (n, m, N) → variables: (2,1,20) → 21:
+        # 150 vs 280; (4,1,15) → 16: 155 vs 290; (20,2,15) → 32: 646 vs 784; (10,3,15)
+        # → 48: 405 vs 500; but (6,2,40) → 82: 929 vs 791; (20,5,15) → 80: 1473 vs
+        # 1308; (10,3,30) → 93: 1386 vs 1072 (DAQP factoring a large Hessian itself).
+        n, m, nt = md.n_states, md.n_inputs, params.steady.n_theta
+        if qp.n_var > ONE_GROUP_MAX_VARIABLES:
+            return None
+        groups = [(np.arange(n), np.arange(m), np.arange(nt))]
+    try:
+        if any(r.size == 0 for r in DecoupledQP.row_groups(qp, groups)):
+            return None  # a group without constraint rows: nothing to gain, keep it whole
+        return DecoupledQP(qp, md.A, md.B, md.k, params.K, params.Q, params.R, params.P,
+                           groups)
+    except ValueError:
+        return None
