@@ -191,25 +191,9 @@ def _rk4(
     p: FloatArray, s: State, c1: float, c2: float, u3: float, wx: float, wy: float,
     wz: float, fx: float, fy: float, fz: float, h: float,
 ) -> State:
-    """One classical RK4 step of length ``h`` from ``s`` (inputs held over the step)."""
-    hh = 0.5 * h
-    k1 = _rhs(p, s, c1, c2, u3, wx, wy, wz, fx, fy, fz)
-    k2 = _rhs(p, _axpy(s, hh, k1), c1, c2, u3, wx, wy, wz, fx, fy, fz)
-    k3 = _rhs(p, _axpy(s, hh, k2), c1, c2, u3, wx, wy, wz, fx, fy, fz)
-    k4 = _rhs(p, _axpy(s, h, k3), c1, c2, u3, wx, wy, wz, fx, fy, fz)
-    h6 = h / 6.0
-    return (
-        s[0] + h6 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0]),
-        s[1] + h6 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1]),
-        s[2] + h6 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2]),
-        s[3] + h6 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3]),
-        s[4] + h6 * (k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4]),
-        s[5] + h6 * (k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5]),
-        s[6] + h6 * (k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6]),
-        s[7] + h6 * (k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7]),
-        s[8] + h6 * (k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8]),
-        s[9] + h6 * (k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9]),
-    )
+    """One classical RK4 step of length ``h`` from ``s`` (inputs held over the step):
+    :func:`_rk4_lag` with the same thrust at every stage (the same arithmetic)."""
+    return _rk4_lag(p, s, c1, c2, u3, u3, u3, wx, wy, wz, fx, fy, fz, h)
 
 
 @_jit
