@@ -458,3 +458,66 @@ def test_step_runs_with_one_blas_thread_and_restores_it(limit: bool) -> None:
                  if i["user_api"] == "blas"]
     assert after == before
     assert probe.seen == ([1] * len(before) if limit else before)
+
+
+# ----------------------------------------------------------------------------- review regressions
+
+
+def _double_integrator():
+    from lbmpc.model import LinearAffineModel
+
+    return LinearAffineModel([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], [[1.0, 0.0]], dt=0.1)
+
+
+def test_a_gain_of_the_other_sign_is_refused_with_the_reason():
+    """Regression: LQRController(K from lbmpc.dlqr) diverged silently (u = −K x vs u = K x)."""
+    import lbmpc
+
+    model = _double_integrator()
+    K, _, _ = lbmpc.dlqr(model.A, model.B, np.eye(2), np.eye(1))
+    L = lbmpc.observer_gain(model.A, model.C, [0.5, 0.6])
+    steady = lbmpc.steady_state_parametrization(model, [0])
+    with pytest.raises(ValueError, match=r"python-control's sign.*pass -K or lbmpc.dlqr_paper"):
+        lbmpc.LQRController(model, steady, K, L, [-1.0], [1.0])
+    lbmpc.LQRController(model, steady, -K, L, [-1.0], [1.0])  # the paper's sign: accepted
+    with pytest.raises(ValueError, match="K must stabilise"):
+        lbmpc.lbmpc_parameters(model, steady, Q=np.eye(2), R=np.eye(1), X=([-5, -2], [5, 2]),
+                               U=([-1], [1]), D=([-1e-3, -1e-3], [1e-3, 1e-3]), K=K, horizon=5)
+
+
+def test_an_estimator_that_learns_without_an_oracle_is_refused():
+    """Regression: a DualEKF without the oracle gave linear MPC and threw its β away."""
+    import lbmpc
+
+    model = _double_integrator()
+    oracle = lbmpc.AffineOracle(2, 1, [lbmpc.OracleParameter("dz", (lbmpc.OracleEntry("z", 1),),
+                                                             -0.1, 0.1)])
+    ekf = lbmpc.DualEKF(model, oracle, lbmpc.observer_gain(model.A, model.C, [0.5, 0.6]),
+                        lbmpc.EKFTuning(Xi=[[1e-4]], P2_0=np.zeros((2, 1)), P3_0=[[1e-5]],
+                                        Upsilon=[[1e-6]]))
+    params = lbmpc.lbmpc_parameters(
+        model, lbmpc.steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+        X=([-5, -2], [5, 2]), U=([-1], [1]), D=([-1e-3, -1e-3], [1e-3, 1e-3]), horizon=5)
+    with pytest.raises(ValueError, match="learns 1 oracle parameters but oracle is None"):
+        lbmpc.LBMPCController(params, ekf)
+    lbmpc.LBMPCController(params, ekf, oracle)
+    with pytest.raises(ValueError, match=r"horizon must be an integer >= 1, got 2\.5"):
+        lbmpc.lbmpc_parameters(
+            model, lbmpc.steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+            X=([-5, -2], [5, 2]), U=([-1], [1]), D=([-1e-3, -1e-3], [1e-3, 1e-3]), horizon=2.5)
+
+
+def test_run_closed_loop_names_what_the_plant_lacks_and_takes_a_constant_setpoint():
+    """Regression: run_closed_loop(object(), ...) raised AttributeError: 'object' ... 'dt'."""
+    import lbmpc
+
+    model = _double_integrator()
+    ctrl = lbmpc.LQRController(model, lbmpc.steady_state_parametrization(model, [0]),
+                               lbmpc.dlqr_paper(model.A, model.B, np.eye(2), np.eye(1))[0],
+                               lbmpc.observer_gain(model.A, model.C, [0.5, 0.6]), [-1.0], [1.0])
+    with pytest.raises(TypeError, match=r"Plant protocol.*object has no dt, reset, step"):
+        lbmpc.run_closed_loop(object(), ctrl, [1.0], 1.0)
+    with pytest.raises(TypeError, match="controller must have reset"):
+        lbmpc.run_closed_loop(lbmpc.LinearAffinePlant(model), object(), [1.0], 1.0)
+    traj = lbmpc.run_closed_loop(lbmpc.LinearAffinePlant(model), ctrl, [1.0], 10.0)
+    assert traj.x_true[-1, 0] == pytest.approx(1.0, abs=1e-3)

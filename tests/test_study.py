@@ -41,8 +41,8 @@ def test_paired_statistics_and_verdicts():
     assert by[2.0].verdict == "helps" and by[0.0].verdict == "hurts"
     assert by[2.0].rms_diff_cm[0] == pytest.approx(-2.0)
     text = " ".join(conclusions(list(by.values()), rows))
-    assert "lowers the later steps' overshoot in 1 cells, most with drag 2×: 50 %" in text
-    assert "raises the overshoot in 1 cells, most with drag 0×" in text
+    assert "lowers the later steps' overshoot in 1 cell, most with drag 2×: 50 %" in text
+    assert "raises the overshoot in 1 cell, most with drag 0×" in text
 
 
 def test_a_cell_is_paired_and_deterministic():

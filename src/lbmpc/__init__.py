@@ -69,6 +69,12 @@ _EXPORTS: dict[str, str] = {
     "LBMPCFallbackWarning": "lbmpc.mpc.controller",
     "SetpointProjectionWarning": "lbmpc.mpc.controller",
     "LBMPCStrictError": "lbmpc.mpc.controller",
+    "LBMPCFallbackError": "lbmpc.mpc.controller",
+    "SetpointProjectionError": "lbmpc.mpc.controller",
+    "TerminalSetError": "lbmpc.mpc.problem",
+    "SteadyStateError": "lbmpc.model",
+    "EmptySetError": "lbmpc.sets",
+    "IncompleteOutputError": "lbmpc.outputs",
     "Controller": "lbmpc.mpc.lqr",
     "LQRController": "lbmpc.mpc.lqr",
     "available_solvers": "lbmpc.solvers",
@@ -90,10 +96,13 @@ __all__ = [
     "Controller",
     "DualEKF",
     "EKFTuning",
+    "EmptySetError",
     "Estimator",
     "FlightHealth",
     "HealthLimits",
+    "IncompleteOutputError",
     "LBMPCController",
+    "LBMPCFallbackError",
     "LBMPCFallbackWarning",
     "LBMPCParameters",
     "LBMPCStepInfo",
@@ -108,11 +117,14 @@ __all__ = [
     "OracleParameter",
     "Plant",
     "Polytope",
+    "SetpointProjectionError",
     "SetpointProjectionWarning",
     "SetpointSchedule",
     "SignalNames",
     "SteadyState",
+    "SteadyStateError",
     "StepStatus",
+    "TerminalSetError",
     "Trajectory",
     "Zonotope",
     "__version__",
@@ -141,7 +153,7 @@ def __getattr__(name: str) -> Any:
 
 
 def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_EXPORTS))
+    return sorted({"__version__", *_EXPORTS})
 
 
 if TYPE_CHECKING:  # the names, for type checkers and IDEs
@@ -152,6 +164,7 @@ if TYPE_CHECKING:  # the names, for type checkers and IDEs
     from lbmpc.model import (
         LinearAffineModel,
         SteadyState,
+        SteadyStateError,
         dlqr,
         dlqr_paper,
         steady_state_parametrization,
@@ -159,16 +172,19 @@ if TYPE_CHECKING:  # the names, for type checkers and IDEs
     )
     from lbmpc.mpc.controller import (
         LBMPCController,
+        LBMPCFallbackError,
         LBMPCFallbackWarning,
         LBMPCStepInfo,
         LBMPCStrictError,
         LBMPCWarning,
+        SetpointProjectionError,
         SetpointProjectionWarning,
         StepStatus,
     )
     from lbmpc.mpc.lqr import Controller, LQRController
-    from lbmpc.mpc.problem import LBMPCParameters, lbmpc_parameters
-    from lbmpc.sets import Box, Polytope, Zonotope
+    from lbmpc.mpc.problem import LBMPCParameters, TerminalSetError, lbmpc_parameters
+    from lbmpc.outputs import IncompleteOutputError
+    from lbmpc.sets import Box, EmptySetError, Polytope, Zonotope
     from lbmpc.simulation.closed_loop import (
         Plant,
         SetpointSchedule,

@@ -23,6 +23,7 @@ __all__ = [
     "as_vector",
     "check_positive",
     "check_range",
+    "check_stabilizing",
     "frozen_array",
 ]
 
@@ -128,3 +129,24 @@ def frozen_array(value: ArrayLike) -> FloatArray:
     out = np.array(value, dtype=np.float64, copy=True)
     out.setflags(write=False)
     return out
+
+
+def check_stabilizing(A: np.ndarray, B: np.ndarray, K: np.ndarray, name: str) -> None:
+    """``A + B K`` must be Schur stable (the paper's sign, ``u = K x``).
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, with the spectral radius, and the likely cause: a gain of the
+        other sign convention (python-control's and :func:`lbmpc.model.dlqr`'s
+        ``u = −K x``; pass ``-K`` or :func:`lbmpc.model.dlqr_paper`'s gain).
+    """
+    rho = float(np.max(np.abs(np.linalg.eigvals(A + B @ K)))) if A.size else 0.0
+    if not rho < 1.0:
+        flipped = float(np.max(np.abs(np.linalg.eigvals(A - B @ K)))) if A.size else 0.0
+        hint = (" A − B K is stable: the gain has python-control's sign (u = −K x, as "
+                "lbmpc.dlqr returns it); pass -K or lbmpc.dlqr_paper's gain"
+                if flipped < 1.0 else "")
+        raise ValueError(f"{name} must stabilise the model with u = {name} x (the paper's "
+                         f"sign): the spectral radius of A + B {name} is {rho:.4g} >= 1.{hint}")
+

@@ -316,7 +316,13 @@ def zoh_discretize(
 
 
 class SteadyStateError(ValueError):
-    """Raised when eq. (6) has no solution for the given model."""
+    """Raised when eq. (6) has no solution for the given model.
+
+    Examples
+    --------
+    >>> issubclass(SteadyStateError, ValueError)  # a bad model is bad input
+    True
+    """
 
 
 @dataclass(frozen=True, eq=False)

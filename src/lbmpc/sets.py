@@ -70,7 +70,16 @@ TOL = 1e-9
 
 
 class EmptySetError(ValueError):
-    """Raised when an operation needs a non-empty set and got an empty one."""
+    """Raised when an operation needs a non-empty set and got an empty one.
+
+    Examples
+    --------
+    >>> try:
+    ...     Box([1.0], [0.0])
+    ... except EmptySetError as exc:
+    ...     print(type(exc).__name__)
+    EmptySetError
+    """
 
 
 class UnboundedSetError(ValueError):

@@ -67,7 +67,9 @@ class Mismatch:
 
     def describe(self, size: float) -> str:
         """``"1.3×"`` or ``"2 samples"``."""
-        return f"{size:g} samples" if self.unit == "samples" else f"{size:g}×"
+        if self.unit == "samples":
+            return f"{size:g} sample" if size == 1 else f"{size:g} samples"
+        return f"{size:g}×"
 
     def truth(self, size: float) -> Any:
         """The simulator's truth with this mismatch of this size (the default truth else)."""
@@ -436,13 +438,13 @@ def conclusions(summaries: Sequence[CellSummary], rows: Sequence[Mapping[str, An
         what = "the 3.5 s steps" if man == "step" else "the closer-spaced (2.5 s) steps"
         if tuning != "paper":
             what += f", the EKF's Ξ {tuning} to the sensor noise"
-        text = [f"**{what}, LBMPC against {_name(base)}** ({len(cells)} cells, "
-                f"{cells[0].n_seeds if cells else 0} seeds each):"]
+        text = [f"**{what}, LBMPC against {_name(base)}** ({_count(len(cells), 'cell')}, "
+                f"{_count(cells[0].n_seeds if cells else 0, 'seed')} each):"]
         if helps:
             best = max(helps, key=lambda s: s.overshoot_reduction_pct[0])
             m, lo, hi = best.overshoot_reduction_pct
             where = f"{MISMATCHES[best.mismatch].label} {MISMATCHES[best.mismatch].describe(best.size)}"
-            text.append(f"learning lowers the later steps' overshoot in {len(helps)} cells, most "
+            text.append(f"learning lowers the later steps' overshoot in {_count(len(helps), 'cell')}, most "
                         f"with {where}: "
                         f"{m:.0f} % (95 % CI {lo:.0f} … {hi:.0f} %; {best.overshoot_lbmpc_pct:.2f} % "
                         f"vs {best.overshoot_baseline_pct:.2f} % of the step).")
@@ -471,30 +473,35 @@ def conclusions(summaries: Sequence[CellSummary], rows: Sequence[Mapping[str, An
             worst = min(hurts, key=lambda s: s.overshoot_reduction_pct[0])
             m, lo, hi = worst.overshoot_reduction_pct
             where = f"{MISMATCHES[worst.mismatch].label} {MISMATCHES[worst.mismatch].describe(worst.size)}"
-            text.append(f"It raises the overshoot in {len(hurts)} cells, most with {where}: "
+            text.append(f"It raises the overshoot in {_count(len(hurts), 'cell')}, most with {where}: "
                         f"{-m:.0f} % more (CI {-hi:.0f} … {-lo:.0f} %).")
         unclear = sum(s.verdict == "unclear" for s in cells)
         if unclear:
-            text.append(f"{unclear} cells are within the noise (the interval contains 0).")
+            text.append(f"{_count(unclear, 'cell')} within the noise (the interval contains 0).")
         flat = [s for s in cells if s.verdict == "no overshoot to reduce"]
         if flat:
-            text.append(f"In {len(flat)} cells {_name(base)} overshoots less than "
+            text.append(f"In {_count(len(flat), 'cell')} {_name(base)} overshoots less than "
                         f"{MIN_BASELINE_OVERSHOOT_PCT:g} % of the step (2 mm, the sensor noise): "
                         "nothing to reduce (" + ", ".join(
                             f"{MISMATCHES[s.mismatch].label} {MISMATCHES[s.mismatch].describe(s.size)}"
                             for s in flat) + ").")
         single = [s for s in cells if s.verdict == "one seed"]
         if single:
-            text.append(f"{len(single)} cells have one seed, so no interval: reductions "
+            text.append(f"{_count(len(single), 'cell')} with one seed, so no interval: reductions "
                         + ", ".join(f"{MISMATCHES[s.mismatch].describe(s.size)} "
                                     f"{s.overshoot_reduction_pct[0]:.0f} %" for s in single
                                     if math.isfinite(s.overshoot_reduction_pct[0]))
                         + " (a point estimate, not a verdict).")
         unsafe = sum(s.unsafe for s in cells)
         if unsafe:
-            text.append(f"{unsafe} flights did not end with the plant ok.")
+            text.append(f"{_count(unsafe, 'flight')} did not end with the plant ok.")
         paras.append(" ".join(text))
     return paras
+
+
+def _count(n: int, word: str) -> str:
+    """``"1 cell"``, ``"3 cells"``."""
+    return f"{n} {word}" if n == 1 else f"{n} {word}s"
 
 
 def _name(kind: str) -> str:

@@ -206,7 +206,8 @@ def health_report(args: argparse.Namespace, healths: Sequence[FlightHealth],
         for h in healths:
             print(h.summary_line())
     if out is not None:
-        out.update(health={h.controller: h.to_dict() for h in healths}, problems=problems)
+        out.update(health={h.controller: h.to_dict() for h in healths}, problems=problems,
+                   checks="failed" if problems else "passed")
     if not problems:
         return 0
     more = f" (and {len(problems) - 1} more; see manifest.json)" if len(problems) > 1 else ""
@@ -318,7 +319,10 @@ def controller_flags() -> list[ControllerFlag]:
     for name, typ, default, spec in ControllerOptions.specs():
         if not spec.flag:
             continue
-        if typ is bool:
+        if name == "preset":  # the paper's experiments fly the paper's formulation
+            help_ = (f"{spec.help} (default: paper in step, mislearning, ground-effect, hover "
+                     "and report; safe elsewhere)")
+        elif typ is bool:
             shown = "as --preset" if name in SAFETY_OPTIONS else default
             help_ = f"{spec.help} (default: {shown})"
         else:

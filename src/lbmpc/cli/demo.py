@@ -75,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         out = folder.path
         result = fly_scenario(run_step_scenario, sc, opts, cfg, controllers=args.controllers,
                               progress=progress_factory(args))
-        files = write_step_outputs(result, out, title="Step response on the nonlinear simulator")
+        write_step_outputs(result, out, title="Step response on the nonlinear simulator")
         if result.summary:
             print(format_table(COMPARISON_HEADERS, comparison_rows(result.summary)))
             later = result.summary["later"]
@@ -91,5 +91,5 @@ def run(args: argparse.Namespace) -> int:
             print(f"{label}: min height {m['min_height_m']:.3f} m, RMS error x1 "
                   f"{m['rms_error_m']['x1']:.3f} m")
         code = health_report(args, list(result.health.values()), limits, out=folder)
-    print(f"wrote {len(files)} files to {out}/")
+    print(f"wrote {len(folder.manifest['files'])} files to {out}/ (listed in manifest.json)")
     return code

@@ -220,11 +220,23 @@ class LBMPCStrictError(RuntimeError):
 
 
 class LBMPCFallbackError(LBMPCStrictError):
-    """``strict=True``: a step fell back (see :class:`LBMPCFallbackWarning`)."""
+    """``strict=True``: a step fell back (see :class:`LBMPCFallbackWarning`).
+
+    Examples
+    --------
+    >>> issubclass(LBMPCFallbackError, LBMPCStrictError)  # catch both with the base class
+    True
+    """
 
 
 class SetpointProjectionError(LBMPCStrictError):
-    """``strict=True``: a set point was projected (see :class:`SetpointProjectionWarning`)."""
+    """``strict=True``: a set point was projected (see :class:`SetpointProjectionWarning`).
+
+    Examples
+    --------
+    >>> issubclass(SetpointProjectionError, LBMPCStrictError)
+    True
+    """
 
 
 def _lib_threads(lib: Any) -> int:
@@ -573,6 +585,16 @@ class LBMPCController:
         learned = oracle if oracle is not None and int(oracle.n_params) > 0 else None
         self._oracle: Oracle | None = learned
         check_estimator(estimator, "estimator", needs_beta=learned is not None)
+        est_beta = getattr(estimator, "beta", None) if learned is None else None
+        if (est_beta is not None and np.size(est_beta) > 0
+                and bool(getattr(estimator, "learning", True))):
+            # An estimator that learns β with no oracle to plan with it: the learning would
+            # be thrown away without a word (the cost would use the nominal model).
+            raise ValueError(
+                f"estimator learns {np.size(est_beta)} oracle parameters but oracle is "
+                f"{'None' if oracle is None else 'empty'}: pass the estimator's oracle "
+                "(LBMPCController(params, estimator, oracle)), or an estimator without "
+                "learning (learning=False) for linear MPC")
         if learned is not None:
             dims = (params.model.n_states, params.model.n_inputs)
             o_dims = (getattr(learned, "n_states", dims[0]), getattr(learned, "n_inputs", dims[1]))

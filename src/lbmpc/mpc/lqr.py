@@ -23,7 +23,7 @@ from typing import Any, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_matrix, as_vector
+from lbmpc._validation import FloatArray, as_matrix, as_vector, check_stabilizing
 from lbmpc.learning.observer import LuenbergerObserver
 from lbmpc.model import LinearAffineModel, SteadyState
 
@@ -151,6 +151,7 @@ class LQRController:
         self.model = model
         self.steady = steady
         self.K = as_matrix(K, "K", m, n, copy=True)
+        check_stabilizing(model.A, model.B, self.K, "K")
         self.u_lower = as_vector(u_lower, "u_lower", m, finite=False, copy=True)
         self.u_upper = as_vector(u_upper, "u_upper", m, finite=False, copy=True)
         if np.any(self.u_lower > self.u_upper):

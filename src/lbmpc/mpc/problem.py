@@ -26,7 +26,14 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
-from lbmpc._validation import FloatArray, as_matrix, as_square, check_positive, frozen_array
+from lbmpc._validation import (
+    FloatArray,
+    as_matrix,
+    as_square,
+    check_positive,
+    check_stabilizing,
+    frozen_array,
+)
 from lbmpc.model import LinearAffineModel, SteadyState, dlqr_paper
 from lbmpc.mpc.condensing import ConstraintBuilder, ConstraintRows
 from lbmpc.sets import Box, ConvexSet, Polytope, as_convex_set, as_polytope, support
@@ -83,7 +90,14 @@ class TerminalSetError(ValueError):
         The multiplier of D it was computed for.
     max_disturbance_scale : float or None
         The largest multiplier of D for which Ω is not empty (one LP; None if not known).
-        Computing Ω near it takes a while (about 1.5 min for the quadrotor at 0.28).
+        Computing Ω near it takes about 2 s for the quadrotor at 0.28.
+
+    Examples
+    --------
+    >>> err = TerminalSetError("Ω is empty", status="empty", disturbance_scale=1.0,
+    ...                        max_disturbance_scale=0.285)
+    >>> err.status, err.max_disturbance_scale
+    ('empty', 0.285)
     """
 
     def __init__(self, message: str, *, status: str, disturbance_scale: float,
@@ -268,14 +282,17 @@ class LBMPCParameters:
         set_(self, "P", frozen_array(as_square(self.P, "P", n)))
         set_(self, "K", frozen_array(as_matrix(self.K, "K", m, n)))
         set_(self, "K_bar", frozen_array(as_matrix(self.K_bar, "K_bar", m, n)))
+        check_stabilizing(self.model.A, self.model.B, self.K, "K")
+        check_stabilizing(self.model.A, self.model.B, self.K_bar, "K_bar")
         for name, S, dim in (("X", self.X, n), ("U", self.U, m), ("D", self.D, n),
                              ("terminal", self.terminal, n + nt)):
             if S.dim != dim:
                 raise ValueError(f"{name} must have dimension {dim}, got {S.dim}")
         if self.viability is not None and self.viability.dim != n:
             raise ValueError(f"viability must have dimension {n}, got {self.viability.dim}")
-        if int(self.horizon) < 1:
-            raise ValueError(f"horizon must be >= 1, got {self.horizon}")
+        if (isinstance(self.horizon, bool) or not isinstance(self.horizon, int | np.integer)
+                or int(self.horizon) < 1):
+            raise ValueError(f"horizon must be an integer >= 1, got {self.horizon!r}")
         set_(self, "horizon", int(self.horizon))
         if self.tightening not in TIGHTENINGS:
             raise ValueError(f"tightening must be one of {TIGHTENINGS}, got {self.tightening!r}")

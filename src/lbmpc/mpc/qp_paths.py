@@ -131,7 +131,8 @@ class CompiledQPPath:
         Recovery weight of each row of ``qp.U`` (0: hard).
     ABk : ndarray
         The learned model ``[A+F | B+H | k+z]`` of ``groups``; ``qp`` is brought to it on
-        the first :meth:`condensed` (read then: the array may change in place until).
+        the first :meth:`condensed` (it is read then, so the caller may change the array in
+        place until that call).
 
     Examples
     --------

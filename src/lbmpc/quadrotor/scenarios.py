@@ -332,7 +332,8 @@ class StepScenario:
         """
         if self.close_hold <= 0:
             return None
-        return replace(self, hold=self.close_hold, close_hold=0.0, duration=None)
+        # A given duration holds for both variants (``lbmpc step --duration`` cuts both).
+        return replace(self, hold=self.close_hold, close_hold=0.0)
 
 
 def step_comparison(metrics: Mapping[str, Mapping[str, Any]], *, later_from: int = 3,
@@ -882,10 +883,13 @@ def hover_summary(runs: Mapping[str, Trajectory], sc: HoverScenario) -> dict[str
         m = traj.t >= sc.warmup - 1e-9
         err = traj.x_true[m][:, [0, 4, 8]] - traj.setpoint[m]
         axes = ("x1", "x2", "x3")
+        nan = float("nan")  # a flight that ended within the warm-up has nothing to measure
         out[label] = {
-            "rms_error_m": {a: float(np.sqrt(np.mean(err[:, i] ** 2))) for i, a in enumerate(axes)},
-            "mean_error_m": {a: float(np.mean(err[:, i])) for i, a in enumerate(axes)},
-            "std_m": {a: float(np.std(err[:, i])) for i, a in enumerate(axes)},
+            "rms_error_m": {a: float(np.sqrt(np.mean(err[:, i] ** 2))) if len(err) else nan
+                            for i, a in enumerate(axes)},
+            "mean_error_m": {a: float(np.mean(err[:, i])) if len(err) else nan
+                             for i, a in enumerate(axes)},
+            "std_m": {a: float(np.std(err[:, i])) if len(err) else nan for i, a in enumerate(axes)},
             "plant_status": traj.meta.get("plant_status"),
         }
     return out

@@ -38,6 +38,7 @@ __all__ = [
     "GRAVITY",
     "HORIZON",
     "HOVER_THRUST",
+    "INFO_COLUMNS",
     "INPUT_COLUMNS",
     "LATERAL_STOPPING",
     "MASS",
@@ -383,8 +384,14 @@ SIGNAL_UNITS: dict[str, str] = {
     "theta1": "rad", "theta2": "rad", "theta1_dot": "(attitude-loop state)",
     "theta2_dot": "(attitude-loop state)", "u1": "rad (pitch command)",
     "u2": "rad (roll command)", "u3": "N (thrust command)", "x1_ref": "m", "x2_ref": "m",
-    "x3_ref": "m", "beta": "(oracle parameter, see docs)", "disturbance": "N",
+    "x3_ref": "m", "beta": "(oracle parameter, see docs)",
+    "disturbance": "input units: rad (pitch), rad (roll), N (thrust)",
+    "theta_s": "m (eq. 6's θ: the positions tracked)", "u_s": "input units (rad, rad, N)",
+    "u_lower": "input units (rad, rad, N)", "u_upper": "input units (rad, rad, N)",
 }
+#: File column names of the controller's per-step info where the field's own name would
+#: read as a state: θ of eq. (6) (``theta``) is not the tilt θ1, θ2.
+INFO_COLUMNS: dict[str, str] = {"theta": "theta_s"}
 
 
 def signal_names() -> Any:
@@ -392,4 +399,4 @@ def signal_names() -> Any:
     from lbmpc.simulation.closed_loop import SignalNames
 
     return SignalNames(STATE_COLUMNS, OUTPUT_COLUMNS, INPUT_COLUMNS, SETPOINT_COLUMNS,
-                       SIGNAL_UNITS)
+                       SIGNAL_UNITS, INFO_COLUMNS)

@@ -229,6 +229,9 @@ class SignalNames:
         ``<name>_meas``, the set point as named).
     units : mapping of str to str
         Unit of each name (``""`` where none is given).
+    info_names : mapping of str to str
+        Column name of a per-step info field (default: the field's own name; a vector
+        field's columns are ``<name>_1``, ``<name>_2``, ...).
 
     Examples
     --------
@@ -242,11 +245,13 @@ class SignalNames:
     input: tuple[str, ...]
     setpoint: tuple[str, ...]
     units: Mapping[str, str] = field(default_factory=dict)
+    info_names: Mapping[str, str] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         for name in ("state", "output", "input", "setpoint"):
             object.__setattr__(self, name, tuple(str(v) for v in getattr(self, name)))
         object.__setattr__(self, "units", dict(self.units))
+        object.__setattr__(self, "info_names", dict(self.info_names))
 
     @classmethod
     def generic(cls, n: int, p: int, m: int, q: int) -> SignalNames:
@@ -262,13 +267,14 @@ class SignalNames:
     def to_dict(self) -> dict[str, Any]:
         """JSON-able form (:meth:`from_dict` reads it)."""
         return {"state": list(self.state), "output": list(self.output), "input": list(self.input),
-                "setpoint": list(self.setpoint), "units": dict(self.units)}
+                "setpoint": list(self.setpoint), "units": dict(self.units),
+                "info_names": dict(self.info_names)}
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> SignalNames:
         """The inverse of :meth:`to_dict`."""
         return cls(data["state"], data["output"], data["input"], data["setpoint"],
-                   data.get("units", {}))
+                   data.get("units", {}), data.get("info_names", {}))
 
 
 @dataclass(frozen=True)
@@ -403,11 +409,12 @@ class Trajectory:
         for key, value in self.info.items():
             if key in self._BLOCKS:  # the same quantity as a block: one column per quantity
                 continue
-            unit = units.get(key, _INFO_UNITS.get(key, ""))
+            base = sig.info_names.get(key, key)
+            unit = units.get(base, units.get(key, _INFO_UNITS.get(key, "")))
             if value.ndim == 1:
-                names_idx: list[tuple[str, int | None]] = [(key, None)]
+                names_idx: list[tuple[str, int | None]] = [(base, None)]
             else:
-                names_idx = [(f"{key}_{j + 1}", j) for j in range(value.shape[1])]
+                names_idx = [(f"{base}_{j + 1}", j) for j in range(value.shape[1])]
             for name, j in names_idx:
                 header = name if name not in taken else f"info_{name}"
                 taken.add(header)
@@ -561,7 +568,7 @@ def _all_numbers(cells: Sequence[str]) -> bool:
 def run_closed_loop(
     plant: Plant,
     controller: Controller,
-    schedule: SetpointSchedule,
+    schedule: SetpointSchedule | Sequence[float],
     duration: float,
     *,
     x0: ArrayLike | None = None,
@@ -584,8 +591,8 @@ def run_closed_loop(
         and ``status`` are read when it has them (see :class:`Plant`).
     controller : Controller
         Any object with ``reset(y0)``, ``step(y, setpoint)`` and ``last``.
-    schedule : SetpointSchedule
-        Set points over time.
+    schedule : SetpointSchedule or sequence of float
+        Set points over time, or one constant set point.
     duration : float
         Length of the run [s].
     x0 : array_like, optional
@@ -623,6 +630,15 @@ def run_closed_loop(
     (200, 'ok', 1.0)
 
     """
+    missing = [name for name in ("dt", "reset", "step") if not hasattr(plant, name)]
+    if missing:
+        raise TypeError(f"plant must follow the Plant protocol (dt, reset(x0, seed=...), "
+                        f"step(u)); {type(plant).__name__} has no {', '.join(missing)}")
+    for name in ("reset", "step"):
+        if not callable(getattr(controller, name, None)):
+            raise TypeError(f"controller must have reset(y0) and step(y, setpoint); "
+                            f"{type(controller).__name__} has no {name}()")
+    schedule = as_schedule(schedule)  # a constant set point may be given as a sequence
     check_positive(duration, "duration")
     dt = float(plant.dt)
     steps = round(duration / dt)
