@@ -299,3 +299,14 @@ def test_zero_step_runs_are_clear_errors_before_anything_is_written(command, tmp
     err = capsys.readouterr().err
     assert "--duration must be at least one control period" in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_folder_of_a_run_that_wrote_nothing_is_not_refused(tmp_path):
+    """Regression: an interrupted run with no file but its manifest blocked the next one."""
+    with pytest.raises(KeyboardInterrupt), OutputFolder.create(tmp_path / "run"):
+        raise KeyboardInterrupt
+    assert read_manifest(tmp_path / "run").status == "interrupted"
+    with OutputFolder.create(tmp_path / "run") as out:  # no --overwrite needed
+        out.write_text("a.txt", "x")
+    with pytest.raises(FileExistsError, match="already holds results"):
+        OutputFolder.create(tmp_path / "run")

@@ -461,6 +461,9 @@ def check_output_dir(path: str | Path, *, overwrite: bool = False, option: str =
         raise NotADirectoryError(f"{option} {p}: {ancestor} is a file, not a folder")
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise PermissionError(f"{option} {p}: {ancestor} is not writable")
+    if p.is_dir() and [c.name for c in p.iterdir()] == [MANIFEST_NAME] and (
+            (man := read_manifest(p)) is not None and not man.files):
+        return p  # a run that wrote nothing (stopped, failed): nothing to lose
     if p.is_dir() and any(p.iterdir()):
         if not overwrite:
             raise FileExistsError(f"{option} {p} already holds results; pass --overwrite to "

@@ -293,7 +293,7 @@ class Box:
         if np.any(lo > up):
             bad = int(np.argmax(lo > up))
             raise EmptySetError(
-                f"box is empty: lower[{bad}] = {lo[bad]!r} > upper[{bad}] = {up[bad]!r}"
+                f"box is empty: lower[{bad}] = {float(lo[bad]):g} > upper[{bad}] = {float(up[bad]):g}"
             )
         object.__setattr__(self, "lower", frozen_array(lo))
         object.__setattr__(self, "upper", frozen_array(up))
