@@ -189,3 +189,14 @@ def test_cli_bad_config_is_a_clean_error(tmp_path, capsys):
     assert main(["hover", "--config", str(cfg), "--out", str(tmp_path)]) == 2
     assert "unknown key(s) thrust" in capsys.readouterr().err
     assert main(["hover", "--config", str(tmp_path / "missing.toml")]) == 2
+
+
+def test_a_step_cut_by_the_duration_is_not_measured():
+    """Regression: `lbmpc step --duration 12` tabulated the cut third step (overshoot 0 %)."""
+    from lbmpc.quadrotor.scenarios import StepScenario, run_step_scenario
+
+    res = run_step_scenario(StepScenario(repeats=2, duration=12.0, close_hold=0.0),
+                            controllers=("linear",))
+    steps = res.metrics["linear"]["steps"]
+    # Changes at 3, 6.5, 10 s; the third would need until 13.5 s: left out.
+    assert [s["index"] for s in steps] == [0, 1]

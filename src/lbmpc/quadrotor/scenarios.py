@@ -137,14 +137,15 @@ def run_health(traj: Trajectory, label: str | None = None) -> FlightHealth:
     return flight_health(traj, quad.X_LOWER, quad.X_UPPER, controller=label)
 
 
-def summarise_run(traj: Trajectory, *, axis_state: int = 0) -> dict[str, Any]:
+def summarise_run(traj: Trajectory, *, axis_state: int = 0, min_window: float = 0.0
+                  ) -> dict[str, Any]:
     """Metrics of one run: per-step response on ``axis_state``, RMS errors, safety.
 
     The state-constraint counts include the final state after the last command (where
     a run that ended in ground contact ended); ``health`` is :func:`run_health`.
     """
     steps = step_metrics(traj.t, traj.x_true[:, axis_state], traj.setpoint[:, {0: 0, 4: 1, 8: 2}[
-        axis_state]])
+        axis_state]], min_window=min_window)
     states = traj.x_true if traj.x_final is None else np.vstack([traj.x_true, traj.x_final])
     n_viol, worst = constraint_violation(states, quad.X_LOWER, quad.X_UPPER)
     pos = traj.x_true[:, [0, 4, 8]]
@@ -235,6 +236,7 @@ def _fly(name: str, sc: Any, ctrls: Mapping[str, Any], schedule: SetpointSchedul
          plant_options: Mapping[str, Any] | None, progress: ProgressFactory | None,
          axis_state: int,
          summarise: Callable[[dict[str, Trajectory], dict[str, dict[str, Any]]], dict[str, Any]],
+         min_window: float = 0.0,
          ) -> ScenarioResult:
     """What every ``run_*_scenario`` does once its controllers are made.
 
@@ -244,7 +246,8 @@ def _fly(name: str, sc: Any, ctrls: Mapping[str, Any], schedule: SetpointSchedul
     """
     runs = run_runs(ctrls, schedule, duration, x0, seed=sc.seed, truth=truth,
                     plant_options=plant_options, progress=progress)
-    metrics = {label: summarise_run(traj, axis_state=axis_state) for label, traj in runs.items()}
+    metrics = {label: summarise_run(traj, axis_state=axis_state, min_window=min_window)
+               for label, traj in runs.items()}
     summary = summarise(runs, metrics)
     config = _config(sc, kinds, options, truth, plant_options)
     health = {label: run_health(traj, label) for label, traj in runs.items()}
@@ -442,7 +445,8 @@ def run_step_scenario(
                 options=controller_options, truth=truth, plant_options=plant_options,
                 progress=progress, axis_state=0,
                 summarise=lambda _runs, metrics: step_comparison(metrics,
-                                                                 later_from=sc.later_from))
+                                                                 later_from=sc.later_from),
+                min_window=sc.hold)  # a step the run's end cut short is not measured
 
 
 # ============================================================================ mis-learning

@@ -113,18 +113,24 @@ def step_response(
     return StepMetrics(index, t0, float(start), float(target), overshoot, rise, settling, rms)
 
 
-def step_metrics(t: ArrayLike, response: ArrayLike, setpoint: ArrayLike) -> list[StepMetrics]:
+def step_metrics(t: ArrayLike, response: ArrayLike, setpoint: ArrayLike, *,
+                 min_window: float = 0.0) -> list[StepMetrics]:
     """Split a run at every change of ``setpoint`` and measure each step.
 
-    Each window runs from one change to the next (or to the end of the run).
+    Each window runs from one change to the next (or to the end of the run). A last
+    window shorter than ``min_window`` [s] (the run was cut, or ended early, before the
+    step's hold was over) is left out: its overshoot and settling are not known.
     """
     tv = as_vector(t, "t")
     r = as_vector(response, "response", tv.size)
     s = as_vector(setpoint, "setpoint", tv.size)
     changes = np.flatnonzero(np.diff(s) != 0) + 1
+    dt = float(tv[1] - tv[0]) if tv.size > 1 else 0.0
     out: list[StepMetrics] = []
     for k, j in enumerate(changes):
         end = int(changes[k + 1]) if k + 1 < changes.size else tv.size
+        if end == tv.size and (end - j) * dt < min_window - 1e-9:
+            break
         out.append(step_response(tv[j:end], r[j:end], float(s[j - 1]), float(s[j]), index=k))
     return out
 
