@@ -142,3 +142,20 @@ def test_the_report_gains_the_map(tmp_path):
     assert "img" in kinds and any(b.text.startswith("When does the learning help") for b in blocks)
     (table,) = [b for b in blocks if b.kind == "table" and b.headers[1] == "in the mismatch map"]
     assert table.rows[0][0] == "LBMPC overshoots less" and "map" in table.rows[0][1]
+
+
+def test_the_mismatch_maps_onto_rotorpy():
+    pytest.importorskip("rotorpy")
+    from lbmpc.quadrotor.rotorpy_plant import RotorpyPlant, hummingbird_params
+
+    base = RotorpyPlant()
+    gain = MISMATCHES["attitude_gain"].rotorpy_plant(0.7)
+    assert gain.attitude_gain == pytest.approx(0.7 * base.attitude_gain)
+    thrust = MISMATCHES["thrust_ratio"].rotorpy_plant(1.1)
+    assert thrust.thrust_scale == pytest.approx(1.1 * base.thrust_scale)
+    assert MISMATCHES["drag"].rotorpy_plant(2.0).attitude_gain == base.attitude_gain
+    with pytest.raises(ValueError, match="plants must be"):
+        StudySettings(plants=("gazebo",))
+    cells = StudySettings.quick(plants=("simulator", "rotorpy")).cells()
+    assert [c.plant for c in cells] == ["simulator", "simulator", "rotorpy", "rotorpy"]
+    assert hummingbird_params()["kd_att"] > 0  # what attitude_damping scales

@@ -87,6 +87,27 @@ class Mismatch:
                                        drag_quadratic=base.drag_quadratic * size)
         return base
 
+    def rotorpy_plant(self, size: float, *, seed: int | None = None) -> Any:
+        """rotorpy's Hummingbird (:class:`lbmpc.quadrotor.rotorpy_plant.RotorpyPlant`) with
+        this mismatch on top of its own: the adapter's attitude gain (gain), rotorpy's
+        attitude-loop derivative gain ``kd_att`` (damping), the adapter's thrust scale
+        (thrust ratio), rotorpy's drag coefficients (drag); latency as for the simulator."""
+        from lbmpc.quadrotor.rotorpy_plant import RotorpyPlant, hummingbird_params
+
+        params = hummingbird_params()
+        base = RotorpyPlant(params)  # the adapter's defaults, to scale them
+        kw: dict[str, Any] = {}
+        if self.key == "attitude_gain":
+            kw["attitude_gain"] = base.attitude_gain * size
+        elif self.key == "attitude_damping":
+            params["kd_att"] = params["kd_att"] * size
+        elif self.key == "thrust_ratio":
+            kw["thrust_scale"] = base.thrust_scale * size
+        elif self.key == "drag":
+            for k in ("c_Dx", "c_Dy", "c_Dz"):
+                params[k] = params[k] * size
+        return RotorpyPlant(params, seed=seed, **kw)
+
     def faults(self, size: float) -> tuple[Any, ...]:
         """The plant faults of this mismatch (the latency: a command delay)."""
         from lbmpc.quadrotor.faults import CommandDelay
@@ -115,6 +136,7 @@ class StudyCell:
     size: float
     manoeuvre: str = "step"  # "step" (3.5 s holds) or "close" (the closer-spaced steps)
     tuning: str = "paper"  # the EKF's Ξ: the paper's, or "matched" to the sensor noise
+    plant: str = "simulator"  # the project's simulator or "rotorpy" (extra rotorpy)
 
     @property
     def label(self) -> str:
@@ -146,6 +168,9 @@ class StudySettings:
     tunings : tuple of str
         The estimators' measurement noise Ξ: ``"paper"`` and/or ``"matched"`` to the
         simulated motion capture (:data:`lbmpc.quadrotor.learning.EKF_NOISE_MODELS`).
+    plants : tuple of str
+        ``"simulator"`` (the project's) and/or ``"rotorpy"`` (the AscTec Hummingbird of
+        rotorpy, extra ``rotorpy``; about 3,000 times slower per period).
     """
 
     mismatches: tuple[str, ...] = tuple(MISMATCHES)
@@ -157,6 +182,7 @@ class StudySettings:
     repeats: int = 6
     preset: str = "paper"
     tunings: tuple[str, ...] = ("paper",)
+    plants: tuple[str, ...] = ("simulator",)
 
     def __post_init__(self) -> None:
         unknown = sorted(set(self.mismatches) - set(MISMATCHES))
@@ -170,6 +196,9 @@ class StudySettings:
         bad = sorted(set(self.manoeuvres) - {"step", "close"})
         if bad or not self.manoeuvres:
             raise ValueError(f"manoeuvres must be 'step' and/or 'close', got {self.manoeuvres!r}")
+        bad = sorted(set(self.plants) - {"simulator", "rotorpy"})
+        if bad or not self.plants:
+            raise ValueError(f"plants must be 'simulator' and/or 'rotorpy', got {self.plants!r}")
         bad = sorted(set(self.tunings) - {"paper", "matched"})
         if bad or not self.tunings:
             raise ValueError(f"tunings must be 'paper' and/or 'matched', got {self.tunings!r}")
@@ -189,7 +218,8 @@ class StudySettings:
 
     def cells(self) -> list[StudyCell]:
         """Every cell, manoeuvre-major, in the order of the settings."""
-        return [StudyCell(m, float(s), man, tun) for tun in self.tunings for man in self.manoeuvres
+        return [StudyCell(m, float(s), man, tun, plant) for plant in self.plants
+                for tun in self.tunings for man in self.manoeuvres
                 for m in self.mismatches for s in self.sizes_of(m)]
 
     def scenario(self, cell: StudyCell, seed: int) -> Any:
@@ -234,7 +264,8 @@ def fly_cell(settings: StudySettings, cell: StudyCell, seed: int, *,
         if cell.tuning != "paper":
             opts["estimator_options"] = {"noise": cell.tuning}
         ctrl = quad.make_controller(kind, **paper_options(kind, opts))
-        plant: Any = make_plant(mm.truth(cell.size))
+        plant: Any = (mm.rotorpy_plant(cell.size) if cell.plant == "rotorpy"
+                      else make_plant(mm.truth(cell.size)))
         faults = mm.faults(cell.size)
         if faults:
             plant = FaultyPlant(plant, faults)
@@ -243,7 +274,8 @@ def fly_cell(settings: StudySettings, cell: StudyCell, seed: int, *,
                                meta={"controller": kind}, signals=quad.signal_names())
         m = summarise_run(traj)
         row: dict[str, Any] = {
-            "tuning": cell.tuning, "manoeuvre": cell.manoeuvre, "mismatch": cell.mismatch,
+            "plant": cell.plant, "tuning": cell.tuning, "manoeuvre": cell.manoeuvre,
+            "mismatch": cell.mismatch,
             "size": cell.size,
             "seed": seed, "controller": kind,
             "overshoot_pct": _later_mean(m["steps"], "overshoot_pct", sc.later_from),
@@ -345,6 +377,7 @@ class CellSummary:
     unsafe: int = 0  # flights of either controller that did not end "ok"
     first_reduction_pct: float = math.nan  # the same reduction on steps 1–3 (mean over seeds)
     tuning: str = "paper"  # the estimators' Ξ (StudyCell.tuning)
+    plant: str = "simulator"  # StudyCell.plant
 
     @property
     def verdict(self) -> str:
@@ -390,13 +423,13 @@ def _num(value: Any) -> float:
 
 def summarise_study(rows: Sequence[Mapping[str, Any]]) -> list[CellSummary]:
     """One :class:`CellSummary` per cell and baseline."""
-    groups: dict[tuple[str, str, float, str], dict[str, dict[int, Mapping[str, Any]]]] = {}
+    groups: dict[tuple[str, str, float, str, str], dict[str, dict[int, Mapping[str, Any]]]] = {}
     for r in rows:
         key = (str(r["manoeuvre"]), str(r["mismatch"]), float(r["size"]),
-               str(r.get("tuning", "paper")))
+               str(r.get("tuning", "paper")), str(r.get("plant", "simulator")))
         groups.setdefault(key, {}).setdefault(str(r["controller"]), {})[int(r["seed"])] = r
     out = []
-    for (man, mm, size, tuning), by_ctrl in groups.items():
+    for (man, mm, size, tuning, plant), by_ctrl in groups.items():
         lb = by_ctrl.get("lbmpc", {})
         for base, rb in by_ctrl.items():
             if base == "lbmpc":
@@ -416,7 +449,8 @@ def summarise_study(rows: Sequence[Mapping[str, Any]]) -> list[CellSummary]:
                 man, mm, size, base, len(seeds),
                 float(np.mean([_num(lb[s]["overshoot_pct"]) for s in seeds])) if seeds else math.nan,
                 float(np.mean([_num(rb[s]["overshoot_pct"]) for s in seeds])) if seeds else math.nan,
-                _mean_ci(red), _mean_ci(rms), _mean_ci(st), unsafe, _mean_ci(first)[0], tuning))
+                _mean_ci(red), _mean_ci(rms), _mean_ci(st), unsafe, _mean_ci(first)[0], tuning,
+                plant))
     return out
 
 
@@ -429,15 +463,18 @@ def conclusions(summaries: Sequence[CellSummary], rows: Sequence[Mapping[str, An
     attitude parameters β1–β6 moved in the cell of the largest reduction.
     """
     paras = []
-    keys = sorted({(s.tuning, s.manoeuvre, s.baseline) for s in summaries})
-    for tuning, man, base in keys:
+    keys = sorted({(s.plant, s.tuning, s.manoeuvre, s.baseline) for s in summaries},
+                  key=lambda k: (k[0] != "simulator", *k[1:]))
+    for plant, tuning, man, base in keys:
         cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base
-                 and s.tuning == tuning]
+                 and s.tuning == tuning and s.plant == plant]
         helps = [s for s in cells if s.verdict == "helps"]
         hurts = [s for s in cells if s.verdict == "hurts"]
         what = "the 3.5 s steps" if man == "step" else "the closer-spaced (2.5 s) steps"
         if tuning != "paper":
             what += f", the EKF's Ξ {tuning} to the sensor noise"
+        if plant != "simulator":
+            what += f", on {plant}"
         text = [f"**{what}, LBMPC against {_name(base)}** ({_count(len(cells), 'cell')}, "
                 f"{_count(cells[0].n_seeds if cells else 0, 'seed')} each):"]
         if helps:
@@ -450,8 +487,9 @@ def conclusions(summaries: Sequence[CellSummary], rows: Sequence[Mapping[str, An
                         f"vs {best.overshoot_baseline_pct:.2f} % of the step).")
             moved = _beta_motion(rows, best)
             linear = next((x for x in summaries if x.baseline == "linear"
-                           and (x.tuning, x.manoeuvre, x.mismatch, x.size)
-                           == (best.tuning, best.manoeuvre, best.mismatch, best.size)), None)
+                           and (x.plant, x.tuning, x.manoeuvre, x.mismatch, x.size)
+                           == (best.plant, best.tuning, best.manoeuvre, best.mismatch, best.size)),
+                          None)
             if (base != "linear" and linear is not None
                     and best.overshoot_baseline_pct > 2.0 * max(linear.overshoot_baseline_pct, 0.05)):
                 text.append(f"Most of that difference is {_name(base)}'s own overshoot "
@@ -515,7 +553,8 @@ def _beta_motion(rows: Sequence[Mapping[str, Any]], cell: CellSummary) -> float 
     for r in rows:
         if (r["controller"] == "lbmpc" and r["manoeuvre"] == cell.manoeuvre
                 and r["mismatch"] == cell.mismatch and float(r["size"]) == cell.size
-                and r.get("tuning", "paper") == cell.tuning and "beta" in r):
+                and r.get("tuning", "paper") == cell.tuning
+                and r.get("plant", "simulator") == cell.plant and "beta" in r):
             beta = np.asarray(r["beta"], dtype=float)[:, :6]
             bound = np.maximum(np.abs(quadrotor_oracle().beta_max[:6]),
                                np.abs(quadrotor_oracle().beta_min[:6]))
@@ -527,7 +566,7 @@ def _beta_motion(rows: Sequence[Mapping[str, Any]], cell: CellSummary) -> float 
 
 
 def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, manoeuvre: str,
-                  baseline: str, tuning: str = "paper") -> Any:
+                  baseline: str, tuning: str = "paper", plant: str = "simulator") -> Any:
     """Overshoot reduction, tracking-RMS and settling-time differences: rows the mismatch
     types, columns their sizes, each cell annotated with its mean and 95 % interval."""
     from matplotlib.colors import TwoSlopeNorm
@@ -535,7 +574,8 @@ def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, man
     from lbmpc.quadrotor.plotting import new_figure
 
     cells = {(s.mismatch, s.size): s for s in summaries
-             if s.manoeuvre == manoeuvre and s.baseline == baseline and s.tuning == tuning}
+             if s.manoeuvre == manoeuvre and s.baseline == baseline and s.tuning == tuning
+             and s.plant == plant}
     mms = list(settings.mismatches)
     ncol = max(len(settings.sizes_of(m)) for m in mms)
     panels: tuple[tuple[str, Callable[[CellSummary], tuple[float, float, float]], str], ...] = (
@@ -574,8 +614,8 @@ def plot_heatmaps(summaries: Sequence[CellSummary], settings: StudySettings, man
         ax.set_xticks(range(ncol), [f"size {k + 1}" for k in range(ncol)], fontsize=8)
         ax.set_title(title, fontsize=9)
     fig.suptitle(f"LBMPC vs {_name(baseline)}, {'3.5 s' if manoeuvre == 'step' else '2.5 s'} "
-                 f"steps, EKF Ξ {tuning}, later steps (4 onwards); mean and 95 % interval over "
-                 "the seeds",
+                 f"steps, EKF Ξ {tuning}, {plant}, later steps (4 onwards); mean and 95 % "
+                 "interval over the seeds",
                  fontsize=10)
     return fig
 
@@ -592,7 +632,8 @@ def plot_beta(rows: Sequence[Mapping[str, Any]], picks: Sequence[CellSummary]) -
         for r in rows:
             if (r["controller"] == "lbmpc" and r["manoeuvre"] == cell.manoeuvre
                     and r["mismatch"] == cell.mismatch and float(r["size"]) == cell.size
-                    and r.get("tuning", "paper") == cell.tuning and "beta" in r):
+                    and r.get("tuning", "paper") == cell.tuning
+                and r.get("plant", "simulator") == cell.plant and "beta" in r):
                 beta = np.asarray(r["beta"], dtype=float) / bound
                 for k in range(7):
                     ax.plot(r["beta_t"], beta[:, k], lw=1.0, label=f"β{k + 1}")
@@ -639,7 +680,8 @@ def claims_against_map(claim_keys: Sequence[str], summaries: Sequence[CellSummar
         return (f"{MISMATCHES[s.mismatch].label} {MISMATCHES[s.mismatch].describe(s.size)} "
                 f"({m:.0f} %{ci})")
 
-    paper = [s for s in summaries if s.tuning == "paper" and s.baseline == "linear"]
+    paper = [s for s in summaries if s.tuning == "paper" and s.baseline == "linear"
+             and s.plant == "simulator"]
     step = [s for s in paper if s.manoeuvre == "step"
             and math.isfinite(s.overshoot_reduction_pct[0])]
     close = {(s.mismatch, s.size): s for s in paper

@@ -53,6 +53,10 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    "latency, thrust_ratio, drag)")
     q.add_argument("--baselines", nargs="+", default=["linear"], metavar="KIND",
                    help="controller kinds LBMPC is compared with (default linear)")
+    q.add_argument("--plants", nargs="+", default=None, choices=("simulator", "rotorpy"),
+                   help="the project's simulator and/or rotorpy's Hummingbird (extra rotorpy; "
+                   "about 25 ms per period, so a reduced grid: e.g. --quick --plants rotorpy) "
+                   "(default simulator)")
     q.add_argument("--tunings", nargs="+", default=None, choices=("paper", "matched"),
                    help="the EKF's measurement noise Ξ: the paper's and/or matched to the "
                    "simulated motion capture (default: both; --quick paper)")
@@ -75,6 +79,8 @@ def _settings(args: argparse.Namespace) -> Any:
         changes["sizes"] = None
     if args.manoeuvres is not None:
         changes["manoeuvres"] = tuple(args.manoeuvres)
+    if args.plants is not None:
+        changes["plants"] = tuple(args.plants)
     if args.tunings is not None:
         changes["tunings"] = tuple(args.tunings)
     elif not args.quick:
@@ -140,15 +146,17 @@ def run(args: argparse.Namespace) -> int:
                               "seed by seed; differences are LBMPC minus the baseline; 95 % "
                               "Student-t intervals over the seeds.")]
         blocks += [ReportBlock("p", para) for para in text]
-        for tun, man, base in itertools.product(settings.tunings, settings.manoeuvres,
-                                                settings.controllers[1:]):
-            name = (f"heatmap_{man}_{base}.png" if tun == "paper"
-                    else f"heatmap_{man}_{base}_{tun}.png")
-            save_figure(study.plot_heatmaps(summaries, settings, man, base, tun), out / name)
-            blocks.append(ReportBlock("img", f"LBMPC vs {base}, {man} manoeuvre, EKF Ξ {tun}",
-                                      path=str(out / name)))
+        for plant, tun, man, base in itertools.product(settings.plants, settings.tunings,
+                                                       settings.manoeuvres,
+                                                       settings.controllers[1:]):
+            name = "_".join(["heatmap", man, base] + ([] if tun == "paper" else [tun])
+                            + ([] if plant == "simulator" else [plant])) + ".png"
+            save_figure(study.plot_heatmaps(summaries, settings, man, base, tun, plant),
+                        out / name)
+            blocks.append(ReportBlock("img", f"LBMPC vs {base}, {man} manoeuvre, EKF Ξ {tun}, "
+                                      f"{plant}", path=str(out / name)))
             cells = [s for s in summaries if s.manoeuvre == man and s.baseline == base
-                     and s.tuning == tun]
+                     and s.tuning == tun and s.plant == plant]
             blocks.append(ReportBlock(
                 "table", headers=("mismatch", "overshoot LBMPC / baseline [%]",
                                   "reduction [%] (95 % CI)", "RMS x1 diff [cm]",
