@@ -97,8 +97,9 @@ def test_quick_study_command_writes_its_map(tmp_path, capsys):
     assert "When does the learning help?" in page and "**" not in page
     assert "one seed" in capsys.readouterr().out
     rows = (out / "rows.csv").read_text().splitlines()
-    assert rows[0].startswith("tuning,manoeuvre,mismatch,size,seed,controller") and len(rows) == 5
-    assert np.isfinite(float(rows[1].split(",")[6]))  # the overshoot of the later steps
+    assert rows[0].startswith("plant,tuning,manoeuvre,mismatch,size,seed,controller")
+    assert len(rows) == 5
+    assert np.isfinite(float(rows[1].split(",")[7]))  # the overshoot of the later steps
     # Re-analysed from its rows without flying: the same summaries.
     again = tmp_path / "again"
     assert main(["study", "learning", "--from-results", str(out), "--out", str(again),
