@@ -137,12 +137,16 @@ def test_the_report_gains_the_map(tmp_path):
                  "--no-progress"]) == 0
     study = json.loads((study_dir / "study.json").read_text())
     claim = Claim("step.overshoot", "step", "LBMPC overshoots less", "62 %", "-9 %", False, "why")
-    blocks = build_blocks(tmp_path, [claim], {}, None, study=study, study_dir=study_dir,
+    fall = Claim("mislearning.fall", "mislearning", "The height drops sharply", "0.1 m", "0.68 m",
+                 False, "bounded mis-learning gives a bounded offset")
+    blocks = build_blocks(tmp_path, [claim, fall], {}, None, study=study, study_dir=study_dir,
                           provenance={"lbmpc_version": "x"})
     kinds = [b.kind for b in blocks]
     assert "img" in kinds and any(b.text.startswith("When does the learning help") for b in blocks)
     (table,) = [b for b in blocks if b.kind == "table" and b.headers[1] == "in the mismatch map"]
     assert table.rows[0][0] == "LBMPC overshoots less" and "map" in table.rows[0][1]
+    assert table.rows[1][1].endswith("why it is not reproduced: bounded mis-learning gives a "
+                                     "bounded offset")  # outside the map: its own mechanism
 
 
 def test_the_mismatch_maps_onto_rotorpy():

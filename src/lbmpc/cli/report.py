@@ -269,6 +269,11 @@ def build_blocks(out: Path, claims: list[Claim], summaries: dict[str, Any],
     return blocks
 
 
+def _map_note(note: str, claim: Claim) -> str:
+    """The map's note; for a claim outside the map, with the measured reason of its own."""
+    return f"{note}; why it is not reproduced: {claim.why}" if note.startswith("outside") else note
+
+
 def _study_blocks(claims: list[Claim], study: Mapping[str, Any],
                   study_dir: Path | None) -> list[ReportBlock]:
     """The map of ``lbmpc study learning``: conclusion, heatmaps, claims against it."""
@@ -288,7 +293,8 @@ def _study_blocks(claims: list[Claim], study: Mapping[str, Any],
     if not_reproduced:
         blocks.append(ReportBlock("h3", "The claims not reproduced, against the map"))
         blocks.append(ReportBlock("table", headers=("claim", "in the mismatch map"),
-                                  rows=tuple((c.claim, notes[c.key]) for c in not_reproduced)))
+                                  rows=tuple((c.claim, _map_note(notes[c.key], c))
+                                             for c in not_reproduced)))
     return blocks
 
 
