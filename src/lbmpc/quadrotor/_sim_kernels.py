@@ -187,16 +187,6 @@ def _axpy(s: State, a: float, k: State) -> State:
 
 
 @_jit
-def _rk4(
-    p: FloatArray, s: State, c1: float, c2: float, u3: float, wx: float, wy: float,
-    wz: float, fx: float, fy: float, fz: float, h: float,
-) -> State:
-    """One classical RK4 step of length ``h`` from ``s`` (inputs held over the step):
-    :func:`_rk4_lag` with the same thrust at every stage (the same arithmetic)."""
-    return _rk4_lag(p, s, c1, c2, u3, u3, u3, wx, wy, wz, fx, fy, fz, h)
-
-
-@_jit
 def _load(a: FloatArray) -> State:
     return (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7], a[8], a[9])
 
@@ -218,22 +208,8 @@ def _integrate(
     the contact height clamps the state to it with zero vertical velocity and ends the
     integration (the run ends there).
     """
-    w_rows = W.shape[0] > 1
-    f_rows = F.shape[0] > 1
-    z_ground = p[P_Z_GROUND]
-    s = _load(a)
-    for i in range(n_sub):
-        iw = i if w_rows else 0
-        jf = i if f_rows else 0
-        s = _rk4(p, s, c1, c2, u3, W[iw, 0], W[iw, 1], W[iw, 2], F[jf, 0], F[jf, 1],
-                 F[jf, 2], h)
-        if ground and s[8] < z_ground:
-            _store(s, a)
-            a[8] = z_ground
-            a[9] = 0.0
-            return i + 1, True
-    _store(s, a)
-    return n_sub, False
+    # The lag's loop with no lag (the same arithmetic: the deviation from u3 is 0).
+    return _integrate_lag(a, c1, c2, u3, u3, 1.0, p, W, F, h, n_sub, ground)
 
 
 @_jit
@@ -241,8 +217,9 @@ def _rk4_lag(
     p: FloatArray, s: State, c1: float, c2: float, ua: float, um: float, ub: float,
     wx: float, wy: float, wz: float, fx: float, fy: float, fz: float, h: float,
 ) -> State:
-    """:func:`_rk4` with the thrust command at the stage times: ``ua`` at the start, ``um``
-    at the midpoint (stages 2, 3), ``ub`` at the end (the rotor lag's exact values)."""
+    """One classical RK4 step of length ``h`` from ``s``, the thrust command at the stage
+    times: ``ua`` at the start, ``um`` at the midpoint (stages 2, 3), ``ub`` at the end
+    (the rotor lag's exact values; all three equal without a lag)."""
     hh = 0.5 * h
     k1 = _rhs(p, s, c1, c2, ua, wx, wy, wz, fx, fy, fz)
     k2 = _rhs(p, _axpy(s, hh, k1), c1, c2, um, wx, wy, wz, fx, fy, fz)
@@ -359,22 +336,8 @@ def integrate_period(
         Whether the vehicle touched down (in sub-step ``n_done``), also when the status
         is NON_FINITE.
     """
-    if not (math.isfinite(c1) and math.isfinite(c2) and math.isfinite(u3)):
-        return SIM_BAD_INPUT, 0, False
-    if (not _rows_ok(W, F, n_sub) or cfg.shape[0] < 4
-            or (y.shape[0] > 0 and (y.shape[0] != 5 or cfg.shape[0] < E_STD + 5))):
-        return SIM_BAD_INPUT, 0, False
-    n_done, touched = _integrate(s, c1, c2, u3, p, W, F, h, n_sub, check)
-    for j in range(y.shape[0]):
-        y[j] = s[2 * j] + cfg[E_STD + j] * y[j]
-    for j in range(10):
-        if not math.isfinite(s[j]):
-            return SIM_NON_FINITE, n_done, touched
-    if touched:
-        return SIM_GROUND_CONTACT, n_done, touched
-    if check and not _inside(s, cfg):
-        return SIM_OUT_OF_BOUNDS, n_done, touched
-    return SIM_OK, n_done, touched
+    # The lag's entry with no lag: one implementation of checks, integration, measurement.
+    return integrate_period_lag(s, c1, c2, u3, u3, 1.0, p, W, F, h, n_sub, cfg, y, check)
 
 
 @_jit
