@@ -441,3 +441,20 @@ def test_an_out_that_is_a_file_and_an_empty_store_are_clear(tmp_path: Path, caps
 def test_a_spec_built_in_python_is_checked_like_a_toml_file(field, value) -> None:
     with pytest.raises(ConfigError, match=field):
         CampaignSpec(**{field: value})
+
+
+def test_a_campaign_prints_no_controller_warnings(tmp_path: Path) -> None:
+    """Regression: the workers printed raw LBMPCFallbackWarning / SetpointProjectionWarning
+    lines (the store counts fallbacks; the CLI silences them only in its own process)."""
+    import warnings
+
+    from lbmpc.mpc.controller import LBMPCWarning
+
+    spec = load_spec(Path(__file__).resolve().parents[1] / "configs" / "campaign-quick.toml")
+    spec = dataclasses.replace(spec, draws=8, duration=8.0)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        run_campaign(spec, tmp_path / "w", settings=IN_PROCESS)
+    assert [w for w in caught if issubclass(w.category, LBMPCWarning)] == []
+    with CampaignStore.open(tmp_path / "w") as s:  # the fallbacks are counted, not lost
+        assert len(s.result_rows()) == 16

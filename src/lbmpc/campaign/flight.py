@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass
 from typing import Any
 
@@ -127,6 +128,9 @@ def _state_metrics(xs: np.ndarray, last_twice: bool) -> tuple[int, float, str, f
 def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -> FlightRecord:
     """Fly ``draw`` with ``controller`` (reset here) and measure it.
 
+    The controller's fallback and projection warnings are silenced: the row counts them
+    (``n_recovery``, ``n_feedback``, ...), and a campaign's workers would print them raw.
+
     Parameters
     ----------
     draw : Draw
@@ -137,6 +141,15 @@ def fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool = False) -
     keep_arrays : bool
         Also return the trajectory arrays (for NPZ files and replays).
     """
+    from lbmpc.mpc.controller import LBMPCWarning
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", LBMPCWarning)
+        return _fly(draw, controller, label, keep_arrays=keep_arrays)
+
+
+def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> FlightRecord:
+    """:func:`fly` with the warnings as they are."""
     perf = time.perf_counter
     wall0 = perf()
     plant = make_plant(draw)

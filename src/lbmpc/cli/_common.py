@@ -32,6 +32,7 @@ __all__ = [
     "add_sweep_options",
     "check_duration",
     "command_name",
+    "command_options",
     "controller_flags",
     "controller_options",
     "experiment_config",
@@ -108,7 +109,8 @@ def add_output_options(parser: argparse.ArgumentParser) -> None:
                         "first; only a folder lbmpc wrote, with its manifest.json)")
 
 
-def _options_of(args: argparse.Namespace) -> dict[str, Any]:
+def command_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The parsed options of a command, for its manifest (the handler function left out)."""
     return {k: v for k, v in vars(args).items() if k != "func" and not callable(v)}
 
 
@@ -130,7 +132,7 @@ def open_output(args: argparse.Namespace, *, path: str | Path | None = None,
     from lbmpc.outputs import OutputFolder
 
     return OutputFolder.create(
-        path if path is not None else args.out, command=None, options=_options_of(args),
+        path if path is not None else args.out, command=None, options=command_options(args),
         config=config if config is not None else _config_record(args),
         overwrite=bool(getattr(args, "overwrite", False)))
 

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from lbmpc.cli._common import positive_int
+from lbmpc.cli._common import command_options, positive_int
 
 __all__ = ["register", "run"]
 
@@ -188,9 +188,6 @@ def _report(args: argparse.Namespace) -> int:
     return 0 if _criteria_hold(summary) and summary.complete else 1
 
 
-def _options(args: argparse.Namespace) -> dict[str, Any]:
-    return {k: v for k, v in vars(args).items() if not callable(v)}
-
 
 def _replay(args: argparse.Namespace) -> int:
     from lbmpc import quadrotor as quad
@@ -212,7 +209,7 @@ def _replay(args: argparse.Namespace) -> int:
                             "signals": quad.signal_names().to_dict()})
     # A replay is deterministic: its own default folder is simply written again.
     with OutputFolder.create(out, overwrite=args.overwrite or args.out is None,
-                             options=_options(args)) as folder:
+                             options=command_options(args)) as folder:
         files = [traj.save_csv(out / "trajectory.csv"), traj.save_npz(out / "trajectory.npz")]
         metrics = {"replayed": rec.row, "stored": stored, "draw": draw.to_dict()}
         files.append(folder.write_json("metrics.json", metrics))

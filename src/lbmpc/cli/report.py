@@ -21,6 +21,7 @@ from lbmpc.cli._common import (
     add_health_options,
     add_output_options,
     add_sweep_options,
+    command_options,
     controller_options,
     figure_formats,
     flight_healths,
@@ -309,7 +310,7 @@ def run(args: argparse.Namespace) -> int:
     if args.study is not None and not (Path(args.study) / "study.json").is_file():
         raise FileNotFoundError(f"--study {args.study}: no study.json there (run `lbmpc study "
                                 "learning --out DIR` first)")
-    folder = (OutputFolder.reopen(args.out, options=_options(args)) if args.from_results
+    folder = (OutputFolder.reopen(args.out, options=command_options(args)) if args.from_results
               else open_output(args))
     with folder:
         try:
@@ -318,9 +319,6 @@ def run(args: argparse.Namespace) -> int:
             folder.finish("incomplete", "seed runs failed; the report was not written")
             return sweep_failed(args, exc, "report_seeds.json, claims.json and the report")
 
-
-def _options(args: argparse.Namespace) -> dict[str, Any]:
-    return {k: v for k, v in vars(args).items() if not callable(v)}
 
 
 def _run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLimits,
