@@ -19,13 +19,8 @@ from lbmpc.simulation.closed_loop import step_manoeuvre
 
 
 def _full_path(build: Any, *args: object, **kw: object) -> LBMPCController:
-    """``build(*args, **kw)`` with the compiled path switched off (the full QP, one solver)."""
-    mp = pytest.MonkeyPatch()
-    mp.setattr(qp_paths, "split_qp", lambda *a, **k: None)
-    try:
-        ctrl = build(*args, **kw)
-    finally:
-        mp.undo()
+    """``build(*args, **kw)`` on the full QP (one solver), ``qp_path="full"``."""
+    ctrl = build(*args, qp_path="full", **kw)
     assert ctrl.qp_groups is None and ctrl.qp_path == "full"
     return ctrl
 
@@ -47,9 +42,10 @@ def _random_case(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.n
     return x, beta, sp
 
 
-def test_quadrotor_is_detected_as_three_axes() -> None:
-    ctrl = make_quadrotor_controller("lbmpc")
-    assert ctrl.decoupled and ctrl.qp_path == "per_group"
+@pytest.mark.parametrize("path", ["auto", "per_group"])
+def test_quadrotor_is_detected_as_three_axes(path: str) -> None:
+    ctrl = make_quadrotor_controller("lbmpc", qp_path=path)
+    assert ctrl.decoupled and ctrl.qp_path == ("riccati" if path == "auto" else path)
     groups = ctrl.qp_groups.groups
     assert [tuple(g[0]) for g in groups] == [tuple(a) for a in quad.AXES]
     assert [tuple(g[1]) for g in groups] == [(i,) for i in quad.AXIS_INPUTS]
@@ -148,7 +144,7 @@ def test_closed_loop_commands_equal_the_full_qp() -> None:
 
 
 def test_failures_of_one_axis_fall_back_as_before() -> None:
-    ctrl = make_quadrotor_controller("lbmpc")
+    ctrl = make_quadrotor_controller("lbmpc", qp_path="per_group")
     x = np.zeros(10)
     x[0], x[8] = -1.0, 1.0
     sp = np.array([0.0, 0.0, 1.0])
@@ -170,7 +166,7 @@ def test_failures_of_one_axis_fall_back_as_before() -> None:
     assert np.isfinite(second.objective)
 
 
-def _two_axis_controller() -> LBMPCController:
+def _two_axis_controller(qp_path: str = "auto") -> LBMPCController:
     """Two double integrators (different weights), an affine oracle per axis, the dual EKF."""
     from scipy.linalg import block_diag
 
@@ -204,7 +200,7 @@ def _two_axis_controller() -> LBMPCController:
     L = block_diag(*[observer_gain(A1, np.array([[1.0, 0.0]]), [0.5, 0.6])] * 2)
     ekf = DualEKF(model, oracle, L, EKFTuning(np.eye(2) * 1e-4, np.zeros((4, 2)),
                                               np.eye(2) * 1e-4, np.eye(2) * 1e-6))
-    return LBMPCController(params, ekf, oracle)
+    return LBMPCController(params, ekf, oracle, qp_path=qp_path)
 
 
 def test_a_general_block_diagonal_system_is_split_exactly() -> None:
@@ -248,7 +244,7 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
     from lbmpc.sets import Box, Polytope
     from lbmpc.simulation.plants import LinearAffinePlant
 
-    def build(horizon: int = 12) -> LBMPCController:
+    def build(horizon: int = 12, qp_path: str = "per_group") -> LBMPCController:
         dt = 0.05
         model = LinearAffineModel(np.array([[1.0, dt], [0.0, 0.98]]),
                                   np.array([[0.5 * dt**2], [dt]]), np.array([[1.0, 0.0]]),
@@ -266,13 +262,14 @@ def test_a_system_that_does_not_separate_takes_the_one_group_path() -> None:
         tuning = EKFTuning(Xi=[[1e-4]], P2_0=np.zeros((2, 2)), P3_0=np.diag([1e-5, 1e-5]),
                            Upsilon=np.diag([1e-7, 1e-6]))
         ekf = DualEKF(model, oracle, observer_gain(model.A, model.C, [0.5, 0.6]), tuning)
-        return LBMPCController(params, ekf, oracle)
+        return LBMPCController(params, ekf, oracle, qp_path=qp_path)
 
     a = build()
     assert a.qp_groups is not None and a.qp_groups.G == 1 and not a.decoupled
     assert a.qp_path == "one_group"
     # A large one-group QP stays with the full QP (faster there, lbmpc.mpc.qp_paths.ONE_GROUP_MAX_VARIABLES).
-    assert build(horizon=qp_paths.ONE_GROUP_MAX_VARIABLES).qp_groups is None
+    with pytest.raises(ValueError, match="per_group"):
+        build(horizon=qp_paths.ONE_GROUP_MAX_VARIABLES)
     b = _full_path(build)
     rng = np.random.default_rng(12)
     for _ in range(20):

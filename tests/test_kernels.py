@@ -176,21 +176,28 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
     code = textwrap.dedent("""
         import copy
         import numpy as np
-        from lbmpc.mpc import _kernels as K
+        from lbmpc.mpc import _kernels as K, _riccati_kernels as RK
         from lbmpc.simulation.closed_loop import step_manoeuvre
         from lbmpc.quadrotor.controllers import make_quadrotor_controller
         from lbmpc.quadrotor.scenarios import hover_state
         from lbmpc.quadrotor.simulator import QuadrotorSimulator
         def counts():
-            return {name: len(getattr(K, name).signatures) for name in K.__all__
-                    if hasattr(getattr(K, name), "signatures")}
+            return {f"{mod.__name__}.{name}": len(getattr(mod, name).signatures)
+                    for mod in (K, RK) for name in mod.__all__
+                    if hasattr(getattr(mod, name), "signatures")}
         ctrl = make_quadrotor_controller("lbmpc")
         make_quadrotor_controller("lbmpc", preset="paper")
         # The constructor has loaded every kernel: the first period compiles nothing.
         # (Kernels only ever called from other kernels have no signature of their own.)
         loaded = counts()
-        # rows_hold is the path of a U that is not a box.
-        unused = {"screen_measurement", "propagate_error_covariance", "rows_hold"}
+        # rows_hold is the path of a U that is not a box; the per-group DAQP path's
+        # kernels (refresh_groups, stage_vectors, stacked_violation) and the Riccati
+        # kernels only called from other kernels are not used by the default (Riccati) path.
+        unused = {f"lbmpc.mpc._kernels.{k}" for k in (
+            "screen_measurement", "propagate_error_covariance", "rows_hold", "refresh_groups",
+            "stage_vectors", "stacked_violation")}
+        unused |= {f"lbmpc.mpc._riccati_kernels.{k}" for k in (
+            "extract_learned", "factor", "sweep")}
         assert all(c == 1 for k, c in loaded.items() if k not in unused), loaded
         assert all(c <= 1 for c in loaded.values()), loaded
         for kind in ("lbmpc", "linear"):

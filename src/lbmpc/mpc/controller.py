@@ -505,6 +505,12 @@ class LBMPCController:
         Run each step with one BLAS thread (restored after the step; see the module
         docstring). Process-wide for OpenBLAS: BLAS work of other Python threads during
         a step is single-threaded too.
+    qp_path : {"auto", "riccati", "per_group", "full"}, default "auto"
+        How the QP is solved (:func:`lbmpc.mpc.qp_paths.make_qp_path`): ``"auto"`` takes
+        the Riccati path (:mod:`lbmpc.mpc.riccati`, O(N) per step) with the default
+        backend, else the compiled per-group DAQP path, else the full QP through
+        ``solver``; the others force one path (a ValueError says why one does not
+        apply). :attr:`qp_path` says which was taken.
 
     Notes
     -----
@@ -568,6 +574,7 @@ class LBMPCController:
         recovery_priority: ArrayLike | None = None,
         strict: bool = False,
         limit_blas_threads: bool = True,
+        qp_path: str = "auto",
     ) -> None:
         if solver not in available_solvers():
             raise ValueError(
@@ -685,7 +692,7 @@ class LBMPCController:
         # The QP path (compiled per-group QPs or the full QP), chosen once.
         self._path: QPPath = make_qp_path(
             self._qp, params, learned, self._ABk_l, solver=solver, qp_form=qp_form,
-            settings=settings, soft_weights=self._soft_weights)
+            settings=settings, soft_weights=self._soft_weights, path=qp_path)
         self._solver: Any = self._path.solver  # also read by benchmarks/bench_step.py
         self._model_dirty = False
         self._prev_mu: FloatArray | None = None
@@ -739,10 +746,11 @@ class LBMPCController:
 
     @property
     def qp_path(self) -> str:
-        """How the QP is solved: ``"per_group"`` (independent per-axis QPs, compiled),
-        ``"one_group"`` (a QP that does not separate, compiled as one group) or
-        ``"full"`` (the full condensed QP through numpy and the backend's adapter):
-        the ``name`` of the controller's :class:`QPPath`."""
+        """How the QP is solved: ``"riccati"`` (the per-group QPs by the Riccati dual
+        active set, :mod:`lbmpc.mpc.riccati`), ``"per_group"`` (independent per-axis QPs
+        through DAQP, compiled), ``"one_group"`` (a QP that does not separate, compiled
+        as one group) or ``"full"`` (the full condensed QP through numpy and the
+        backend's adapter): the ``name`` of the controller's :class:`QPPath`."""
         return self._path.name
 
     @property
@@ -779,8 +787,10 @@ class LBMPCController:
 
     @property
     def decoupled(self) -> bool:
-        """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.mpc.decoupled`)."""
-        return self._path.name == "per_group"
+        """Whether the QP is solved as independent per-axis QPs (:mod:`lbmpc.mpc.decoupled`;
+        on the ``"per_group"`` and on the ``"riccati"`` path with more than one group)."""
+        groups = self._path.groups
+        return groups is not None and groups.G > 1
 
     @property
     def last(self) -> LBMPCStepInfo | None:

@@ -146,6 +146,11 @@ class DecoupledQP:
         subs: list[CondensedLBMPC] = []
         SQ = np.zeros((G, npd, npd))
         SP = np.zeros((G, npd, npd))
+        # Each group's padded nominal model, gain and weights (stacked, read-only below).
+        pads = {"A": np.zeros((G, npd, npd)), "B": np.zeros((G, npd, ma)),
+                "k": np.zeros((G, npd)), "K": np.zeros((G, ma, npd)),
+                "Q": np.zeros((G, npd, npd)), "R": np.zeros((G, ma, ma)),
+                "P": np.zeros((G, npd, npd))}
         for a, (S, I_, _T) in enumerate(groups):
             na = S.size
             Ap = np.zeros((npd, npd))
@@ -160,6 +165,9 @@ class DecoupledQP:
             Qp[:na, :na] = Q[np.ix_(S, S)]
             Pp = np.zeros((npd, npd))
             Pp[:na, :na] = P[np.ix_(S, S)]
+            for key, val in (("A", Ap), ("B", Bp), ("k", kp), ("K", Kp), ("Q", Qp),
+                             ("R", R[np.ix_(I_, I_)]), ("P", Pp)):
+                pads[key][a] = val
             nom = nominal_prediction(Ap, Bp, kp, Kp, N)
             width = N * npd + N * ma + nta
             empty = ConstraintRows(np.zeros((0, width)), np.zeros(0), np.zeros(0), ())
@@ -172,6 +180,12 @@ class DecoupledQP:
             SQ[a] = _SQRT2 * psd_sqrt(Qp, "Q")
             SP[a] = _SQRT2 * psd_sqrt(Pp, "P")
         self._SQ, self._SP = SQ, SP
+        for val in pads.values():
+            val.setflags(write=False)
+        #: Padded per-group data, stacked over the groups (read-only): nominal model
+        #: ``A`` (G, n_p, n_p), ``B`` (G, n_p, m_a), ``k`` (G, n_p), prediction gain ``K``
+        #: (G, m_a, n_p) and weights ``Q``, ``R``, ``P``.
+        self.padded: dict[str, FloatArray] = pads
         s0 = subs[0]
         nv = s0.n_var
         self.n_var_a = nv
@@ -293,12 +307,40 @@ class DecoupledQP:
         return view
 
     @property
+    def group_indices(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Each group's states (G, n_p; −1 for padding), inputs (G, m_a) and θ components
+        (G, nt_a) in the full system, read-only views."""
+        views = []
+        for a in (self._S_idx, self._I_idx, self._T_idx):
+            v = a.view()
+            v.setflags(write=False)
+            views.append(v)
+        return views[0], views[1], views[2]
+
+    @property
     def hessian_versions(self) -> np.ndarray:
         """How many times each group's Hessian was recomputed (G,), a read-only view:
         a solver that saw version v of group g need not take its Hessian again."""
         view = self._hessian_versions.view()
         view.setflags(write=False)
         return view
+
+    def full_qp(self, v: FloatArray, blower: FloatArray, bupper: FloatArray) -> QPData:
+        """The full QP of the per-group Hessians (as last refreshed) and the per-group
+        cost vectors and bounds ``v`` (G, nv), ``blower``, ``bupper`` (G, r_max) of
+        :meth:`stage`, assembled in the full layout (fresh arrays)."""
+        n_var = self.qp.n_var
+        W = np.zeros((n_var, n_var))
+        for a in range(self.G):
+            W[np.ix_(self._mu_idx[a], self._mu_idx[a])] = self._H[a]
+        v_full = np.zeros(n_var)
+        v_full[self._mu_idx] = v
+        lo = np.empty(self.qp.U.shape[0])
+        hi = np.empty(self.qp.U.shape[0])
+        for a, r_ in enumerate(self.rows):
+            lo[r_] = blower[a, : r_.size]
+            hi[r_] = bupper[a, : r_.size]
+        return QPData(W, v_full, np.array(self.qp.U), lo, hi)
 
     # ------------------------------------------------------------------ per step
     def stage(
@@ -493,21 +535,7 @@ class DecoupledDAQP:
     def qp_data(self) -> QPData:
         """The full QP the groups make now, assembled (copies; for inspection, e.g. the
         benchmark's cvxpy reference), as :meth:`lbmpc.solvers.QPSolver.qp_data`."""
-        dq = self.dq
-        W = np.zeros((dq.qp.n_var, dq.qp.n_var))
-        for a in range(dq.G):
-            W[np.ix_(dq._mu_idx[a], dq._mu_idx[a])] = dq.hessians[a]
-        v = np.zeros(dq.qp.n_var)
-        v[dq._mu_idx] = self.v
-        return QPData(W, v, np.array(dq.qp.U), self._full_bounds(self.blower),
-                      self._full_bounds(self.bupper))
-
-    def _full_bounds(self, per_group: FloatArray) -> FloatArray:
-        dq = self.dq
-        out = np.empty(dq.qp.U.shape[0])
-        for a, r_ in enumerate(dq.rows):
-            out[r_] = per_group[a, : r_.size]
-        return out
+        return self.dq.full_qp(self.v, self.blower, self.bupper)
 
     # The names benchmarks/bench_step.py reads (ctrl._solver._W, ...); use qp_data().
     @property

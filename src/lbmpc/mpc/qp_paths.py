@@ -28,13 +28,20 @@ from lbmpc.solvers import QPResult, QPSolver, make_lsq_solver, make_solver, solv
 
 __all__ = [
     "ONE_GROUP_MAX_VARIABLES",
+    "QP_PATHS",
+    "RICCATI_MAX_GROWTH",
     "CompiledQPPath",
     "FullLSQPath",
     "FullQPPath",
     "QPPath",
+    "RiccatiQPPath",
     "make_qp_path",
+    "prediction_growth",
     "split_qp",
 ]
+
+#: The values of ``qp_path`` (:func:`make_qp_path`).
+QP_PATHS = ("auto", "riccati", "per_group", "full")
 
 #: Largest QP (number of variables N m + n_θ) that takes the compiled path as one group
 #: when it does not separate (above it the full QP through numpy is faster, measured).
@@ -65,7 +72,9 @@ class QPPath(Protocol):
     ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
     ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
     >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> LBMPCController(params, obs).qp_path  # 11 variables, one group: compiled
+    >>> LBMPCController(params, obs).qp_path  # one group, O(N) per step
+    'riccati'
+    >>> LBMPCController(params, obs, qp_path="per_group").qp_path  # the same group, DAQP
     'one_group'
     >>> LBMPCController(params, obs, solver="quadprog").qp_path
     'full'
@@ -147,7 +156,7 @@ class CompiledQPPath:
     ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
     ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
     >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
-    >>> ctrl = LBMPCController(params, obs)  # one group (the quadrotor: three, "per_group")
+    >>> ctrl = LBMPCController(params, obs, qp_path="per_group")  # one group (quadrotor: 3)
     >>> ctrl.qp_path, ctrl.qp_groups.G, type(ctrl.qp_solver).__name__
     ('one_group', 1, 'DecoupledDAQP')
     """
@@ -213,6 +222,119 @@ class CompiledQPPath:
         names = ", ".join(str(a) for a in bad)
         return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
                                     f"(largest violation {solver.last_slack:.3g})")
+
+    def reset_warm_start(self) -> None:
+        """Clear every group's working set."""
+        self.solver.reset_warm_start()
+
+
+class RiccatiQPPath:
+    """The per-group QPs solved in O(N) by :class:`~lbmpc.mpc.riccati.RiccatiQP` (the
+    Riccati dual active set; :class:`QPPath` ``"riccati"``).
+
+    The per-group condensed QPs (:class:`~lbmpc.mpc.decoupled.DecoupledQP`) are not
+    refreshed per step: their Hessians are brought to the learned model only when a
+    recovery QP needs them (rare) or :meth:`condensed` is asked for.
+
+    Parameters
+    ----------
+    qp : CondensedLBMPC
+        The full QP (brought up to date only on :meth:`condensed`).
+    groups : DecoupledQP
+        Its per-group QPs (their data and row split; refreshed on demand).
+    solver : RiccatiQP
+        The solver of the groups.
+    soft_weights : ndarray
+        Recovery weight of each row of ``qp.U`` (0: hard).
+    ABk : ndarray
+        The learned model ``[A+F | B+H | k+z]`` the solver was built with.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=60)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)  # the default path: "auto" picks it
+    >>> ctrl.qp_path, type(ctrl.qp_solver).__name__
+    ('riccati', 'RiccatiQP')
+    """
+
+    name = "riccati"
+
+    def __init__(self, qp: CondensedLBMPC, groups: Any, solver: Any,
+                 soft_weights: FloatArray, ABk: FloatArray) -> None:
+        self.solver = solver
+        self.groups = groups
+        self._qp = qp
+        self._ABk = np.array(ABk, dtype=np.float64)
+        self._qp_stale = True  # the full QP lags behind _ABk
+        self._weights = [soft_weights[r] for r in groups.rows]
+
+    def set_learned(self, ABk: FloatArray) -> None:
+        """The learned model to the solver (factored at the next solve)."""
+        self._ABk[...] = ABk
+        self.solver.set_learned(ABk)
+        self._qp_stale = True
+
+    def condensed(self) -> CondensedLBMPC:
+        """The full QP at the learned model of the last :meth:`set_learned`."""
+        if self._qp_stale:
+            qp, ABk = self._qp, self._ABk
+            n, m = qp.n, qp.m
+            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+            self._qp_stale = False
+        return self._qp
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
+               tol: float) -> bool:
+        """This step's data to the solver; whether the fixed rows hold (to ``tol``)."""
+        self.solver.update(x_hat, x_s, u_s, theta_sp, delta)
+        return bool(self.solver.fixed_violation() <= tol)
+
+    def solve(self) -> QPResult:
+        """Every group in one compiled call, the result laid out as the full QP's."""
+        result: QPResult = self.solver.solve()
+        return result
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the group rows by the solver's last solution (``mu``)."""
+        return float(self.solver.violation())
+
+    def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
+                x_s: FloatArray, u_s: FloatArray,
+                theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
+        """The groups whose QP failed, solved soft on their condensed QPs (brought to the
+        learned model here); the others keep their solution."""
+        solver = self.solver
+        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+        if not bad:
+            if fixed_ok:
+                return None, ""
+            return solver.assembled(), ("recovery: x̂ outside X; the QP of the other rows is "
+                                        "feasible")
+        groups = self.groups
+        v, bl, bu = solver.group_qps()
+        worst = 0.0
+        for a in bad:
+            ra = groups.rows[a].size
+            res = solve_soft_qp(groups.hessians[a], v[a], groups.U_b[a, :ra], bl[a, :ra],
+                                bu[a, :ra], self._weights[a], solver="daqp")
+            if not res.success or res.x is None or not np.isfinite(res.x).all():
+                return None, "recovery QP failed"
+            solver.write_group(a, res.x)
+            worst = max(worst, res.max_violation)
+        names = ", ".join(str(a) for a in bad)
+        return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
+                                    f"(largest violation {worst:.3g})")
 
     def reset_warm_start(self) -> None:
         """Clear every group's working set."""
@@ -348,12 +470,19 @@ class FullLSQPath(FullQPPath):
 
 def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
                  ABk: FloatArray, *, solver: str, qp_form: str, settings: dict[str, Any],
-                 soft_weights: FloatArray) -> QPPath:
+                 soft_weights: FloatArray, path: str = "auto") -> QPPath:
     """The :class:`QPPath` of a controller, its QP brought to the learned model ``ABk``.
 
-    The compiled per-group path (:func:`split_qp`) with DAQP in the QP form (no
-    ``eps_prox``) when the QP splits (or is small) and every group's DAQP model takes;
-    otherwise the full QP through backend ``solver`` in ``qp_form``.
+    ``path``:
+
+    * ``"auto"`` (default): the Riccati path (:class:`RiccatiQPPath`) when the backend is
+      the default one (``solver="daqp"``, ``qp_form="qp"``, no settings), every row
+      of (15) acts on one stage and the nominal model's growth over the horizon is at
+      most :data:`RICCATI_MAX_GROWTH` (:func:`prediction_growth`); else the compiled per-group DAQP path
+      (:class:`CompiledQPPath`, :func:`split_qp`) when the QP splits (or is small) and
+      DAQP takes every group; else the full QP through backend ``solver`` in ``qp_form``.
+    * ``"riccati"``, ``"per_group"`` (or ``"one_group"``'s compiled DAQP path) and
+      ``"full"``: that path, or a ValueError saying why it does not apply.
 
     Examples
     --------
@@ -376,7 +505,20 @@ def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | N
     ('FullLSQPath', 'full')
     """
     n, m = qp.n, qp.m
-    if solver == "daqp" and qp_form == "qp" and not settings.get("eps_prox"):
+    if path not in QP_PATHS:
+        raise ValueError(f"qp_path must be one of {', '.join(map(repr, QP_PATHS))}, got {path!r}")
+    default_backend = solver == "daqp" and qp_form == "qp" and not settings
+    if path == "riccati" or (path == "auto" and default_backend):
+        riccati = _riccati_path(qp, params, oracle, ABk, soft_weights,
+                                max_growth=RICCATI_MAX_GROWTH if path == "auto" else None)
+        if riccati is not None:
+            return riccati
+        if path == "riccati":
+            raise ValueError("qp_path='riccati' needs a QP whose rows each act on one stage "
+                             "(x̄_i, ǔ_j, θ) and whose nominal maps are block Toeplitz; this "
+                             "one is not: use qp_path='auto'")
+    if path in ("auto", "per_group") and solver == "daqp" and qp_form == "qp" \
+            and not settings.get("eps_prox"):
         groups = split_qp(qp, params, oracle)
         if groups is not None:
             from lbmpc.mpc.decoupled import DecoupledDAQP
@@ -387,6 +529,9 @@ def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | N
                                       soft_weights, ABk)
             except ValueError:  # a group DAQP does not take: solve the full QP
                 pass
+    if path == "per_group":
+        raise ValueError("qp_path='per_group' needs solver='daqp', qp_form='qp' and a QP that "
+                         "separates into groups (or is small); use qp_path='auto'")
     qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
     bL, bU = qp.bounds(np.zeros(n))
     if qp_form == "lsq":
@@ -397,7 +542,47 @@ def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | N
                                       b_L=bL, b_U=bU, **settings), soft_weights)
 
 
-def split_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None) -> Any:
+#: Largest growth ``max_j ‖A^j‖₂`` (j ≤ N) of the nominal model for which ``"auto"`` takes
+#: the Riccati path. It works in the plan's inputs ǔ, where a row's sensitivity to ǔ grows
+#: like ‖A^j‖; the condensed QP in c = ǔ − K x̄ uses the prestabilised A + BK instead. On
+#: a strongly unstable model (e.g. ρ(A) = 1.5 over N = 24: growth 2·10⁴) the Riccati
+#: solver's points lose digits that DAQP on the condensed QP keeps (measured with the
+#: random systems of tests/test_riccati.py).
+RICCATI_MAX_GROWTH = 1e3
+
+
+def prediction_growth(A: FloatArray, horizon: int) -> float:
+    """``max_{1 ≤ j ≤ N} ‖A^j‖₂`` of the nominal model (spectral norms)."""
+    M = np.eye(A.shape[0])
+    worst = 1.0
+    for _ in range(int(horizon)):
+        M = A @ M
+        worst = max(worst, float(np.linalg.norm(M, 2)))
+        if not np.isfinite(worst):
+            return float("inf")
+    return worst
+
+
+def _riccati_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
+                  ABk: FloatArray, soft_weights: FloatArray, *,
+                  max_growth: float | None) -> RiccatiQPPath | None:
+    """The Riccati path of ``qp``, or None if it does not apply (rows on several stages,
+    maps not block Toeplitz, no rows, or a prediction growth above ``max_growth``)."""
+    from lbmpc.mpc.riccati import RiccatiQP, riccati_rows
+
+    if max_growth is not None and prediction_growth(params.model.A, qp.N) > max_growth:
+        return None
+    groups = split_qp(qp, params, oracle, one_group_max=None)
+    if groups is None:
+        return None
+    rows = riccati_rows(qp, groups)
+    if rows is None:
+        return None
+    return RiccatiQPPath(qp, groups, RiccatiQP(qp, groups, rows, ABk), soft_weights, ABk)
+
+
+def split_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
+             one_group_max: int | None = ONE_GROUP_MAX_VARIABLES) -> Any:
     """A :class:`lbmpc.mpc.decoupled.DecoupledQP` of ``qp``: its independent groups, or one group
     if it does not separate and has at most :data:`ONE_GROUP_MAX_VARIABLES` variables;
     None if the compiled path does not apply (maps not block Toeplitz, no QP rows, a
@@ -438,7 +623,7 @@ def split_qp(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None)
         # → 48: 405 vs 500; but (6,2,40) → 82: 929 vs 791; (20,5,15) → 80: 1473 vs
         # 1308; (10,3,30) → 93: 1386 vs 1072 (DAQP factoring a large Hessian itself).
         n, m, nt = md.n_states, md.n_inputs, params.steady.n_theta
-        if qp.n_var > ONE_GROUP_MAX_VARIABLES:
+        if one_group_max is not None and qp.n_var > one_group_max:
             return None
         groups = [(np.arange(n), np.arange(m), np.arange(nt))]
     try:

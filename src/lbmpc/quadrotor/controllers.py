@@ -28,6 +28,7 @@ from lbmpc.mpc.problem import (
     lbmpc_parameters,
     terminal_set_name,
 )
+from lbmpc.mpc.qp_paths import QP_PATHS
 from lbmpc.mpc.target import TARGETS
 from lbmpc.quadrotor.learning import DISTURBANCE_MODELS, measurement_screen, observer_gain_quadrotor
 from lbmpc.quadrotor.vehicle import (
@@ -221,6 +222,9 @@ class ControllerOptions:
         ``lbmpc sets``): then :class:`TerminalSetError` is raised after one LP, before
         the recursion, naming the largest ``disturbance_scale`` that works.
     tightening : {"first_step", "tube"}
+    qp_path : {"auto", "riccati", "per_group", "full"}
+        How the QP is solved (:class:`lbmpc.mpc.controller.LBMPCController`'s
+        ``qp_path``); ``"auto"`` (default) takes the Riccati path with the default solver.
     upsilon_scale : float
         Multiplies Υ of the dual EKF (mis-learning experiment: ≫ 1).
     learning : bool, optional
@@ -295,6 +299,10 @@ class ControllerOptions:
         "invariant set Ω, which is empty at the full D: it needs --disturbance-scale 0.28 or "
         "less. TOML: terminal_set = \"outer\" (the earlier \"omega\" and \"Omega\" are read as "
         "outer and exact)", choices=TERMINAL_SETS))
+    qp_path: str = field(default="auto", metadata=_spec(
+        "how the QP is solved: auto (the Riccati path, O(N) per step, with the default "
+        "solver), riccati, per_group (DAQP on each axis's condensed QP) or full (the whole "
+        "condensed QP through --solver)", choices=QP_PATHS))
     tightening: str = field(default="first_step", metadata=_spec(
         "constraint tightening: the paper's first step (eq. 15) or the tubes of the original "
         "LBMPC", choices=TIGHTENINGS))
@@ -539,7 +547,7 @@ def make_quadrotor_controller(
         params, estimator, oracle, solver=opts.solver, qp_form=opts.qp_form, target=opts.target,
         solver_settings=opts.solver_settings,
         input_limits=quad.TiltLimit() if chosen["tilt_limit"] else None,
-        recovery=chosen["recovery"], recovery_priority=priority,
+        recovery=chosen["recovery"], recovery_priority=priority, qp_path=opts.qp_path,
     )
 
 

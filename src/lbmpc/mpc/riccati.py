@@ -1,0 +1,320 @@
+"""The Riccati path: the condensed QP (12)–(15) solved in O(N) per step.
+
+Today's compiled path hands DAQP each group's condensed Hessian: DAQP factors it and
+forms ``U R⁻¹`` for every row, which grows as N³ (at N = 120 the refresh is 5.7 of the
+6.1 ms of a step). :class:`RiccatiQP` solves the same QP without ever forming the
+Hessian:
+
+* **Variables.** The plan's inputs ``ǔ_j`` and θ instead of μ = (c, θ): ``c_j = ǔ_j −
+  K x̄_j`` is a bijection of the variables, so the minimiser is the same point, and the
+  learned cost (12) then depends on ``ǔ`` through the learned prediction (14) alone.
+* **Hessian solves.** The learned cost's Hessian in ǔ is factored by the backward
+  Riccati recursion once per change of the learned model, O(N n³); a solve with it is
+  one backward and one forward sweep, O(N n²) (:mod:`lbmpc.mpc._riccati_kernels`).
+* **Rows.** Every row of (15) is on one stage of the nominal prediction (x̄_i, ǔ_j, θ);
+  all rows are evaluated by one nominal rollout, and each row's gradient in ǔ (its
+  adjoint recursion) is computed once, when the controller is built.
+* **Active set.** The dual method of Goldfarb and Idnani (1983), range-space form:
+  the working set's ``N_A'W⁻¹N_A`` is kept with its Cholesky factor; an entering row
+  costs one Riccati solve. Like DAQP it is hot-started from the previous step's working
+  set, and it ends at a KKT point of the QP (tested against DAQP on the same QPs and
+  against cvxpy).
+
+Everything per step is one compiled call over all groups (:meth:`RiccatiQP.solve`).
+The result (μ, the row multipliers with DAQP's sign, the objective ``½μ'Wμ + v'μ``)
+is laid out as the full condensed QP's, so :class:`lbmpc.mpc.qp_paths.RiccatiQPPath`
+is a drop-in :class:`~lbmpc.mpc.qp_paths.QPPath`.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from lbmpc._validation import FloatArray
+from lbmpc.mpc import _riccati_kernels as _rk
+from lbmpc.mpc.condensing import CondensedLBMPC
+from lbmpc.solvers import QPData, QPResult, QPStatus
+
+__all__ = ["RiccatiQP", "riccati_rows"]
+
+#: Status codes of the kernel → :class:`lbmpc.solvers.QPStatus`.
+_STATUS = {
+    _rk.RICCATI_OPTIMAL: QPStatus.OPTIMAL,
+    _rk.RICCATI_INFEASIBLE: QPStatus.INFEASIBLE,
+    _rk.RICCATI_MAX_ITER: QPStatus.MAX_ITER,
+    _rk.RICCATI_NUMERICAL: QPStatus.NUMERICAL_ERROR,
+}
+
+
+def riccati_rows(qp: CondensedLBMPC, dq: Any) -> dict[str, np.ndarray] | None:
+    """Each group's QP rows as stage rows ``a_x'x̄_i + a_u'ǔ_j + a_θ'θ`` (padded arrays), or
+    None if a row touches more than one state stage or more than one input stage.
+
+    Keys: ``n_rows`` (G,), ``rx_stage`` (G, r_max; 0: no state term, else i = 1..N),
+    ``rx`` (G, r_max, n_p), ``ru_stage`` (−1: no input term), ``ru`` (G, r_max, m_a),
+    ``rt`` (G, r_max, nt_a), ``lo``, ``hi`` (bounds on the row as written, before the
+    shift), ``S_lo``, ``S_hi`` (G, r_max, q), ``row_global`` (G, r_max: the row's index
+    among the QP rows ``qp.U``).
+    """
+    N, n, m, _nt = qp.N, qp.n, qp.m, qp.n_theta
+    S_idx, I_idx, T_idx = dq.group_indices
+    G, npd = S_idx.shape
+    ma, nta = I_idx.shape[1], T_idx.shape[1]
+    rows = dq.rows
+    r_max = max(max(r_.size for r_ in rows), 1)
+    cons = qp.constraints
+    assert cons.S_lo is not None and cons.S_hi is not None
+    q = cons.S_lo.shape[1]
+    out = {
+        "n_rows": np.array([r_.size for r_ in rows], dtype=np.int64),
+        "rx_stage": np.zeros((G, r_max), dtype=np.int64),
+        "rx": np.zeros((G, r_max, npd)),
+        "ru_stage": np.full((G, r_max), -1, dtype=np.int64),
+        "ru": np.zeros((G, r_max, ma)),
+        "rt": np.zeros((G, r_max, nta)),
+        "lo": np.zeros((G, r_max)),
+        "hi": np.zeros((G, r_max)),
+        "S_lo": np.zeros((G, r_max, q)),
+        "S_hi": np.zeros((G, r_max, q)),
+        "row_global": np.zeros((G, r_max), dtype=np.int64),
+    }
+    qp_rows = qp.qp_rows
+    for a, r_ in enumerate(rows):
+        S = S_idx[a][S_idx[a] >= 0]
+        for k, r in enumerate(r_):
+            g = cons.G[qp_rows[r]]
+            gx = g[: N * n].reshape(N, n)
+            gu = g[N * n : N * n + N * m].reshape(N, m)
+            gt = g[N * n + N * m :]
+            xs = np.flatnonzero(np.any(gx != 0, axis=1))
+            us = np.flatnonzero(np.any(gu != 0, axis=1))
+            if xs.size > 1 or us.size > 1:
+                return None
+            # Only the group's own variables (the groups were found from these rows).
+            if xs.size:
+                rest = np.delete(gx[xs[0]], S)
+                if np.any(rest != 0):
+                    return None
+                out["rx_stage"][a, k] = xs[0] + 1
+                out["rx"][a, k, : S.size] = gx[xs[0], S]
+            if us.size:
+                if np.any(np.delete(gu[us[0]], I_idx[a]) != 0):
+                    return None
+                out["ru_stage"][a, k] = us[0]
+                out["ru"][a, k] = gu[us[0], I_idx[a]]
+            if np.any(np.delete(gt, T_idx[a]) != 0):
+                return None
+            out["rt"][a, k] = gt[T_idx[a]]
+            out["lo"][a, k] = cons.lo[qp_rows[r]]
+            out["hi"][a, k] = cons.hi[qp_rows[r]]
+            out["S_lo"][a, k] = cons.S_lo[qp_rows[r]]
+            out["S_hi"][a, k] = cons.S_hi[qp_rows[r]]
+            out["row_global"][a, k] = r
+    return out
+
+
+class RiccatiQP:
+    """The per-group QPs of a :class:`~lbmpc.mpc.decoupled.DecoupledQP`, solved by the
+    Riccati dual active-set kernel (module notes).
+
+    Parameters
+    ----------
+    qp : CondensedLBMPC
+        The full condensed QP (its rows and weights).
+    dq : DecoupledQP
+        Its groups (padded nominal data, group indices, row split).
+    rows : dict
+        :func:`riccati_rows` of ``qp`` and ``dq``.
+    ABk : ndarray, shape (n, n + m + 1)
+        The learned model ``[A+F | B+H | k+z]`` to start from.
+    primal_tol : float, default 1e-9
+        A row is violated when it is off by more than ``primal_tol · (1 + |value|)``.
+    max_iter : int, optional
+        Iterations per group and solve (default ``4 (rows + variables)``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from lbmpc.mpc.problem import lbmpc_parameters
+    >>> from lbmpc.mpc.controller import LBMPCController
+    >>> from lbmpc.model import LinearAffineModel, steady_state_parametrization
+    >>> from lbmpc.learning.observer import LuenbergerObserver, observer_gain
+    >>> model = LinearAffineModel([[1.0, 0.05], [0.0, 1.0]], [[0.00125], [0.05]],
+    ...                           [[1.0, 0.0]], dt=0.05)
+    >>> params = lbmpc_parameters(
+    ...     model, steady_state_parametrization(model, [0]), Q=np.eye(2), R=np.eye(1),
+    ...     X=([-2, -1], [2, 1]), U=([-1], [1]), D=([-1e-3, -1e-2], [1e-3, 1e-2]), horizon=10)
+    >>> obs = LuenbergerObserver(model, observer_gain(model.A, model.C, [0.5, 0.6]))
+    >>> ctrl = LBMPCController(params, obs)
+    >>> ctrl.qp_path, ctrl.qp_solver.name
+    ('riccati', 'riccati')
+    >>> ctrl.reset([1.5]); u = ctrl.step([1.5], [0.0])
+    >>> ctrl.last.qp_status, bool(abs(u[0]) <= 1.0), ctrl.qp_solver.iterations.tolist()
+    ('optimal', True, [7])
+    """
+
+    name = "riccati"
+
+    def __init__(self, qp: CondensedLBMPC, dq: Any, rows: dict[str, np.ndarray],
+                 ABk: FloatArray, *, primal_tol: float = 1e-9,
+                 max_iter: int | None = None) -> None:
+        self.qp, self.dq = qp, dq
+        N = qp.N
+        pads = dq.padded
+        G, npd = pads["A"].shape[0], pads["A"].shape[1]
+        ma, nta = pads["B"].shape[2], dq.group_indices[2].shape[1]
+        r_max = rows["rx"].shape[1]
+        nvm = N * ma + nta
+        self.n_groups = G
+        f64 = np.float64
+
+        def c(a: Any) -> np.ndarray:
+            return np.ascontiguousarray(a, dtype=f64)
+
+        S_idx, I_idx, T_idx = (np.ascontiguousarray(a, dtype=np.int64)
+                               for a in dq.group_indices)
+        n_real = np.ascontiguousarray((S_idx >= 0).sum(axis=1), dtype=np.int64)
+        A0, B0, rx, ru = c(pads["A"]), c(pads["B"]), c(rows["rx"]), c(rows["ru"])
+        self._const = (
+            A0, B0, c(pads["k"]), c(pads["K"]), c(pads["Q"]), c(pads["P"]), c(pads["R"]),
+            float(qp.theta_weight), S_idx, I_idx, T_idx, n_real, rows["n_rows"],
+            rows["rx_stage"], rx, rows["ru_stage"], ru, c(rows["rt"]), c(rows["lo"]),
+            c(rows["hi"]), c(rows["S_lo"]), c(rows["S_hi"]),
+        )
+        gu = np.zeros((G, r_max, N, ma))
+        _rk.row_gradients(A0, B0, rows["n_rows"], rows["rx_stage"], rx, rows["ru_stage"], ru, gu)
+        mu_idx = np.ascontiguousarray(dq.mu_index, dtype=np.int64)
+        self._grad = (gu, mu_idx, np.ascontiguousarray(rows["row_global"]))
+        # Learned model and factor.
+        self._ABk = np.array(ABk, dtype=f64, order="C")
+        self._model_changed = True
+        self._learned = (np.zeros((G, npd, npd)), np.zeros((G, npd, ma)), np.zeros((G, npd)),
+                         np.full((G, npd, npd + ma + 1), np.nan), np.zeros((G, N + 1, npd, npd)),
+                         np.zeros((G, N, ma, ma)), np.zeros((G, N, ma, npd)),
+                         np.zeros((G, N, ma, npd)), np.zeros((G, N + 1, npd)))
+        # Working sets (hot start) and workspace.
+        self._n_act = np.zeros(G, dtype=np.int64)
+        self._act_row = np.zeros((G, nvm + 1), dtype=np.int64)
+        self._act_side = np.zeros((G, nvm + 1))
+        self._lam = np.zeros((G, nvm + 1))
+        cap = nvm + 1
+        self._work = (np.zeros((G, cap, N, ma)), np.zeros((G, cap, nta)),
+                      np.zeros((G, cap, cap)), np.zeros((G, cap, cap)), np.zeros((3, G, r_max)),
+                      np.zeros((G, r_max)), np.zeros((G, N, ma)), np.zeros((G, nta)),
+                      np.zeros((G, N, ma)), np.zeros((G, N + 1, npd)),
+                      np.zeros((G, N + 1, npd)),
+                      np.zeros(_rk.scratch_length(N, npd, ma, nta, cap)))
+        # The rows no input moves (checked at update(), before the solve).
+        self._fixed = tuple(np.ascontiguousarray(a, dtype=f64)
+                            for a in qp.row_data(fixed=True))
+        self.primal_tol = float(primal_tol)
+        self.max_iter = int(max_iter if max_iter is not None
+                            else 4 * (int(rows["n_rows"].max(initial=0)) + nvm))
+        n_rows_full = qp.U.shape[0]
+        self._mu = np.zeros(qp.n_var)
+        self._y = np.zeros(n_rows_full)
+        self.status = np.zeros(G, dtype=np.int64)
+        self.iterations = np.zeros(G, dtype=np.int64)
+        self.objectives = np.zeros(G)
+        self.violations = np.zeros(G)
+        self._zero_delta = np.zeros(rows["S_lo"].shape[2])
+        self._step: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+        # The per-group condensed QPs (group_qps) lag behind _ABk until asked for.
+        self._groups_stale = True
+        self._group_buffers = (np.zeros((G, dq.n_var_a)), np.zeros((G, dq.r_max)),
+                               np.zeros((G, dq.r_max)))
+
+    # ------------------------------------------------------------------ updates
+    def set_learned(self, ABk: FloatArray) -> None:
+        """The learned model ``[A+F | B+H | k+z]``; factored at the next :meth:`solve`
+        (only the groups whose block moved)."""
+        self._ABk[...] = ABk
+        self._model_changed = True
+        self._groups_stale = True
+
+    def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+               theta_sp: FloatArray, delta: FloatArray | None) -> None:
+        """This step's state estimate, target, set point and bound shift (read at
+        :meth:`solve`; the arrays are not copied)."""
+        self._step = (x_hat, x_s, u_s, theta_sp, self._zero_delta if delta is None else delta)
+
+    def fixed_violation(self) -> float:
+        """Largest violation of the rows no input can move at this step's x̂ and Δ
+        (:meth:`update`; inf if x̂ is not finite)."""
+        if self._step is None:
+            raise RuntimeError("update() must be called before fixed_violation()")
+        E, lo, hi, S_lo, S_hi = self._fixed
+        return float(_rk.fixed_violation(E, lo, hi, S_lo, S_hi, self._step[0], self._step[4]))
+
+    def reset_warm_start(self) -> None:
+        """Forget every group's working set."""
+        self._n_act[:] = 0
+
+    # ------------------------------------------------------------------ solve
+    def solve(self) -> QPResult:
+        """Solve every group (one compiled call); the result laid out as the full QP's."""
+        if self._step is None:
+            raise RuntimeError("update() must be called before solve()")
+        x_hat, x_s, u_s, theta_sp, delta = self._step
+        t0 = time.perf_counter()
+        gu, mu_idx, row_global = self._grad
+        mu, y = self._mu, self._y
+        n_failed, first_bad, iters, objective = _rk.solve_groups(
+            *self._const, gu, mu_idx, row_global, self._ABk, self._model_changed,
+            *self._learned, x_hat, x_s, u_s, theta_sp, delta, self.primal_tol, self.max_iter,
+            self._n_act, self._act_row, self._act_side, self._lam, *self._work,
+            mu, y, self.status, self.iterations, self.objectives, self.violations)
+        self._model_changed = False
+        elapsed = time.perf_counter() - t0
+        if n_failed == 0:
+            x = mu.copy()
+            yy = y.copy()
+            x.setflags(write=False)
+            yy.setflags(write=False)
+            return QPResult(QPStatus.OPTIMAL, x, objective, iters, elapsed, self.name,
+                            dual_rows=yy, dual_bounds=None)
+        return QPResult(_STATUS[first_bad], None, float("nan"), iters, elapsed, self.name)
+
+    @property
+    def group_ok(self) -> np.ndarray:
+        """Whether each group's last solve succeeded (G,)."""
+        ok: np.ndarray = self.status == _rk.RICCATI_OPTIMAL
+        return ok
+
+    def assembled(self) -> FloatArray:
+        """μ of the full QP from the groups' last solutions (a fresh array; the entries of
+        failed groups are those of their last success)."""
+        return self._mu.copy()
+
+    def write_group(self, a: int, mu_g: FloatArray) -> None:
+        """Put group ``a``'s μ (layout of the group, e.g. a recovery QP's) into :meth:`assembled`."""
+        self._mu[self._grad[1][a]] = mu_g
+
+    def violation(self) -> float:
+        """Largest violation of the rows by the last solution (all groups)."""
+        return float(self.violations.max(initial=0.0))
+
+    def group_qps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """This step's per-group condensed QPs in μ = (c, θ), for what needs them formed
+        (a recovery QP, :meth:`qp_data`): the per-group Hessians of :attr:`dq` are brought
+        to the learned model (O(N³), not on the per-step path), and the per-group cost
+        vectors and bounds ``(v, blower, bupper)`` of this step are returned (arrays this
+        object owns, overwritten by the next call)."""
+        if self._step is None:
+            raise RuntimeError("update() must be called before group_qps()")
+        dq = self.dq
+        if self._groups_stale:
+            dq.set_learned_block(self._ABk)
+            self._groups_stale = False
+        v, bl, bu = self._group_buffers
+        x_hat, x_s, u_s, theta_sp, delta = self._step
+        dq.stage(x_hat, x_s, u_s, theta_sp, v, bl, bu, 1e-9, delta)
+        return v, bl, bu
+
+    def qp_data(self) -> QPData:
+        """The full condensed QP of this step, assembled (fresh arrays; for inspection,
+        e.g. the benchmark's cvxpy reference), as :meth:`lbmpc.solvers.QPSolver.qp_data`."""
+        return self.dq.full_qp(*self.group_qps())
