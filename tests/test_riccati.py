@@ -222,8 +222,8 @@ def test_a_group_that_fails_is_recovered_alone() -> None:
     ref = make_quadrotor_controller("lbmpc", qp_path="per_group")
     x = hover_state(0.0, 0.0, 1.0)
     x[1] = 3.0  # only the x1 axis is infeasible
-    ia, ib = ctrl.solve_at(x, [*np.zeros(3), 0, 0, 1], np.zeros(12)), ref.solve_at(
-        x, np.array([0.0, 0.0, 1.0]), np.zeros(12))
+    sp = np.array([0.0, 0.0, 1.0])
+    ia, ib = ctrl.solve_at(x, sp, np.zeros(12)), ref.solve_at(x, sp, np.zeros(12))
     assert ia.status is ib.status is StepStatus.FALLBACK_RECOVERY
     assert "group(s) 0" in ia.message
     assert ctrl.qp_solver.group_ok.tolist() == [False, True, True]
