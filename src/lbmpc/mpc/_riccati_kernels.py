@@ -134,6 +134,8 @@ def factor(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray, Pw: F
     False if a ``Hzz_j`` is not positive definite (it is, for R ≻ 0, unless the numbers
     are not finite).
     """
+    # Loops in i-k-j order: the innermost runs along a row (contiguous), so that LLVM
+    # vectorises it for the larger systems.
     N = Hinv.shape[0]
     m = Bl.shape[1]
     for i in range(n):
@@ -141,35 +143,43 @@ def factor(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray, Pw: F
             Sm[N, i, j] = 2.0 * Pw[i, j]
     for jj in range(N - 1, -1, -1):
         S1 = Sm[jj + 1]
+        H = Hzx[jj]
         # SA = S1 Ã, SB = S1 B̃
         for i in range(n):
             for j in range(n):
-                t = 0.0
-                for k in range(n):
-                    t += S1[i, k] * Al[k, j]
-                SA[i, j] = t
+                SA[i, j] = 0.0
             for j in range(m):
-                t = 0.0
-                for k in range(n):
-                    t += S1[i, k] * Bl[k, j]
-                SB[i, j] = t
+                SB[i, j] = 0.0
+            for k in range(n):
+                sik = S1[i, k]
+                for j in range(n):
+                    SA[i, j] += sik * Al[k, j]
+                for j in range(m):
+                    SB[i, j] += sik * Bl[k, j]
         # Hzz = 2R + B̃'SB, Hzx = SB'Ã (= B̃'S1Ã, S1 symmetric)
         for i in range(m):
-            for j in range(i + 1):
-                t = 2.0 * Rw[i, j]
-                for k in range(n):
-                    t += Bl[k, i] * SB[k, j]
-                Hzz[i, j] = t
-                Hzz[j, i] = t
+            for j in range(m):
+                Hzz[i, j] = 2.0 * Rw[i, j]
             for j in range(n):
-                t = 0.0
-                for k in range(n):
-                    t += SB[k, i] * Al[k, j]
-                Hzx[jj, i, j] = t
+                H[i, j] = 0.0
+        for k in range(n):
+            for i in range(m):
+                bki = Bl[k, i]
+                ski = SB[k, i]
+                for j in range(m):
+                    Hzz[i, j] += bki * SB[k, j]
+                for j in range(n):
+                    H[i, j] += ski * Al[k, j]
+        for i in range(m):  # symmetric up to round-off
+            for j in range(i):
+                h = 0.5 * (Hzz[i, j] + Hzz[j, i])
+                Hzz[i, j] = h
+                Hzz[j, i] = h
+        Hi = Hinv[jj]
         if m == 1:
             if not Hzz[0, 0] > 0.0:
                 return False
-            Hinv[jj, 0, 0] = 1.0 / Hzz[0, 0]
+            Hi[0, 0] = 1.0 / Hzz[0, 0]
         else:
             if not _chol_inplace(Hzz, Lz):
                 return False
@@ -178,26 +188,37 @@ def factor(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray, Pw: F
                     col[i] = 1.0 if i == j else 0.0
                 _chol_solve(Lz, col, col)
                 for i in range(m):
-                    Hinv[jj, i, j] = col[i]
+                    Hi[i, j] = col[i]
+        Kf = Kfb[jj]
         for i in range(m):
             for j in range(n):
-                t = 0.0
-                for k in range(m):
-                    t += Hinv[jj, i, k] * Hzx[jj, k, j]
-                Kfb[jj, i, j] = t
+                Kf[i, j] = 0.0
+            for k in range(m):
+                hik = Hi[i, k]
+                for j in range(n):
+                    Kf[i, j] += hik * H[k, j]
         if jj == 0:
             break
-        # S_j = 2Q + Ã'SA − Hzx'Kfb, lower triangle then mirrored
+        # S_j = 2Q + Ã'SA − Hzx'Kfb, then symmetrised
         Sj = Sm[jj]
-        for j in range(n):
-            for i in range(j, n):
-                t = 2.0 * Qw[i, j]
-                for k in range(n):
-                    t += Al[k, i] * SA[k, j]
-                for k in range(m):
-                    t -= Hzx[jj, k, i] * Kfb[jj, k, j]
-                Sj[i, j] = t
-                Sj[j, i] = t
+        for i in range(n):
+            for j in range(n):
+                Sj[i, j] = 2.0 * Qw[i, j]
+        for k in range(n):
+            for i in range(n):
+                aki = Al[k, i]
+                for j in range(n):
+                    Sj[i, j] += aki * SA[k, j]
+        for k in range(m):
+            for i in range(n):
+                hki = H[k, i]
+                for j in range(n):
+                    Sj[i, j] -= hki * Kf[k, j]
+        for i in range(n):
+            for j in range(i):
+                h = 0.5 * (Sj[i, j] + Sj[j, i])
+                Sj[i, j] = h
+                Sj[j, i] = h
     for jj in range(1, N + 1):
         for i in range(n):
             t = 0.0
@@ -228,24 +249,28 @@ def sweep(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Hinv: FloatArray, Hzx:
         for i in range(n):
             sh[i] = s[i] + Sk[jj + 1, i] if affine else s[i]
         for i in range(m):
-            t = ru[jj, i]
-            for k in range(n):
-                t += Bl[k, i] * sh[k]
-            hz[i] = t
-        for i in range(m):  # l_j = −Hzz⁻¹ (B̃'ŝ + r_j)
+            hz[i] = ru[jj, i]
+        for k in range(n):  # hz = B̃'ŝ + r_j
+            shk = sh[k]
+            for i in range(m):
+                hz[i] += Bl[k, i] * shk
+        for i in range(m):  # l_j = −Hzz⁻¹ hz
             t = 0.0
             for k in range(m):
                 t -= Hinv[jj, i, k] * hz[k]
             lw[jj, i] = t
         if jj == 0:
             break
-        for i in range(n):
-            t = qx[jj, i]
-            for k in range(n):
-                t += Al[k, i] * sh[k]
-            for k in range(m):
-                t += Hzx[jj, k, i] * lw[jj, k]
-            s[i] = t
+        for i in range(n):  # s_j = q_j + Ã'ŝ + Hzx'l_j
+            s[i] = qx[jj, i]
+        for k in range(n):
+            shk = sh[k]
+            for i in range(n):
+                s[i] += Al[k, i] * shk
+        for k in range(m):
+            lk = lw[jj, k]
+            for i in range(n):
+                s[i] += Hzx[jj, k, i] * lk
     for i in range(n):
         x[i] = x0[i]
     for jj in range(N):
@@ -513,16 +538,16 @@ def solve_groups(
     # outputs
     mu: FloatArray, y: FloatArray, status: np.ndarray, iters: np.ndarray,
     objective: FloatArray, max_viol: FloatArray,
-) -> tuple[int, int, int, float]:
+) -> tuple[int, int, int, float, float]:
     """Solve every group's QP (dual active set, Riccati solves), outputs in the full layout.
 
     ``status[a]`` is one of the ``RICCATI_*`` codes; on success ``mu`` (full μ) and
     ``y`` (full row multipliers, DAQP's sign) hold group a's part, ``objective[a]`` is
     its ``½μ'Wμ + v'μ`` and ``max_viol[a]`` the largest violation of its rows.
-    ``bounds`` (3, G, r_max) receives this step's lower and upper row bounds and the
-    rows' values at ǔ = 0, θ = 0 (``vals`` at the solution). Returns the number of
-    groups that failed, the first failure's status (1 if none), the iterations summed
-    and the objective summed.
+    ``bounds`` (2, G, r_max) receives this step's lower and upper row bounds and
+    ``vals`` the rows' values at the solution. Returns the number of
+    groups that failed, the first failure's status (1 if none), the iterations summed,
+    the objective summed and the largest row violation of the successful groups.
     """
     G = A0.shape[0]
     n = A0.shape[1]
@@ -593,11 +618,11 @@ def solve_groups(
     qx[0] = 0.0
     lo_b = bounds[0]
     hi_b = bounds[1]
-    cst = bounds[2]
     n_failed = 0
     first_bad = RICCATI_OPTIMAL
     it_total = 0
     obj_total = 0.0
+    worst = 0.0
     if model_changed:
         extract_learned(ABk, S_idx, I_idx, Al, Bl, kl)
     for a in range(G):
@@ -610,7 +635,7 @@ def solve_groups(
             rx_stage, rx, ru_stage, ru, rt, rlo, rhi, rSlo, rShi, gu, mu_idx, row_global,
             model_changed, Al, Bl, kl, blocks, Sm, Hinv, Hzx, Kfb, Sk, x_hat, x_s, u_s, theta_sp,
             delta, ptol, max_iter, n_act, act_row, act_side, lam, Zu, Zt, Smat, Lc, lo_b,
-            hi_b, cst, vals, u, th, u_unc, xb, xt, mu, y, iters, objective, max_viol,
+            hi_b, vals, u, th, u_unc, xb, xt, mu, y, iters, objective, max_viol,
             qx, qx0, ruw, lw, zero_n, v1, v2, v3, v4, hz, xg, xsg, usg, spg, zpu, zpt,
             zu_dir, zt_dir, dvec, wvec, rvec, rhs, SA, SB, Hzz, tmp, col, Lz, N, n, m, nt,
             q_sh, nvm)
@@ -618,12 +643,13 @@ def solve_groups(
         it_total += iters[a]
         if result == RICCATI_OPTIMAL:
             obj_total += objective[a]
+            worst = max(worst, max_viol[a])
         else:
             n_act[a] = 0
             n_failed += 1
             if first_bad == RICCATI_OPTIMAL:
                 first_bad = result
-    return n_failed, first_bad, it_total, obj_total
+    return n_failed, first_bad, it_total, obj_total, worst
 
 
 @_jit
@@ -639,7 +665,7 @@ def _solve_group(
     theta_sp: FloatArray, delta: FloatArray, ptol: float, max_iter: int, n_act: np.ndarray,
     act_row: np.ndarray, act_side: FloatArray, lam: FloatArray, Zu: FloatArray,
     Zt: FloatArray, Smat: FloatArray, Lc: FloatArray, lo_b: FloatArray, hi_b: FloatArray,
-    cst: FloatArray, vals: FloatArray, u: FloatArray, th: FloatArray, u_unc: FloatArray,
+    vals: FloatArray, u: FloatArray, th: FloatArray, u_unc: FloatArray,
     xb: FloatArray, xt: FloatArray, mu: FloatArray, y: FloatArray, iters: np.ndarray,
     objective: FloatArray, max_viol: FloatArray, qx: FloatArray, qx0: FloatArray,
     ruw: FloatArray, lw: FloatArray, zero_n: FloatArray, v1: FloatArray, v2: FloatArray,
@@ -712,12 +738,12 @@ def _solve_group(
             ruw[jj, i] = -2.0 * t
     sweep(Al[a], Bl[a], kl[a], Hinv[a], Hzx[a], Kfb[a], Sk[a], qx, ruw, xg, True, u_unc[a],
           lw, v1, v2, v3, v4, hz)
-    # row constants: values at ǔ = 0, θ = 0 from x̂
-    u[a] = 0.0
-    th[a] = 0.0
-    _rollout(A0[a], B0[a], k0[a], xg, u[a], True, xb[a])
-    _row_values(nr, rx_stage[a], rx[a], ru_stage[a], ru[a], rt[a], xb[a], u[a], th[a],
-                cst[a])
+    # the rows at the unconstrained minimiser (ǔ_unc, θ_sp)
+    for k in range(nt):
+        th[a, k] = spg[k]
+    _rollout(A0[a], B0[a], k0[a], xg, u_unc[a], True, xb[a])
+    _row_values(nr, rx_stage[a], rx[a], ru_stage[a], ru[a], rt[a], xb[a], u_unc[a], th[a],
+                vals[a])
     # ---- hot start: the previous working set, its directions and multipliers
     q = n_act[a]
     for i in range(q):
@@ -740,8 +766,7 @@ def _solve_group(
         for i in range(q):
             ri = act_row[a, i]
             sd = act_side[a, i]
-            val = cst[a, ri] + _grad_dot(gu[a, ri], rt[a, ri], u_unc[a], spg)
-            rhs[i] = sd * (_bound_of(sd, lo_b[a, ri], hi_b[a, ri]) - val)
+            rhs[i] = sd * (_bound_of(sd, lo_b[a, ri], hi_b[a, ri]) - vals[a, ri])
         _lower_solve(q, Lc[a], rhs, wvec)
         _upper_solve(q, Lc[a], wvec, rvec)
         worst = -1
@@ -757,7 +782,8 @@ def _solve_group(
         _remove_active(worst, q, act_row[a], act_side[a], lam[a], Zu[a], Zt[a], Smat[a],
                        dvec)
         q -= 1
-    # x = x_unc + Σ λ_i z_i
+    # x = x_unc + Σ λ_i z_i (the rows' values are those at x_unc if the set is empty)
+    fresh = q == 0
     for jj in range(N):
         for k in range(m):
             t = u_unc[a, jj, k]
@@ -773,15 +799,18 @@ def _solve_group(
     it = 0
     p = -1
     p_side = 0.0
+    viol_p = 0.0
     lam_p = 0.0
     delta_p = 0.0
     result = RICCATI_MAX_ITER
     while it < max_iter:
         it += 1
         if p < 0:
-            _rollout(A0[a], B0[a], k0[a], xg, u[a], True, xb[a])
-            _row_values(nr, rx_stage[a], rx[a], ru_stage[a], ru[a], rt[a], xb[a], u[a],
-                        th[a], vals[a])
+            if not fresh:
+                _rollout(A0[a], B0[a], k0[a], xg, u[a], True, xb[a])
+                _row_values(nr, rx_stage[a], rx[a], ru_stage[a], ru[a], rt[a], xb[a], u[a],
+                            th[a], vals[a])
+            fresh = False
             best = ptol
             for r in range(nr):
                 v_lo = lo_b[a, r] - vals[a, r]
@@ -801,6 +830,7 @@ def _solve_group(
             if p < 0:
                 result = RICCATI_OPTIMAL
                 break
+            viol_p = p_side * (_bound_of(p_side, lo_b[a, p], hi_b[a, p]) - vals[a, p])
             lam_p = 0.0
             _direction(a, p, p_side, gu, rt, eps, Al, Bl, kl, Hinv, Hzx, Kfb, Sk, qx0, ruw, zero_n,
                        zpu, zpt, lw, v1, v2, v3, v4, hz)
@@ -826,9 +856,6 @@ def _solve_group(
                 t -= rvec[i] * Zt[a, i, k]
             zt_dir[k] = t
         # the step: full (row p becomes active) or partial (a row leaves)
-        bound = _bound_of(p_side, lo_b[a, p], hi_b[a, p])
-        val_p = cst[a, p] + _grad_dot(gu[a, p], rt[a, p], u[a], th[a])
-        viol_p = p_side * (bound - val_p)
         t1 = math.inf
         # n_p independent of the working set (at most N m + n_θ rows can be): a full step
         # exists. Else only a partial step (a row leaves), or the QP is infeasible.
@@ -855,6 +882,8 @@ def _solve_group(
         for i in range(q):
             lam[a, i] -= t * rvec[i]
         lam_p += t
+        if t1 < math.inf:
+            viol_p -= t * curv  # n_p'z = curv: what is left of the violation after the step
         if t1 <= t2:
             if q >= nvm:
                 result = RICCATI_NUMERICAL
@@ -927,59 +956,66 @@ def _solve_group(
     for i in range(q):
         y[row_global[a, act_row[a, i]]] = -act_side[a, i] * lam[a, i]
     # objective ½μ'Wμ + v'μ = cost(μ) − cost(μ = 0) (the learned cost of the group)
-    cost_opt = _group_cost(Al[a], Bl[a], kl[a], Qw[a], Pw[a], Rw[a], eps, xg, xsg, usg, spg,
-                           u[a], th[a], xt[a], tmp)
-    # μ = 0: c = 0, θ = 0, i.e. ǔ_j = K x̄_j on the nominal closed loop
-    for i in range(n):
-        xb[a, 0, i] = xg[i]
-    for jj in range(N):
-        for i in range(m):
-            t = 0.0
-            for k in range(n):
-                t += Kp[a, i, k] * xb[a, jj, k]
-            zu_dir[jj, i] = t
-        for i in range(n):
-            t = k0[a, i]
-            for k in range(n):
-                t += A0[a, i, k] * xb[a, jj, k]
-            for k in range(m):
-                t += B0[a, i, k] * zu_dir[jj, k]
-            xb[a, jj + 1, i] = t
-    zt_dir[:] = 0.0
-    cost_zero = _group_cost(Al[a], Bl[a], kl[a], Qw[a], Pw[a], Rw[a], eps, xg, xsg, usg, spg,
-                            zu_dir, zt_dir, xt[a], tmp)
-    objective[a] = cost_opt - cost_zero
+    objective[a] = _objective(A0[a], B0[a], k0[a], Kp[a], Al[a], Bl[a], kl[a], Qw[a], Pw[a],
+                              Rw[a], eps, xg, xsg, usg, spg, u[a], th[a], xt[a], v1, v2,
+                              v3, v4, zu_dir[0])
     return RICCATI_OPTIMAL
 
 
 @_jit
-def _group_cost(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray,
-                Pw: FloatArray, Rw: FloatArray, eps: float, x0: FloatArray, xs: FloatArray,
-                us: FloatArray, sp: FloatArray, u: FloatArray, th: FloatArray,
-                xt: FloatArray, e: FloatArray) -> float:
-    """The learned cost (12) + ε‖θ − θ_sp‖² of one group, without the constant x̃_0 term."""
+def _objective(A0: FloatArray, B0: FloatArray, k0: FloatArray, Kp: FloatArray,
+               Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray,
+               Pw: FloatArray, Rw: FloatArray, eps: float, x0: FloatArray, xs: FloatArray,
+               us: FloatArray, sp: FloatArray, u: FloatArray, th: FloatArray,
+               xt: FloatArray, xn: FloatArray, xz: FloatArray, xzn: FloatArray,
+               xnn: FloatArray, uz: FloatArray) -> float:
+    """``cost(ǔ, θ) − cost(μ = 0)`` of one group (= ``½μ'Wμ + v'μ`` of the condensed QP),
+    in one pass: the learned prediction under ``u`` (in ``xt``) and, for μ = 0 (c = 0,
+    θ = 0), the nominal closed loop ``x̄_{j+1} = A x̄_j + B K x̄_j + k`` with the learned
+    prediction under ``ǔ_j = K x̄_j`` (in ``xz``; ``xn``, ``xzn``, ``xnn``, ``uz`` are
+    workspace)."""
     N, m = u.shape
     n = Al.shape[0]
     for i in range(n):
         xt[0, i] = x0[i]
+        xn[i] = x0[i]  # x̄ of μ = 0
+        xz[i] = x0[i]  # x̃ of μ = 0
     total = 0.0
     for jj in range(N):
         for i in range(m):
+            t = 0.0
+            for k in range(n):
+                t += Kp[i, k] * xn[k]
+            uz[i] = t
+        for i in range(m):
             for k in range(m):
-                total += (u[jj, i] - us[i]) * Rw[i, k] * (u[jj, k] - us[k])
+                total += ((u[jj, i] - us[i]) * Rw[i, k] * (u[jj, k] - us[k])
+                          - (uz[i] - us[i]) * Rw[i, k] * (uz[k] - us[k]))
         for i in range(n):
             t = kl[i]
+            tz = kl[i]
+            tn = k0[i]
             for k in range(n):
                 t += Al[i, k] * xt[jj, k]
+                tz += Al[i, k] * xz[k]
+                tn += A0[i, k] * xn[k]
             for k in range(m):
                 t += Bl[i, k] * u[jj, k]
+                tz += Bl[i, k] * uz[k]
+                tn += B0[i, k] * uz[k]
             xt[jj + 1, i] = t
+            xzn[i] = tz
+            xnn[i] = tn
         W_ = Qw if jj + 1 < N else Pw
         for i in range(n):
-            e[i] = xt[jj + 1, i] - xs[i]
-        for i in range(n):
+            ei = xt[jj + 1, i] - xs[i]
+            fi = xzn[i] - xs[i]
             for k in range(n):
-                total += e[i] * W_[i, k] * e[k]
+                total += (ei * W_[i, k] * (xt[jj + 1, k] - xs[k])
+                          - fi * W_[i, k] * (xzn[k] - xs[k]))
+        for i in range(n):
+            xz[i] = xzn[i]
+            xn[i] = xnn[i]
     for k in range(th.shape[0]):
-        total += eps * (th[k] - sp[k]) ** 2
+        total += eps * ((th[k] - sp[k]) ** 2 - sp[k] ** 2)
     return total

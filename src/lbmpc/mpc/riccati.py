@@ -202,7 +202,7 @@ class RiccatiQP:
         self._lam = np.zeros((G, nvm + 1))
         cap = nvm + 1
         self._work = (np.zeros((G, cap, N, ma)), np.zeros((G, cap, nta)),
-                      np.zeros((G, cap, cap)), np.zeros((G, cap, cap)), np.zeros((3, G, r_max)),
+                      np.zeros((G, cap, cap)), np.zeros((G, cap, cap)), np.zeros((2, G, r_max)),
                       np.zeros((G, r_max)), np.zeros((G, N, ma)), np.zeros((G, nta)),
                       np.zeros((G, N, ma)), np.zeros((G, N + 1, npd)),
                       np.zeros((G, N + 1, npd)),
@@ -220,6 +220,7 @@ class RiccatiQP:
         self.iterations = np.zeros(G, dtype=np.int64)
         self.objectives = np.zeros(G)
         self.violations = np.zeros(G)
+        self._worst_violation = 0.0
         self._zero_delta = np.zeros(rows["S_lo"].shape[2])
         self._step: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None = None
         # The per-group condensed QPs (group_qps) lag behind _ABk until asked for.
@@ -262,7 +263,7 @@ class RiccatiQP:
         t0 = time.perf_counter()
         gu, mu_idx, row_global = self._grad
         mu, y = self._mu, self._y
-        n_failed, first_bad, iters, objective = _rk.solve_groups(
+        n_failed, first_bad, iters, objective, self._worst_violation = _rk.solve_groups(
             *self._const, gu, mu_idx, row_global, self._ABk, self._model_changed,
             *self._learned, x_hat, x_s, u_s, theta_sp, delta, self.primal_tol, self.max_iter,
             self._n_act, self._act_row, self._act_side, self._lam, *self._work,
@@ -295,7 +296,7 @@ class RiccatiQP:
 
     def violation(self) -> float:
         """Largest violation of the rows by the last solution (all groups)."""
-        return float(self.violations.max(initial=0.0))
+        return self._worst_violation
 
     def group_qps(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """This step's per-group condensed QPs in μ = (c, θ), for what needs them formed
