@@ -48,7 +48,7 @@ from _machine import BLAS_VARS, machine_info  # this folder (on sys.path when ru
 
 KINDS = ("lbmpc", "linear")
 FORMS = ("qp", "lsq")
-HORIZONS = (5, 10, 15, 30, 60)
+HORIZONS = (5, 10, 15, 30, 60, 120)
 TARGET_MEDIAN_US = 300.0
 TARGET_P99_US = 2000.0
 TARGET_CVXPY_RATIO = 10.0
@@ -117,6 +117,7 @@ class RunResult:
     kind: str
     solver: str
     qp_form: str
+    path: str
     horizon: int
     n_var: int
     n_rows: int
@@ -134,7 +135,7 @@ class RunResult:
 
 def run_closed_loop_timed(
     kind: str, solver: str, qp_form: str, horizon: int, steps: int, warmup: int, seed: int,
-    record: bool = False,
+    record: bool = False, qp_path: str = "auto",
 ) -> RunResult:
     """Fly the step manoeuvre and time every ``ctrl.step``."""
     import numpy as np
@@ -144,7 +145,8 @@ def run_closed_loop_timed(
     from lbmpc.quadrotor.simulator import QuadrotorSimulator
     from lbmpc.simulation.closed_loop import step_manoeuvre
 
-    ctrl = make_quadrotor_controller(kind, horizon=horizon, solver=solver, qp_form=qp_form)
+    ctrl = make_quadrotor_controller(kind, horizon=horizon, solver=solver, qp_form=qp_form,
+                                     qp_path=qp_path)
     sim = QuadrotorSimulator(seed=seed)
     schedule = step_manoeuvre(low=-1.0, high=1.0, height=1.0, hold=3.5, repeats=2,
                               settle=3.0)
@@ -187,7 +189,8 @@ def run_closed_loop_timed(
         if sim.done:
             break
     return RunResult(
-        kind=kind, solver=solver, qp_form=qp_form, horizon=horizon, n_var=ctrl.qp.n_var,
+        kind=kind, solver=solver, qp_form=qp_form, path=ctrl.qp_path, horizon=horizon,
+        n_var=ctrl.qp.n_var,
         n_rows=int(ctrl.qp.U.shape[0]), steps=len(t_step), step=summary_us(t_step),
         estimate=summary_us(t_est), build=summary_us(t_build), solve=summary_us(t_solve),
         other=summary_us(t_other),
@@ -263,33 +266,35 @@ def _fmt(x: float) -> str:
 
 def step_table(runs: list[RunResult], markdown: bool) -> str:
     """The solver × form × kind table."""
-    head = ["kind", "solver", "form", "median µs", "p99 µs", "max µs", "estimate",
+    head = ["kind", "solver", "form", "path", "median µs", "p99 µs", "max µs", "estimate",
             "QP update", "solve", "other", "iters", "fallbacks"]
     rows = []
     for r in runs:
         fb = sum(v for k, v in r.statuses.items() if k != "optimal")
-        rows.append([r.kind, r.solver, r.qp_form, _fmt(r.step["median"]), _fmt(r.step["p99"]),
+        solver = "riccati" if r.path == "riccati" else r.solver
+        rows.append([r.kind, solver, r.qp_form, r.path, _fmt(r.step["median"]),
+                     _fmt(r.step["p99"]),
                      _fmt(r.step["max"]), _fmt(r.estimate["median"]), _fmt(r.build["median"]),
                      _fmt(r.solve["median"]), _fmt(r.other["median"]),
                      f"{r.iterations_median:g}", str(fb)])
-    return _table(head, rows, markdown)
+    return _table(head, rows, markdown, n_left=4)
 
 
 def scaling_table(runs: list[RunResult], markdown: bool) -> str:
     """Step time against N."""
-    head = ["kind", "N", "variables", "QP rows", "median µs", "p99 µs", "max µs",
+    head = ["kind", "path", "N", "variables", "QP rows", "median µs", "p99 µs", "max µs",
             "QP update", "solve"]
-    rows = [[r.kind, str(r.horizon), str(r.n_var), str(r.n_rows), _fmt(r.step["median"]),
+    rows = [[r.kind, r.path, str(r.horizon), str(r.n_var), str(r.n_rows), _fmt(r.step["median"]),
              _fmt(r.step["p99"]), _fmt(r.step["max"]), _fmt(r.build["median"]),
              _fmt(r.solve["median"])] for r in runs]
-    return _table(head, rows, markdown, n_left=1)
+    return _table(head, rows, markdown, n_left=2)
 
 
 def cvxpy_table(ref: RunResult, cvx: list[dict[str, Any]], markdown: bool) -> str:
     """cvxpy solve time against our whole step."""
     head = ["formulation", "median µs", "p99 µs", "max µs", "ratio to our step (median)",
             "max abs Δμ"]
-    rows = [[f"lbmpc.step ({ref.solver}, {ref.qp_form}), whole step", _fmt(ref.step["median"]),
+    rows = [[f"lbmpc.step ({ref.path} path), whole step", _fmt(ref.step["median"]),
              _fmt(ref.step["p99"]), _fmt(ref.step["max"]), "1", "—"]]
     for c in cvx:
         ratio = c["solve"]["median"] / ref.step["median"]
@@ -332,7 +337,7 @@ def report(info: dict[str, Any], runs: list[RunResult], cvx: list[dict[str, Any]
            scaling: list[RunResult], default_solver: str, md: bool) -> str:
     """The header, the three tables and the verdict on the targets."""
     default = next(r for r in runs if r.kind == "lbmpc" and r.solver == default_solver
-                   and r.qp_form == "qp")
+                   and r.qp_form == "qp" and r.path == "riccati")
     threads = next(iter(info["blas_threads"].values()), "?")
     out = []
     head = (f"{info['date']} — {info['cpu']}, nproc = {info['nproc']}, "
@@ -369,8 +374,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.from_json:
         with open(args.from_json, encoding="utf-8") as fh:
             saved = json.load(fh)
-        runs_ = [RunResult(**r) for r in saved["runs"]]
-        scaling_ = [RunResult(**r) for r in saved["scaling"]]
+        # Runs saved before the QP paths existed were on the per-axis DAQP path.
+        runs_ = [RunResult(**{"path": "per_group", **r}) for r in saved["runs"]]
+        scaling_ = [RunResult(**{"path": "per_group", **r}) for r in saved["scaling"]]
         print(report(saved["machine"], runs_, saved["cvxpy"], scaling_, DEFAULT_SOLVER,
                      args.markdown))
         return 0
@@ -391,8 +397,12 @@ def main(argv: Sequence[str] | None = None) -> int:
                     print(f"  {kind:6s} {solver:9s} {form:4s} ...", file=progress, flush=True)
                     runs.append(run_closed_loop_timed(kind, solver, form, 15, steps + warmup,
                                                       warmup, args.seed))
+                    if solver == DEFAULT_SOLVER and form == "qp":  # DAQP on each axis's QP
+                        runs.append(run_closed_loop_timed(kind, solver, form, 15,
+                                                          steps + warmup, warmup, args.seed,
+                                                          qp_path="per_group"))
         default = next(r for r in runs if r.kind == "lbmpc" and r.solver == DEFAULT_SOLVER
-                       and r.qp_form == "qp")
+                       and r.qp_form == "qp" and r.path == "riccati")
         if not args.no_cvxpy:
             from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
