@@ -58,8 +58,9 @@ docs: $(DOCS_STAMP)
 	$(BIN)/sphinx-build -E -W --keep-going -b html docs/api docs/_build/html
 	@echo "make docs: open docs/_build/html/index.html"
 
+# Every benchmark (~15 min on 2 cores); regenerates the README's performance block.
 bench: $(DEV_STAMP)
-	$(BIN)/python benchmarks/bench_step.py
+	$(BIN)/python benchmarks/run_all.py --out results/benchmarks --write-readme
 
 clean:
 	rm -rf $(VENV) results .pytest_cache .mypy_cache .ruff_cache docs/_build

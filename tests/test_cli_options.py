@@ -289,9 +289,12 @@ def test_compile_notice_prints_once_when_numba_compiles() -> None:
     stream = io.StringIO()
     with compile_notice(stream):
         fresh(1.0)
-        fresh(np.ones(2))  # a second compilation: still one line
-    assert stream.getvalue() == COMPILE_NOTICE + "\n"
-    assert "first run after an install" in COMPILE_NOTICE
+        assert stream.getvalue() == COMPILE_NOTICE + "\n"  # said before it is done
+        fresh(np.ones(2))  # a second compilation: still one notice
+    notice, summary = stream.getvalue().splitlines()
+    assert notice == COMPILE_NOTICE and "first run after an install" in COMPILE_NOTICE
+    assert re.fullmatch(r"lbmpc: compiled 2 numba kernels in \d+\.\d s; later runs load them "
+                        r"from the cache", summary), summary
 
 
 def test_compile_notice_is_silent_when_nothing_compiles() -> None:

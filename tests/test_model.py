@@ -126,6 +126,56 @@ def test_dlqr_scalar_reference_value():
     np.testing.assert_allclose(E, [1 - p / (1 + p)])
 
 
+def test_dlqr_takes_a_model_as_control_dlqr_takes_a_system():
+    """Regression: ``lbmpc.dlqr(sys, Q, R)``, python-control's call form, was a TypeError."""
+    import lbmpc
+
+    model = double_integrator()
+    Q, R, N = np.diag([10.0, 1.0]), np.array([[0.5]]), np.array([[0.01], [0.02]])
+    for got, want in ((lbmpc.dlqr(model, Q, R), dlqr(model.A, model.B, Q, R)),
+                      (dlqr(model, Q, R, N), dlqr(model.A, model.B, Q, R, N)),
+                      (dlqr(model, Q=Q, R=R), dlqr(A=model.A, B=model.B, Q=Q, R=R)),
+                      (dlqr(sys=model, Q=Q, R=R), dlqr(model.A, model.B, Q, R))):
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_dlqr_takes_a_python_control_statespace():
+    ct = pytest.importorskip("control")
+    model = double_integrator()
+    Q, R = np.diag([10.0, 1.0]), np.array([[0.5]])
+    sys = ct.ss(model.A, model.B, model.C, np.zeros((1, 1)), 0.1)
+    K, S, E = dlqr(sys, Q, R)
+    Kc, Sc, Ec = ct.dlqr(sys, Q, R)
+    np.testing.assert_allclose(K, Kc, rtol=1e-10)
+    np.testing.assert_allclose(S, Sc, rtol=1e-10)
+    np.testing.assert_allclose(np.sort_complex(E), np.sort_complex(Ec), atol=1e-12)
+    np.testing.assert_array_equal(K, dlqr(model.A, model.B, Q, R)[0])
+    with pytest.raises(ValueError, match=r"dlqr\(sys, Q, R\): sys is a continuous-time system"):
+        dlqr(ct.ss(model.A, model.B, model.C, np.zeros((1, 1))), Q, R)  # dt = 0
+    with pytest.raises(TypeError, match=r"first argument must be the matrix A .* got TransferFunction"):
+        dlqr(ct.tf([1.0], [1.0, 0.5], 0.1), np.eye(1), np.eye(1))
+
+
+def test_dlqr_wrong_input_names_the_argument():
+    model = double_integrator()
+    Q, R = np.eye(2), np.eye(1)
+    with pytest.raises(TypeError, match=r"first argument must be the matrix A .* got str"):
+        dlqr("model", Q, R)
+    with pytest.raises(TypeError, match=r"sys must be a discrete-time state-space system .* got ndarray"):
+        dlqr(sys=np.eye(2), Q=Q, R=R)
+    with pytest.raises(TypeError, match=r"dlqr\(sys, Q, R\[, N\]\) is missing R"):
+        dlqr(model, Q)
+    with pytest.raises(TypeError, match=r"dlqr\(A, B, Q, R\[, N\]\) is missing R"):
+        dlqr(model.A, model.B, Q)
+    with pytest.raises(TypeError, match="takes at most 4 arguments, got 5"):
+        dlqr(model, Q, R, None, 1)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'method'"):
+        dlqr(model, Q, R, method="scipy")
+    with pytest.raises(ValueError, match=r"Q must have shape \(2, 2\), got \(3, 3\)"):
+        dlqr(model, np.eye(3), R)
+
+
 def test_dlqr_rejects_bad_weights():
     with pytest.raises(ValueError, match="R must be symmetric positive definite"):
         dlqr_paper(np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))

@@ -500,21 +500,92 @@ def _dare(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike,
     return K, S, Acl
 
 
-def dlqr(
-    A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike, N: ArrayLike | None = None
-) -> tuple[FloatArray, FloatArray, NDArray[np.complex128]]:
+#: Argument names of the two call forms of :func:`dlqr` (python-control's).
+_DLQR_MATRICES: tuple[str, ...] = ("A", "B", "Q", "R", "N")
+_DLQR_SYSTEM: tuple[str, ...] = ("sys", "Q", "R", "N")
+
+
+def _is_system(value: Any) -> bool:
+    """Whether ``value`` is a state-space system object (A and B attributes), not matrices."""
+    return (not _is_matrix_like(value)) and hasattr(value, "A") and hasattr(value, "B")
+
+
+def _is_matrix_like(value: Any) -> bool:
+    """A number, a (nested) list or tuple, an ndarray or anything with ``__array__``."""
+    return (isinstance(value, np.ndarray | np.generic | list | tuple | int | float)
+            or hasattr(value, "__array__"))
+
+
+def _system_matrices(sys: Any) -> tuple[Any, Any]:
+    """``(A, B)`` of a discrete-time state-space ``sys`` (the ``sys`` of ``dlqr(sys, Q, R)``)."""
+    dt = getattr(sys, "dt", None)
+    continuous = dt is not None and dt is not True and float(dt) == 0.0
+    if not continuous and type(sys).__module__.startswith("scipy.signal"):
+        from scipy import signal
+
+        continuous = isinstance(sys, signal.lti) and not isinstance(sys, signal.dlti)
+    if continuous:
+        raise ValueError(
+            f"dlqr(sys, Q, R): sys is a continuous-time system ({type(sys).__name__}); "
+            "discretise it first (control.c2d(sys, dt), or "
+            "LinearAffineModel.from_statespace(sys, dt=...)) or call dlqr(A, B, Q, R)")
+    return sys.A, sys.B
+
+
+def _dlqr_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]
+                    ) -> tuple[Any, Any, Any, Any, Any]:
+    """``(A, B, Q, R, N)`` of ``dlqr(A, B, Q, R[, N])`` or ``dlqr(sys, Q, R[, N])``."""
+    first = args[0] if args else kwargs.get("sys", kwargs.get("A"))
+    system = "sys" in kwargs or _is_system(first)
+    names = _DLQR_SYSTEM if system else _DLQR_MATRICES
+    form = "dlqr(sys, Q, R[, N])" if system else "dlqr(A, B, Q, R[, N])"
+    if not system and first is not None and not _is_matrix_like(first):
+        raise TypeError(
+            f"dlqr: the first argument must be the matrix A (dlqr(A, B, Q, R)) or a "
+            f"discrete-time state-space system with A and B (dlqr(sys, Q, R): a python-control "
+            f"StateSpace or an lbmpc LinearAffineModel), got {type(first).__name__}")
+    if len(args) > len(names):
+        raise TypeError(f"{form} takes at most {len(names)} arguments, got {len(args)}")
+    bound = dict(zip(names, args, strict=False))
+    for key, value in kwargs.items():
+        if key not in names:
+            raise TypeError(f"{form} got an unexpected keyword argument {key!r}")
+        if key in bound:
+            raise TypeError(f"{form} got multiple values for argument {key!r}")
+        bound[key] = value
+    missing = [name for name in names[:-1] if bound.get(name) is None]
+    if missing:
+        raise TypeError(f"{form} is missing {', '.join(missing)}")
+    if system:
+        sys = bound["sys"]
+        if not _is_system(sys):
+            raise TypeError(
+                f"dlqr(sys, Q, R): sys must be a discrete-time state-space system with A and B "
+                f"(a python-control StateSpace or an lbmpc LinearAffineModel), got "
+                f"{type(sys).__name__}")
+        A, B = _system_matrices(sys)
+        return A, B, bound["Q"], bound["R"], bound.get("N")
+    return bound["A"], bound["B"], bound["Q"], bound["R"], bound.get("N")
+
+
+def dlqr(*args: Any, **kwargs: Any) -> tuple[FloatArray, FloatArray, NDArray[np.complex128]]:
     """Discrete-time LQR, python-control's convention: ``(K, S, E)`` for ``u = −K x``.
 
-    Minimises ``Σ x'Qx + u'Ru + 2x'Nu`` for ``x+ = A x + B u``: ``S`` solves the DARE
-    ``S = A'SA − (A'SB + N)(R + B'SB)⁻¹(B'SA + N') + Q``,
+    ``dlqr(A, B, Q, R[, N])`` or ``dlqr(sys, Q, R[, N])``, the two call forms of
+    ``control.dlqr``. Minimises ``Σ x'Qx + u'Ru + 2x'Nu`` for ``x+ = A x + B u``: ``S``
+    solves the DARE ``S = A'SA − (A'SB + N)(R + B'SB)⁻¹(B'SA + N') + Q``,
     ``K = (R + B'SB)⁻¹(B'SA + N')`` and ``E`` are the eigenvalues of ``A − BK``. The
-    same as ``control.dlqr(A, B, Q, R[, N])``. For the paper's sign (``u = K x``, the
-    gains of eq. 16 and of :class:`lbmpc.mpc.problem.LBMPCParameters`) use :func:`dlqr_paper`.
+    same as ``control.dlqr``. For the paper's sign (``u = K x``, the gains of eq. 16 and
+    of :class:`lbmpc.mpc.problem.LBMPCParameters`) use :func:`dlqr_paper`.
 
     Parameters
     ----------
     A, B : array_like
         Shapes (n, n) and (n, m).
+    sys : LinearAffineModel or control.StateSpace
+        Instead of ``A, B``: a discrete-time system, any object with ``A`` and ``B``
+        (a python-control ``StateSpace`` with ``dt != 0``, an lbmpc
+        :class:`LinearAffineModel`, whose affine term ``k`` does not enter the gain).
     Q : array_like, shape (n, n)
         Symmetric positive semi-definite state weight.
     R : array_like, shape (m, m)
@@ -533,9 +604,12 @@ def dlqr(
 
     Raises
     ------
+    TypeError
+        A missing or unexpected argument; a first argument that is neither the matrix
+        ``A`` nor a system with ``A`` and ``B``.
     ValueError
-        On bad shapes, a non-symmetric or indefinite weight, or when the DARE has no
-        stabilising solution.
+        On bad shapes, a non-symmetric or indefinite weight, a continuous-time ``sys``
+        (``dt = 0``), or when the DARE has no stabilising solution.
 
     Examples
     --------
@@ -544,7 +618,16 @@ def dlqr(
     (0.618034, 1.618034)
     >>> bool(abs(E[0]) < 1)
     True
+
+    A system object as the first argument, as ``control.dlqr(sys, Q, R)`` takes it:
+
+    >>> model = LinearAffineModel([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]], [[1.0, 0.0]])
+    >>> K_sys, _, _ = dlqr(model, np.eye(2), [[1.0]])
+    >>> K_ab, _, _ = dlqr(model.A, model.B, np.eye(2), [[1.0]])
+    >>> bool(np.array_equal(K_sys, K_ab))
+    True
     """
+    A, B, Q, R, N = _dlqr_arguments(args, kwargs)
     K, S, Acl = _dare(A, B, Q, R, N)
     return K, S, np.asarray(np.linalg.eigvals(Acl), dtype=np.complex128)
 

@@ -3,8 +3,9 @@
 Every file a command writes goes through :func:`atomic_write` (a temporary file in the
 same folder, then :func:`os.replace`), so a reader never sees half a file: Ctrl-C, a
 killed process or a full disk leave either the old file or none. Each output folder
-holds ``manifest.json`` (:class:`OutputFolder`): the command and its options, the
-configuration, the package version, the git commit if the package runs from a
+holds ``manifest.json`` (:class:`OutputFolder`): the command and its options (as given),
+the values it ran with (``used``: those a configuration file, a scenario or a default
+supplied), the configuration, the package version, the git commit if the package runs from a
 checkout, the date, ``status`` (``"running"``, ``"complete"``, ``"incomplete"``,
 ``"interrupted"`` or ``"failed"``) and, per file, its size, row count and SHA-256 (and
 for a trajectory file the unit of each column).
@@ -507,7 +508,8 @@ class OutputFolder:
     @classmethod
     def create(cls, path: str | Path, *, command: str | None = None,
                options: Mapping[str, Any] | None = None, config: Any = None,
-               overwrite: bool = False, option: str = "--out") -> OutputFolder:
+               overwrite: bool = False, option: str = "--out",
+               used: Mapping[str, Any] | None = None) -> OutputFolder:
         """Validate ``path`` (:func:`check_output_dir`), create it, write the manifest.
 
         Parameters
@@ -516,13 +518,18 @@ class OutputFolder:
         command : str, optional
             The command line (default: this process's).
         options : mapping, optional
-            The options the command ran with (JSON-able values).
+            The options as given (JSON-able values; a command line's parsed flags, where
+            None is "not given").
         config : any, optional
             The configuration (e.g. the TOML file's content as a dict).
         overwrite : bool
             Replace a folder that holds results.
         option : str
             The flag named in error messages.
+        used : mapping, optional
+            The values the command actually ran with, where ``options`` leaves them to a
+            configuration file, a scenario or a default (the manifest's ``"used"``; None
+            when the options are the values).
         """
         p = check_output_dir(path, overwrite=overwrite, option=option)
         try:
@@ -535,6 +542,7 @@ class OutputFolder:
             "reason": None,
             "command": prov.pop("command"),
             "options": dict(options or {}),
+            "used": None if used is None else dict(used),
             "config": config,
             "provenance": prov,
             "files": {},

@@ -9,7 +9,11 @@ disturbance set ``D`` usually is, and they make Pontryagin differences
 (``P ⊖ Q``, paper III-B) LP-free.
 
 All linear programmes go through :func:`scipy.optimize.linprog` with
-``method="highs"``.
+``method="highs"``, except where many LPs share their rows (redundancy removal, the Ω
+recursion of :mod:`lbmpc.invariant`): those run on one warm-started HiGHS model
+(:class:`IncrementalLP`); a box (one non-zero per row) gets its emptiness and bounding box
+without any. :mod:`scipy.optimize`, :mod:`scipy.spatial` and :mod:`highspy` are imported
+on first use, not with this module.
 
 Exactness
 ---------
@@ -34,13 +38,6 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import linprog
-from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
-
-try:  # one warm-started HiGHS model for many LPs (IncrementalLP); linprog without it
-    import highspy as _highspy
-except ImportError:  # pragma: no cover - then IncrementalLP solves by linprog
-    _highspy = None  # type: ignore[assignment]
 
 from lbmpc._validation import (
     FloatArray,
@@ -67,6 +64,32 @@ __all__ = [
 
 #: Default absolute tolerance on constraint values (membership, redundancy, inclusion).
 TOL = 1e-9
+
+# Imported on first use (scipy.optimize ~0.2 s with scipy.sparse and scipy.spatial, highspy
+# ~0.02 s): building a controller calls no linprog, so it does not load scipy.optimize.
+_NOT_LOADED: Any = object()
+#: :mod:`highspy` (one warm-started HiGHS model for many LPs, :class:`IncrementalLP`), or
+#: None where it is not installed (IncrementalLP then solves by linprog).
+_highspy: Any = _NOT_LOADED
+
+
+def _highs() -> Any:
+    """:mod:`highspy`, imported on first use; None without it."""
+    global _highspy
+    if _highspy is _NOT_LOADED:
+        try:
+            import highspy as module
+        except ImportError:  # pragma: no cover - then IncrementalLP solves by linprog
+            module = None  # type: ignore[assignment]
+        _highspy = module
+    return _highspy
+
+
+def _linprog(*args: Any, **kwargs: Any) -> Any:
+    """:func:`scipy.optimize.linprog`, imported on first use."""
+    from scipy.optimize import linprog
+
+    return linprog(*args, **kwargs)
 
 
 class EmptySetError(ValueError):
@@ -136,13 +159,13 @@ def lp_max(
         if np.all(c == 0):
             return "optimal", 0.0, np.zeros(n)
         return "unbounded", np.inf, None
-    res = linprog(-c, A_ub=F, b_ub=h, bounds=(None, None), method="highs")
+    res = _linprog(-c, A_ub=F, b_ub=h, bounds=(None, None), method="highs")
     if res.status == 0:
         return "optimal", float(-res.fun), np.asarray(res.x, dtype=np.float64)
     if res.status in (2, 3):
         # HiGHS can report either for an infeasible-or-unbounded model: settle it
         # with a pure feasibility problem.
-        feas = linprog(np.zeros(n), A_ub=F, b_ub=h, bounds=(None, None), method="highs")
+        feas = _linprog(np.zeros(n), A_ub=F, b_ub=h, bounds=(None, None), method="highs")
         if feas.status == 2:
             return "infeasible", -np.inf, None
         if feas.status == 0:
@@ -179,13 +202,15 @@ class IncrementalLP:
         self._n = 0
         self._cols = np.arange(self.dim, dtype=np.int32)
         self._hs: Any = None
-        if use_highspy and _highspy is not None:
-            hs = _highspy.Highs()
+        mod = _highs() if use_highspy else None
+        self._mod: Any = mod
+        if mod is not None:
+            hs = mod.Highs()
             hs.setOptionValue("output_flag", False)
             hs.setOptionValue("presolve", "off")
-            inf = _highspy.kHighsInf
+            inf = mod.kHighsInf
             hs.addVars(self.dim, np.full(self.dim, -inf), np.full(self.dim, inf))
-            hs.changeObjectiveSense(_highspy.ObjSense.kMaximize)
+            hs.changeObjectiveSense(mod.ObjSense.kMaximize)
             self._hs = hs
 
     @property
@@ -223,7 +248,7 @@ class IncrementalLP:
             nz = F != 0.0
             starts = np.concatenate([[0], np.cumsum(nz.sum(axis=1))[:-1]]).astype(np.int32)
             idx = np.nonzero(nz)[1].astype(np.int32)
-            inf = _highspy.kHighsInf
+            inf = self._mod.kHighsInf
             self._hs.addRows(k, np.full(k, -inf), np.where(np.isfinite(h), h, inf),
                              int(idx.size), starts, idx, F[nz])
 
@@ -231,7 +256,7 @@ class IncrementalLP:
         """Set ``h_i`` (``+inf`` relaxes the row, i.e. removes it)."""
         self._h[i] = value
         if self._hs is not None:
-            inf = _highspy.kHighsInf
+            inf = self._mod.kHighsInf
             self._hs.changeRowBounds(int(i), -inf, float(value) if np.isfinite(value) else inf)
 
     def maximize(self, c: FloatArray) -> tuple[str, float, FloatArray | None]:
@@ -241,10 +266,10 @@ class IncrementalLP:
             return self._fallback(c)
         hs = self._hs
         hs.changeColsCost(self.dim, self._cols, c)
-        if hs.run() != _highspy.HighsStatus.kOk:
+        if hs.run() != self._mod.HighsStatus.kOk:
             return self._fallback(c)
         ms = hs.getModelStatus()
-        MS = _highspy.HighsModelStatus
+        MS = self._mod.HighsModelStatus
         if ms == MS.kOptimal:
             x = np.array(hs.getSolution().col_value, dtype=np.float64)
             return "optimal", float(hs.getInfo().objective_function_value), x
@@ -445,7 +470,7 @@ class Zonotope:
             A_ub = np.vstack(
                 [np.hstack([np.eye(g), -np.ones((g, 1))]), np.hstack([-np.eye(g), -np.ones((g, 1))])]
             )
-            res = linprog(
+            res = _linprog(
                 c, A_ub=A_ub, b_ub=np.zeros(2 * g), A_eq=A_eq, b_eq=p - self.center,
                 bounds=(None, None), method="highs",
             )
@@ -554,6 +579,8 @@ class Polytope:
             raise EmptySetError("from_vertices needs at least one point")
         if n == 1:
             return cls.from_bounds([pts.min()], [pts.max()])
+        from scipy.spatial import ConvexHull, QhullError
+
         try:
             hull = ConvexHull(pts)
         except QhullError as exc:
@@ -595,10 +622,17 @@ class Polytope:
         return np.asarray(np.all(self.h + tol >= P @ self.F.T, axis=1))
 
     def is_empty(self) -> bool:
-        """True if no point satisfies ``F x ≤ h`` (one LP)."""
+        """True if no point satisfies ``F x ≤ h`` (one LP).
+
+        No LP when a point of the set is at hand: the origin, or for a box (one non-zero
+        per row) the middle of its per-coordinate bounds, checked against every row.
+        """
         if self.n_rows == 0:
             return False
-        status, _, _ = lp_max(np.zeros(self.dim), np.asarray(self.F), np.asarray(self.h))
+        F, h = np.asarray(self.F), np.asarray(self.h)
+        if _has_witness(F, h):
+            return False
+        status, _, _ = lp_max(np.zeros(self.dim), F, h)
         return status == "infeasible"
 
     def is_bounded(self) -> bool:
@@ -613,7 +647,7 @@ class Polytope:
         if self.n_rows == 0 or np.linalg.matrix_rank(self.F) < self.dim:
             return False
         L = self.n_rows
-        res = linprog(
+        res = _linprog(
             np.zeros(L), A_eq=self.F.T, b_eq=np.zeros(self.dim), bounds=[(1.0, None)] * L,
             method="highs",
         )
@@ -646,7 +680,7 @@ class Polytope:
         c = np.zeros(n + 1)
         c[-1] = -1.0
         bounds = [(None, None)] * n + [(0.0, None)]
-        res = linprog(c, A_ub=A, b_ub=self.h, bounds=bounds, method="highs")
+        res = _linprog(c, A_ub=A, b_ub=self.h, bounds=bounds, method="highs")
         if res.status == 0:
             return np.asarray(res.x[:n]), float(res.x[-1])
         if self.is_empty():
@@ -686,10 +720,16 @@ class Polytope:
     def bounding_box(self) -> Box:
         """The smallest axis-aligned box containing the polytope (2n LPs).
 
+        No LP for a box whose rows are ``±x_j ≤ h_i`` (as :meth:`from_bounds` makes):
+        its bounds are the tightest ``±h_i``, the values the LPs return.
+
         Raises
         ------
         EmptySetError, UnboundedSetError
         """
+        box = _unit_box_bounds(np.asarray(self.F), np.asarray(self.h))
+        if box is not None:
+            return Box(*box)
         eye = np.eye(self.dim)
         up = np.asarray(self.support(eye))
         lo = -np.asarray(self.support(-eye))
@@ -863,6 +903,11 @@ class Polytope:
         set is never changed (a row whose removal would move the boundary by more
         than ``tol`` is kept).
 
+        All these LPs (emptiness, the bounding box, one per row) are solved on one
+        warm-started HiGHS model (:class:`IncrementalLP`: a row is left out by relaxing
+        its right-hand side), a few simplex iterations each instead of a fresh
+        :func:`scipy.optimize.linprog`; the rows kept are the same.
+
         Returns
         -------
         Polytope
@@ -871,26 +916,43 @@ class Polytope:
         P = _dedupe(self)
         if P.n_rows == 0:
             return P
-        if P.is_empty():
-            return Polytope.empty(self.dim)
         F, h = np.asarray(P.F), np.asarray(P.h)
+        n = P.dim
+        lp = IncrementalLP(n)
+        lp.add_rows(F, h)
+        if lp.maximize(np.zeros(n))[0] == "infeasible":
+            return Polytope.empty(self.dim)
         keep = np.ones(P.n_rows, dtype=bool)
         # Cheap pre-filter: a row strictly satisfied on the bounding box is redundant.
-        # (Strict: an essential row touches P, so its box support is ≥ h_i.)
-        if P.n_rows > 2 * P.dim and P.is_bounded():
-            box = P.bounding_box()
-            hb = np.asarray(box.support(F))
-            keep &= ~(hb < h - 1e3 * tol)
+        # (Strict: an essential row touches P, so its box support is ≥ h_i.) The box is
+        # that of :meth:`bounding_box`; P is bounded iff its 2n LPs are all finite.
+        if P.n_rows > 2 * n:
+            eye = np.eye(n)
+            up, lo = np.empty(n), np.empty(n)
+            bounded = True
+            for j in range(n):
+                st_up, v_up, _ = lp.maximize(eye[j])
+                st_lo, v_lo, _ = lp.maximize(-eye[j])
+                if st_up != "optimal" or st_lo != "optimal":
+                    bounded = False
+                    break
+                up[j], lo[j] = v_up, -v_lo
+            if bounded:
+                box = Box(np.minimum(lo, up), np.maximum(lo, up))
+                hb = np.asarray(box.support(F))
+                keep &= ~(hb < h - 1e3 * tol)
+        for i in np.flatnonzero(~keep):
+            lp.set_rhs(int(i), np.inf)
         for i in np.flatnonzero(keep):
-            keep[i] = False
-            Fo, ho = F[keep], h[keep]
-            A = np.vstack([Fo, F[i : i + 1]])
-            b = np.concatenate([ho, [h[i] + 1.0]])
-            status, val, _ = lp_max(F[i], A, b)
+            lp.set_rhs(int(i), h[i] + 1.0)  # the LP over the other kept rows and F_i x ≤ h_i + 1
+            status, val, _ = lp.maximize(F[i])
             if status == "infeasible":  # cannot happen for a non-empty P; be safe
                 return Polytope.empty(self.dim)
-            if not (status == "optimal" and val <= h[i] + tol):
-                keep[i] = True
+            if status == "optimal" and val <= h[i] + tol:
+                keep[i] = False
+                lp.set_rhs(int(i), np.inf)
+            else:
+                lp.set_rhs(int(i), float(h[i]))
         return Polytope(F[keep], h[keep])
 
     def vertices(self, *, max_dim: int = 6) -> FloatArray:
@@ -916,6 +978,8 @@ class Polytope:
             raise ValueError("the polytope has no interior; vertices() needs a full-dimensional set")
         P = _dedupe(self)
         hs = np.hstack([P.F, -P.h[:, None]])
+        from scipy.spatial import HalfspaceIntersection, QhullError
+
         try:
             V = HalfspaceIntersection(hs, c).intersections
         except QhullError as exc:
@@ -925,6 +989,70 @@ class Polytope:
 
 
 # --------------------------------------------------------------------------- helpers
+
+
+def _axis_rows(F: FloatArray) -> tuple[np.ndarray, FloatArray] | None:
+    """``(column, coefficient)`` of each row if every row of ``F`` has one non-zero entry."""
+    nz = F != 0.0
+    if F.shape[0] == 0 or not np.all(np.count_nonzero(nz, axis=1) == 1):
+        return None
+    cols = np.argmax(nz, axis=1)
+    return cols, F[np.arange(F.shape[0]), cols]
+
+
+def _has_witness(F: FloatArray, h: FloatArray) -> bool:
+    """Whether a point of ``{F x ≤ h}`` is found without an LP (then the set is not empty).
+
+    Tried: the origin; for a box (one non-zero per row), the middle of each coordinate's
+    bounds (a bound where the coordinate has one, 0 where it has none). The point found
+    satisfies every row in floating point, so the answer is a certificate.
+    """
+    if np.all(h >= 0.0):
+        return True
+    rows = _axis_rows(F)
+    if rows is None:
+        return False
+    cols, a = rows
+    n = F.shape[1]
+    bound = h / a
+    upper = np.full(n, np.inf)
+    lower = np.full(n, -np.inf)
+    np.minimum.at(upper, cols[a > 0], bound[a > 0])
+    np.maximum.at(lower, cols[a < 0], bound[a < 0])
+    has_lo, has_up = np.isfinite(lower), np.isfinite(upper)
+    x = np.zeros(n)
+    x[has_up] = upper[has_up]
+    x[has_lo] = lower[has_lo]
+    both = has_lo & has_up
+    x[both] = 0.5 * (lower[both] + upper[both])
+    return bool(np.all(F @ x <= h))
+
+
+def _unit_box_bounds(F: FloatArray, h: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """``(lower, upper)`` of ``{F x ≤ h}`` when its rows are ``±x_j ≤ h_i`` and every
+    coordinate has both sides with ``lower ≤ upper`` (else None: the LPs decide).
+
+    The bounds are exact (``min h_i`` per side), as the LPs of :meth:`Polytope.bounding_box`
+    return them, zeros included: HiGHS reports a zero optimum as +0.0, so a zero upper
+    bound is −0.0 and a zero lower bound +0.0.
+    """
+    rows = _axis_rows(F)
+    if rows is None:
+        return None
+    cols, a = rows
+    if not np.all(np.abs(a) == 1.0):
+        return None
+    n = F.shape[1]
+    up = np.full(n, np.inf)
+    down = np.full(n, np.inf)  # min of h_i over the rows −x_j ≤ h_i: −lower
+    np.minimum.at(up, cols[a > 0], h[a > 0])
+    np.minimum.at(down, cols[a < 0], h[a < 0])
+    lo = -down
+    if not (np.all(np.isfinite(up)) and np.all(np.isfinite(lo)) and np.all(lo <= up)):
+        return None
+    up = np.where(up == 0.0, -0.0, up)
+    lo = np.where(lo == 0.0, 0.0, lo)
+    return np.minimum(lo, up), np.maximum(lo, up)
 
 
 def _dedupe(P: Polytope) -> Polytope:

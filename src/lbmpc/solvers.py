@@ -28,12 +28,13 @@ The MPC loop uses a persistent :class:`QPSolver` (osqp-python pattern): construc
 once with the problem data (which fixes the dimensions), then per control period
 ``update(...)`` only what changed and ``solve()``, which warm/hot-starts from the
 previous solution. :func:`make_solver` picks a backend by name from the registry
-:data:`SOLVERS`, which holds only the backends whose package imports.
+:data:`SOLVERS`, which holds only the backends whose package is installed.
 """
 
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import io
 import os
 import sys
@@ -1047,7 +1048,12 @@ class ClarabelSolver(QPSolver):
 
 # ------------------------------------------------------------------------ registry
 def _build_registry() -> dict[str, type[QPSolver]]:
-    """Name → adapter class, for the backends whose package imports (DAQP first)."""
+    """Name → adapter class, for the backends whose package is installed (DAQP first).
+
+    The packages are found, not imported: each adapter imports its package when it is
+    first built (importing osqp alone takes ~0.3 s: scipy.sparse, jinja2), so a
+    controller on DAQP loads no other backend.
+    """
     registry: dict[str, type[QPSolver]] = {}
     for module, cls in (
         ("daqp", DAQPSolver),
@@ -1056,10 +1062,11 @@ def _build_registry() -> dict[str, type[QPSolver]]:
         ("clarabel", ClarabelSolver),
     ):
         try:
-            __import__(module)
-        except ImportError:
-            continue
-        registry[cls.name] = cls
+            found = importlib.util.find_spec(module) is not None
+        except (ImportError, ValueError):
+            found = False
+        if found:
+            registry[cls.name] = cls
     return registry
 
 

@@ -12,7 +12,8 @@ Conventions every subcommand follows:
   as its file, table and key; both exit with status 2 before anything is flown.
 * Progress bars (tqdm) and notices go to stderr, results to stdout; ``--no-progress``
   turns the bars off. The first run after an install compiles the numba kernels: a
-  one-line notice on stderr says so when (and only when) that happens.
+  notice on stderr says so when (and only when) that happens, and the command's last
+  line on stderr how long it took.
 """
 
 from __future__ import annotations
@@ -38,7 +39,8 @@ SUBCOMMANDS: tuple[str, ...] = (
 
 
 #: The line printed on stderr when the numba kernels compile (not when they load from cache).
-COMPILE_NOTICE = "lbmpc: compiling the controller kernels (first run after an install, ~10 s)…"
+COMPILE_NOTICE = ("lbmpc: compiling the numba kernels (first run after an install, about "
+                  "a minute; cached for later runs)…")
 
 
 class HelpFormatter(argparse.HelpFormatter):
@@ -73,6 +75,21 @@ class _Parser(argparse.ArgumentParser):
         super().__init__(*args, **kwargs)
 
 
+class _SubcommandParser(_Parser):
+    """The parser of a subcommand: an argument it does not know is its own error.
+
+    argparse hands a subcommand's unknown arguments up to the top-level parser, which
+    reports them with the top-level usage (``usage: lbmpc [-h] [--version] COMMAND``);
+    here the subcommand's usage is printed and the bad argument named (exit code 2).
+    """
+
+    def parse_known_args(self, args: Any = None, namespace: Any = None) -> Any:
+        parsed, extras = super().parse_known_args(args, namespace)
+        if extras:
+            self.error(f"unrecognized arguments: {' '.join(extras)}")
+        return parsed, extras
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The top-level parser with every subcommand registered."""
     from lbmpc import __version__
@@ -83,7 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
         "fly it in simulation, compute its sets, reproduce the paper.",
     )
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND",
+                                parser_class=_SubcommandParser)
     for name in SUBCOMMANDS:
         module = importlib.import_module(f"lbmpc.cli.{name}")
         module.register(sub)
@@ -92,30 +110,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 @contextlib.contextmanager
 def compile_notice(stream: TextIO | None = None) -> Iterator[None]:
-    """Print :data:`COMPILE_NOTICE` once on ``stream`` (stderr) if numba compiles inside.
+    """Print :data:`COMPILE_NOTICE` on ``stream`` (stderr) before numba compiles inside,
+    and at the end one line with how many functions it compiled and how long it took.
 
-    A listener on numba's ``numba:compile`` event, which fires for a real compilation
-    only: kernels loaded from numba's on-disk cache print nothing.
+    A listener on numba's ``numba:compile`` event (:func:`lbmpc._compilation.watch`),
+    which fires for a real compilation only: kernels loaded from numba's on-disk cache
+    print nothing.
     """
     try:
-        from numba.core import event
+        from lbmpc._compilation import CompileReport, watch
     except ImportError:  # pragma: no cover - numba is a dependency
         yield
         return
 
-    class _Notice(event.Listener):
-        said = False
+    def out() -> TextIO:
+        return stream if stream is not None else sys.stderr
 
-        def on_start(self, ev: Any) -> None:
-            if not self.said:
-                self.said = True
-                out = stream if stream is not None else sys.stderr
-                print(COMPILE_NOTICE, file=out, flush=True)
+    def started(name: str) -> None:
+        print(COMPILE_NOTICE, file=out(), flush=True)
 
-        def on_end(self, ev: Any) -> None:
-            pass
+    def ended(report: CompileReport) -> None:
+        print(f"lbmpc: compiled {report.count} numba kernel{'s' if report.count != 1 else ''} "
+              f"in {report.seconds:.1f} s; later runs load them from the cache",
+              file=out(), flush=True)
 
-    with event.install_listener("numba:compile", _Notice()):
+    with watch(on_start=started, on_end=ended):
         yield
 
 

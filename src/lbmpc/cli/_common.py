@@ -4,6 +4,7 @@ seed sweeps (``--seeds N``) on the campaign executor."""
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -27,6 +28,7 @@ __all__ = [
     "SweepJob",
     "add_health_options",
     "add_output_options",
+    "add_progress_option",
     "add_run_options",
     "add_scenario_options",
     "add_sweep_options",
@@ -50,10 +52,12 @@ __all__ = [
     "run_scenario_command",
     "scenario_entry",
     "scenario_summary",
+    "scenario_used",
     "seed_list",
     "sweep_failed",
     "sweep_seeds",
     "sweep_settings",
+    "used_controller_options",
     "write_json",
     "write_run_files",
     "write_scenario_files",
@@ -81,6 +85,12 @@ def add_run_options(
     parser.add_argument("--out", default=out, metavar="DIR", help="output folder (default %(default)s)")
     add_output_options(parser)
     add_health_options(parser)
+    add_progress_option(parser)
+
+
+def add_progress_option(parser: argparse.ArgumentParser) -> None:
+    """``--no-progress``: the one spelling and help of every command (read by
+    :func:`progress_factory` and :func:`sweep_settings`)."""
     parser.add_argument("--no-progress", action="store_true",
                         help="do not draw progress bars (on stderr)")
 
@@ -123,18 +133,83 @@ def _config_record(args: argparse.Namespace) -> Any:
 
 
 def open_output(args: argparse.Namespace, *, path: str | Path | None = None,
-                config: Any = None) -> OutputFolder:
+                config: Any = None, used: Mapping[str, Any] | None = None) -> OutputFolder:
     """The command's output folder (``--out``), validated and with its manifest started.
 
     Called before anything is flown: a ``--out`` that is a file, under a file, not
     writable, or already holding results (without ``--overwrite``) is an error here.
+    The manifest's ``options`` are the flags as parsed (None: not given); ``used`` the
+    values the command runs with (:func:`scenario_used`, ...), where a flag not given
+    leaves them to ``--config``, the scenario or a default.
     """
     from lbmpc.outputs import OutputFolder
 
     return OutputFolder.create(
         path if path is not None else args.out, command=None, options=command_options(args),
         config=config if config is not None else _config_record(args),
-        overwrite=bool(getattr(args, "overwrite", False)))
+        overwrite=bool(getattr(args, "overwrite", False)), used=used)
+
+
+def used_controller_options(kind: str, options: Mapping[str, Any] | None = None, *,
+                            paper: bool = True) -> dict[str, Any]:
+    """Every option a controller of ``kind`` is made with, for the manifest's ``used``.
+
+    ``options`` (the config's and the flags') over the defaults; with ``paper`` (the
+    scenario commands) the preset is ``paper`` unless given
+    (:func:`lbmpc.quadrotor.scenarios.paper_options`). The five safety options are
+    resolved from the preset and ``learning`` from the kind, so no value is None that
+    stands for a default.
+    """
+    from lbmpc.quadrotor import MULT_PREDICTION
+    from lbmpc.quadrotor.controllers import ControllerOptions
+    from lbmpc.quadrotor.scenarios import paper_options
+
+    given = dict(options or {})
+    if kind == "lqr":
+        return {"multiplier": float(given.get("multiplier", MULT_PREDICTION)),
+                "robust_estimator": bool(given.get("robust_estimator", True))}
+    if paper:
+        given = paper_options(kind, given)
+    opts = ControllerOptions().replace(**given)
+    out = dataclasses.asdict(opts)
+    out.update(opts.safety())
+    if out["learning"] is None:
+        out["learning"] = kind == "lbmpc"
+    return out
+
+
+def scenario_used(sc: Any, opts: Mapping[str, Mapping[str, Any]], cfg: Any, *,
+                  kinds: Sequence[str] | None = None,
+                  seeds: Sequence[int] | None = None) -> dict[str, Any]:
+    """What a scenario command flies, for the manifest's ``used``.
+
+    The scenario (its type and every field; a ``duration`` of None, "the schedule's
+    length", as the length flown), every option of each controller
+    (:func:`used_controller_options`; ``kinds`` default to the keys of ``opts``), the
+    truth (the simulator's default when the config has no ``[truth]``), the plant
+    options, the config file, and the seeds of ``--seeds N``.
+    """
+    from lbmpc.quadrotor.config import SCENARIO_FROM_LBMPC
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
+
+    scenario: dict[str, Any] = {"type": type(sc).__name__, **dataclasses.asdict(sc)}
+    if scenario.get("duration") is None and hasattr(sc, "run_length"):
+        scenario["duration"] = float(sc.run_length())
+    controllers: dict[str, Any] = {}
+    for kind in (list(opts) if kinds is None else list(kinds)):
+        given = dict(opts.get(kind, {}))
+        if kind == "lbmpc":  # the scenario's own value wins (the mis-learning's Υ scale)
+            given.update({k: scenario[k] for k in SCENARIO_FROM_LBMPC if k in scenario})
+        controllers[kind] = used_controller_options(kind, given)
+    truth = cfg.truth if cfg.truth is not None else QuadrotorTruth()
+    out: dict[str, Any] = {
+        "scenario": scenario, "controllers": controllers, "truth": dataclasses.asdict(truth),
+        "truth_is_default": cfg.truth is None, "plant_options": dict(cfg.plant_options),
+        "config_file": cfg.source or None,
+    }
+    if seeds is not None:
+        out["seeds"] = [int(v) for v in seeds]
+    return out
 
 
 # ----------------------------------------------------------------------------- flight health
@@ -363,8 +438,7 @@ def add_scenario_options(parser: argparse.ArgumentParser, *, out: str,
     add_output_options(parser)
     add_health_options(parser)
     parser.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
-    parser.add_argument("--no-progress", action="store_true",
-                        help="do not draw progress bars (on stderr)")
+    add_progress_option(parser)
     group = parser.add_argument_group("controller options (both MPCs unless noted; the fields "
                                       "of lbmpc.quadrotor.controllers.ControllerOptions)")
     for f in controller_flags():
@@ -638,9 +712,8 @@ def run_scenario_command(
     cfg = experiment_config(args)
     sc = scenario_from_args(args, cfg)
     opts = controller_options(args, cfg)
-    if getattr(args, "seeds", 1) > 1:
-        seeds = seed_list(sc.seed, args.seeds)
-    with open_output(args) as folder:
+    seeds = seed_list(sc.seed, args.seeds) if getattr(args, "seeds", 1) > 1 else None
+    with open_output(args, used=scenario_used(sc, opts, cfg, seeds=seeds)) as folder:
         out = folder.path
         summaries, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
                                   progress=progress_factory(args))
@@ -648,7 +721,7 @@ def run_scenario_command(
         code = health_report(args, flight_healths(summaries), limits, out=folder)
         if after is not None:
             after(args, out)
-        if getattr(args, "seeds", 1) > 1:
+        if seeds is not None:
             try:
                 per_seed = sweep(sc, seeds, opts, cfg, settings=settings)
             except SeedSweepError as exc:

@@ -16,7 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from lbmpc.cli._common import command_options, positive_int
+from lbmpc.cli._common import add_progress_option, command_options, positive_int
 
 __all__ = ["register", "run"]
 
@@ -43,7 +43,7 @@ def register(subparsers: Any) -> None:
         q.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT",
                        help="run on an existing Dask cluster (start it with `dask scheduler` "
                        "and `dask worker tcp://HOST:PORT` in this environment)")
-        q.add_argument("--no-progress", action="store_true", help="no progress bar")
+        add_progress_option(q)
 
     r = sub.add_parser("run", help="start a campaign",
                        description="Start the campaign of CONFIG.toml in --out.")

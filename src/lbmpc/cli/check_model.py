@@ -12,6 +12,8 @@ Exit code 0 if every component stays inside D, 1 if one leaves it (a measured
 property: a counterexample was found), 2 for bad arguments. With ``--out DIR`` it writes
 ``model_check.json`` and (unless ``--no-figure``) ``model_check.png``: the vertical and
 the worse lateral velocity error over tilt and thrust command, with D's bound drawn.
+A progress bar of the samples goes to stderr (``--no-progress``: none). The attitude
+loop's second state is named ``theta1_dot``, ``theta2_dot``, as in the trajectory files.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from lbmpc.cli._common import add_output_options, open_output
+from lbmpc.cli._common import add_output_options, add_progress_option, open_output, progress_factory
 from lbmpc.outputs import check_output_dir
 
 __all__ = ["parse_ranges", "parse_sets", "plot_model_check", "register", "run"]
@@ -71,7 +73,8 @@ def register(subparsers: Any) -> None:
     p.add_argument("--tilt-max", type=float, default=None, metavar="DEG",
                    help="restrict |θ1|, |θ2| of the sampled states [deg]")
     p.add_argument("--rate-max", type=float, default=None, metavar="RAD_S",
-                   help="restrict |w1|, |w2| (attitude loop's second state) [rad/s]")
+                   help="restrict |theta1_dot|, |theta2_dot| (attitude loop's second state) "
+                        "[rad/s]")
     p.add_argument("--speed-max", type=float, default=None, metavar="M_S",
                    help="restrict |ẋ1|, |ẋ2| [m/s]")
     p.add_argument("--vz-max", type=float, default=None, metavar="M_S",
@@ -91,6 +94,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--no-figure", action="store_true", help="do not draw the figure")
     p.add_argument("--quick", action="store_true",
                    help=f"{QUICK_SAMPLES} samples ({QUICK_TRUTHS} truths with --range), for tests")
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
@@ -201,10 +205,14 @@ def run(args: argparse.Namespace) -> int:
         n_samples = min(args.samples, QUICK_SAMPLES) if args.quick else args.samples
         n_truths = min(args.n_truths, QUICK_TRUTHS) if args.quick else args.n_truths
         figure = args.out is not None and not args.no_figure
-        result = quadrotor_model_check(
-            truth, ranges or None, state_lower=xl, state_upper=xu, input_lower=ul,
-            input_upper=uu, n_samples=n_samples, seed=args.seed, n_truths=n_truths,
-            keep_samples=figure)
+        bar = progress_factory(args)("check-model: samples")
+        try:
+            result = quadrotor_model_check(
+                truth, ranges or None, state_lower=xl, state_upper=xu, input_lower=ul,
+                input_upper=uu, n_samples=n_samples, seed=args.seed, n_truths=n_truths,
+                keep_samples=figure, progress=bar)
+        finally:
+            bar.close()
     except (ValueError, TypeError, OSError) as exc:
         print(f"lbmpc check-model: error: {exc}", file=sys.stderr)
         return 2
@@ -221,7 +229,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  {result.n_samples} samples ({result.n_boundary} on faces/vertices), "
           f"seed {args.seed}")
     print(f"  attitude loop of this truth under |cmd| ≤ {math.degrees(reach.command_max):.1f}°: "
-          f"|θ| ≤ {math.degrees(reach.theta_max):.2f}°, |w| ≤ {reach.w_max:.3f} rad/s "
+          f"|θ| ≤ {math.degrees(reach.theta_max):.2f}°, |theta1_dot|, |theta2_dot| ≤ "
+          f"{reach.w_max:.3f} rad/s "
           "reachable (bang-bang, from rest)")
     print()
     print(result.table(where=_where_for(result.param_names)))
@@ -237,7 +246,14 @@ def run(args: argparse.Namespace) -> int:
     if args.out is not None:
         from lbmpc.quadrotor.plotting import save_figure
 
-        with open_output(args) as folder:
+        used = {
+            "truth": {"base": args.truth, **dataclasses.asdict(truth)},
+            "truth_ranges": {k: list(v) for k, v in ranges.items()},
+            "n_samples": n_samples, "n_truths": n_truths if ranges else None, "seed": args.seed,
+            "box": {"label": box_label, "state_lower": xl.tolist(), "state_upper": xu.tolist(),
+                    "input_lower": ul.tolist(), "input_upper": uu.tolist()},
+        }
+        with open_output(args, used=used) as folder:
             data = {
                 "truth": {"base": args.truth, **dataclasses.asdict(truth)},
                 "truth_ranges": {k: list(v) for k, v in ranges.items()},
@@ -264,7 +280,7 @@ def _box_label(args: argparse.Namespace) -> str:
     if args.tilt_max is not None:
         parts.append(f"|θ| ≤ {args.tilt_max:g}°")
     if args.rate_max is not None:
-        parts.append(f"|w| ≤ {args.rate_max:g} rad/s")
+        parts.append(f"|theta1_dot|, |theta2_dot| ≤ {args.rate_max:g} rad/s")
     if args.speed_max is not None:
         parts.append(f"|ẋ1|, |ẋ2| ≤ {args.speed_max:g} m/s")
     if args.vz_max is not None:
@@ -275,19 +291,24 @@ def _box_label(args: argparse.Namespace) -> str:
         lo = "0" if args.thrust_min is None else f"{args.thrust_min:g}"
         hi = "18" if args.thrust_max is None else f"{args.thrust_max:g}"
         parts.append(f"thrust cmd ∈ [{lo}, {hi}] N")
-    base = ("the safe X × U (|ẋ1|,|ẋ2| ≤ 2, ẋ3 ∈ [−1.5, 2.5] m/s, |θ| ≤ 30°, |w| ≤ 6 rad/s, "
+    base = ("the safe X × U (|ẋ1|,|ẋ2| ≤ 2, ẋ3 ∈ [−1.5, 2.5] m/s, |θ| ≤ 30°, "
+            "|theta1_dot|, |theta2_dot| ≤ 6 rad/s, "
             "thrust cmd ≥ 8 N)" if getattr(args, "box", "facts") == "safe"
             else "X × U of the facts")
     return base + (" ∩ " + ", ".join(parts) if parts else "")
 
 
 def _where_for(param_names: Sequence[str]) -> Callable[[Any], str]:
-    """The table's location column: the coordinates that drive the quadrotor's model error."""
+    """The table's location column: the coordinates that drive the quadrotor's model error.
+
+    ``θ=(θ1, θ2)``, ``theta_dot=(theta1_dot, theta2_dot)``, ``v=(ẋ1, ẋ2, ẋ3)``, the height
+    ``z``, the angle commands and the thrust command ``T``.
+    """
 
     def where(c: Any) -> str:
         x, u = c.x, c.u
         d = math.degrees
-        s = (f"θ=({d(x[2]):+.1f},{d(x[6]):+.1f})° w=({x[3]:+.2f},{x[7]:+.2f}) "
+        s = (f"θ=({d(x[2]):+.1f},{d(x[6]):+.1f})° theta_dot=({x[3]:+.2f},{x[7]:+.2f}) "
              f"v=({x[1]:+.1f},{x[5]:+.1f},{x[9]:+.1f}) z={x[8]:.2f} "
              f"cmd=({d(u[0]):+.1f},{d(u[1]):+.1f})° T={u[2]:.1f}N")
         if c.params is not None:

@@ -20,6 +20,7 @@ from lbmpc.cli._common import (
     SweepJob,
     add_health_options,
     add_output_options,
+    add_progress_option,
     add_sweep_options,
     command_options,
     controller_options,
@@ -31,6 +32,7 @@ from lbmpc.cli._common import (
     output_dir,
     positive_int,
     progress_factory,
+    scenario_used,
     seed_list,
     sweep_failed,
     sweep_seeds,
@@ -127,7 +129,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--quick", action="store_true",
                    help="shortened scenarios (a smoke test; the verdicts are not the paper's)")
     p.add_argument("--pdf", action="store_true", help="write the figures as PDF too")
-    p.add_argument("--no-progress", action="store_true", help="do not draw progress bars")
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
@@ -310,11 +312,19 @@ def run(args: argparse.Namespace) -> int:
     if args.study is not None and not (Path(args.study) / "study.json").is_file():
         raise FileNotFoundError(f"--study {args.study}: no study.json there (run `lbmpc study "
                                 "learning --out DIR` first)")
-    folder = (OutputFolder.reopen(args.out, options=command_options(args)) if args.from_results
-              else open_output(args))
+    if args.from_results:
+        jobs = None
+        folder = OutputFolder.reopen(args.out, options=command_options(args))
+    else:
+        jobs = scenario_jobs(args)  # a bad <scenario>.toml is an error before --out is touched
+        seeds = seed_list(args.seed, args.seeds) if args.seeds > 1 else None
+        used = {"seed": args.seed, "seeds": seeds, "quick": args.quick,
+                "scenarios": {job.name: scenario_used(job.scenario, job.opts, job.cfg)
+                              for job in jobs}}
+        folder = open_output(args, used=used)
     with folder:
         try:
-            return _run(args, settings, limits, folder)
+            return _run(args, settings, limits, folder, jobs)
         except SeedSweepError as exc:
             folder.finish("incomplete", "seed runs failed; the report was not written")
             return sweep_failed(args, exc, "report_seeds.json, claims.json and the report")
@@ -322,17 +332,16 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLimits,
-         folder: OutputFolder) -> int:
+         folder: OutputFolder, jobs: list[SweepJob] | None) -> int:
     out = folder.path
     configs: dict[str, str] = {}
-    if args.from_results:
+    if jobs is None:
         summaries, per_seed = _load_saved(out)
         if not summaries:
             raise FileNotFoundError(f"no scenario results under {out}/ (run without "
                                     "--from-results first)")
     else:
         summaries = {}
-        jobs = scenario_jobs(args)
         for job in jobs:
             module, sub, _keys = SCENARIO_DIRS[job.name]
             if job.cfg.source:

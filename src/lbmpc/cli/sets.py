@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from lbmpc.cli._common import add_output_options, open_output, positive_int
+from lbmpc.cli._common import add_output_options, add_progress_option, open_output, positive_int
 from lbmpc.outputs import atomic_open
 
 if TYPE_CHECKING:
@@ -57,8 +57,7 @@ def register(subparsers: Any) -> None:
     p.add_argument("--out", type=Path, default=Path("results/sets"), metavar="DIR",
                    help="output folder of --save and --plot (default results/sets)")
     add_output_options(p)
-    p.add_argument("--no-progress", action="store_true",
-                   help="do not draw progress bars (on stderr)")
+    add_progress_option(p)
     p.set_defaults(func=run)
 
 
@@ -144,6 +143,7 @@ def _run(args: argparse.Namespace, ui: _Phases, folder: OutputFolder | None) -> 
         steady_state_feasible,
         tighten_by_disturbance,
     )
+    from lbmpc.quadrotor.model_check import QUADROTOR_STATE_NAMES
     from lbmpc.sets import Box, Polytope
 
     say = ui.say
@@ -190,11 +190,11 @@ def _run(args: argparse.Namespace, ui: _Phases, folder: OutputFolder | None) -> 
     ui.done()
     say(f"  status: {at_one.status.value} after {at_one.iterations} iterations, "
         f"{at_one.elapsed:.2f} s")
-    names = ("x1", "ẋ1", "θ1", "θ̇1", "x2", "ẋ2", "θ2", "θ̇2", "x3", "ẋ3")
+    names = QUADROTOR_STATE_NAMES  # the names of `lbmpc check-model` (theta1_dot as in files)
     say("  minimal disturbance-invariant set F∞ of A + BK̄ (bounding box half-widths) vs X:")
     for i, nm in enumerate(names):
         flag = "  > X" if fx[i] > half_x[i] * lam else ""
-        say(f"    {nm:>3}: F∞ ±{fx[i]:.4g}   X half-width {half_x[i]:.4g}{flag}")
+        say(f"    {nm:>10}: F∞ ±{fx[i]:.4g}   X half-width {half_x[i]:.4g}{flag}")
     hover = steady.u_s(np.zeros(3))
     room_hi = quad.U_UPPER - hover
     room_lo = hover - quad.U_LOWER

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 
 from lbmpc import quadrotor as quad
 from lbmpc.cli._common import (
@@ -13,6 +14,7 @@ from lbmpc.cli._common import (
     health_report,
     open_output,
     progress_factory,
+    used_controller_options,
     write_json,
     write_run_files,
 )
@@ -96,13 +98,23 @@ def run(args: argparse.Namespace) -> int:
     else:
         schedule = step_manoeuvre(repeats=max(1, int((duration - 3.0) // 7.0)))
         x0 = hover_state(-1.0, 0.0, 1.0)
-    if args.controller == "lqr":
-        ctrl = quad.make_controller("lqr", robust_estimator=args.preset == "safe")
-    else:
-        ctrl = quad.make_controller(args.controller, preset=args.preset)
+    from lbmpc.quadrotor.simulator import QuadrotorTruth
+
+    options = ({"robust_estimator": args.preset == "safe"} if args.controller == "lqr"
+               else {"preset": args.preset})
+    ctrl = quad.make_controller(args.controller, **options)
     limits = health_limits(args)
     check_duration(args)
-    with open_output(args) as folder:
+    used = {
+        "scenario": {"type": args.scenario, "duration": duration, "seed": args.seed,
+                     "setpoint": list(setpoint) if args.scenario == "hover" else None,
+                     "x0": x0.tolist(), "schedule": schedule.to_dict()},
+        "controllers": {args.controller: used_controller_options(args.controller, options,
+                                                                 paper=False)},
+        "truth": dataclasses.asdict(QuadrotorTruth()), "truth_is_default": True,
+        "plant_options": {},
+    }
+    with open_output(args, used=used) as folder:
         out = folder.path
         runs = run_runs({args.controller: ctrl}, schedule, duration, x0, seed=args.seed,
                         progress=progress_factory(args))

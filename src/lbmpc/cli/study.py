@@ -15,6 +15,7 @@ from typing import Any
 
 from lbmpc.cli._common import (
     add_output_options,
+    add_progress_option,
     add_sweep_options,
     open_output,
     positive_int,
@@ -64,7 +65,7 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
                    help="the 3.5 s steps and/or the closer-spaced 2.5 s steps (default both; "
                    "--quick step)")
     add_sweep_options(q)
-    q.add_argument("--no-progress", action="store_true", help="no progress bar (on stderr)")
+    add_progress_option(q)
     q.set_defaults(func=run)
 
 
@@ -128,7 +129,8 @@ def run(args: argparse.Namespace) -> int:
     else:
         settings = _settings(args)
     executor = dataclasses.replace(sweep_settings(args), description="study flights")
-    with open_output(args, config={"settings": _jsonable(settings)}) as folder:
+    used = {"settings": _jsonable(settings)}  # the defaults of --seeds, --mismatches, ... resolved
+    with open_output(args, config=used, used=used) as folder:
         out = folder.path
         rows = (earlier["rows"] if earlier is not None
                 else study.run_study(settings, executor=executor))

@@ -29,8 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import solve_discrete_lyapunov
-from scipy.sparse.csgraph import connected_components
 
+from lbmpc._compilation import logged
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector, check_positive, frozen_array
 from lbmpc.learning.observer import observer_gain
 from lbmpc.learning.oracle import AffineOracle, OracleEntry, OracleParameter
@@ -543,7 +543,8 @@ class DualEKF:
         self._hist_y = np.full((w, ny), np.nan)
         self._hist_u = np.zeros((w, m))
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
-        self._warm_up()
+        with logged():  # the first run after an install: numba compiles, and says so
+            self._warm_up()
 
     def _kernel_call(self, Z: FloatArray, ABk: FloatArray, P3: FloatArray, beta: FloatArray,
                      y: FloatArray, u: FloatArray, Pe: FloatArray, y_prev: FloatArray,
@@ -1017,6 +1018,8 @@ def check_observer_stability(
     seed : int
         Seed of those samples.
     """
+    from scipy.sparse.csgraph import connected_components  # not at import: ~0.3 s
+
     n = model.n_states
     K = as_matrix(K_hat, "K_hat", n, model.n_outputs)
     A0 = model.A - K @ model.C

@@ -3,13 +3,15 @@
 
 from __future__ import annotations
 
+import hashlib
 import inspect
+import os
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.signal import place_poles
 
 from lbmpc._validation import FloatArray, as_matrix, as_square, as_vector
 from lbmpc.model import LinearAffineModel
@@ -126,8 +128,16 @@ def check_estimator(obj: Any, name: str = "estimator", *, needs_beta: bool = Fal
 def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> FloatArray:
     """Observer gain ``K̂`` placing the eigenvalues of ``A − K̂ C`` at ``poles``.
 
-    Pole placement on the dual pair ``(A', C')``. Complex poles must come in
-    conjugate pairs; a pole may be repeated at most ``rank(C)`` times.
+    Pole placement on the dual pair ``(A', C')`` by :func:`scipy.signal.place_poles`
+    (Yang–Tits). Complex poles must come in conjugate pairs; a pole may be repeated at
+    most ``rank(C)`` times.
+
+    Importing :mod:`scipy.signal` costs ~0.8 s, more than the rest of building a
+    controller, so the gain is kept on disk, like numba's compiled kernels: in
+    ``$LBMPC_CACHE_DIR`` (default ``$XDG_CACHE_HOME/lbmpc`` or ``~/.cache/lbmpc``; an
+    empty value switches the cache off), one file per ``(A, C, poles, SciPy version)``,
+    the exact bits of the inputs as the key. A process that finds the file does not
+    import :mod:`scipy.signal`; an unreadable or unwritable cache only costs the import.
 
     Parameters
     ----------
@@ -158,11 +168,57 @@ def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> Float
         raise ValueError(f"poles must have shape ({n},), got {pv.shape}")
     if np.any(np.abs(pv) >= 1.0):
         raise ValueError(f"poles must lie inside the unit circle, got {pv.tolist()}")
+    path = _gain_cache_path(Am, Cm, pv)
+    if path is not None:
+        try:
+            cached = np.load(path, allow_pickle=False)
+            if cached.shape == (n, Cm.shape[0]) and cached.dtype == np.float64:
+                return np.asarray(cached)
+        except (OSError, ValueError):
+            pass
+    from scipy.signal import place_poles
+
     try:
         res = place_poles(Am.T, Cm.T, pv)
     except ValueError as exc:
         raise ValueError(f"cannot place observer poles {pv.tolist()}: {exc}") from exc
-    return np.asarray(res.gain_matrix.T, dtype=np.float64)
+    gain = np.ascontiguousarray(res.gain_matrix.T, dtype=np.float64)
+    if path is not None:
+        _store_gain(path, gain)
+    return gain
+
+
+def _gain_cache_path(A: FloatArray, C: FloatArray, poles: np.ndarray) -> Path | None:
+    """The cache file of :func:`observer_gain` for these inputs (None: cache off)."""
+    env = os.environ.get("LBMPC_CACHE_DIR")
+    if env is not None and env == "":
+        return None
+    if env:
+        root = Path(env)
+    else:
+        xdg = os.environ.get("XDG_CACHE_HOME")
+        root = (Path(xdg) if xdg else Path.home() / ".cache") / "lbmpc"
+    import scipy
+
+    h = hashlib.sha256()
+    for part in (A, C, poles):
+        arr = np.ascontiguousarray(part)
+        h.update(repr((arr.dtype.str, arr.shape)).encode())
+        h.update(arr.tobytes())
+    h.update(scipy.__version__.encode())
+    return root / f"observer-gain-{h.hexdigest()[:32]}.npy"
+
+
+def _store_gain(path: Path, gain: FloatArray) -> None:
+    """Write ``gain`` to ``path`` through a temporary file and a rename; never raises."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+        with open(tmp, "wb") as fh:
+            np.save(fh, gain, allow_pickle=False)
+        os.replace(tmp, path)
+    except OSError:
+        pass
 
 
 class LuenbergerObserver:

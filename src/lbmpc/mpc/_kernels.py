@@ -9,8 +9,10 @@ objects, and are tested against the numpy reference code they replace.
 
 Compilation is lazy (first call) and cached on disk (``cache=True``), so importing this
 module compiles nothing; the classes that use the kernels call them once when they are
-built, so the first control period does not pay for compilation. All float arrays are
-C-contiguous float64 and all index arrays int64, which keeps one compiled
+built, so the first control period does not pay for compilation. A real compilation
+(the first run after an install) is logged to the ``"lbmpc"`` logger with its time by
+the classes' warm-up (:func:`lbmpc._compilation.logged`; the command line prints a
+notice). All float arrays are C-contiguous float64 and all index arrays int64, which keeps one compiled
 specialisation per kernel. ``error_model="numpy"``: a division by zero gives inf/NaN
 (caught by the finiteness checks) instead of raising inside the loop.
 """

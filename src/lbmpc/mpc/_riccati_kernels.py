@@ -462,6 +462,25 @@ def _remove_active(k: int, q: int, act_row: np.ndarray, act_side: FloatArray,
 
 
 @_jit
+def _point_from_multipliers(q: int, lam: FloatArray, Zu: FloatArray, Zt: FloatArray,
+                            u_unc: FloatArray, th_unc: FloatArray, u: FloatArray,
+                            th: FloatArray) -> None:
+    """``(ǔ, θ) = (ǔ_unc, θ_unc) + Σ_{i<q} λ_i z_i``, the minimiser on the working set."""
+    N, m = u.shape
+    for jj in range(N):
+        for k in range(m):
+            t = u_unc[jj, k]
+            for i in range(q):
+                t += lam[i] * Zu[i, jj, k]
+            u[jj, k] = t
+    for k in range(th.shape[0]):
+        t = th_unc[k]
+        for i in range(q):
+            t += lam[i] * Zt[i, k]
+        th[k] = t
+
+
+@_jit
 def _worst_violation(nr: int, vals: FloatArray, lo: FloatArray, hi: FloatArray,
                      ptol: float) -> float:
     """Largest violation beyond the tolerance ``ptol · (1 + |value|)`` of the first ``nr``
@@ -784,17 +803,7 @@ def _solve_group(
         q -= 1
     # x = x_unc + Σ λ_i z_i (the rows' values are those at x_unc if the set is empty)
     fresh = q == 0
-    for jj in range(N):
-        for k in range(m):
-            t = u_unc[a, jj, k]
-            for i in range(q):
-                t += lam[a, i] * Zu[a, i, jj, k]
-            u[a, jj, k] = t
-    for k in range(nt):
-        t = spg[k]
-        for i in range(q):
-            t += lam[a, i] * Zt[a, i, k]
-        th[a, k] = t
+    _point_from_multipliers(q, lam[a], Zu[a], Zt[a], u_unc[a], spg, u[a], th[a])
     # ---- Goldfarb–Idnani iterations
     it = 0
     p = -1
@@ -920,17 +929,7 @@ def _solve_group(
     # ill-conditioned QP): the point again from the multipliers, x = x_unc + Σ λ_i z_i.
     worst_v = _worst_violation(nr, vals[a], lo_b[a], hi_b[a], ptol)
     if worst_v > 0.0:
-        for jj in range(N):
-            for k in range(m):
-                t = u_unc[a, jj, k]
-                for i in range(q):
-                    t += lam[a, i] * Zu[a, i, jj, k]
-                u[a, jj, k] = t
-        for k in range(nt):
-            t = spg[k]
-            for i in range(q):
-                t += lam[a, i] * Zt[a, i, k]
-            th[a, k] = t
+        _point_from_multipliers(q, lam[a], Zu[a], Zt[a], u_unc[a], spg, u[a], th[a])
         _rollout(A0[a], B0[a], k0[a], xg, u[a], True, xb[a])
         _row_values(nr, rx_stage[a], rx[a], ru_stage[a], ru[a], rt[a], xb[a], u[a], th[a],
                     vals[a])

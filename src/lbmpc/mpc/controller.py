@@ -89,6 +89,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lbmpc._compilation import logged
 from lbmpc._validation import FloatArray, as_vector, check_positive, frozen_array
 from lbmpc.learning.observer import Estimator, check_estimator
 from lbmpc.mpc import _kernels as _kern
@@ -700,7 +701,8 @@ class LBMPCController:
         self._theta_last: FloatArray | None = None
         self._last: LBMPCStepInfo | None = None
         self._initialised = False
-        self._warm_up()
+        with logged():  # the first run after an install: numba compiles, and says so
+            self._warm_up()
 
     def _row_weights(self, rows: Any, priority: FloatArray) -> FloatArray:
         """Recovery weight of each QP row: 0 for input rows (hard), else the largest

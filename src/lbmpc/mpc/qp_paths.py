@@ -123,7 +123,43 @@ class QPPath(Protocol):
         ...
 
 
-class CompiledQPPath:
+class _GroupPath:
+    """What the two per-group paths share: the solve, the check and the working sets of
+    the groups' solver (``solver``: solve(), violation(), group_ok, assembled(),
+    reset_warm_start())."""
+
+    solver: Any
+
+    def solve(self) -> QPResult:
+        """Every group solved, the result laid out as the full QP's."""
+        result: QPResult = self.solver.solve()
+        return result
+
+    def violation(self, mu: FloatArray) -> float:
+        """Largest violation of the group rows by the groups' last solutions (``mu``)."""
+        return float(self.solver.violation())
+
+    def reset_warm_start(self) -> None:
+        """Clear every group's working set."""
+        self.solver.reset_warm_start()
+
+    def _failed_groups(self, fixed_ok: bool) -> tuple[list[int], tuple[FloatArray | None, str]]:
+        """The groups whose last solve failed, and what :meth:`recover` returns if none
+        did: nothing to recover, or (x̂ outside X) the plan of the groups' QPs."""
+        solver = self.solver
+        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+        if bad or fixed_ok:
+            return bad, (None, "")
+        return bad, (solver.assembled(),
+                     "recovery: x̂ outside X; the QP of the other rows is feasible")
+
+
+def _recovered_note(bad: list[int], worst: float) -> str:
+    names = ", ".join(str(a) for a in bad)
+    return f"recovery: state rows softened in group(s) {names} (largest violation {worst:.3g})"
+
+
+class CompiledQPPath(_GroupPath):
     """The per-group QPs (:class:`~lbmpc.mpc.decoupled.DecoupledQP`), refreshed by the
     compiled kernels and solved by :class:`~lbmpc.mpc.decoupled.DecoupledDAQP`
     (:class:`QPPath` ``"per_group"``, or ``"one_group"`` for a QP that does not separate).
@@ -196,39 +232,21 @@ class CompiledQPPath:
         solver.update(model_changed)
         return not flags & STAGE_FIXED_VIOLATED
 
-    def solve(self) -> QPResult:
-        """Every group solved, the result laid out as the full QP's."""
-        result: QPResult = self.solver.solve()
-        return result
-
-    def violation(self, mu: FloatArray) -> float:
-        """Largest violation of the group rows (the groups' own solutions, i.e. ``mu``)."""
-        return float(self.solver.violation())
-
     def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
                 x_s: FloatArray, u_s: FloatArray,
                 theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
         """The groups whose QP failed, solved soft; the others keep their solution. With
         violated fixed rows (x̂ outside X) and every group feasible: the QP's plan."""
-        solver = self.solver
-        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+        bad, early = self._failed_groups(fixed_ok)
         if not bad:
-            if fixed_ok:
-                return None, ""
-            mu = solver.assembled()
-            return mu, "recovery: x̂ outside X; the QP of the other rows is feasible"
+            return early
+        solver = self.solver
         if not solver.recover(bad, self._weights):
             return None, "recovery QP failed"
-        names = ", ".join(str(a) for a in bad)
-        return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
-                                    f"(largest violation {solver.last_slack:.3g})")
-
-    def reset_warm_start(self) -> None:
-        """Clear every group's working set."""
-        self.solver.reset_warm_start()
+        return solver.assembled(), _recovered_note(bad, solver.last_slack)
 
 
-class RiccatiQPPath:
+class RiccatiQPPath(_GroupPath):
     """The per-group QPs solved in O(N) by :class:`~lbmpc.mpc.riccati.RiccatiQP` (the
     Riccati dual active set; :class:`QPPath` ``"riccati"``).
 
@@ -300,27 +318,15 @@ class RiccatiQPPath:
         self.solver.update(x_hat, x_s, u_s, theta_sp, delta)
         return bool(self.solver.fixed_violation() <= tol)
 
-    def solve(self) -> QPResult:
-        """Every group in one compiled call, the result laid out as the full QP's."""
-        result: QPResult = self.solver.solve()
-        return result
-
-    def violation(self, mu: FloatArray) -> float:
-        """Largest violation of the group rows by the solver's last solution (``mu``)."""
-        return float(self.solver.violation())
-
     def recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
                 x_s: FloatArray, u_s: FloatArray,
                 theta_sp: FloatArray) -> tuple[FloatArray | None, str]:
         """The groups whose QP failed, solved soft on their condensed QPs (brought to the
         learned model here); the others keep their solution."""
-        solver = self.solver
-        bad = [a for a, ok in enumerate(solver.group_ok) if not ok]
+        bad, early = self._failed_groups(fixed_ok)
         if not bad:
-            if fixed_ok:
-                return None, ""
-            return solver.assembled(), ("recovery: x̂ outside X; the QP of the other rows is "
-                                        "feasible")
+            return early
+        solver = self.solver
         groups = self.groups
         v, bl, bu = solver.group_qps()
         worst = 0.0
@@ -332,13 +338,7 @@ class RiccatiQPPath:
                 return None, "recovery QP failed"
             solver.write_group(a, res.x)
             worst = max(worst, res.max_violation)
-        names = ", ".join(str(a) for a in bad)
-        return solver.assembled(), (f"recovery: state rows softened in group(s) {names} "
-                                    f"(largest violation {worst:.3g})")
-
-    def reset_warm_start(self) -> None:
-        """Clear every group's working set."""
-        self.solver.reset_warm_start()
+        return solver.assembled(), _recovered_note(bad, worst)
 
 
 class FullQPPath:

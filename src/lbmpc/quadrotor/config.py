@@ -63,6 +63,7 @@ from typing import Any, TypeVar
 
 __all__ = [
     "CONTROLLER_KINDS",
+    "SCENARIO_FROM_LBMPC",
     "ConfigError",
     "ExperimentConfig",
     "check_controller_options",
@@ -85,7 +86,7 @@ _MOVED_SCENARIO_KEYS: dict[str, str] = {"upsilon_scale": "controller.lbmpc"}
 
 #: Scenario fields that take the value of an LBMPC controller option when ``[scenario]``
 #: and the flags do not give one (the mis-learning scenario's ``upsilon_scale``).
-_SCENARIO_FROM_LBMPC: tuple[str, ...] = ("upsilon_scale",)
+SCENARIO_FROM_LBMPC: tuple[str, ...] = ("upsilon_scale",)
 
 #: Simulator options settable from ``[plant]`` (constant vectors only for wind/force:
 #: a TOML file cannot hold a function of time).
@@ -456,7 +457,7 @@ class ExperimentConfig:
         values = dict(self.scenario)
         fields = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
         lbmpc_opts = self.controller_options.get("lbmpc", {})
-        for key in _SCENARIO_FROM_LBMPC:
+        for key in SCENARIO_FROM_LBMPC:
             if key in fields and key in lbmpc_opts:
                 values.setdefault(key, lbmpc_opts[key])
         given = {k: v for k, v in overrides.items() if v is not None}

@@ -400,6 +400,7 @@ def check_model(
     param_names: Sequence[str] | None = None,
     keep_samples: bool = False,
     batch_size: int = 65_536,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ModelCheckResult:
     """Sample the one-step error ``e = x⁺_true − (A x + B u + k)`` over a box and compare with D.
 
@@ -443,6 +444,9 @@ def check_model(
         (``n_samples × (2n + m + q)`` floats).
     batch_size : int, default 65 536
         Rows per call of ``true_step`` without parameters.
+    progress : callable, optional
+        ``progress(done, total)`` after each call of ``true_step``: the samples
+        propagated so far of ``n_samples`` (e.g. :class:`lbmpc.cli._common.ProgressBar`).
 
     Returns
     -------
@@ -519,10 +523,14 @@ def check_model(
         for g, p in zip(groups, draws, strict=True):
             sl = slice(int(g[0]), int(g[-1]) + 1)
             Xp[sl] = _call(true_step, X[sl], U[sl], p.copy(), n)
+            if progress is not None:
+                progress(sl.stop, N)
     else:
         for start in range(0, N, bsize):
             sl = slice(start, min(start + bsize, N))
             Xp[sl] = _call(true_step, X[sl], U[sl], None, n)
+            if progress is not None:
+                progress(sl.stop, N)
 
     # e = x⁺ − (A x + B u + k): the h(x, u) of eq. (2).
     E = Xp - (X @ model.A.T + U @ model.B.T + model.k)
@@ -588,8 +596,12 @@ def _call(true_step: Callable[..., ArrayLike], X: FloatArray, U: FloatArray,
 
 # ------------------------------------------------------------------------ quadrotor glue
 
-#: State names of the quadrotor (nominal ordering; ``w`` the attitude loop's second state).
-QUADROTOR_STATE_NAMES: tuple[str, ...] = ("x1", "ẋ1", "θ1", "w1", "x2", "ẋ2", "θ2", "w2", "x3", "ẋ3")
+#: State names of the quadrotor (nominal ordering). ``theta1_dot``, ``theta2_dot`` are the
+#: attitude loop's second state (the realisation state ``w`` of
+#: :mod:`lbmpc.quadrotor.simulator`), named as in the trajectory files
+#: (:data:`lbmpc.quadrotor.vehicle.STATE_COLUMNS`).
+QUADROTOR_STATE_NAMES: tuple[str, ...] = ("x1", "ẋ1", "θ1", "theta1_dot", "x2", "ẋ2", "θ2",
+                                          "theta2_dot", "x3", "ẋ3")
 #: Input names of the quadrotor.
 QUADROTOR_INPUT_NAMES: tuple[str, ...] = ("pitch_cmd", "roll_cmd", "thrust_cmd")
 #: States put on their bounds in the boundary samples: everything the one-step error
@@ -671,7 +683,7 @@ def quadrotor_boxes(
     tilt_max : float, optional
         Bound on |θ1|, |θ2| [rad].
     rate_max : float, optional
-        Bound on |w1|, |w2| (the attitude loop's second state) [rad/s].
+        Bound on |theta1_dot|, |theta2_dot| (the attitude loop's second state) [rad/s].
     speed_max : float, optional
         Bound on |ẋ1|, |ẋ2| [m/s].
     vz_max : float, optional
@@ -740,6 +752,7 @@ def quadrotor_model_check(
     extreme_states: Sequence[int | str] = QUADROTOR_EXTREME_STATES,
     boundary_fraction: float = 0.25,
     keep_samples: bool = False,
+    progress: Callable[[int, int], None] | None = None,
 ) -> ModelCheckResult:
     """:func:`check_model` for the simulator's quadrotor against ``nominal_model()``.
 
@@ -769,6 +782,7 @@ def quadrotor_model_check(
     extreme_states : sequence, default QUADROTOR_EXTREME_STATES
     boundary_fraction : float, default 0.25
     keep_samples : bool, default False
+    progress : callable, optional
         As :func:`check_model`.
 
     Returns
@@ -790,7 +804,7 @@ def quadrotor_model_check(
     common: dict[str, Any] = dict(
         n_samples=n_samples, seed=seed, extreme_states=extreme_states,
         boundary_fraction=boundary_fraction, state_names=QUADROTOR_STATE_NAMES,
-        input_names=QUADROTOR_INPUT_NAMES, keep_samples=keep_samples)
+        input_names=QUADROTOR_INPUT_NAMES, keep_samples=keep_samples, progress=progress)
     base = truth
     if not truth_ranges:
         return check_model(lambda X, U: propagate_many(X, U, base), quad.nominal_model(), box,
@@ -833,7 +847,8 @@ class AttitudeReach:
         Largest |θ| [rad] reached at a sample instant (from rest, any command sequence
         within the bound, held per 25 ms period), by simulation of the truth.
     w_max : float
-        Largest |w| [rad/s] likewise (w = θ̇ + d1 θ, the realisation state).
+        Largest |theta1_dot| [rad/s] likewise (the attitude loop's second state, the
+        realisation state w = θ̇ + d1 θ of :mod:`lbmpc.quadrotor.simulator`).
     theta_max_linear, w_max_linear : float
         The same from the support function of the discrete reachable set,
         ``cmd_max · Σ_k |c' A_d^k B_d|`` over the horizon (the simulation must agree:

@@ -20,7 +20,9 @@ i.e. ``G(s) = n0 / (s² + d1 s + d0)`` from commanded to actual angle. This is t
 realisation whose exact zero-order-hold discretisation reproduces the nominal
 attitude rows (docs/quadrotor-numbers.md: n0 = 40, d1 = 8, d0 = 80, DC gain 0.5), so the
 simulator state *is* the model state; ``w = θ̇ + d1 θ`` is a realisation state, not
-literally θ̇. :func:`to_model_state` exists so callers do not depend on that.
+literally θ̇. :func:`to_model_state` exists so callers do not depend on that. ``w1``,
+``w2`` are the states named ``theta1_dot``, ``theta2_dot`` in trajectory files and in
+the commands' output.
 
 Translation
 -----------
@@ -102,6 +104,7 @@ from typing import Protocol, TypeAlias, cast, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from lbmpc._compilation import logged
 from lbmpc._validation import (
     FloatArray,
     as_array,
@@ -1062,7 +1065,8 @@ class QuadrotorSimulator:
             raise ValueError(f"battery_sag must lie in [0, 1), got {battery_sag!r}")
         self._sag_time = check_positive(_check_nonnegative(battery_sag_time, "battery_sag_time"),
                                         "battery_sag_time")
-        self._warm_up()
+        with logged():  # the first run after an install: numba compiles, and says so
+            self._warm_up()
 
     def _warm_up(self) -> None:
         """Compile (or load) the kernels on scratch copies, so the first ``step`` does not

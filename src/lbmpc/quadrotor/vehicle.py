@@ -4,9 +4,10 @@ All numbers come from ``docs/quadrotor-numbers.md`` (which collects them
 from the companion ICRA 2012 paper, the Automatica paper and the authors' released
 design scripts). The frame is **z up**: ``x3`` is the height above the ground in metres.
 
-State ``x = (x1, ẋ1, θ1, θ̇1, x2, ẋ2, θ2, θ̇2, x3, ẋ3)``: per lateral axis position [m],
-velocity [m/s], tilt angle [rad] (pitch for axis 1, roll for axis 2) and a second
-attitude state [rad/s-like realisation state]; then height [m] and vertical velocity [m/s].
+State ``x = (x1, ẋ1, θ1, theta1_dot, x2, ẋ2, θ2, theta2_dot, x3, ẋ3)``: per lateral axis
+position [m], velocity [m/s], tilt angle [rad] (pitch for axis 1, roll for axis 2) and a
+second attitude state [rad/s-like realisation state; ``theta1_dot``, ``theta2_dot`` as in
+the trajectory files, the paper's θ̇1, θ̇2]; then height [m] and vertical velocity [m/s].
 Input ``u = (pitch command [rad], roll command [rad], thrust command [N])``.
 Output ``y = (x1, θ1, x2, θ2, x3)``.
 """
@@ -243,8 +244,8 @@ CEILING_STOPPING: tuple[float, float] = (2.0, 2.5)
 FLOOR_STOPPING: tuple[float, float] = (1.0, 1.5)
 #: Bounds of the safe state set (state index → (lower, upper)), where the facts' X is
 #: wider: the speed caps of the stopping limits (|ẋ1|, |ẋ2| ≤ 2 m/s; ẋ3 from −1.5 to
-#: 2.5 m/s), |θ1|, |θ2| ≤ 30°, |w1|, |w2| ≤ 6 rad/s. The attitude loop cannot reach beyond
-#: 26.7° and 5 rad/s under the ±35° commands of U (bang-bang from rest,
+#: 2.5 m/s), |θ1|, |θ2| ≤ 30°, |theta1_dot|, |theta2_dot| ≤ 6 rad/s. The attitude loop
+#: cannot reach beyond 26.7° and 5 rad/s under the ±35° commands of U (bang-bang from rest,
 #: lbmpc.quadrotor.model_check.attitude_reach); the facts' X allows 90° and 4π rad/s, where the
 #: nominal model's one-step error leaves D. Measured with ``lbmpc check-model --box safe``
 #: (200 000 samples, default truth): on this set with the thrust command in
