@@ -86,3 +86,15 @@ def test_a_failed_part_leaves_the_readme_alone(tmp_path: Path, monkeypatch: pyte
     assert "kept" in readme.read_text(encoding="utf-8")
     assert "the README was not touched" in capsys.readouterr().err
     assert ra.main(["--only", "nope", "--out", str(tmp_path / "o2")]) == 2
+    assert not (tmp_path / "o2").exists()  # refused before anything is created
+    assert "the parts are step, scale" in capsys.readouterr().err
+    assert ra.main(["--only", "", "--out", str(tmp_path / "o3")]) == 2
+    assert ra.main(["--from-results", str(tmp_path / "nowhere")]) == 2
+    # A run of some parts cannot rewrite the README (its block holds every part).
+    partial = tmp_path / "partial"
+    partial.mkdir()
+    (partial / "run_all.json").write_text(json.dumps({"parts": [
+        {"name": "sets", "command": "x", "returncode": 0, "ok": True, "wall_s": 1.0}]}))
+    assert ra.main(["--from-results", str(partial), "--write-readme",
+                    "--readme", str(readme)]) == 1
+    assert "kept" in readme.read_text(encoding="utf-8")

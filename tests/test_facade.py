@@ -23,6 +23,13 @@ def test_importing_the_package_loads_nothing_heavy():
     assert out.stdout.strip() == "[]"
 
 
+def test_subpackages_are_attributes_imported_on_first_use():
+    code = ("import sys, lbmpc; before = 'lbmpc.quadrotor' in sys.modules; "
+            "f = lbmpc.quadrotor.make_controller; print(before, callable(f))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["False", "True"]
+
+
 def test_an_unknown_name_is_an_attribute_error():
     import pytest
 

@@ -375,6 +375,10 @@ def test_a_row_on_two_stages_is_not_taken_and_qp_path_is_checked() -> None:
     with pytest.raises(ValueError, match="per_group"):
         LBMPCController(params, obs, qp_path="per_group", qp_form="lsq")
     assert LBMPCController(params, obs, qp_path="full").qp_path == "full"
+    # The Riccati path is its own solver: a backend, form or settings for it are an error.
+    for kw in ({"solver": "quadprog"}, {"qp_form": "lsq"}, {"solver_settings": {"eps_prox": 1e-6}}):
+        with pytest.raises(ValueError, match=f"qp_path='riccati' .* {next(iter(kw))}="):
+            LBMPCController(params, obs, qp_path="riccati", **kw)
 
 
 def _observer(model: LinearAffineModel) -> Any:

@@ -180,6 +180,7 @@ def test_cli_scenarios_write_their_outputs(tmp_path, capsys, cmd, extra, figure)
         assert (tmp_path / f"{figure}.pdf").is_file()
     m = json.loads((tmp_path / "metrics.json").read_text())
     assert m["summary"] and m["config"]["controller_options"]["lbmpc"]["horizon"] == 10
+    assert m["config"]["qp_paths"]["lbmpc"] == "riccati"  # the path "auto" took
     assert (tmp_path / "trajectory_lbmpc.csv").is_file()
 
 

@@ -119,6 +119,10 @@ def test_the_observer_gain_cache_gives_scipys_bits_and_spares_its_import(tmp_pat
     files[0].write_bytes(b"not an npy file")
     damaged, _ = json.loads(_run(code, env).stdout.strip().splitlines()[-1])
     assert damaged == first
+    for f in files:  # a file of the right shape and type whose gain is wrong: recomputed
+        np.save(f, np.zeros_like(np.load(f)))
+    wrong, imported_wrong = json.loads(_run(code, env).stdout.strip().splitlines()[-1])
+    assert wrong == first and imported_wrong
     off, imported_off = json.loads(_run(code, {"LBMPC_CACHE_DIR": ""}).stdout.strip()
                                    .splitlines()[-1])
     assert off == first and imported_off

@@ -143,9 +143,19 @@ __all__ = [
 ]
 
 
+#: Subpackages and modules reachable as attributes (``lbmpc.quadrotor.make_controller``
+#: after a plain ``import lbmpc``), imported on first access like the exports.
+_SUBMODULES = frozenset({
+    "campaign", "cli", "invariant", "learning", "model", "mpc", "outputs", "quadrotor",
+    "sets", "simulation", "solvers",
+})
+
+
 def __getattr__(name: str) -> Any:
     module = _EXPORTS.get(name)
     if module is None:
+        if name in _SUBMODULES:
+            return importlib.import_module(f"lbmpc.{name}")
         raise AttributeError(f"module 'lbmpc' has no attribute {name!r}")
     value = getattr(importlib.import_module(module), name)
     globals()[name] = value  # the next access is a plain attribute

@@ -136,8 +136,9 @@ def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> Float
     controller, so the gain is kept on disk, like numba's compiled kernels: in
     ``$LBMPC_CACHE_DIR`` (default ``$XDG_CACHE_HOME/lbmpc`` or ``~/.cache/lbmpc``; an
     empty value switches the cache off), one file per ``(A, C, poles, SciPy version)``,
-    the exact bits of the inputs as the key. A process that finds the file does not
-    import :mod:`scipy.signal`; an unreadable or unwritable cache only costs the import.
+    the exact bits of the inputs as the key; a file is used only if its gain places the
+    poles asked for. A process that finds the file does not import :mod:`scipy.signal`;
+    an unreadable, damaged or unwritable cache only costs the import.
 
     Parameters
     ----------
@@ -172,7 +173,10 @@ def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> Float
     if path is not None:
         try:
             cached = np.load(path, allow_pickle=False)
-            if cached.shape == (n, Cm.shape[0]) and cached.dtype == np.float64:
+            # A damaged or foreign file must not pass for the gain: its eigenvalues are
+            # checked against the poles asked for.
+            if (cached.shape == (n, Cm.shape[0]) and cached.dtype == np.float64
+                    and _places(Am, Cm, cached, pv)):
                 return np.asarray(cached)
         except (OSError, ValueError):
             pass
@@ -186,6 +190,18 @@ def observer_gain(A: ArrayLike, C: ArrayLike, poles: Sequence[complex]) -> Float
     if path is not None:
         _store_gain(path, gain)
     return gain
+
+
+def _places(A: FloatArray, C: FloatArray, gain: FloatArray, poles: np.ndarray) -> bool:
+    """Whether ``eig(A − gain C)`` are ``poles`` (to 1e-6, each matched once)."""
+    eig = np.linalg.eigvals(A - gain @ C)
+    left = list(poles)
+    for z in eig:
+        j = int(np.argmin([abs(z - p) for p in left]))
+        if abs(z - left[j]) > 1e-6 * max(1.0, abs(left[j])):
+            return False
+        left.pop(j)
+    return True
 
 
 def _gain_cache_path(A: FloatArray, C: FloatArray, poles: np.ndarray) -> Path | None:

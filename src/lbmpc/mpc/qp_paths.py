@@ -508,6 +508,14 @@ def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | N
     if path not in QP_PATHS:
         raise ValueError(f"qp_path must be one of {', '.join(map(repr, QP_PATHS))}, got {path!r}")
     default_backend = solver == "daqp" and qp_form == "qp" and not settings
+    if path == "riccati" and not default_backend:
+        given = ", ".join(f"{k}={v!r}" for k, v in (("solver", solver), ("qp_form", qp_form),
+                                                     ("solver_settings", settings))
+                          if (k == "solver" and v != "daqp") or (k == "qp_form" and v != "qp")
+                          or (k == "solver_settings" and v))
+        raise ValueError(f"qp_path='riccati' is its own solver: it takes no {given} (leave "
+                         "solver='daqp', qp_form='qp' and no solver_settings, or use "
+                         "qp_path='full' for that backend)")
     if path == "riccati" or (path == "auto" and default_backend):
         riccati = _riccati_path(qp, params, oracle, ABk, soft_weights,
                                 max_growth=RICCATI_MAX_GROWTH if path == "auto" else None)

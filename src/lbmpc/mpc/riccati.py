@@ -1,9 +1,9 @@
 """The Riccati path: the condensed QP (12)–(15) solved in O(N) per step.
 
-Today's compiled path hands DAQP each group's condensed Hessian: DAQP factors it and
-forms ``U R⁻¹`` for every row, which grows as N³ (at N = 120 the refresh is 5.7 of the
-6.1 ms of a step). :class:`RiccatiQP` solves the same QP without ever forming the
-Hessian:
+The per-group DAQP path (``qp_path="per_group"``, the default before this one) hands
+DAQP each group's condensed Hessian: DAQP factors it and forms ``U R⁻¹`` for every row,
+which grows as N³ (at N = 120 the refresh was 5.7 of the 6.1 ms of a step).
+:class:`RiccatiQP` solves the same QP without ever forming the Hessian:
 
 * **Variables.** The plan's inputs ``ǔ_j`` and θ instead of μ = (c, θ): ``c_j = ǔ_j −
   K x̄_j`` is a bijection of the variables, so the minimiser is the same point, and the
@@ -117,8 +117,14 @@ def riccati_rows(qp: CondensedLBMPC, dq: Any) -> dict[str, np.ndarray] | None:
 
 
 class RiccatiQP:
-    """The per-group QPs of a :class:`~lbmpc.mpc.decoupled.DecoupledQP`, solved by the
-    Riccati dual active-set kernel (module notes).
+    """The condensed LBMPC QP (12)–(15), split into its independent groups
+    (:class:`~lbmpc.mpc.decoupled.DecoupledQP`), solved in O(N) per step.
+
+    ``min ½μ'Wμ + v'μ`` subject to ``b_L ≤ Uμ ≤ b_U`` over μ = (c, θ) — the learned cost
+    (12) and the nominal rows (15) — solved in the plan's inputs ǔ by a dual active set
+    on Riccati solves (module notes). The per-step cycle is osqp-python's: the learned
+    model by :meth:`set_learned` (factored at the next solve), this step's data by
+    :meth:`update`, then :meth:`solve`, hot-started from the previous working set.
 
     Parameters
     ----------
@@ -134,6 +140,18 @@ class RiccatiQP:
         A row is violated when it is off by more than ``primal_tol · (1 + |value|)``.
     max_iter : int, optional
         Iterations per group and solve (default ``4 (rows + variables)``).
+
+    Attributes
+    ----------
+    status : ndarray of int (G,)
+        Each group's status of the last solve (``lbmpc.mpc._riccati_kernels.RICCATI_*``:
+        1 optimal, −1 infeasible, −2 iteration limit, −3 numerical trouble).
+    iterations : ndarray of int (G,)
+        Each group's active-set iterations (row checks, additions and removals).
+    objectives, violations : ndarray (G,)
+        Each group's ``½μ'Wμ + v'μ`` and largest row violation.
+    group_ok : ndarray of bool (G,)
+        ``status == 1``.
 
     Examples
     --------

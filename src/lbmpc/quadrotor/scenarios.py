@@ -250,8 +250,19 @@ def _fly(name: str, sc: Any, ctrls: Mapping[str, Any], schedule: SetpointSchedul
                for label, traj in runs.items()}
     summary = summarise(runs, metrics)
     config = _config(sc, kinds, options, truth, plant_options)
+    # The QP path each controller took (qp_path="auto" resolves when it is built).
+    config["qp_paths"] = {label: _qp_path_of(c) for label, c in ctrls.items()}
     health = {label: run_health(traj, label) for label, traj in runs.items()}
     return ScenarioResult(name, runs, metrics, config, summary, health)
+
+
+def _qp_path_of(ctrl: Any) -> str | None:
+    """``ctrl.qp_path`` (through a :class:`LearningSwitch`), None for a controller without
+    a QP (the LQR)."""
+    path = getattr(ctrl, "qp_path", None)
+    if path is None:
+        path = getattr(getattr(ctrl, "controller", None), "qp_path", None)
+    return None if path is None else str(path)
 
 
 def _window(t: np.ndarray, start: float, end: float) -> np.ndarray:
