@@ -142,6 +142,19 @@ def test_ctrl_c_during_the_seeds_exits_130(tmp_path, monkeypatch, capsys):
     assert not (tmp_path / "seeds.json").exists()
 
 
+def test_ctrl_c_while_the_commands_load_exits_130_with_one_line(monkeypatch, capsys):
+    """Regression: Ctrl-C in the first second (building the parser imports the commands)
+    printed a traceback and died by the signal."""
+    import lbmpc.cli as cli
+
+    def interrupted() -> argparse.ArgumentParser:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "build_parser", interrupted)
+    assert cli.main(["step", "--no-progress"]) == 130
+    assert capsys.readouterr().err.strip().splitlines() == ["lbmpc: interrupted"]
+
+
 def test_safety_flags_reach_the_controllers(tmp_path) -> None:
     """--preset and the on/off safety flags are controller options like the others."""
     from lbmpc.cli._common import add_scenario_options, controller_options

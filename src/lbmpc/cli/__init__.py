@@ -161,8 +161,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the cores and multiply the step time (measured ~10x on 2 cores). Set before numpy loads.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
-    parser = build_parser()
-    args = parser.parse_args(list(argv) if argv is not None else None)
+    try:  # building the parser imports the commands: Ctrl-C may come in that second too
+        parser = build_parser()
+        args = parser.parse_args(list(argv) if argv is not None else None)
+    except KeyboardInterrupt:
+        print("\nlbmpc: interrupted", file=sys.stderr)
+        return 130
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
