@@ -86,16 +86,8 @@ def _chol_inplace(M: FloatArray, L: FloatArray) -> bool:
 def _chol_solve(L: FloatArray, b: FloatArray, out: FloatArray) -> None:
     """``out = (L L')⁻¹ b`` for a lower-triangular ``L`` (``out`` may be ``b``)."""
     m = L.shape[0]
-    for i in range(m):
-        s = b[i]
-        for k in range(i):
-            s -= L[i, k] * out[k]
-        out[i] = s / L[i, i]
-    for i in range(m - 1, -1, -1):
-        s = out[i]
-        for k in range(i + 1, m):
-            s -= L[k, i] * out[k]
-        out[i] = s / L[i, i]
+    _lower_solve(m, L, b, out)
+    _upper_solve(m, L, out, out)
 
 
 # ----------------------------------------------------------------------- the Riccati factor

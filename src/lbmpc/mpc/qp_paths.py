@@ -129,6 +129,19 @@ class _GroupPath:
     reset_warm_start())."""
 
     solver: Any
+    _qp: CondensedLBMPC
+    _ABk: FloatArray | None  # the learned model the full QP lags behind (None: up to date)
+
+    def condensed(self) -> CondensedLBMPC:
+        """The full QP at the learned model of the last :meth:`set_learned` (brought up to
+        date here, not on the per-step path)."""
+        ABk = self._ABk
+        if ABk is not None:
+            qp = self._qp
+            n, m = qp.n, qp.m
+            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+            self._ABk = None
+        return self._qp
 
     def solve(self) -> QPResult:
         """Every group solved, the result laid out as the full QP's."""
@@ -211,16 +224,6 @@ class CompiledQPPath(_GroupPath):
         self.groups.set_learned_block(ABk)
         self._ABk = ABk
 
-    def condensed(self) -> CondensedLBMPC:
-        """The full QP at the learned model of the last :meth:`set_learned`."""
-        ABk = self._ABk
-        if ABk is not None:
-            qp = self._qp
-            n, m = qp.n, qp.m
-            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
-            self._ABk = None
-        return self._qp
-
     def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
                theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
                tol: float) -> bool:
@@ -292,24 +295,13 @@ class RiccatiQPPath(_GroupPath):
         self.solver = solver
         self.groups = groups
         self._qp = qp
-        self._ABk = np.array(ABk, dtype=np.float64)
-        self._qp_stale = True  # the full QP lags behind _ABk
+        self._ABk: FloatArray | None = np.array(ABk, dtype=np.float64)
         self._weights = [soft_weights[r] for r in groups.rows]
 
     def set_learned(self, ABk: FloatArray) -> None:
         """The learned model to the solver (factored at the next solve)."""
-        self._ABk[...] = ABk
-        self.solver.set_learned(ABk)
-        self._qp_stale = True
-
-    def condensed(self) -> CondensedLBMPC:
-        """The full QP at the learned model of the last :meth:`set_learned`."""
-        if self._qp_stale:
-            qp, ABk = self._qp, self._ABk
-            n, m = qp.n, qp.m
-            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
-            self._qp_stale = False
-        return self._qp
+        self.solver.set_learned(ABk)  # copies it
+        self._ABk = ABk
 
     def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
                theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
