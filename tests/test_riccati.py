@@ -439,3 +439,26 @@ def test_auto_keeps_the_condensed_qp_for_a_strongly_unstable_model() -> None:
         ia, ib = auto.solve_at(x, [0.0]), forced.solve_at(x, [0.0])
         assert ia.status is ib.status
         np.testing.assert_allclose(ia.u, ib.u, atol=1e-6, rtol=0)
+
+
+def test_regression_a_long_degenerate_sequence_ends_at_the_exact_minimiser() -> None:
+    """Found by the property test: 47 rows active of 49 variables (duplicated and equality
+    rows, growth 38) after 76 iterations; the running updates of λ had drifted, leaving the
+    point 5e-5 away from the minimiser of the right working set. The end of the active set
+    now solves that working set's equality QP again."""
+    rng = np.random.default_rng(53)
+    qp, _dq, solver, d = _generic_qp(rng, 4, 3, 16, degenerate=True)
+    compared = 0
+    for _ in range(3):
+        x_hat = 4.0 * rng.uniform(-1.0, 1.0, 4)
+        x_s, u_s, sp = rng.uniform(-0.5, 0.5, 4), rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.5, 0.5, 1)
+        solver.update(x_hat, x_s, u_s, sp, None)
+        res = solver.solve()
+        ref, _data = _dense_solution(qp, d["learned"], x_hat, x_s, u_s, sp)
+        assert res.success == ref.success
+        if res.success:
+            assert res.x is not None and ref.x is not None
+            np.testing.assert_allclose(res.x, ref.x, atol=1e-9, rtol=0)
+            assert solver.violation() < 1e-10
+            compared += 1
+    assert compared == 1

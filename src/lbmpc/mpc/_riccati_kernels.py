@@ -60,6 +60,10 @@ _jit = njit(cache=True, nogil=True, error_model="numpy")
 #: of its W⁻¹-norm² left after projecting on them) counts as dependent on them.
 _DEPENDENT = 1e-9
 
+#: A violation this small (relative) of a row that depends on the working set is round-off,
+#: not infeasibility (below the controller's default feasibility tolerance, 1e-6).
+_ROUND_OFF = 1e-7
+
 
 # ----------------------------------------------------------------------- small dense helpers
 @_jit
@@ -473,18 +477,6 @@ def _point_from_multipliers(q: int, lam: FloatArray, Zu: FloatArray, Zt: FloatAr
 
 
 @_jit
-def _worst_violation(nr: int, vals: FloatArray, lo: FloatArray, hi: FloatArray,
-                     ptol: float) -> float:
-    """Largest violation beyond the tolerance ``ptol · (1 + |value|)`` of the first ``nr``
-    rows (0 if every row holds to it)."""
-    worst = 0.0
-    for r in range(nr):
-        sc = ptol * (1.0 + abs(vals[r]))
-        worst = max(worst, lo[r] - vals[r] - sc, vals[r] - hi[r] - sc)
-    return worst
-
-
-@_jit
 def _bound_of(side: float, lo: float, hi: float) -> float:
     return lo if side > 0 else hi
 
@@ -795,6 +787,7 @@ def _solve_group(
         q -= 1
     # x = x_unc + Σ λ_i z_i (the rows' values are those at x_unc if the set is empty)
     fresh = q == 0
+    exact = True  # the point is x_unc + Σ λ_i z_i exactly (no running update since)
     _point_from_multipliers(q, lam[a], Zu[a], Zt[a], u_unc[a], spg, u[a], th[a])
     # ---- Goldfarb–Idnani iterations
     it = 0
@@ -829,8 +822,32 @@ def _solve_group(
                     p = r
                     p_side = sd
             if p < 0:
-                result = RICCATI_OPTIMAL
-                break
+                if exact:
+                    result = RICCATI_OPTIMAL
+                    break
+                # No row violated at the running point. The running updates of x and λ
+                # drift (most on long or degenerate sequences): the equality-constrained
+                # minimiser of this working set again, S λ = side (bound − row(x_unc)),
+                # x = x_unc + Σ λ_i z_i, and its rows checked once more.
+                for i in range(q):
+                    ri = act_row[a, i]
+                    sd = act_side[a, i]
+                    at_unc = vals[a, ri]
+                    for jj in range(N):
+                        for k in range(m):
+                            at_unc += gu[a, ri, jj, k] * (u_unc[a, jj, k] - u[a, jj, k])
+                    for k in range(nt):
+                        at_unc += rt[a, ri, k] * (spg[k] - th[a, k])
+                    rhs[i] = sd * (_bound_of(sd, lo_b[a, ri], hi_b[a, ri]) - at_unc)
+                _lower_solve(q, Lc[a], rhs, wvec)
+                _upper_solve(q, Lc[a], wvec, rvec)
+                for i in range(q):
+                    lam[a, i] = max(rvec[i], 0.0)
+                _point_from_multipliers(q, lam[a], Zu[a], Zt[a], u_unc[a], spg, u[a], th[a])
+                exact = True
+                it -= 1  # a check, not an iteration
+                continue
+            exact = False
             viol_p = p_side * (_bound_of(p_side, lo_b[a, p], hi_b[a, p]) - vals[a, p])
             lam_p = 0.0
             _direction(a, p, p_side, gu, rt, eps, Al, Bl, kl, Hinv, Hzx, Kfb, Sk, qx0, ruw, zero_n,
@@ -871,7 +888,12 @@ def _solve_group(
                     t2 = ti
                     kb = i
         if t1 == math.inf and t2 == math.inf:
-            result = RICCATI_INFEASIBLE
+            # A row that depends on the working set and cannot be moved toward: infeasible
+            # — unless its violation is round-off of an ill-conditioned working set (e.g.
+            # the other side of an active equality, off by ~1e-9 at the exact point).
+            bound_p = _bound_of(p_side, lo_b[a, p], hi_b[a, p])
+            small = viol_p <= _ROUND_OFF * (1.0 + abs(bound_p))
+            result = RICCATI_OPTIMAL if small else RICCATI_INFEASIBLE
             break
         t = min(t1, t2)
         if t1 < math.inf:
@@ -916,15 +938,7 @@ def _solve_group(
     if result != RICCATI_OPTIMAL:
         return result
     n_act[a] = q
-    # ---- the solution: u, θ as the last iteration left them (xb, vals are at it). An
-    # active row off by more than the tolerance (round-off of the running updates, on an
-    # ill-conditioned QP): the point again from the multipliers, x = x_unc + Σ λ_i z_i.
-    worst_v = _worst_violation(nr, vals[a], lo_b[a], hi_b[a], ptol)
-    if worst_v > 0.0:
-        _point_from_multipliers(q, lam[a], Zu[a], Zt[a], u_unc[a], spg, u[a], th[a])
-        _rollout(A0[a], B0[a], k0[a], xg, u[a], True, xb[a])
-        _row_values(nr, rx_stage[a], rx[a], ru_stage[a], ru[a], rt[a], xb[a], u[a], th[a],
-                    vals[a])
+    # ---- the solution: x_unc + Σ λ_i z_i, whose rows the last check evaluated (xb, vals)
     worst_v = 0.0
     for r in range(nr):
         v_ = vals[a, r]
