@@ -515,14 +515,16 @@ class LBMPCController:
 
     Notes
     -----
-    With DAQP in the QP form, when the model, weights, gains, oracle pattern and every
-    QP row are block diagonal over groups of states/inputs/θ (the quadrotor's three
-    axes), the QP is solved as independent per-group QPs (:mod:`lbmpc.mpc.decoupled`,
-    ``decoupled`` is then True): the same solution up to round-off, with μ, the row
-    multipliers and the objective reported as for the full QP (``iterations`` summed
-    over the groups). A QP that does not separate takes the same compiled path as one
-    group if it has at most :data:`~lbmpc.mpc.qp_paths.ONE_GROUP_MAX_VARIABLES` variables (``decoupled``
-    False; :attr:`qp_path` says which path). The paths give the same solution up to
+    With DAQP in the QP form (the default backend), when the model, weights, gains,
+    oracle pattern and every QP row are block diagonal over groups of states/inputs/θ
+    (the quadrotor's three axes), the QP is solved as independent per-group QPs
+    (:mod:`lbmpc.mpc.decoupled`, ``decoupled`` is then True), by default on the Riccati
+    path (:mod:`lbmpc.mpc.riccati`, O(N) per step; ``qp_path``): the same solution up to
+    round-off, with μ, the row multipliers and the objective reported as for the full QP
+    (``iterations`` summed over the groups). A QP that does not separate is one group
+    (``decoupled`` False): on the Riccati path at any size, on the per-group DAQP path up
+    to :data:`~lbmpc.mpc.qp_paths.ONE_GROUP_MAX_VARIABLES` variables (:attr:`qp_path`
+    says which path). The paths give the same solution up to
     round-off on well-conditioned QPs (on very ill-conditioned ones, e.g. Q/R ≳ 1e12,
     their round-off can differ enough to change a status). ``qp`` is the full condensed
     QP, brought up to date on access.

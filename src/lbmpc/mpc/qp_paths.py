@@ -1,6 +1,8 @@
 """How the controller's condensed QP is kept up to date and solved: the QP paths.
 
 One :class:`QPPath` per controller, chosen once by :func:`make_qp_path`:
+:class:`RiccatiQPPath` (the default: the per-group QPs solved in O(N) by
+:class:`lbmpc.mpc.riccati.RiccatiQP`, ``"riccati"``),
 :class:`CompiledQPPath` (the per-group QPs of :mod:`lbmpc.mpc.decoupled`, found by
 :func:`split_qp`, refreshed by the compiled kernels and solved by DAQP: ``"per_group"``,
 or ``"one_group"`` for a small QP that does not separate), or :class:`FullQPPath` /
