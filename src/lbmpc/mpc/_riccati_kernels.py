@@ -485,14 +485,14 @@ def _bound_of(side: float, lo: float, hi: float) -> float:
 #: one float buffer of :func:`scratch_length` entries, sliced in this order.
 _SCRATCH = ("qx", "qx0", "ruw", "lw", "zero_n", "v1", "v2", "v3", "v4", "hz", "xg", "xsg",
             "usg", "spg", "zpu", "zpt", "zu_dir", "zt_dir", "dvec", "wvec", "rvec", "rhs",
-            "SA", "SB", "Hzz", "tmp", "col", "Lz")
+            "SA", "SB", "Hzz", "col", "Lz")
 
 
 @_jit
 def scratch_length(N: int, n: int, m: int, nt: int, cap: int) -> int:
     """Length of :func:`solve_groups`' workspace buffer (entries of ``_SCRATCH``)."""
     return (2 * (N + 1) * n + 2 * N * m + 5 * n + m + 2 * n + m + nt + N * m + nt + N * m
-            + nt + 4 * cap + n * n + n * m + m * m + n + m + m * m)
+            + nt + 4 * cap + n * n + n * m + m * m + m + m * m)
 
 
 @_jit
@@ -611,8 +611,6 @@ def solve_groups(
     o += n * m
     Hzz = scratch[o : o + m * m].reshape((m, m))
     o += m * m
-    tmp = scratch[o : o + n]
-    o += n
     col = scratch[o : o + m]
     o += m
     Lz = scratch[o : o + m * m].reshape((m, m))
@@ -640,7 +638,7 @@ def solve_groups(
             delta, ptol, max_iter, n_act, act_row, act_side, lam, Zu, Zt, Smat, Lc, lo_b,
             hi_b, vals, u, th, u_unc, xb, xt, mu, y, iters, objective, max_viol,
             qx, qx0, ruw, lw, zero_n, v1, v2, v3, v4, hz, xg, xsg, usg, spg, zpu, zpt,
-            zu_dir, zt_dir, dvec, wvec, rvec, rhs, SA, SB, Hzz, tmp, col, Lz, N, n, m, nt,
+            zu_dir, zt_dir, dvec, wvec, rvec, rhs, SA, SB, Hzz, col, Lz, N, n, m, nt,
             q_sh, nvm)
         status[a] = result
         it_total += iters[a]
@@ -675,7 +673,7 @@ def _solve_group(
     v3: FloatArray, v4: FloatArray, hz: FloatArray, xg: FloatArray, xsg: FloatArray,
     usg: FloatArray, spg: FloatArray, zpu: FloatArray, zpt: FloatArray, zu_dir: FloatArray,
     zt_dir: FloatArray, dvec: FloatArray, wvec: FloatArray, rvec: FloatArray,
-    rhs: FloatArray, SA: FloatArray, SB: FloatArray, Hzz: FloatArray, tmp: FloatArray,
+    rhs: FloatArray, SA: FloatArray, SB: FloatArray, Hzz: FloatArray,
     col: FloatArray, Lz: FloatArray, N: int, n: int, m: int, nt: int, q_sh: int,
     nvm: int,
 ) -> int:
