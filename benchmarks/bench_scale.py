@@ -35,7 +35,8 @@ C. **The default step item by item.** The default quadrotor controller (lbmpc, N
    riccati) flies one closed loop with timers wrapped around its parts (bound methods
    replaced on the instance: ``_estimate``, ``_disturbance``, ``_input_box``,
    ``_admissible``, ``_use_beta``, ``_target``, ``_path.update``, ``_path.solve``,
-   ``_path.violation``, ``_plan``, ``estimator.update``) and around the bare solver call
+   ``_path.violation``, ``estimator.update``; the plan's rollouts are not in the step:
+   an info computes them when they are read) and around the bare solver call
    (``lbmpc.mpc._riccati_kernels.solve_groups`` as ``lbmpc.mpc.riccati`` calls it:
    ``_rk.solve_groups``, patched only while the instrumented controller steps). An
    uninstrumented twin flies interleaved in the same loop (same measurements), which
@@ -597,7 +598,6 @@ ITEMS = (
     ("path.update", "ctrl._path.update (QP data to the solver)"),
     ("path.solve", "ctrl._path.solve"),
     ("path.violation", "ctrl._path.violation"),
-    ("_plan", "ctrl._plan (plan, objective, command)"),
     ("estimator.update", "ctrl.estimator.update (dual EKF)"),
 )
 
@@ -619,7 +619,7 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
     stores: dict[str, list[float]] = {name: [] for name, _ in ITEMS}
     # Private attributes: the step's parts, wrapped on this instance only.
     for name in ("_estimate", "_disturbance", "_input_box", "_admissible", "_use_beta",
-                 "_target", "_plan"):
+                 "_target"):
         setattr(inst, name, _timed(getattr(inst, name), stores[name]))
     pth = inst._path
     for name in ("update", "solve", "violation"):

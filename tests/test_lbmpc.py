@@ -273,6 +273,54 @@ def test_plan_is_consistent_and_satisfies_every_constraint() -> None:
         np.testing.assert_allclose(info.u, info.u_plan[0])
 
 
+def _objective_by_numpy(info, p) -> float:
+    """(12) plus the θ regulariser at the info's plan, written out with numpy."""
+    dx = info.x_tilde - info.x_s
+    du = info.u_plan - info.u_s
+    total = sum(dx[j] @ p.Q @ dx[j] + du[j] @ p.R @ du[j] for j in range(p.horizon))
+    e = info.theta - info.setpoint
+    return float(total + dx[-1] @ p.P @ dx[-1] + p.theta_weight * e @ e)
+
+
+def test_the_plan_is_computed_when_read_and_equals_the_plan_read_at_once() -> None:
+    """The plan's fields (c, ǔ, x̄, x̃, objective) are computed on first read from the
+    step's μ and data: read many steps later, pickled, copied or deep-copied they are the
+    same bits as read at the step, and the objective is the numpy formula's."""
+    import copy
+    import pickle
+
+    from lbmpc.quadrotor.scenarios import hover_state
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
+
+    fields = ("c", "u_plan", "x_bar", "x_tilde", "objective")
+    at_once, late = make_quadrotor_controller("lbmpc"), make_quadrotor_controller("lbmpc")
+    sim = QuadrotorSimulator(seed=3)
+    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=3)
+    at_once.reset(y)
+    late.reset(y)
+    read, kept = [], []
+    for i in range(60):
+        sp = [0.5 if i > 5 else -1.0, 0.0, 1.0]
+        u = at_once.step(y, sp)
+        np.testing.assert_array_equal(late.step(y, sp), u)
+        read.append({f: copy.copy(getattr(at_once.last, f)) for f in fields})
+        kept.append(late.last)
+        y = sim.step(u)
+    p = late.params
+    for i, info in enumerate(kept):
+        # Copies of a pending info (each way computes the plan or carries what it needs).
+        how = (lambda a: a, lambda a: pickle.loads(pickle.dumps(a)), copy.deepcopy,
+               copy.copy)[i % 4]
+        twin = how(info)
+        for f in fields:
+            np.testing.assert_array_equal(getattr(twin, f), read[i][f], err_msg=f)
+            np.testing.assert_array_equal(getattr(info, f), read[i][f], err_msg=f)
+        assert info.objective == pytest.approx(_objective_by_numpy(info, p), rel=1e-12)
+        np.testing.assert_array_equal(info.u, np.clip(info.u_plan[0] - info.disturbance,
+                                                      info.u_lower, info.u_upper))
+    assert all(info.status is StepStatus.OPTIMAL for info in kept)
+
+
 @pytest.mark.parametrize("qp_form", ["qp", "lsq"])
 def test_all_solvers_and_both_forms_agree(qp_form: str) -> None:
     names = available_solvers()
@@ -706,3 +754,16 @@ def test_learned_steady_state_checks_its_arguments():
     F.setflags(write=False)  # read-only and list inputs work (converted)
     x_s, _ = learned_steady_state(md, st, F, zero[1], zero[2], [0.5, 0.0, 1.0])
     np.testing.assert_allclose(x_s[[0, 4, 8]], [0.5, 0.0, 1.0], atol=1e-12)
+
+
+def test_a_qp_path_that_fails_at_a_steady_state_is_refused_when_built(monkeypatch) -> None:
+    """A QP path that raises at the warm-up's steady state (e.g. a kernel that does not
+    compile) would raise at every step and fall back forever: the constructor says so."""
+    from lbmpc.mpc.riccati import RiccatiQP
+
+    def broken(self):
+        raise TypeError("no such kernel")
+
+    monkeypatch.setattr(RiccatiQP, "solve", broken)
+    with pytest.raises(RuntimeError, match=r"'riccati' fails at a steady state.*no such kernel"):
+        make_quadrotor_controller("lbmpc")

@@ -7,6 +7,7 @@ e.g. ``"B must have shape (10, 3), got (10, 2)"``.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from typing import Any
 
@@ -17,6 +18,7 @@ FloatArray = NDArray[np.float64]
 
 __all__ = [
     "FloatArray",
+    "all_finite",
     "as_array",
     "as_matrix",
     "as_square",
@@ -122,6 +124,25 @@ def check_range(value: float, name: str, low: float, high: float) -> float:
     if not (np.isfinite(v) and low <= v <= high):
         raise ValueError(f"{name} must lie in [{low}, {high}], got {value!r}")
     return v
+
+
+def all_finite(a: np.ndarray) -> bool:
+    """``np.isfinite(a).all()``, fast for the short float vectors of a control step.
+
+    The sum of a 1-D array's entries is finite when every entry is (``inf``, NaN or an
+    overflow of the sum send it to the exact check): ~0.15 µs for a 10-vector, against
+    ~1.2 µs for ``np.isfinite(a).all()`` and ~0.9 µs for ``a @ a`` (numpy's per-call cost).
+
+    Examples
+    --------
+    >>> all_finite(np.array([1.0, 2.0])), all_finite(np.array([1.0, np.nan]))
+    (True, False)
+    >>> all_finite(np.array([1e308, 1e308]))  # the sum overflows, the entries do not
+    True
+    """
+    if a.ndim == 1 and math.isfinite(sum(a.tolist())):
+        return True
+    return bool(np.isfinite(a).all())
 
 
 def frozen_array(value: ArrayLike) -> FloatArray:

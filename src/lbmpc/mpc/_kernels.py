@@ -42,6 +42,7 @@ __all__ = [
     "STAGE_CROSSED",
     "STAGE_FIXED_VIOLATED",
     "dual_ekf_update",
+    "first_command",
     "input_box",
     "learned_block",
     "learned_target",
@@ -57,6 +58,10 @@ __all__ = [
 ]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
+# The small per-step kernels that allocate nothing, without numba's reference counting
+# (NRT): a call from Python then costs ~20 ns per array argument instead of ~70 (no
+# MemInfo per array). See lbmpc.mpc._riccati_kernels for the option.
+_jit_no_nrt = njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
 
 
 def owned(a: object, dtype: type = np.float64) -> np.ndarray:
@@ -940,7 +945,7 @@ def stage_vectors(
     return flags
 
 
-@_jit
+@_jit_no_nrt
 def stacked_violation(
     U_b: FloatArray, n_rows: np.ndarray, mu_g: FloatArray, blower: FloatArray,
     bupper: FloatArray,
@@ -959,7 +964,7 @@ def stacked_violation(
     return worst
 
 
-@_jit
+@_jit_no_nrt
 def learned_block(
     beta: FloatArray, beta_used: FloatArray, ABk0: FloatArray, o_param: np.ndarray,
     o_row: np.ndarray, o_col: np.ndarray, o_scale: FloatArray, block: FloatArray,
@@ -995,7 +1000,7 @@ def learned_block(
     return 2 if nonzero else 1
 
 
-@_jit
+@_jit_no_nrt
 def rows_hold(F: FloatArray, h: FloatArray, x: FloatArray, tol: float) -> bool:
     """Whether ``F x ≤ h + tol`` row by row (False for NaN)."""
     for r in range(F.shape[0]):
@@ -1080,7 +1085,21 @@ def plan_and_objective(
     return total
 
 
-@_jit
+@_jit_no_nrt
+def first_command(mu: FloatArray, x_hat: FloatArray, K: FloatArray, u_lo: FloatArray,
+                  u_hi: FloatArray, d: FloatArray, u: FloatArray) -> None:
+    """The command of μ = (c, θ) from ``x̂``, as :func:`plan_and_objective` computes it (the
+    same operations in the same order, so the same bits): ``u = clip(c_0 + K x̂ − d, u_lo,
+    u_hi)``, into ``u``."""
+    m, n = K.shape
+    for q in range(m):
+        s = mu[q]
+        for i in range(n):
+            s += K[q, i] * x_hat[i]
+        u[q] = min(max(s - d[q], u_lo[q]), u_hi[q])
+
+
+@_jit_no_nrt
 def rows_hold_shifted(F: FloatArray, h: FloatArray, S: FloatArray, delta: FloatArray,
                       x: FloatArray, tol: float) -> bool:
     """Whether ``F x ≤ h + S Δ + tol`` row by row (False for NaN)."""
@@ -1097,7 +1116,7 @@ def rows_hold_shifted(F: FloatArray, h: FloatArray, S: FloatArray, delta: FloatA
     return True
 
 
-@_jit
+@_jit_no_nrt
 def input_box(u_lo: FloatArray, u_hi: FloatArray, lim_lo: FloatArray, lim_hi: FloatArray,
               d: FloatArray, lo_t: FloatArray, hi_t: FloatArray, eff_lo: FloatArray,
               eff_hi: FloatArray, delta: FloatArray) -> None:

@@ -54,7 +54,17 @@ RICCATI_INFEASIBLE = -1
 RICCATI_MAX_ITER = -2
 RICCATI_NUMERICAL = -3
 
-_jit = njit(cache=True, nogil=True, error_model="numpy")
+# Without numba's reference counting (NRT): these kernels allocate nothing, and with it
+# about a third of a solve was the atomic increments and decrements of the array views
+# the loops take (measured with perf on the quadrotor's QPs: 25 → 18 µs a solve);
+# a call from Python also skips the per-array MemInfo. ``_nrt`` is one of the options of
+# numba's CPU target (numba.core.cpu); its underscore says it is not the stable API, so
+# the tests run every kernel, and a numba without it fails the controller's warm-up
+# loudly. An array temporary (``a[i] = a[i + 1]`` for a row) does not compile without
+# NRT: those loops copy entry by entry. The one kernel that allocates (row_gradients,
+# at construction) keeps NRT.
+_jit = njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
+_jit_alloc = njit(cache=True, nogil=True, error_model="numpy")
 
 #: A row whose normal is this close to the span of the working set's normals (the share
 #: of its W⁻¹-norm² left after projecting on them) counts as dependent on them.
@@ -287,7 +297,7 @@ def sweep(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Hinv: FloatArray, Hzx:
 
 
 # ----------------------------------------------------------------------- rows
-@_jit
+@_jit_alloc
 def row_gradients(A0: FloatArray, B0: FloatArray, n_rows: np.ndarray, rx_stage: np.ndarray,
                   rx: FloatArray, ru_stage: np.ndarray, ru: FloatArray, gu: FloatArray) -> None:
     """Each row's gradient in ǔ (G, r_max, N, m): the adjoint of the nominal prediction.
@@ -447,8 +457,12 @@ def _remove_active(k: int, q: int, act_row: np.ndarray, act_side: FloatArray,
         act_side[i] = act_side[i + 1]
         lam[i] = lam[i + 1]
         dvec[i] = dvec[i + 1]
-        Zu[i] = Zu[i + 1]
-        Zt[i] = Zt[i + 1]
+        # Entry by entry: an array assignment would need a temporary (NRT).
+        for j in range(Zu.shape[1]):
+            for c in range(Zu.shape[2]):
+                Zu[i, j, c] = Zu[i + 1, j, c]
+        for j in range(Zt.shape[1]):
+            Zt[i, j] = Zt[i + 1, j]
     for i in range(k, q - 1):
         for j in range(q):
             Smat[i, j] = Smat[i + 1, j]

@@ -79,7 +79,6 @@ import contextlib
 import ctypes
 import enum
 import functools
-import math
 import time
 import warnings
 from collections.abc import Callable
@@ -90,7 +89,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from lbmpc._compilation import logged
-from lbmpc._validation import FloatArray, as_vector, check_positive, frozen_array
+from lbmpc._validation import FloatArray, all_finite, as_vector, check_positive, frozen_array
 from lbmpc.learning.observer import Estimator, check_estimator
 from lbmpc.mpc import _kernels as _kern
 from lbmpc.mpc.condensing import CondensedLBMPC, nominal_prediction
@@ -285,11 +284,6 @@ def blas_thread_switches() -> tuple[tuple[Callable[[], Any], Callable[[int], Any
     return tuple(switches)
 
 
-def _all_finite(a: FloatArray) -> bool:
-    """``np.isfinite(a).all()`` for a float vector; ``a'a`` first (one cheap call)."""
-    return math.isfinite(float(a @ a)) or bool(np.isfinite(a).all())
-
-
 def _fast_vector(value: ArrayLike, name: str, length: int, *, finite: bool) -> FloatArray:
     """A fresh float64 vector of ``length``; :func:`as_vector`'s checks and messages.
 
@@ -300,7 +294,7 @@ def _fast_vector(value: ArrayLike, name: str, length: int, *, finite: bool) -> F
         arr = np.array(value, dtype=np.float64)
     except (TypeError, ValueError):
         arr = None
-    if arr is None or arr.shape != (length,) or (finite and not _all_finite(arr)):
+    if arr is None or arr.shape != (length,) or (finite and not all_finite(arr)):
         return as_vector(value, name, length, finite=finite, copy=True)
     return arr
 
@@ -338,6 +332,31 @@ class InputLimits(Protocol):
 
     def __call__(self, x_hat: FloatArray,
                  input_disturbance: FloatArray) -> tuple[FloatArray, FloatArray]: ...
+
+
+class _Planned:
+    """A field of :class:`LBMPCStepInfo` that holds a part of the plan (c, ǔ, x̄, x̃, the
+    objective), computed from the step's μ on first read: most control loops read only
+    the command and the statuses, and the rollouts of the plan are ~7 % of a step."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self._slot = f"_{name}"
+
+    def __get__(self, info: Any, owner: type | None = None) -> Any:
+        if info is None:  # the dataclass asks the class for a default: there is none
+            raise AttributeError(self._slot[1:])
+        value = info.__dict__[self._slot]
+        if value is _PENDING:
+            info._fill_plan()
+            value = info.__dict__[self._slot]
+        return value
+
+    def __set__(self, info: Any, value: Any) -> None:
+        info.__dict__[self._slot] = value
+
+
+#: The value of a :class:`_Planned` field until it is read.
+_PENDING: Any = object()
 
 
 @dataclass(eq=False)
@@ -443,6 +462,40 @@ class LBMPCStepInfo:
     t_build: float
     t_solve: float
     t_total: float
+
+    def _fill_plan(self) -> None:
+        """The pending plan fields from μ and this step's data (set by the controller in
+        ``_plan_of``: μ and the model's constant arrays)."""
+        mu, (A, B, k, K, ABk0, Q, R, P, eps) = self.__dict__["_plan_of"]
+        n, m = self.x_hat.shape[0], self.u.shape[0]
+        N = (mu.shape[0] - self.theta.shape[0]) // m
+        ABk = np.concatenate([self.F, self.H, self.z[:, None]], axis=1)
+        np.add(ABk0, ABk, out=ABk)  # as the controller's learned model, bit for bit
+        c, theta, u = np.empty((N, m)), np.empty(self.theta.shape[0]), np.empty(m)
+        u_plan, x_bar, x_tilde = np.empty((N, m)), np.empty((N + 1, n)), np.empty((N + 1, n))
+        objective = float(_kern.plan_and_objective(
+            mu, self.x_hat, A, B, k, K, ABk, self.x_s, self.u_s, self.setpoint, Q, R, P, eps,
+            self.u_lower, self.u_upper, self.disturbance, c, theta, x_bar, u_plan, x_tilde, u))
+        self.c, self.u_plan, self.x_bar, self.x_tilde = c, u_plan, x_bar, x_tilde
+        self.objective = objective
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The state to pickle or copy deeply, the plan computed (the pending marker is
+        this process's object)."""
+        if self.__dict__.get("_c") is _PENDING:
+            self._fill_plan()
+        state = dict(self.__dict__)
+        state.pop("_plan_of", None)
+        return state
+
+
+# The plan's fields are dataclass fields as any other (constructor, fields(), repr); their
+# class attributes, set after the dataclass is made, compute them on first read.
+for _name in ("c", "u_plan", "x_bar", "x_tilde", "objective"):
+    _planned = _Planned()
+    _planned.__set_name__(LBMPCStepInfo, _name)
+    setattr(LBMPCStepInfo, _name, _planned)
+del _name, _planned
 
 
 def _join(a: str, b: str) -> str:
@@ -626,6 +679,9 @@ class LBMPCController:
 
         self._trusted_beta = (isinstance(learned, AffineOracle) and isinstance(estimator, DualEKF)
                               and estimator.oracle.n_params == learned.n_params)
+        # Exactly the library's DualEKF (not a subclass): its x̂, β and d̂ are read
+        # without the checks and copies an unknown estimator needs (~4 µs a step).
+        self._own_ekf = self._trusted_beta and type(estimator) is DualEKF
         self._target = SteadyStateTarget(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
         constraints = build_constraints(params)
@@ -679,18 +735,20 @@ class LBMPCController:
         self._ABk_l = self._ABk0.copy()  # learned [A+F | B+H | k+z] of the current β
         # Constant kernel arguments as private C-ordered copies (see _kernels.owned).
         own = _kern.owned
-        self._plan_args = (own(md.A), own(md.B), own(md.k), own(params.K))
         # The box of the planned (effective) input, written by _input_box when it moves.
         self._eff_lo, self._eff_hi = own(self._u_lo), own(self._u_hi)
-        self._cost_args = (own(params.Q), own(params.R), own(params.P),
-                           float(params.theta_weight))
+        # What an info needs to compute its plan when it is read (shared by the infos and
+        # never written; writable, as a read-only array is another kernel specialisation).
+        self._plan_consts = (own(md.A), own(md.B), own(md.k), own(params.K), own(self._ABk0),
+                             own(params.Q), own(params.R), own(params.P),
+                             float(params.theta_weight))
+        self._K = self._plan_consts[3]
         self._oracle_args: tuple[np.ndarray, ...] | None = None
         if self._trusted_beta:
             o: Any = learned  # an AffineOracle (checked by _trusted_beta)
             co = o.coordinates
             self._oracle_args = (own(co.param, np.int64), own(co.row, np.int64),
                                  own(co.col, np.int64), own(co.scale))
-        self._nan_target = (np.full(n, np.nan), np.full(m, np.nan))
         self._write_model(*self._zeros)
         # The QP path (compiled per-group QPs or the full QP), chosen once.
         self._path: QPPath = make_qp_path(
@@ -732,10 +790,22 @@ class LBMPCController:
                                     np.zeros(2 * m), np.zeros(self.n_theta), 1e-9)
         theta = self._admissible(np.zeros(self.n_theta), self._delta)
         x_s = st.Lambda @ theta + st.x0
-        self.solve_at(x_s, theta, np.zeros(self._n_beta))  # the estimator is not touched
+        info = self.solve_at(x_s, theta, np.zeros(self._n_beta))  # the estimator is not touched
+        if info.qp_status == "error":
+            # An exception at a steady state (e.g. a kernel that does not compile) would be
+            # one at every step: the controller falls back forever. Refuse it now.
+            raise RuntimeError(f"the QP path {self._path.name!r} fails at a steady state, so "
+                               f"it would fail at every step: {info.message}")
         self._target.warm_up(self._ABk_l, theta)
-        self._plan(np.zeros(self._qp.n_var), x_s, x_s, st.Psi @ theta + st.u0, theta,
-                   np.zeros(m), self._u_lo.copy(), self._u_hi.copy())
+        # The plan kernels, which the optimisation above may not have reached (a fallback).
+        mu, d = np.zeros(self._qp.n_var), np.zeros(m)
+        _kern.first_command(mu, x_s, self._K, self._u_lo, self._u_hi, d, np.empty(m))
+        N, n = self.N, self.n
+        A, B, k, K, _, Q, R, P, eps = self._plan_consts
+        _kern.plan_and_objective(
+            mu, x_s, A, B, k, K, self._ABk_l, x_s, st.Psi @ theta + st.u0, theta, Q, R, P, eps,
+            self._u_lo, self._u_hi, d, np.empty((N, m)), np.empty(self.n_theta),
+            np.empty((N + 1, n)), np.empty((N, m)), np.empty((N + 1, n)), np.empty(m))
         self._prev_mu = None
         self._theta_last = None
         self._last_result = None
@@ -910,7 +980,7 @@ class LBMPCController:
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
         init_note = ""
         if not self._initialised:
-            if not _all_finite(yv):
+            if not all_finite(yv):
                 raise RuntimeError("step() was called before reset() and its measurement is "
                                    "not finite: call reset(y0) with a finite measurement first")
             self.reset(yv)
@@ -981,6 +1051,10 @@ class LBMPCController:
         cannot be read, has the wrong shape or is not finite is replaced by the one last
         used (0 if none). The note says which, for the step's info.
         """
+        if self._own_ekf:
+            # The dual EKF's properties: fresh float copies, β checked and clipped there.
+            est: Any = self.estimator
+            return est.x_hat, est.beta, ""
         note = ""
         try:
             x_hat = np.array(self.estimator.x_hat, dtype=np.float64)
@@ -989,16 +1063,16 @@ class LBMPCController:
             note = f"the estimator's x̂ could not be read ({type(exc).__name__}: {exc})"
         if self._oracle is None:
             return x_hat, np.zeros(0), note
-        est: Any = self.estimator  # has beta (checked at construction)
+        est = self.estimator  # has beta (checked at construction)
         try:
             beta = np.array(est.beta, dtype=np.float64)
-            bad = "" if beta.shape == (self._n_beta,) and _all_finite(beta) else (
+            bad = "" if beta.shape == (self._n_beta,) and all_finite(beta) else (
                 f"has shape {beta.shape} or is not finite")
         except Exception as exc:
             beta, bad = np.zeros(0), f"could not be read ({type(exc).__name__}: {exc})"
         if bad:
             used = self._beta_used
-            beta = used.copy() if _all_finite(used) else np.zeros(self._n_beta)
+            beta = used.copy() if all_finite(used) else np.zeros(self._n_beta)
             note = _join(note, f"the estimator's β {bad}; the last β used is kept")
         return x_hat, beta, note
 
@@ -1006,13 +1080,16 @@ class LBMPCController:
         """The estimator's input disturbance d̂ (m,), zeros without one or if unreadable."""
         if not self._has_disturbance:
             return np.zeros(self.m)
+        if self._own_ekf:  # a fresh (m,) float vector
+            d = self.estimator.input_disturbance  # type: ignore[attr-defined]
+            return d if all_finite(d) else np.zeros(self.m)
         try:
             d = self.estimator.input_disturbance  # type: ignore[attr-defined]
             if not (self._trusted_beta and type(d) is np.ndarray and d.dtype == np.float64):
                 d = np.array(d, dtype=np.float64)  # a private copy (DualEKF's is fresh)
         except Exception:
             return np.zeros(self.m)
-        if d.shape != (self.m,) or not _all_finite(d):
+        if d.shape != (self.m,) or not all_finite(d):
             return np.zeros(self.m)
         return d
 
@@ -1027,7 +1104,7 @@ class LBMPCController:
         if not self._moving_box:
             return self._u_lo, self._u_hi, self._delta
         llo, lhi = self._u_lo, self._u_hi
-        if self._input_limits is not None and _all_finite(x_hat):
+        if self._input_limits is not None and all_finite(x_hat):
             try:
                 a, b = self._input_limits(x_hat, d)
                 # C float arrays (one kernel specialisation); only read, so not copied.
@@ -1134,7 +1211,7 @@ class LBMPCController:
         if x_hat.shape != (self.n,):  # kernels index by n: a bad estimate, as NaN
             x_hat = np.full(self.n, np.nan)
         try:
-            if not _all_finite(x_hat):
+            if not all_finite(x_hat):
                 raise FloatingPointError("the state estimate is not finite")
             self._use_beta(beta)
             F, H, z = self._FHz
@@ -1182,9 +1259,14 @@ class LBMPCController:
                 mu, note = self._recover(x_hat, dl, fixed_ok, x_s, u_s, sp)
                 message = _join(message, note)
                 status = StepStatus.FALLBACK_RECOVERY
+        plan_of = None
         if mu is not None:
-            objective, c, theta, u_plan, x_bar, x_tilde, u = self._plan(mu, x_hat, x_s, u_s, sp,
-                                                                        d, lo_t, hi_t)
+            # The command and θ now; the rest of the plan when the info is read.
+            theta = mu[self.N * self.m :].copy()
+            u = np.empty(self.m)
+            _kern.first_command(mu, x_hat, self._K, lo_t, hi_t, d, u)
+            objective = c = u_plan = x_bar = x_tilde = _PENDING
+            plan_of = (mu, self._plan_consts)
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:
@@ -1198,7 +1280,7 @@ class LBMPCController:
             nan_x = np.full((self.N + 1, self.n), np.nan)
             c, u_plan, x_bar, x_tilde = nan_u, nan_u.copy(), nan_x, nan_x.copy()
             self._prev_mu = None
-        return LBMPCStepInfo(
+        info = LBMPCStepInfo(
             status=status,
             qp_status=qp_status,
             message=message,
@@ -1228,6 +1310,9 @@ class LBMPCController:
             t_solve=t_solve,
             t_total=0.0,
         )
+        if plan_of is not None:
+            info.__dict__["_plan_of"] = plan_of
+        return info
 
     def _recover(self, x_hat: FloatArray, delta: FloatArray | None, fixed_ok: bool,
                  x_s: FloatArray, u_s: FloatArray,
@@ -1243,27 +1328,6 @@ class LBMPCController:
             return self._path.recover(x_hat, delta, fixed_ok, x_s, u_s, sp)
         except Exception as exc:  # the recovery must never raise either
             return None, f"recovery QP failed ({type(exc).__name__}: {exc})"
-
-    def _plan(
-        self, mu: FloatArray, x_hat: FloatArray, x_s: FloatArray | None,
-        u_s: FloatArray | None, sp: FloatArray, d: FloatArray, lo_t: FloatArray,
-        hi_t: FloatArray,
-    ) -> tuple[float, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
-        """``(objective, c, θ, ǔ, x̄, x̃, u)`` of μ from x̂ (fresh arrays; NaN objective
-        without a target). ``u`` is the command to send, ``ǔ_0 − d̂`` in this step's box
-        (that also absorbs the solver's round-off)."""
-        N, m, n = self.N, self.m, self.n
-        c, theta = np.empty((N, m)), np.empty(self.n_theta)
-        u_plan, u = np.empty((N, m)), np.empty(m)
-        x_bar, x_tilde = np.empty((N + 1, n)), np.empty((N + 1, n))
-        nan_n = self._nan_target
-        A, B, k, K = self._plan_args
-        Q, R, P, eps = self._cost_args
-        objective = float(_kern.plan_and_objective(
-            mu, x_hat, A, B, k, K, self._ABk_l,
-            nan_n[0] if x_s is None else x_s, nan_n[1] if u_s is None else u_s, sp,
-            Q, R, P, eps, lo_t, hi_t, d, c, theta, x_bar, u_plan, x_tilde, u))
-        return objective, c, theta, u_plan, x_bar, x_tilde, u
 
     def _use_beta(self, beta: FloatArray) -> None:
         """Bring the learned model (QP, target) to β; only when β moved."""

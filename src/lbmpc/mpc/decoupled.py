@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from lbmpc._validation import FloatArray
+from lbmpc._validation import FloatArray, all_finite
 from lbmpc.mpc import _kernels as _k
 from lbmpc.mpc.condensing import CondensedLBMPC, ConstraintRows, nominal_prediction, psd_sqrt
 from lbmpc.solvers import SUCCESS_STATUSES, DAQPSolver, QPData, QPResult, QPStatus, solve_soft_qp
@@ -37,9 +37,6 @@ _SQRT2 = math.sqrt(2.0)
 _STATUS = DAQPSolver.STATUS
 _SUCCESS = SUCCESS_STATUSES
 
-
-def _all_finite(a: FloatArray) -> bool:
-    return math.isfinite(float(a @ a)) or bool(np.isfinite(a).all())
 
 Group = tuple[np.ndarray, np.ndarray, np.ndarray]
 
@@ -474,10 +471,10 @@ class DecoupledDAQP:
             return QPResult(failed, None, float("nan"), int(iters), elapsed, self.name)
         # Groups in order, then back to the layout of the full QP (one gather).
         mu = mu_g.take(self._mu_inv)
-        if not _all_finite(mu):
+        if not all_finite(mu):
             # Which groups: the others stay usable for a recovery of the bad ones.
             for a in range(self.dq.G):
-                if not _all_finite(mu_g[a]):
+                if not all_finite(mu_g[a]):
                     ok[a] = False
                     self._models[a].update(sense=self._sense0[a])
             return QPResult(QPStatus.NUMERICAL_ERROR, None, float("nan"), int(iters), elapsed,
@@ -508,7 +505,7 @@ class DecoupledDAQP:
             ra = dq.rows[a].size
             res = solve_soft_qp(dq.hessians[a], self.v[a], dq.U_b[a, :ra], self.blower[a, :ra],
                                 self.bupper[a, :ra], weights[a], solver="daqp")
-            if not res.success or res.x is None or not _all_finite(res.x):
+            if not res.success or res.x is None or not all_finite(res.x):
                 return False
             self._mu_g[a] = res.x
             worst = max(worst, res.max_violation)
