@@ -175,3 +175,111 @@ def test_wind_field_gust_shape_and_simulator_use() -> None:
     sim.reset()
     sim.step(HOVER)
     assert sim.state[1] == 0.0  # no drag, no push
+
+
+class _Sampled:
+    """A wind field behind a plain ``sample`` method: the simulator's generic sampled path
+    (one ``sample`` call per period), against which its compiled gusts are checked."""
+
+    def __init__(self, field: WindField) -> None:
+        self.field = field
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        return self.field.sample(times)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Still(WindField):
+    """A subclass with its own ``sample``: the simulator must call it."""
+
+    def sample(self, times: np.ndarray) -> np.ndarray:
+        return np.zeros((len(times), 3))
+
+
+def _gusty_field(seed: int) -> WindField:
+    rng = np.random.default_rng(seed)
+    starts = np.r_[rng.uniform(0.0, 2.0, 10), 0.5, 0.5, 1.0]  # overlapping, and on a period
+    durations = np.r_[rng.uniform(0.004, 1.0, 10), 0.025, 0.001, 0.3]  # within one period too
+    amps = rng.normal(0.0, 2.0, (starts.size, 3))
+    return WindField(tuple(rng.normal(0.0, 1.0, 3)),
+                     tuple(Gust(s, d, tuple(a)) for s, d, a in zip(starts, durations, amps, strict=True)))
+
+
+@pytest.mark.parametrize("substeps", [25, 40])
+def test_the_simulator_evaluates_a_wind_field_as_its_sample_does(substeps: int) -> None:
+    """Bit for bit: the kernel's gusts (wind and force) against ``WindField.sample`` called
+    through the generic sampled-input path, over gusts that overlap, start on a period and
+    last less than one."""
+    field = _gusty_field(1)
+    push = _gusty_field(2)
+    runs = []
+    for wind, force in ((field, push), (_Sampled(field), _Sampled(push))):
+        sim = QuadrotorSimulator(TRUTH, wind=wind, disturbance_force=force, seed=4,
+                                 substeps=substeps)
+        ys = [sim.reset()]
+        states = []
+        for i in range(100):  # 2.5 s: every gust comes and goes
+            ys.append(sim.step(HOVER + np.array([0.02 * np.sin(0.1 * i), 0.0, 0.5 * np.cos(0.2 * i)])))
+            states.append(sim.state)
+        runs.append((np.array(ys), np.array(states), sim.status))
+    (y_k, s_k, st_k), (y_s, s_s, st_s) = runs
+    assert y_k.tobytes() == y_s.tobytes()
+    assert s_k.tobytes() == s_s.tobytes()
+    assert st_k == st_s
+    assert np.ptp(s_k[:, 1]) > 0.05  # the gusts did push the vehicle
+
+
+def test_a_wind_field_without_gusts_and_a_subclass() -> None:
+    """No gusts: the mean as a constant. A subclass's own ``sample`` is what blows."""
+    still = _Still(mean=(3.0, 0.0, 0.0), gusts=(Gust(0.0, 1.0, (1.0, 0.0, 0.0)),))
+    sim = QuadrotorSimulator(TRUTH, noise_std=QUIET, wind=still)
+    sim.reset()
+    for _ in range(10):
+        sim.step(HOVER)
+    calm = quiet()
+    calm.reset()
+    for _ in range(10):
+        calm.step(HOVER)
+    assert sim.state.tobytes() == calm.state.tobytes()
+    steady = [QuadrotorSimulator(TRUTH, wind=w, seed=3) for w in
+              (WindField(mean=(0.5, -1.0, 0.25)), [0.5, -1.0, 0.25])]
+    out = []
+    for s in steady:
+        s.reset()
+        out.append(np.array([s.step(HOVER) for _ in range(20)]))
+    assert out[0].tobytes() == out[1].tobytes()
+
+
+def test_the_wrapper_delivers_its_own_copy_of_the_measurement() -> None:
+    """A plant that returns one buffer (a list, or the same array) every step: what the
+    wrapper delivered earlier does not change, with or without measurement faults."""
+
+    class Reuse:
+        dt = 0.025
+
+        def __init__(self, as_list: bool) -> None:
+            self.buf = np.zeros(5)
+            self.as_list = as_list
+            self.state = np.zeros(10)
+            self.done = False
+            self.status = "ok"
+
+        def reset(self, x0: object = None, *, seed: object = None) -> object:
+            self.buf[:] = 0.0
+            return self.buf.tolist() if self.as_list else self.buf
+
+        def step(self, u: np.ndarray) -> object:
+            self.buf += 1.0
+            return self.buf.tolist() if self.as_list else self.buf
+
+    for as_list in (False, True):
+        for faults in ((), (Outlier(0.05, 0, 10.0),)):
+            plant = FaultyPlant(Reuse(as_list), faults)
+            ys = [plant.reset()]
+            ys += [plant.step(HOVER) for _ in range(3)]
+            assert all(type(y) is np.ndarray and y.dtype == np.float64 for y in ys)
+            expected = np.arange(4.0)[:, None] * np.ones(5)
+            if faults:
+                expected[2, 0] += 10.0
+            np.testing.assert_array_equal(np.array(ys), expected)
+            assert not np.shares_memory(ys[-1], plant.plant.buf)

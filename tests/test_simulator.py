@@ -367,6 +367,50 @@ def test_same_seed_same_run_different_seed_different_noise() -> None:
     np.testing.assert_array_equal(run(sim, 7), a)
 
 
+def test_a_copied_or_unpickled_simulator_flies_on_exactly_as_the_original() -> None:
+    """The simulator keeps its state, parameters and inputs in one buffer the kernel reads
+    (views into it): a copy must read its own buffer, and physics changes must reach it."""
+    import copy
+    import pickle
+
+    from lbmpc.quadrotor.faults import Gust, WindField
+
+    field = WindField((0.3, 0.0, 0.1), (Gust(0.1, 0.5, (1.0, -1.0, 0.2)),))
+    sim = QuadrotorSimulator(wind=field, disturbance_force=[0.0, 0.1, 0.0], seed=5,
+                             rotor_time_constant=0.03, measurement_delay=1)
+    run(sim, None, 10)
+    twins = [copy.deepcopy(sim), pickle.loads(pickle.dumps(sim))]
+    outs = []
+    for s in (sim, *twins):
+        s.thrust_scale = 0.9
+        s.set_truth(dataclasses.replace(s.truth, mass=1.4))
+        ys = [s.step([0.01, -0.02, 14.0]) for _ in range(20)]
+        outs.append((np.array(ys).tobytes(), s.state.tobytes(), s.last_output.tobytes(),
+                     s.lagged_thrust, s.time))
+    assert outs[1] == outs[0]
+    assert outs[2] == outs[0]
+    # And the original did not move with its copies (nor they with it).
+    before = sim.state
+    twins[0].step([0.0, 0.0, 14.0])
+    np.testing.assert_array_equal(sim.state, before)
+
+
+def test_last_output_is_kept_apart_from_what_step_returns() -> None:
+    sim = QuadrotorSimulator(seed=2)
+    sim.reset()
+    y = sim.step([0.0, 0.0, 13.6])
+    kept = sim.last_output
+    np.testing.assert_array_equal(kept, y)
+    y[:] = 99.0  # the caller's array is its own
+    np.testing.assert_array_equal(sim.last_output, kept)
+    y2 = sim.step([0.0, 0.0, 13.6])
+    np.testing.assert_array_equal(sim.last_output, y2)
+    assert not np.array_equal(y2, kept)  # a new measurement (new noise)
+    held = y2.copy()
+    sim.step([0.0, 0.0, 13.6])
+    np.testing.assert_array_equal(y2, held)  # the next step leaves a returned array alone
+
+
 def test_measurement_noise_statistics() -> None:
     sim = QuadrotorSimulator(seed=3)
     s0, u = hover_point(sim.truth)

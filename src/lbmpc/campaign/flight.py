@@ -16,6 +16,7 @@ import math
 import time
 import warnings
 from dataclasses import dataclass
+from enum import Enum
 from typing import Any
 
 import numpy as np
@@ -76,6 +77,7 @@ _SETTLE_WINDOW = 2.0  # s
 _SETTLE_POSITION = 0.05  # m
 _SETTLE_SPEED = 0.1  # m/s
 _U_TOL = 1e-9
+_FLOAT64 = np.dtype(np.float64)  # a singleton: an identity test is cheaper than ``==``
 
 
 @dataclass
@@ -153,6 +155,9 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
     perf = time.perf_counter
     wall0 = perf()
     plant = make_plant(draw)
+    # The wrapper passes the state and ``done`` through unchanged: read them at the source
+    # (two property calls fewer per period).
+    sim = plant.plant
     dt = plant.dt
     steps = round(draw.duration / dt)
     times = draw.schedule.times.tolist()  # Python floats: the set-point search is scalar
@@ -160,15 +165,16 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
     isfinite = math.isfinite
     counts = {"optimal": 0, "fallback_shifted": 0, "fallback_recovery": 0,
               "fallback_feedback": 0}
+    status_names: dict[tuple[type, Any], str] = {}  # step status -> name (Enums and None)
     n_rej_steps = n_rej_ch = n_reinit = n_est_failed = 0
     n_u_out = n_nonfinite = 0
     exception = ""
-    step_times = np.empty(max(steps, 1))
     # Per period only what the loop needs is done; the metrics of the true states and of
-    # the commands are computed from these arrays at the end.
-    x_hist = np.empty((steps + 1, 10))
-    u_hist = np.empty((max(steps, 1), 3))  # the finite commands of shape (3,), in order
-    n_cmd = 0
+    # the commands are computed from these at the end. Lists: an append costs a fraction
+    # of a row write into an array, and one conversion at the end copies the same floats.
+    step_times: list[float] = []
+    x_rows: list[np.ndarray] = []  # the true state at the start of each period checked
+    u_rows: list[list[float]] = []  # the finite commands of shape (3,), in order
     keep: dict[str, list[Any]] = {k: [] for k in ("t", "x_true", "y", "x_hat", "u", "setpoint",
                                                   "status", "estimate_status")}
     y = plant.reset(draw.x0)
@@ -189,8 +195,8 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
                 k_sp += 1
             t_next = times[k_sp + 1] if k_sp + 1 < len(times) else math.inf
             sp = values[k_sp]
-        x = plant.state
-        x_hist[i] = x
+        x = sim.state
+        x_rows.append(x)
         n_seen = i + 1
         t0 = perf()
         try:
@@ -198,13 +204,13 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
         except Exception as exc:  # the campaign measures it; the flight cannot go on
             exception = f"{type(exc).__name__}: {exc}"
             break
-        step_times[i] = perf() - t0
-        u = np.asarray(u, dtype=np.float64)
+        step_times.append(perf() - t0)
+        if type(u) is not np.ndarray or u.dtype is not _FLOAT64:  # else asarray returns u
+            u = np.asarray(u, dtype=np.float64)
         if u.shape == (3,):
             cmd = u.tolist()
             if isfinite(cmd[0]) and isfinite(cmd[1]) and isfinite(cmd[2]):
-                u_hist[n_cmd] = u  # checked against U at the end
-                n_cmd += 1
+                u_rows.append(cmd)  # checked against U at the end
             else:
                 n_nonfinite += 1
                 u = np.where(np.isfinite(u), u, 0.0)
@@ -214,16 +220,24 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
         elif np.any(u < quad.U_LOWER - _U_TOL) or np.any(u > quad.U_UPPER + _U_TOL):
             n_u_out += 1
         info = controller.last
-        status = str(getattr(getattr(info, "status", None), "value", "optimal"))
+        st = getattr(info, "status", None)
+        key = (type(st), st)  # with the type: a StrEnum member equals its value's str
+        try:
+            status = status_names[key]
+        except (KeyError, TypeError):  # a status not seen yet (or unhashable)
+            status = str(getattr(st, "value", "optimal"))
+            if st is None or isinstance(st, Enum):  # immutable: the name can be kept
+                status_names[key] = status
         counts[status] = counts.get(status, 0) + 1
         est = getattr(info, "estimate_status", "ok")
-        if est in ("rejected", "reinitialised"):
-            n_rej_steps += 1
-            n_rej_ch += int(getattr(info, "n_rejected_channels", 0))
-        if est == "reinitialised":
-            n_reinit += 1
-        elif est == "failed":
-            n_est_failed += 1
+        if est != "ok":  # the common case matches none of the tests below
+            if est in ("rejected", "reinitialised"):
+                n_rej_steps += 1
+                n_rej_ch += int(getattr(info, "n_rejected_channels", 0))
+            if est == "reinitialised":
+                n_reinit += 1
+            elif est == "failed":
+                n_est_failed += 1
         if keep_arrays:
             keep["t"].append(t)
             keep["x_true"].append(x)
@@ -235,14 +249,20 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
             keep["estimate_status"].append(est)
         y = plant.step(u)
         n += 1
-        if plant.done:
+        if sim.done:
             break
-    x_end = plant.state
-    x_hist[n] = x_end  # the final state (e.g. clamped on the ground) counts too
-    n_out_x, worst, worst_state, min_h = _state_metrics(x_hist[: n + 1], n_seen > n)
+    x_end = sim.state
+    # The final state (e.g. clamped on the ground) counts too; when the controller raised,
+    # it is the state checked last (nothing was stepped since), which it replaces.
+    if n_seen > n:
+        x_rows[n] = x_end
+    else:
+        x_rows.append(x_end)
+    x_hist = np.array(x_rows, dtype=np.float64).reshape(n + 1, 10)
+    n_out_x, worst, worst_state, min_h = _state_metrics(x_hist, n_seen > n)
     tilt = np.abs(x_hist[:n_seen, 2:7:4]).ravel().tolist()  # θ1, θ2 of each state checked
     max_tilt = max([0.0, *tilt])  # NaN never wins, as in a running max
-    cmds = u_hist[:n_cmd]
+    cmds = np.array(u_rows, dtype=np.float64).reshape(len(u_rows), 3)
     n_u_out += int(np.count_nonzero(np.any(cmds < quad.U_LOWER - _U_TOL, axis=1)
                                     | np.any(cmds > quad.U_UPPER + _U_TOL, axis=1)))
     status_txt = status_name(plant.status)
@@ -253,7 +273,7 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
     settled = n + 1 >= m and bool(
         np.all(np.linalg.norm(tail[:, _POSITIONS] - final_sp, axis=1) <= _SETTLE_POSITION)
         and np.all(np.linalg.norm(tail[:, [1, 5, 9]], axis=1) <= _SETTLE_SPEED))
-    st = step_times[:n] * 1e6 if n else np.zeros(1)
+    st = np.array(step_times[:n]) * 1e6 if n else np.zeros(1)
     row = {
         "draw_id": draw.draw_id,
         "controller": label,

@@ -14,7 +14,10 @@ The vehicle's constants travel in one float64 parameter vector (indices ``P_*``,
 by ``lbmpc.quadrotor.simulator._truth_parameters``), so a truth change or a new thrust scale is a
 write into that vector, not a recompilation. Wind and disturbance force enter as
 ``(n_w, 3)`` arrays: one row (a constant, used for every sub-step) or one row per
-sub-step (sampled at the sub-step start, held over its four RK4 stages).
+sub-step (sampled at the sub-step start, held over its four RK4 stages). For the
+simulator's period (:func:`integrate_period`) all of it lives in one flat buffer
+(``B_*``), and an input may instead be a table of mean wind and "1 − cos" gusts that the
+kernel evaluates at the sub-steps itself (no Python call per period).
 
 Conventions as in :mod:`lbmpc.mpc._kernels`: compilation is lazy (first call) and cached on
 disk; the simulator calls the kernels once when it is built; all float arrays are
@@ -44,7 +47,6 @@ __all__ = [
     "ground_effect",
     "inside_envelope",
     "integrate_period",
-    "integrate_period_lag",
     "level_thrust",
     "propagate_batch",
     "rhs",
@@ -89,6 +91,32 @@ E_HEIGHT = 1
 E_TILT = 2
 E_SPEED = 3
 E_STD = 4  # first of the 5 measurement-noise standard deviations (simulator only)
+N_CFG = E_STD + 5
+
+# The simulator's flat buffer (:func:`integrate_period`): one float64 array holds a run's
+# state, the draws and measurement, the parameters, the envelope and noise, the sub-step,
+# the lag factor, and per input (wind, force) a header and its rows and gust table. One
+# array argument instead of seven: numba's dispatch costs about 0.05-0.1 µs per array.
+B_STATE = 0  # the state (10), updated in place
+B_Y = B_STATE + 10  # standard normal draws in, the measurement out (5)
+B_PARAMS = B_Y + 5  # the parameter vector (N_PARAMS)
+B_CFG = B_PARAMS + N_PARAMS  # envelope bounds and noise standard deviations (N_CFG)
+B_H = B_CFG + N_CFG  # sub-step [s]
+B_NSUB = B_H + 1  # sub-steps per period
+B_Q = B_NSUB + 1  # the rotor lag's factor e^(−h/(2τ)) over half a sub-step (1: no lag)
+# An input's header, at its offset: rows (1: a constant, else n_sub), where they start, the
+# number of gusts of its table (−1: none, the rows are given) and where the table starts.
+# A table is (mean (3), then start, duration, amplitude (3) per gust): the wind of
+# ``lbmpc.quadrotor.faults.WindField``, evaluated into the rows at each period's start.
+H_ROWS = 0
+H_ROWS_AT = 1
+H_GUSTS = 2
+H_TABLE_AT = 3
+N_SOURCE_HEADER = 4
+GUST_FIELDS = 5
+B_WIND = B_Q + 1  # the wind's header
+B_FORCE = B_WIND + N_SOURCE_HEADER  # the disturbance force's header
+B_DATA = B_FORCE + N_SOURCE_HEADER  # first entry of the inputs' rows and tables
 
 
 # ----------------------------------------------------------------------------- physics
@@ -293,81 +321,129 @@ def _inside(s: FloatArray, env: FloatArray) -> bool:
 
 # ----------------------------------------------------------------------------- entries
 @_jit
-def integrate_period(
-    s: FloatArray, c1: float, c2: float, u3: float, p: FloatArray, W: FloatArray,
-    F: FloatArray, h: float, n_sub: int, cfg: FloatArray, y: FloatArray, check: bool,
-) -> tuple[int, int, bool]:
-    """Integrate one control period on ``s`` (10,) in place and measure the result.
+def _gust_rows(b: FloatArray, table_at: int, n_gusts: int, rows: FloatArray, t: float,
+               h: float, n_sub: int) -> None:
+    """Mean wind plus "1 − cos" gusts at the sub-steps' start times ``t + i h`` into ``rows``.
+
+    The arithmetic of ``WindField.sample`` (numpy) element by element, in its order, so the
+    rows are the same floats: the times as ``t + arange(n) h``, the mean, then per gust in
+    turn (skipped if it misses the period) ``0.5 (1 − cos(2π (τ − start)/duration))`` times
+    the amplitude added where the phase lies in [0, 1].
+    """
+    for i in range(n_sub):
+        for j in range(3):
+            rows[i, j] = b[table_at + j]
+    t_lo = math.inf
+    t_hi = -math.inf
+    for i in range(n_sub):
+        ti = t + float(i) * h
+        t_lo = ti if ti < t_lo else t_lo
+        t_hi = ti if ti > t_hi else t_hi
+    for g in range(n_gusts):
+        at = table_at + 3 + GUST_FIELDS * g
+        start = b[at]
+        duration = b[at + 1]
+        if t_hi < start or t_lo > start + duration:
+            continue
+        a0 = b[at + 2]
+        a1 = b[at + 3]
+        a2 = b[at + 4]
+        for i in range(n_sub):
+            phase = ((t + float(i) * h) - start) / duration
+            if phase >= 0.0 and phase <= 1.0:
+                shape = 0.5 * (1.0 - math.cos(2.0 * math.pi * phase))
+                rows[i, 0] += shape * a0
+                rows[i, 1] += shape * a1
+                rows[i, 2] += shape * a2
+
+
+@_jit
+def _source_ok(b: FloatArray, at: int, n_sub: int) -> bool:
+    """Whether the input header at ``at`` describes rows and a table inside ``b``."""
+    n = b.shape[0]
+    n_rows = int(b[at + H_ROWS])
+    rows_at = int(b[at + H_ROWS_AT])
+    n_gusts = int(b[at + H_GUSTS])
+    if n_rows < 1 or (n_rows > 1 and n_rows < n_sub) or rows_at < B_DATA:
+        return False
+    if rows_at + 3 * n_rows > n:
+        return False
+    if n_gusts >= 0:
+        table_at = int(b[at + H_TABLE_AT])
+        if n_rows < n_sub or table_at < B_DATA or table_at + 3 + GUST_FIELDS * n_gusts > n:
+            return False
+    return True
+
+
+@_jit
+def _source_rows(b: FloatArray, at: int, t: float, h: float, n_sub: int) -> FloatArray:
+    """The input's (n_rows, 3) rows, a view into ``b``, its gusts evaluated at ``t`` first."""
+    n_rows = int(b[at + H_ROWS])
+    rows_at = int(b[at + H_ROWS_AT])
+    rows = b[rows_at:rows_at + 3 * n_rows].reshape((n_rows, 3))
+    n_gusts = int(b[at + H_GUSTS])
+    if n_gusts >= 0:
+        _gust_rows(b, int(b[at + H_TABLE_AT]), n_gusts, rows, t, h, n_sub)
+    return rows
+
+
+@_jit
+def integrate_period(b: FloatArray, c1: float, c2: float, u3: float, uf: float,
+                     t: float) -> tuple[int, int, bool]:
+    """Integrate one control period of the simulator's buffer ``b`` and measure the result.
+
+    Ground contact and envelope checks included: the simulator's period.
 
     Parameters
     ----------
-    s : (10,)
-        State, overwritten with the state at the end of the period (or at touchdown).
+    b : (n,)
+        The flat buffer (``B_*``): the state at ``B_STATE`` is overwritten with the state at
+        the end of the period (or at touchdown); the standard normal draws at ``B_Y`` with
+        the measurement ``(x1, θ1, x2, θ2, x3) + std · draw`` of the final state. An input
+        with a gust table has its rows evaluated at the period's sub-steps first.
     c1, c2, u3 : float
         Command (pitch [rad], roll [rad], thrust [N]) held over the period.
-    p : (N_PARAMS,)
-        Parameter vector (``P_*``).
-    W, F : (1, 3) or (n_w ≥ n_sub, 3)
-        Wind [m/s] and disturbance force [N]: one row for every sub-step, or row i for
-        sub-step i.
-    h : float
-        Sub-step [s].
-    n_sub : int
-        Number of sub-steps.
-    cfg : (4,) or (9,)
-        Envelope bounds (``E_*``), then (for a measurement) the noise standard
-        deviations of (x1, θ1, x2, θ2, x3) from index ``E_STD``.
-    y : (5,) or (0,)
-        Standard normal draws, overwritten with the measurement
-        ``(x1, θ1, x2, θ2, x3) + std · draw`` of the final state; empty for none.
-    check : bool
-        Ground contact and envelope checks (the simulator); without, the plain one-step
-        map (only NON_FINITE is reported).
+    uf : float
+        The rotors' lagged thrust command at the start of the period (``u3`` without a
+        lag): the command over the period is ``u3 + (uf − u3) exp(−t/τ)``, with
+        ``b[B_Q] = exp(−h / (2 τ))`` (1 without a lag); the lagged command at the end of
+        the period is ``u3 + (uf − u3) q^(2 n_done)``.
+    t : float
+        Simulated time at the period's start [s] (for the gust tables).
 
     Returns
     -------
     status : int
         ``SIM_*``: non-finite takes precedence over ground contact, which takes
-        precedence over out of bounds. ``SIM_BAD_INPUT`` (a non-finite command, wrong
-        row counts or a short ``cfg``) changes nothing.
+        precedence over out of bounds. ``SIM_BAD_INPUT`` (a non-finite command or an
+        inconsistent buffer) changes nothing.
     n_done : int
         Sub-steps integrated (``n_sub`` unless the vehicle touched down).
     touched : bool
         Whether the vehicle touched down (in sub-step ``n_done``), also when the status
         is NON_FINITE.
     """
-    # The lag's entry with no lag: one implementation of checks, integration, measurement.
-    return integrate_period_lag(s, c1, c2, u3, u3, 1.0, p, W, F, h, n_sub, cfg, y, check)
-
-
-@_jit
-def integrate_period_lag(
-    s: FloatArray, c1: float, c2: float, u3: float, uf: float, q: float, p: FloatArray,
-    W: FloatArray, F: FloatArray, h: float, n_sub: int, cfg: FloatArray, y: FloatArray,
-    check: bool,
-) -> tuple[int, int, bool]:
-    """:func:`integrate_period` with the rotors' first-order lag on the thrust command.
-
-    ``uf`` is the lagged thrust command at the start of the period and
-    ``q = exp(−h / (2 τ))`` for the time constant τ; the command over the period is
-    ``u3 + (uf − u3) exp(−t/τ)``. Returns as :func:`integrate_period` (the lagged command
-    at the end of the period is ``u3 + (uf − u3) q^(2 n_done)``).
-    """
+    q = b[B_Q] if b.shape[0] > B_DATA else math.nan
     if not (math.isfinite(c1) and math.isfinite(c2) and math.isfinite(u3)
-            and math.isfinite(uf) and math.isfinite(q)):
+            and math.isfinite(uf) and math.isfinite(q) and math.isfinite(t)):
         return SIM_BAD_INPUT, 0, False
-    if (not _rows_ok(W, F, n_sub) or cfg.shape[0] < 4
-            or (y.shape[0] > 0 and (y.shape[0] != 5 or cfg.shape[0] < E_STD + 5))):
+    h = b[B_H]
+    n_sub = int(b[B_NSUB])
+    if n_sub < 1 or not _source_ok(b, B_WIND, n_sub) or not _source_ok(b, B_FORCE, n_sub):
         return SIM_BAD_INPUT, 0, False
-    n_done, touched = _integrate_lag(s, c1, c2, u3, uf, q, p, W, F, h, n_sub, check)
-    for j in range(y.shape[0]):
-        y[j] = s[2 * j] + cfg[E_STD + j] * y[j]
+    s = b[B_STATE:B_STATE + 10]
+    p = b[B_PARAMS:B_PARAMS + N_PARAMS]
+    W = _source_rows(b, B_WIND, t, h, n_sub)
+    F = _source_rows(b, B_FORCE, t, h, n_sub)
+    n_done, touched = _integrate_lag(s, c1, c2, u3, uf, q, p, W, F, h, n_sub, True)
+    for j in range(5):
+        b[B_Y + j] = s[2 * j] + b[B_CFG + E_STD + j] * b[B_Y + j]
     for j in range(10):
         if not math.isfinite(s[j]):
             return SIM_NON_FINITE, n_done, touched
     if touched:
         return SIM_GROUND_CONTACT, n_done, touched
-    if check and not _inside(s, cfg):
+    if not _inside(s, b[B_CFG:B_CFG + N_CFG]):
         return SIM_OUT_OF_BOUNDS, n_done, touched
     return SIM_OK, n_done, touched
 
@@ -379,8 +455,9 @@ def propagate_batch(
 ) -> int:
     """One period of the plain one-step map for each row: ``out[j] = φ(S[j], U[j])``.
 
-    No ground contact, no envelope. ``S``, ``out`` (k, 10), ``U`` (k, 3); ``W``, ``F`` as in
-    :func:`integrate_period` (shared by all rows). Returns ``SIM_BAD_INPUT`` without
+    No ground contact, no envelope. ``S``, ``out`` (k, 10), ``U`` (k, 3); ``W``, ``F`` the
+    wind [m/s] and force [N] rows shared by all rows, each (1, 3) (a constant) or
+    (n_w ≥ n_sub, 3) (row i for sub-step i). Returns ``SIM_BAD_INPUT`` without
     writing if the shapes disagree, else ``SIM_OK`` (non-finite rows are left as they
     come out).
     """

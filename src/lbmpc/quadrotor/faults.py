@@ -361,6 +361,14 @@ def _finite_vector(u: object) -> TypeGuard[FloatArray]:
             and all(map(math.isfinite, u.tolist())))
 
 
+def _own_copy(y: ArrayLike) -> FloatArray:
+    """``np.array(y, dtype=np.float64)``: a float64 copy the wrapper may corrupt in place
+    (``ndarray.copy`` for a float64 vector, the plant's usual return, is cheaper)."""
+    if type(y) is np.ndarray and y.dtype is _FLOAT64 and y.ndim == 1:
+        return y.copy()
+    return np.array(y, dtype=np.float64)
+
+
 class FaultyPlant:
     """A plant with faults injected at their times (a
     :class:`~lbmpc.simulation.closed_loop.Plant`).
@@ -420,7 +428,8 @@ class FaultyPlant:
     @property
     def state(self) -> FloatArray:
         """The plant's true state."""
-        return np.asarray(self.plant.state)
+        s = self.plant.state
+        return s if type(s) is np.ndarray else np.asarray(s)  # read every period
 
     @property
     def done(self) -> bool:
@@ -447,14 +456,14 @@ class FaultyPlant:
         self._mass_next = self._next_mass_change()
         self._queue = deque()
         self._i = 0
-        y = np.array(self.plant.reset(x0, seed=seed), dtype=np.float64)
+        y = _own_copy(self.plant.reset(x0, seed=seed))
         return self._deliver(0.0, y)
 
     def step(self, u: ArrayLike) -> FloatArray:
         """Apply the faults of this period, step the plant, corrupt its measurement."""
         t = self._i * self.dt
         uv = u if _finite_vector(u) else as_vector(u, "u", None)
-        applied = self._delayed(t, uv)
+        applied = self._delayed(t, uv) if self._delays else uv
         if self._losses:
             scale = self._scale0
             if t >= self._loss_from:  # before, every loss gives 1
@@ -471,8 +480,10 @@ class FaultyPlant:
                     self._mass_done.add(k)
             self._mass_next = self._next_mass_change()
         self.applied_command = applied
-        y = np.array(self.plant.step(applied), dtype=np.float64)
+        y = _own_copy(self.plant.step(applied))
         self._i += 1
+        if not self._windows:  # no measurement fault (nor a last value to keep, then)
+            return y
         return self._deliver(self._i * self.dt, y)
 
     def _next_mass_change(self) -> float:
@@ -562,7 +573,13 @@ class WindField:
         object.__setattr__(self, "gusts", tuple(self.gusts))
 
     def sample(self, times: FloatArray) -> FloatArray:
-        """Wind at ``times`` [s], shape (len(times), 3)."""
+        """Wind at ``times`` [s], shape (len(times), 3).
+
+        :class:`~lbmpc.quadrotor.simulator.QuadrotorSimulator` does not call it: its
+        compiled step evaluates a ``WindField`` with this arithmetic, in this order, so
+        that the rows are the same floats (tests/test_faults.py holds the two equal; a
+        change here needs the same change there).
+        """
         t = np.asarray(times, dtype=np.float64)
         out = np.empty((t.size, 3))
         out[:] = self.mean

@@ -75,13 +75,18 @@ change the physics mid-run without recompiling; the constructor loads the kernel
 numba's disk cache after the first run), so no control period compiles. A ``step``
 costs about 15 µs with constant inputs on a 2 GHz Xeon, 30–40 µs with a callable or
 sampled input (the pure-Python RK4 it replaced: 0.27 and 0.37 ms;
-``benchmarks/bench_simulator.py``).
+``benchmarks/bench_simulator.py``); with a :class:`~lbmpc.quadrotor.faults.WindField` as
+much as with constant inputs. Everything the kernel reads (state, parameters, envelope,
+inputs) is one flat float64 buffer, one argument per period.
 
 Wind and disturbance force are constant 3-vectors (handed to the kernel as they are),
 callables ``f(t)`` evaluated in Python at the start of each sub-step (all of a period's
 sub-steps before it is integrated, into a (substeps, 3) array), or
 :class:`SampledVectorInput` objects whose ``sample(times)`` returns that array in one
-call. Each sub-step holds its sample over its four RK4 stages. At the end of each
+call. A :class:`lbmpc.quadrotor.faults.WindField` (exactly that class, the campaign's
+mean wind and "1 − cos" gusts) is not called: the kernel evaluates its mean and gusts at
+the sub-steps itself, with the arithmetic of its ``sample`` (the same floats, no Python
+call per period). Each sub-step holds its sample over its four RK4 stages. At the end of each
 period the motion-capture measurement ``y = (x1, θ1, x2, θ2, x3) + ε`` is returned,
 with ``ε`` Gaussian from the simulator's own :class:`numpy.random.Generator`.
 
@@ -117,6 +122,7 @@ from lbmpc._validation import (
 from lbmpc.model import LinearAffineModel, zoh_discretize
 from lbmpc.quadrotor import DT, GRAVITY, MASS, OUTPUT_STATES, THRUST_RATIO, U_UPPER
 from lbmpc.quadrotor import _sim_kernels as _sk
+from lbmpc.quadrotor.faults import WindField
 
 __all__ = [
     "DEFAULT_HEIGHT",
@@ -148,7 +154,9 @@ class SampledVectorInput(Protocol):
     Anything with a ``sample`` method of this signature, e.g. a pre-generated gust
     record of a Monte-Carlo campaign interpolated at the requested times. The simulator
     calls it once per control period with the start times of that period's sub-steps,
-    instead of calling a scalar function ``f(t)`` once per sub-step. An object with a
+    instead of calling a scalar function ``f(t)`` once per sub-step (a
+    :class:`lbmpc.quadrotor.faults.WindField` it evaluates in its kernel instead, with
+    the same result). An object with a
     ``sample`` method is used through it even if it is also callable, unless numpy
     converts it to an array (it has ``__array__``, e.g. a pandas Series): that is a
     constant.
@@ -833,19 +841,29 @@ def linearize(
 # -------------------------------------------------------------------------- simulator
 
 
+#: The float64 dtype (a singleton: an identity test is cheaper than ``==``).
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _command(u: ArrayLike) -> tuple[float, float, float]:
     """The command as three floats, accepted and rejected as ``as_vector(u, "u", 3)``.
 
     The common case (a finite 3-vector) takes one conversion; numpy's reductions cost
     microseconds each, a large share of a compiled step.
     """
-    try:
-        v = np.asarray(u, dtype=np.float64)
-    except (TypeError, ValueError):
-        v = None
+    if type(u) is np.ndarray and u.dtype is _FLOAT64 and u.shape == (3,):
+        v = u  # already what the conversion would give (the controllers' commands)
+    else:
+        try:
+            v = np.asarray(u, dtype=np.float64)
+        except (TypeError, ValueError):
+            v = None
     if v is not None and v.shape == (3,):
         c1, c2, c3 = v.tolist()
-        if math.isfinite(c1) and math.isfinite(c2) and math.isfinite(c3):
+        # The sum is finite only if all three are (one test for the common case); a sum
+        # that overflows is decided entry by entry.
+        if math.isfinite(c1 + c2 + c3) or (
+                math.isfinite(c1) and math.isfinite(c2) and math.isfinite(c3)):
             return c1, c2, c3
     as_vector(u, "u", 3)  # raises the error that names u
     raise ValueError(f"u must be a finite vector of shape (3,), got {u!r}")  # pragma: no cover
@@ -854,19 +872,31 @@ def _command(u: ArrayLike) -> tuple[float, float, float]:
 class _VectorSource:
     """A wind or force argument as the kernel's (n_w, 3) rows, refreshed each period.
 
-    Constant: one row, never touched again. Callable ``f(t)`` or
+    Constant (also a :class:`~lbmpc.quadrotor.faults.WindField` without gusts): one row,
+    never touched again. A ``WindField`` with gusts: one row per sub-step, which the
+    kernel evaluates from :attr:`table` at the start of each period (the field's own
+    formula, so ``sample`` need not be called). Any other callable ``f(t)`` or
     :class:`SampledVectorInput`: one row per sub-step, filled by :meth:`fill` with the
-    values at the sub-steps' start times.
+    values at the sub-steps' start times. The rows become a view into the simulator's
+    buffer (:func:`_period_buffer`).
     """
 
-    __slots__ = ("_fn", "_name", "_sampler", "rows")
+    __slots__ = ("_fn", "_name", "_sampler", "rows", "table")
 
     def __init__(self, value: VectorInput | None, name: str, substeps: int) -> None:
         self._name = name
         self._fn: Callable[[float], ArrayLike] | None = None
         self._sampler: SampledVectorInput | None = None
+        self.table: FloatArray | None = None
+        # Exactly the class: a subclass may override ``sample``, and then that is called.
+        if type(value) is WindField:
+            if value.gusts:
+                self.table = _gust_table(value)
+                self.rows = np.zeros((substeps, 3))
+            else:  # the mean at every sub-step, the same floats as sample's rows
+                self.rows = _constant_row(value.mean, name)
         # Array-likes are constants even with a ``sample`` method (a pandas Series has one).
-        if isinstance(value, SampledVectorInput) and not hasattr(value, "__array__"):
+        elif isinstance(value, SampledVectorInput) and not hasattr(value, "__array__"):
             self._sampler = value
             self.rows = np.zeros((substeps, 3))
         elif callable(value):
@@ -876,8 +906,8 @@ class _VectorSource:
             self.rows = _constant_row(cast(ArrayLike, value), name)
 
     @property
-    def timed(self) -> bool:
-        """Whether the rows depend on time (a callable or a sampled input)."""
+    def needs_fill(self) -> bool:
+        """Whether :meth:`fill` must run every period (a callable or a sampled input)."""
         return self._fn is not None or self._sampler is not None
 
     def fill(self, times: FloatArray) -> None:
@@ -905,9 +935,53 @@ class _VectorSource:
         self.rows[...] = vals
 
 
+def _gust_table(wind: WindField) -> FloatArray:
+    """A wind field as the kernel's gust table: the mean, then (start, duration, amplitude)
+    per gust, in the field's order (``_sim_kernels.GUST_FIELDS`` entries each)."""
+    rows = [(g.start, g.duration, *g.amplitude) for g in wind.gusts]
+    return np.concatenate([np.asarray(wind.mean, dtype=np.float64),
+                           np.asarray(rows, dtype=np.float64).ravel()])
+
+
+def _period_buffer(substeps: int, h: float, lag_q: float, wind: _VectorSource,
+                   force: _VectorSource) -> FloatArray:
+    """The kernel's flat buffer (``_sim_kernels.B_*``) with the inputs' headers, rows and
+    tables; the sources' rows become views into it (their ``fill`` writes there).
+
+    The state, draws, parameters and envelope slots are left at zero for the caller.
+    """
+    blocks: list[tuple[int, _VectorSource]] = [(_sk.B_WIND, wind), (_sk.B_FORCE, force)]
+    size = _sk.B_DATA
+    layout = []
+    for header, src in blocks:
+        rows_at = size
+        size += src.rows.size
+        table_at = size
+        if src.table is not None:
+            size += src.table.size
+        layout.append((header, src, rows_at, table_at))
+    b = np.zeros(size)
+    b[_sk.B_H] = h
+    b[_sk.B_NSUB] = substeps
+    b[_sk.B_Q] = lag_q
+    for header, src, rows_at, table_at in layout:
+        n_rows = src.rows.shape[0]
+        b[header + _sk.H_ROWS] = n_rows
+        b[header + _sk.H_ROWS_AT] = rows_at
+        b[header + _sk.H_GUSTS] = -1.0
+        view = b[rows_at:rows_at + 3 * n_rows].reshape(n_rows, 3)
+        view[...] = src.rows
+        src.rows = view
+        if src.table is not None:
+            b[header + _sk.H_GUSTS] = (src.table.size - 3) // _sk.GUST_FIELDS
+            b[header + _sk.H_TABLE_AT] = table_at
+            b[table_at:table_at + src.table.size] = src.table
+    return b
+
+
 @dataclass
 class _RunState:
-    s: FloatArray  # the true state, owned and updated in place by the kernel
+    s: FloatArray  # the true state: the simulator buffer's slot, updated in place by the kernel
     t: float = 0.0
     n_steps: int = 0
     status: SimStatus = SimStatus.OK
@@ -952,7 +1026,8 @@ class QuadrotorSimulator:
         zeros give noise-free measurements.
     wind : VectorInput, optional
         Wind velocity [m/s]: a constant 3-vector, a function of time [s], or a
-        :class:`SampledVectorInput`.
+        :class:`SampledVectorInput` (a :class:`~lbmpc.quadrotor.faults.WindField` is
+        evaluated in the compiled step, see the module docstring).
     disturbance_force : VectorInput, optional
         Additive force [N] in the world frame, in the same three forms.
     envelope : Envelope, optional
@@ -1044,17 +1119,11 @@ class QuadrotorSimulator:
         self._noise_std = frozen_array(std)
         self._wind = _VectorSource(wind, "wind", self._substeps)
         self._force = _VectorSource(disturbance_force, "disturbance_force", self._substeps)
-        self._timed = self._wind.timed or self._force.timed
+        self._fill = self._wind.needs_fill or self._force.needs_fill
         # Sub-step start times relative to the period's start: i·h, as the sub-step loop
         # computes them (t + i·h, the same floats).
         self._offsets: FloatArray = np.arange(self._substeps, dtype=np.float64) * self._h
         self._envelope = envelope if envelope is not None else Envelope()
-        # The kernel's envelope bounds followed by the noise standard deviations.
-        self._cfg = np.concatenate([self._envelope._vector(), self._noise_std])
-        self._thrust_scale = 1.0
-        self._params = _truth_parameters(self._truth, self._thrust_scale)
-        self._rng = np.random.default_rng(seed)
-        self._run: _RunState | None = None
         self._measurement_delay = _check_delay(measurement_delay, "measurement_delay")
         self._command_delay = _check_delay(command_delay, "command_delay")
         self._tau = _check_nonnegative(rotor_time_constant, "rotor_time_constant")
@@ -1065,21 +1134,46 @@ class QuadrotorSimulator:
             raise ValueError(f"battery_sag must lie in [0, 1), got {battery_sag!r}")
         self._sag_time = check_positive(_check_nonnegative(battery_sag_time, "battery_sag_time"),
                                         "battery_sag_time")
+        # Everything the kernel reads, in one array (one argument per period); the state,
+        # the draws, the parameters and the envelope are views into it, written in place.
+        self._buf = _period_buffer(self._substeps, self._h, self._lag_q, self._wind,
+                                   self._force)
+        self._run: _RunState | None = None
+        self._bind_buffer()
+        # The kernel's envelope bounds followed by the noise standard deviations.
+        self._cfg[:] = np.concatenate([self._envelope._vector(), self._noise_std])
+        self._thrust_scale = 1.0
+        self._params[:] = _truth_parameters(self._truth, self._thrust_scale)
+        self._rng = np.random.default_rng(seed)
         with logged():  # the first run after an install: numba compiles, and says so
             self._warm_up()
 
+    def _bind_buffer(self) -> None:
+        """Make the state, draws, envelope, parameter and input rows views into the buffer."""
+        b = self._buf
+        self._s: FloatArray = b[_sk.B_STATE:_sk.B_STATE + 10]
+        self._y: FloatArray = b[_sk.B_Y:_sk.B_Y + 5]
+        self._cfg: FloatArray = b[_sk.B_CFG:_sk.B_CFG + _sk.N_CFG]
+        self._params: FloatArray = b[_sk.B_PARAMS:_sk.B_PARAMS + _sk.N_PARAMS]
+        for header, src in ((_sk.B_WIND, self._wind), (_sk.B_FORCE, self._force)):
+            n_rows = int(b[header + _sk.H_ROWS])
+            rows_at = int(b[header + _sk.H_ROWS_AT])
+            src.rows = b[rows_at:rows_at + 3 * n_rows].reshape(n_rows, 3)
+        if self._run is not None:
+            self._run.s = self._s
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        # A copy (copy.deepcopy, pickle) copies each view on its own, away from the buffer
+        # the kernel reads: bind them to the (copied) buffer again, which holds the values.
+        self.__dict__.update(state)
+        self._bind_buffer()
+
     def _warm_up(self) -> None:
-        """Compile (or load) the kernels on scratch copies, so the first ``step`` does not
+        """Compile (or load) the kernels on a scratch copy, so the first ``step`` does not
         pay for it (a first load from numba's disk cache alone takes milliseconds)."""
-        s = np.zeros(10)
-        s[8] = DEFAULT_HEIGHT
-        _sk.integrate_period(s, 0.0, 0.0, 0.0, self._params.copy(), self._wind.rows.copy(),
-                             self._force.rows.copy(), self._h, self._substeps,
-                             self._cfg.copy(), np.zeros(5), True)
-        if self._tau > 0.0:
-            _sk.integrate_period_lag(s, 0.0, 0.0, 0.0, 0.0, self._lag_q, self._params.copy(),
-                                     self._wind.rows.copy(), self._force.rows.copy(), self._h,
-                                     self._substeps, self._cfg.copy(), np.zeros(5), True)
+        b = self._buf.copy()
+        b[_sk.B_STATE + 8] = DEFAULT_HEIGHT
+        _sk.integrate_period(b, 0.0, 0.0, 0.0, 0.0, 0.0)
         _sk.ground_effect(self._params, DEFAULT_HEIGHT)
 
     # -- read-only views -------------------------------------------------------------
@@ -1153,7 +1247,10 @@ class QuadrotorSimulator:
     @property
     def state(self) -> FloatArray:
         """The true state, a fresh (10,) array in the nominal model's ordering."""
-        return self._require_run().s.copy()
+        run = self._run  # read every period: _require_run inlined
+        if run is None:
+            raise RuntimeError("call reset() before using the simulator")
+        return run.s.copy()
 
     @property
     def model_state(self) -> FloatArray:
@@ -1178,7 +1275,10 @@ class QuadrotorSimulator:
     @property
     def done(self) -> bool:
         """Whether the run has ended (status other than OK)."""
-        return self._require_run().status is not SimStatus.OK
+        run = self._run  # read every period: _require_run inlined
+        if run is None:
+            raise RuntimeError("call reset() before using the simulator")
+        return run.status is not SimStatus.OK
 
     @property
     def last_output(self) -> FloatArray:
@@ -1274,6 +1374,8 @@ class QuadrotorSimulator:
             raise ValueError("x0 must lie inside the simulator's envelope")
         if seed is not None:
             self._rng = np.random.default_rng(seed)
+        self._s[:] = s
+        s = self._s  # the kernel's state slot, updated in place by every step
         self._run = _RunState(s=s)
         self._run.last_y = self._measure(s)
         if self._measurement_delay:
@@ -1305,7 +1407,9 @@ class QuadrotorSimulator:
         RuntimeError
             If ``reset`` was not called or the run has ended.
         """
-        run = self._require_run()
+        run = self._run
+        if run is None:
+            raise RuntimeError("call reset() before using the simulator")
         c1, c2, c3 = _command(u)
         if run.status is not SimStatus.OK:
             raise RuntimeError(f"the run has ended ({run.status.value}); call reset()")
@@ -1319,35 +1423,31 @@ class QuadrotorSimulator:
         if self._sag:
             run.battery_scale = 1.0 - self._sag * min(t / self._sag_time, 1.0)
             self._params[_sk.P_SCALE] = self._thrust_scale * run.battery_scale
-        if self._timed:
+        if self._fill:
             times: FloatArray = t + self._offsets
             self._wind.fill(times)
             self._force.fill(times)
         # Drawn here, after anything that can raise: one draw per completed step, as the
         # generator's stream is part of "same seed, same run". The kernel turns it into
-        # the measurement of the new state.
-        y = self._rng.standard_normal(5)
+        # the measurement of the new state, in place (the buffer's draws slot).
+        y = self._y
+        self._rng.standard_normal(out=y)
         draw = y.copy() if self._measurement_delay else y
-        if self._tau > 0.0:
-            uf = c3 if math.isnan(run.lagged_thrust) else run.lagged_thrust
-            code, n_done, touched = _sk.integrate_period_lag(
-                run.s, c1, c2, c3, uf, self._lag_q, self._params, self._wind.rows,
-                self._force.rows, self._h, self._substeps, self._cfg, y, True)
-            run.lagged_thrust = c3 + (uf - c3) * self._lag_q ** (2 * n_done)
-        else:
-            code, n_done, touched = _sk.integrate_period(
-                run.s, c1, c2, c3, self._params, self._wind.rows, self._force.rows, self._h,
-                self._substeps, self._cfg, y, True)
-            run.lagged_thrust = c3
+        tau = self._tau
+        uf = c3 if tau == 0.0 or math.isnan(run.lagged_thrust) else run.lagged_thrust
+        code, n_done, touched = _sk.integrate_period(self._buf, c1, c2, c3, uf, t)
+        if code == _sk.SIM_BAD_INPUT:  # pragma: no cover - u and the buffer are validated
+            raise RuntimeError("the integration kernel rejected its arguments")
+        run.lagged_thrust = c3 + (uf - c3) * self._lag_q ** (2 * n_done) if tau > 0.0 else c3
         if self._measurement_delay:
             run.outputs.append(run.s[0:10:2].copy())
             y = run.outputs.popleft() + self._noise_std * draw
-        if code == _sk.SIM_BAD_INPUT:  # pragma: no cover - u and the rows are validated
-            raise RuntimeError("the integration kernel rejected its arguments")
         # On touchdown the run ends at the end of that sub-step (its start plus h).
         run.t = (t + (n_done - 1) * self._h) + self._h if touched else t + self._dt
         run.n_steps += 1
         run.status = _STATUS[code]
+        # Without a delay, the buffer's slot itself: it holds this measurement until the
+        # next step replaces it (and last_y with it); last_output copies.
         run.last_y = y
         return y.copy()
 
