@@ -176,6 +176,58 @@ def test_dlqr_wrong_input_names_the_argument():
         dlqr(model, np.eye(3), R)
 
 
+def _mixed_call_forms():
+    model = double_integrator()
+    A, B, Q, R = model.A, model.B, np.eye(2), np.eye(1)
+    return model, [
+        # A system and its B: the weights shift by one (it said "Q must have shape (2, 2)").
+        (lambda: dlqr(model, B, Q, R),
+         r"dlqr\(sys, Q, R\[, N\]\): the second argument is the state weight Q, shape \(2, 2\), "
+         r"got an array of shape \(2, 1\), the shape of sys.B: .* leave B out"),
+        (lambda: dlqr(model, B=B, Q=Q, R=R),
+         r"dlqr\(sys, Q, R\[, N\]\): B must not be given with a system: sys \(LinearAffineModel\) "
+         r"supplies A and B"),
+        (lambda: dlqr(model, Q, R, A=A), r"A must not be given with a system"),
+        # sys and the matrices together (it said "unexpected keyword argument 'A'").
+        (lambda: dlqr(sys=model, A=A, B=B, Q=Q, R=R),
+         r"dlqr takes either sys .* or A and B .*, not both: got sys, A and B"),
+        (lambda: dlqr(A, B, Q=Q, R=R, sys=model),  # it said "multiple values for 'Q'"
+         r"sys was given as a keyword and the first positional argument is an array of "
+         r"shape \(2, 2\), not a system"),
+        # A system where a matrix goes (it said "B must be a real numeric array").
+        (lambda: dlqr(A=model, B=B, Q=Q, R=R),
+         r"dlqr: A must be the state matrix, got a state-space system \(LinearAffineModel\); "
+         r"pass a system as sys"),
+        (lambda: dlqr(A, model, Q, R),
+         r"dlqr\(A, B, Q, R\[, N\]\): B must be the input matrix, shape \(2, m\), got a "
+         r"state-space system \(LinearAffineModel\); a system goes first, alone"),
+        (lambda: dlqr(model, model, R),
+         r"dlqr\(sys, Q, R\[, N\]\): Q must be the state weight, a matrix of shape \(2, 2\), "
+         r"got a state-space system"),
+        (lambda: dlqr(model, Q, R, model), r"N must be the cross weight, a matrix of shape \(2, 1\)"),
+        # Missing arguments say what was given and the other form.
+        (lambda: dlqr(A, Q, R), r"dlqr\(A, B, Q, R\[, N\]\) is missing R \(given: A, B, Q\)"),
+        (lambda: dlqr(Q=Q, R=R),
+         r"is missing A, B \(given: Q, R\); or pass a system instead of A and B: dlqr\(sys, Q, R"),
+    ]
+
+
+def test_dlqr_mixed_call_forms_name_the_argument_and_what_was_expected():
+    """Regression: a mixture of dlqr(sys, Q, R) and dlqr(A, B, Q, R) was reported as a bad
+    weight shape, an unexpected keyword or a duplicate Q."""
+    _model, cases = _mixed_call_forms()
+    for call, message in cases:
+        with pytest.raises(TypeError, match=message):
+            call()
+
+
+def test_dlqr_q_equal_to_a_square_b_is_a_weight():
+    """With n = m, B and Q have one shape: a Q equal to B (both I) is a legitimate call."""
+    model = LinearAffineModel(0.9 * np.eye(2), np.eye(2), np.eye(2))
+    K, _, _ = dlqr(model, np.eye(2), np.eye(2))
+    np.testing.assert_array_equal(K, dlqr(model.A, model.B, np.eye(2), np.eye(2))[0])
+
+
 def test_dlqr_rejects_bad_weights():
     with pytest.raises(ValueError, match="R must be symmetric positive definite"):
         dlqr_paper(np.eye(2), np.eye(2), np.eye(2), np.zeros((2, 2)))

@@ -197,13 +197,13 @@ def test_nominal_truth_at_hover_has_no_vertical_error():
     res = quadrotor_model_check(truth, state_lower=s, state_upper=s, input_lower=u,
                                 input_upper=u, n_samples=20)
     assert res.passes
-    assert res.component("ẋ3").max_abs_error < 1e-9 < 1e-3 * D_BOUND[9]
+    assert res.component("x3_dot").max_abs_error < 1e-9 < 1e-3 * D_BOUND[9]
     assert max(c.max_abs_error for c in res.components) < 1e-9
 
 
 def test_nominal_truth_fails_vertically_at_large_tilt():
     res = quadrotor_model_check(QuadrotorTruth.nominal(), n_samples=4000, seed=1)
-    vz = res.component("ẋ3")
+    vz = res.component("x3_dot")
     assert not res.passes and not vz.inside and vz.ratio > 2.5
     # Worst where the thrust is horizontal: tilt near 90°, a large thrust command.
     tilt = math.degrees(math.acos(math.cos(vz.x[2]) * math.cos(vz.x[6])))
@@ -216,7 +216,7 @@ def test_nominal_truth_passes_near_hover():
     res = quadrotor_model_check(QuadrotorTruth.nominal(), state_lower=xl, state_upper=xu,
                                 input_lower=ul, input_upper=uu, n_samples=3000)
     assert res.passes
-    assert res.component("ẋ3").ratio < 0.2
+    assert res.component("x3_dot").ratio < 0.2
 
 
 def test_truth_ranges_record_the_drawn_truths():
@@ -292,7 +292,7 @@ def test_cli_passes_near_hover_and_writes_files(tmp_path, capsys):
     code = cli.main(["check-model", "--quick", *NEAR_HOVER, "--out", str(tmp_path)])
     out = capsys.readouterr().out
     assert code == 0, out
-    assert "PASS" in out and "ẋ3" in out and "D half-width" in out
+    assert "PASS" in out and "x3_dot" in out and "D half-width" in out
     data = json.loads((tmp_path / "model_check.json").read_text())
     assert data["result"]["passes"] is True and data["result"]["n_samples"] == 3000
     assert data["truth"]["base"] == "nominal"
@@ -306,7 +306,7 @@ def test_cli_fails_on_the_full_box(capsys):
                      "tilt_compensation=true", "--range", "mass_scale=0.9:1.1"])
     out = capsys.readouterr().out
     assert code == 1
-    assert "FAIL" in out and "ẋ3" in out and "mass_scale=" in out
+    assert "FAIL" in out and "x3_dot" in out and "mass_scale=" in out
 
 
 @pytest.mark.parametrize(

@@ -532,9 +532,50 @@ def _system_matrices(sys: Any) -> tuple[Any, Any]:
     return sys.A, sys.B
 
 
+def _shape(value: Any) -> tuple[int, ...] | None:
+    """The shape of a matrix-like ``value``, or None if it has none (ragged, not numeric)."""
+    try:
+        return tuple(np.shape(value))
+    except (TypeError, ValueError):
+        return None
+
+
+def _looks_like_b(value: Any, B: Any) -> bool:
+    """Whether ``value``, passed where Q goes, has the shape of the system's B and not Q's.
+
+    With as many inputs as states the two shapes agree and nothing can be told (a Q equal
+    to B, e.g. both the identity, is a legitimate call).
+    """
+    if not _is_matrix_like(value):
+        return False
+    shape, b_shape = _shape(value), _shape(B)
+    if shape is None or b_shape is None or len(b_shape) != 2:
+        return False
+    return shape == b_shape and shape != (b_shape[0], b_shape[0])
+
+
 def _dlqr_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]
                     ) -> tuple[Any, Any, Any, Any, Any]:
-    """``(A, B, Q, R, N)`` of ``dlqr(A, B, Q, R[, N])`` or ``dlqr(sys, Q, R[, N])``."""
+    """``(A, B, Q, R, N)`` of ``dlqr(A, B, Q, R[, N])`` or ``dlqr(sys, Q, R[, N])``.
+
+    A mixture of the two forms is a TypeError naming the argument that does not fit and
+    the form it belongs to (a system and B, a system where a matrix goes, ...).
+    """
+    matrix_kw = [k for k in ("A", "B") if k in kwargs]
+    if "sys" in kwargs and matrix_kw:
+        raise TypeError(
+            f"dlqr takes either sys (dlqr(sys, Q, R[, N])) or A and B (dlqr(A, B, Q, R[, N])), "
+            f"not both: got sys, {' and '.join(matrix_kw)}")
+    if "A" in kwargs and not args and _is_system(kwargs["A"]):
+        raise TypeError(
+            f"dlqr: A must be the state matrix, got a state-space system "
+            f"({type(kwargs['A']).__name__}); pass a system as sys (dlqr(sys=..., Q=..., R=...)) "
+            "or as the first argument (dlqr(sys, Q, R))")
+    if "sys" in kwargs and args and not _is_system(args[0]):
+        raise TypeError(
+            f"dlqr: sys was given as a keyword and the first positional argument is "
+            f"{_describe(args[0])}, not a system: call dlqr(sys, Q, R[, N]) (the system first, "
+            "no A, B) or dlqr(A, B, Q, R[, N]) (the matrices, no sys)")
     first = args[0] if args else kwargs.get("sys", kwargs.get("A"))
     system = "sys" in kwargs or _is_system(first)
     names = _DLQR_SYSTEM if system else _DLQR_MATRICES
@@ -544,6 +585,18 @@ def _dlqr_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]
             f"dlqr: the first argument must be the matrix A (dlqr(A, B, Q, R)) or a "
             f"discrete-time state-space system with A and B (dlqr(sys, Q, R): a python-control "
             f"StateSpace or an lbmpc LinearAffineModel), got {type(first).__name__}")
+    if system and matrix_kw:  # dlqr(sys, B=B, ...), dlqr(sys, Q, R, A=A)
+        raise TypeError(
+            f"{form}: {' and '.join(matrix_kw)} must not be given with a system: sys "
+            f"({type(first).__name__}) supplies A and B; leave {' and '.join(matrix_kw)} out, "
+            "or call dlqr(A, B, Q, R[, N]) without the system")
+    if system and len(args) >= 2 and _is_system(args[0]) and _looks_like_b(args[1],
+                                                                           args[0].B):
+        n = _sizes(args[0].B)[0]
+        raise TypeError(
+            f"{form}: the second argument is the state weight Q, shape ({n}, {n}), got "
+            f"{_describe(args[1])}, the shape of sys.B: a system supplies A and B, so leave B out "
+            "(dlqr(sys, Q, R)), or pass the matrices (dlqr(sys.A, sys.B, Q, R))")
     if len(args) > len(names):
         raise TypeError(f"{form} takes at most {len(names)} arguments, got {len(args)}")
     bound = dict(zip(names, args, strict=False))
@@ -555,7 +608,11 @@ def _dlqr_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]
         bound[key] = value
     missing = [name for name in names[:-1] if bound.get(name) is None]
     if missing:
-        raise TypeError(f"{form} is missing {', '.join(missing)}")
+        given = [name for name in names if bound.get(name) is not None]
+        hint = f" (given: {', '.join(given)})" if given else ""
+        if not system and ("A" in missing or "B" in missing):
+            hint += "; or pass a system instead of A and B: dlqr(sys, Q, R[, N])"
+        raise TypeError(f"{form} is missing {', '.join(missing)}{hint}")
     if system:
         sys = bound["sys"]
         if not _is_system(sys):
@@ -563,9 +620,49 @@ def _dlqr_arguments(args: tuple[Any, ...], kwargs: dict[str, Any]
                 f"dlqr(sys, Q, R): sys must be a discrete-time state-space system with A and B "
                 f"(a python-control StateSpace or an lbmpc LinearAffineModel), got "
                 f"{type(sys).__name__}")
-        A, B = _system_matrices(sys)
+    n, m = _sizes(bound["sys"].B, None) if system else _sizes(bound.get("B"), bound.get("A"))
+    for name in names[1:] if system else names:
+        value = bound.get(name)
+        if value is not None and _is_system(value):
+            where = ("a system goes first, alone: dlqr(sys, Q, R[, N])" if name in ("A", "B")
+                     else "only the first argument may be a system")
+            raise TypeError(
+                f"{form}: {name} must be {_DLQR_EXPECTED[name].format(n=n, m=m)}, got a "
+                f"state-space system ({type(value).__name__}); {where}")
+    if system:
+        A, B = _system_matrices(bound["sys"])
         return A, B, bound["Q"], bound["R"], bound.get("N")
     return bound["A"], bound["B"], bound["Q"], bound["R"], bound.get("N")
+
+
+#: What each matrix argument of :func:`dlqr` is, for its messages (``{n}``, ``{m}``: the sizes).
+_DLQR_EXPECTED: dict[str, str] = {
+    "A": "the state matrix, shape ({n}, {n})", "B": "the input matrix, shape ({n}, {m})",
+    "Q": "the state weight, a matrix of shape ({n}, {n})",
+    "R": "the input weight, a matrix of shape ({m}, {m})",
+    "N": "the cross weight, a matrix of shape ({n}, {m})",
+}
+
+
+def _sizes(B: Any, A: Any = None) -> tuple[str, str]:
+    """``(n, m)`` of the input matrix ``B`` (``n`` of ``A`` without one) as text, "n" and
+    "m" where a shape is unknown."""
+
+    def dims(value: Any) -> tuple[int, ...]:
+        shape = _shape(value) if value is not None and _is_matrix_like(value) else None
+        return shape if shape is not None and len(shape) == 2 else ()
+
+    b, a = dims(B), dims(A)
+    n = str(b[0]) if b else (str(a[0]) if a else "n")
+    return n, str(b[1]) if b else "m"
+
+
+def _describe(value: Any) -> str:
+    """``an array of shape (2, 1)`` / ``a str`` for messages."""
+    shape = _shape(value) if _is_matrix_like(value) else None
+    if shape is not None:
+        return f"an array of shape {shape}"
+    return f"a {type(value).__name__}"
 
 
 def dlqr(*args: Any, **kwargs: Any) -> tuple[FloatArray, FloatArray, NDArray[np.complex128]]:
@@ -606,7 +703,9 @@ def dlqr(*args: Any, **kwargs: Any) -> tuple[FloatArray, FloatArray, NDArray[np.
     ------
     TypeError
         A missing or unexpected argument; a first argument that is neither the matrix
-        ``A`` nor a system with ``A`` and ``B``.
+        ``A`` nor a system with ``A`` and ``B``; a mixture of the two call forms (a system
+        and ``B``, ``sys`` and ``A``, a system where a matrix goes), naming the argument
+        that does not fit and what it should be.
     ValueError
         On bad shapes, a non-symmetric or indefinite weight, a continuous-time ``sys``
         (``dt = 0``), or when the DARE has no stabilising solution.

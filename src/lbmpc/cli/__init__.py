@@ -9,7 +9,10 @@ Conventions every subcommand follows:
   (``simulate``, ``campaign replay``); ``--controllers`` the several that ``demo`` flies
   (as the campaign spec's ``controllers = [...]``).
 * A bad flag value is reported as the flag (``--repeats must be >= 1``), a bad TOML value
-  as its file, table and key; both exit with status 2 before anything is flown.
+  as its file, table and key; both exit with status 2 before anything is flown. So are
+  controller options that do not go together (``--qp-path per_group needs --solver
+  daqp``, checked before the output folder is touched) and a library error naming a
+  controller option (``qp_path='riccati'`` is shown as ``--qp-path riccati``).
 * Progress bars (tqdm) and notices go to stderr, results to stdout; ``--no-progress``
   turns the bars off. The first run after an install compiles the numba kernels: a
   notice on stderr says so when (and only when) that happens, and the command's last
@@ -185,8 +188,16 @@ def main(argv: Sequence[str] | None = None) -> int:
             IsADirectoryError, PermissionError, KeyError, ConnectionError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         lbmpc_module = sys.modules.get("lbmpc.mpc.problem")  # loaded if it raised the error
+        config_module = sys.modules.get("lbmpc.quadrotor.config")
         if lbmpc_module is not None and isinstance(exc, lbmpc_module.TerminalSetError):
             msg = terminal_set_advice(exc)
+        elif isinstance(exc, ValueError | TypeError) and not (
+                config_module is not None and isinstance(exc, config_module.ConfigError)):
+            # A library error about controller options (qp_path='per_group' needs
+            # solver='daqp') in the flags' terms; TOML errors already name their keys.
+            from lbmpc.cli._common import in_cli_terms
+
+            msg = in_cli_terms(str(msg), args)
         print(f"lbmpc {args.command}: error: {msg}", file=sys.stderr)
         return 2
     except OSError as exc:  # a full disk, a folder removed under the run, ...

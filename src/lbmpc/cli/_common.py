@@ -45,8 +45,10 @@ __all__ = [
     "format_table",
     "health_limits",
     "health_report",
+    "in_cli_terms",
     "interrupted",
     "open_output",
+    "option_text",
     "output_dir",
     "progress_factory",
     "run_scenario_command",
@@ -58,6 +60,7 @@ __all__ = [
     "sweep_seeds",
     "sweep_settings",
     "used_controller_options",
+    "validate_controller_options",
     "write_json",
     "write_run_files",
     "write_scenario_files",
@@ -462,7 +465,12 @@ def experiment_config(args: argparse.Namespace) -> ExperimentConfig:
 
 def controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
                        kinds: Sequence[str] = ("lbmpc", "linear")) -> dict[str, dict[str, Any]]:
-    """Options per controller kind: the config's, overridden by the flags given."""
+    """Options per controller kind: the config's, overridden by the flags given.
+
+    Checked before anything is built or written (:func:`validate_controller_options`): a bad
+    value or a combination the controller does not take is a ValueError in the terms the
+    user wrote it, the flag (``--qp-path per_group needs --solver daqp``) or the TOML key.
+    """
     flags = controller_flags()
     common = {f.option: getattr(args, f.option, None) for f in flags if not f.lbmpc_only}
     only = {f.option: getattr(args, f.option, None) for f in flags if f.lbmpc_only}
@@ -472,7 +480,151 @@ def controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
         if kind == "lbmpc":
             over.update(only)
         out[kind] = cfg.options_for(kind, **over)
+    validate_controller_options(args, cfg, out)
     return out
+
+
+# ----------------------------------------------------------------------------- option errors
+
+def _toml_value(value: Any) -> str:
+    """``value`` as written in a TOML file (``"osqp"``, ``true``, ``0.5``)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    if isinstance(value, float):
+        return f"{value:g}"
+    return str(value)
+
+
+def _flag_value(name: str, value: Any) -> str:
+    """``--name value`` of a controller option (``--no-name`` for a switch turned off)."""
+    flag = "--" + name.replace("_", "-")
+    if isinstance(value, bool):
+        return flag if value else "--no-" + name.replace("_", "-")
+    if isinstance(value, float):
+        return f"{flag} {value:g}"
+    return f"{flag} {value}"
+
+
+def _config_options(cfg: ExperimentConfig | None) -> dict[str, Any]:
+    """The controller options a configuration file sets (any kind); ``{}`` without one."""
+    out: dict[str, Any] = {}
+    for table in (cfg.controller_options.values() if cfg is not None else ()):
+        for key, value in table.items():
+            out.setdefault(key, value)
+    return out
+
+
+def _given_config(args: argparse.Namespace,
+                  cfg: ExperimentConfig | None) -> ExperimentConfig | None:
+    """``cfg``, or the ``--config`` file read again (None without one or if it is bad)."""
+    if cfg is not None or not getattr(args, "config", None):
+        return cfg
+    try:
+        return experiment_config(args)
+    except (ValueError, TypeError, OSError):
+        return None
+
+
+def option_text(name: str, value: Any, args: argparse.Namespace,
+                cfg: ExperimentConfig | None = None) -> str:
+    """A controller option as the user gave it: the flag, unless the flag was not given
+    and the ``--config`` file (``cfg``, read from ``args`` if None) sets the option to
+    ``value``, then the TOML key (any other value, e.g. a suggestion, is a flag to type).
+
+    ``--solver osqp``, ``--no-recovery``; ``solver = "osqp" (configs/x.toml)``.
+    """
+    cfg = _given_config(args, cfg)
+    has_flag = any(f.option == name for f in controller_flags())
+    in_file = _config_options(cfg)
+    from_file = (getattr(args, name, None) is None and cfg is not None and bool(cfg.source)
+                 and name in in_file and in_file[name] == value)
+    if has_flag and not from_file:
+        return _flag_value(name, value)
+    where = f" ({cfg.source})" if cfg is not None and cfg.source else ""
+    return f"{name} = {_toml_value(value)}{where}"
+
+
+def _parse_literal(text: str) -> Any:
+    """The Python literal of a library message (``'per_group'``, ``True``, ``0.5``)."""
+    import ast
+
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+
+
+def in_cli_terms(message: str, args: argparse.Namespace,
+                 cfg: ExperimentConfig | None = None) -> str:
+    """A library message about controller options in the terms of the command line.
+
+    Each ``name=value`` of an option the command has a flag for becomes the flag
+    (``qp_path='per_group'`` → ``--qp-path per_group``, ``recovery=False`` →
+    ``--no-recovery``), or the TOML key when the value came from ``--config``
+    (:func:`option_text`); an option named at the start of the message or of a clause
+    (``theta_weight must be ...``, ``solver: unknown ...``) becomes its flag. Options the
+    command has no flag for (``solver_settings``) are left as they are.
+    """
+    import re
+
+    names = sorted((f.option for f in controller_flags() if hasattr(args, f.option)),
+                   key=len, reverse=True)
+    if not names:
+        return message
+    cfg = _given_config(args, cfg)
+    alternatives = "|".join(re.escape(n) for n in names)
+    value = r"""'[^']*'|"[^"]*"|[^\s,;:)]+"""
+
+    def pair(match: re.Match[str]) -> str:
+        name = match.group(1)
+        text = match.group(2)
+        parsed = _parse_literal(text)
+        shown = parsed if isinstance(parsed, str | bool | int | float) else text
+        return option_text(name, shown, args, cfg)
+
+    out = re.sub(rf"(?<![\w-])({alternatives})=({value})", pair, message)
+
+    def lead(match: re.Match[str]) -> str:
+        return match.group(1) + "--" + match.group(2).replace("_", "-")
+
+    return re.sub(rf"(^|[:;] )({alternatives})(?=:| must\b)", lead, out)
+
+
+def validate_controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
+                                opts: Mapping[str, Mapping[str, Any]]) -> None:
+    """Check each MPC kind's options (``opts``: kind → options) before anything is built.
+
+    Every value (:class:`~lbmpc.quadrotor.controllers.ControllerOptions`) and the
+    combinations of QP path and backend the controller would refuse when it is built
+    (:func:`lbmpc.mpc.qp_paths.check_qp_path_options`, e.g. ``--qp-path per_group`` takes
+    no other ``--solver``). Messages name the flags as typed, or the TOML keys of
+    ``--config`` (:func:`in_cli_terms`).
+
+    Raises
+    ------
+    ValueError
+        Naming the flags (or keys) and what they need.
+    """
+    from lbmpc.mpc.qp_paths import check_qp_path_options
+    from lbmpc.quadrotor.controllers import ControllerOptions
+
+    found: dict[str, list[str]] = {}
+    for kind, given in opts.items():
+        if kind == "lqr":
+            continue
+        try:
+            co = ControllerOptions().replace(**dict(given))
+            check_qp_path_options(co.qp_path, co.solver, co.qp_form,
+                                  dict(co.solver_settings or {}))
+        except (TypeError, ValueError) as exc:
+            found.setdefault(in_cli_terms(str(exc), args, cfg), []).append(kind)
+    if found:
+        message, kinds = next(iter(found.items()))
+        for_kind = "" if len(kinds) == len([k for k in opts if k != "lqr"]) else (
+            f" (for the {' and '.join(kinds)} controller)")
+        raise ValueError(message + for_kind)
 
 
 def figure_formats(args: argparse.Namespace) -> tuple[str, ...]:

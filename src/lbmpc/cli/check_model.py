@@ -12,8 +12,9 @@ Exit code 0 if every component stays inside D, 1 if one leaves it (a measured
 property: a counterexample was found), 2 for bad arguments. With ``--out DIR`` it writes
 ``model_check.json`` and (unless ``--no-figure``) ``model_check.png``: the vertical and
 the worse lateral velocity error over tilt and thrust command, with D's bound drawn.
-A progress bar of the samples goes to stderr (``--no-progress``: none). The attitude
-loop's second state is named ``theta1_dot``, ``theta2_dot``, as in the trajectory files.
+A progress bar of the samples goes to stderr (``--no-progress``: none). The states are
+named as in the trajectory files (:data:`lbmpc.quadrotor.vehicle.STATE_COLUMNS`: ``x1``,
+``x1_dot``, ``theta1``, ``theta1_dot``, ..., ``x3_dot``) everywhere in the output.
 """
 
 from __future__ import annotations
@@ -71,14 +72,14 @@ def register(subparsers: Any) -> None:
                         "(lbmpc.quadrotor.safe_state_bounds and input_set); the restrictions "
                         "below narrow it further")
     p.add_argument("--tilt-max", type=float, default=None, metavar="DEG",
-                   help="restrict |θ1|, |θ2| of the sampled states [deg]")
+                   help="restrict |theta1|, |theta2| of the sampled states [deg]")
     p.add_argument("--rate-max", type=float, default=None, metavar="RAD_S",
                    help="restrict |theta1_dot|, |theta2_dot| (attitude loop's second state) "
                         "[rad/s]")
     p.add_argument("--speed-max", type=float, default=None, metavar="M_S",
-                   help="restrict |ẋ1|, |ẋ2| [m/s]")
+                   help="restrict |x1_dot|, |x2_dot| [m/s]")
     p.add_argument("--vz-max", type=float, default=None, metavar="M_S",
-                   help="restrict |ẋ3| [m/s]")
+                   help="restrict |x3_dot| [m/s]")
     p.add_argument("--thrust-min", type=float, default=None, metavar="N",
                    help="restrict the thrust command from below [N]")
     p.add_argument("--thrust-max", type=float, default=None, metavar="N",
@@ -229,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"  {result.n_samples} samples ({result.n_boundary} on faces/vertices), "
           f"seed {args.seed}")
     print(f"  attitude loop of this truth under |cmd| ≤ {math.degrees(reach.command_max):.1f}°: "
-          f"|θ| ≤ {math.degrees(reach.theta_max):.2f}°, |theta1_dot|, |theta2_dot| ≤ "
+          f"|theta1|, |theta2| ≤ {math.degrees(reach.theta_max):.2f}°, |theta1_dot|, "
+          "|theta2_dot| ≤ "
           f"{reach.w_max:.3f} rad/s "
           "reachable (bang-bang, from rest)")
     print()
@@ -278,20 +280,21 @@ def run(args: argparse.Namespace) -> int:
 def _box_label(args: argparse.Namespace) -> str:
     parts = []
     if args.tilt_max is not None:
-        parts.append(f"|θ| ≤ {args.tilt_max:g}°")
+        parts.append(f"|theta1|, |theta2| ≤ {args.tilt_max:g}°")
     if args.rate_max is not None:
         parts.append(f"|theta1_dot|, |theta2_dot| ≤ {args.rate_max:g} rad/s")
     if args.speed_max is not None:
-        parts.append(f"|ẋ1|, |ẋ2| ≤ {args.speed_max:g} m/s")
+        parts.append(f"|x1_dot|, |x2_dot| ≤ {args.speed_max:g} m/s")
     if args.vz_max is not None:
-        parts.append(f"|ẋ3| ≤ {args.vz_max:g} m/s")
+        parts.append(f"|x3_dot| ≤ {args.vz_max:g} m/s")
     if args.angle_cmd_max is not None:
         parts.append(f"|angle cmd| ≤ {args.angle_cmd_max:g}°")
     if args.thrust_min is not None or args.thrust_max is not None:
         lo = "0" if args.thrust_min is None else f"{args.thrust_min:g}"
         hi = "18" if args.thrust_max is None else f"{args.thrust_max:g}"
         parts.append(f"thrust cmd ∈ [{lo}, {hi}] N")
-    base = ("the safe X × U (|ẋ1|,|ẋ2| ≤ 2, ẋ3 ∈ [−1.5, 2.5] m/s, |θ| ≤ 30°, "
+    base = ("the safe X × U (|x1_dot|, |x2_dot| ≤ 2, x3_dot ∈ [−1.5, 2.5] m/s, "
+            "|theta1|, |theta2| ≤ 30°, "
             "|theta1_dot|, |theta2_dot| ≤ 6 rad/s, "
             "thrust cmd ≥ 8 N)" if getattr(args, "box", "facts") == "safe"
             else "X × U of the facts")
@@ -301,15 +304,16 @@ def _box_label(args: argparse.Namespace) -> str:
 def _where_for(param_names: Sequence[str]) -> Callable[[Any], str]:
     """The table's location column: the coordinates that drive the quadrotor's model error.
 
-    ``θ=(θ1, θ2)``, ``theta_dot=(theta1_dot, theta2_dot)``, ``v=(ẋ1, ẋ2, ẋ3)``, the height
-    ``z``, the angle commands and the thrust command ``T``.
+    ``theta=(theta1, theta2)`` [deg], ``theta_dot=(theta1_dot, theta2_dot)``,
+    ``x_dot=(x1_dot, x2_dot, x3_dot)``, the height ``x3``, the angle commands and the
+    thrust command ``T`` (the states named as in the trajectory files).
     """
 
     def where(c: Any) -> str:
         x, u = c.x, c.u
         d = math.degrees
-        s = (f"θ=({d(x[2]):+.1f},{d(x[6]):+.1f})° theta_dot=({x[3]:+.2f},{x[7]:+.2f}) "
-             f"v=({x[1]:+.1f},{x[5]:+.1f},{x[9]:+.1f}) z={x[8]:.2f} "
+        s = (f"theta=({d(x[2]):+.1f},{d(x[6]):+.1f})° theta_dot=({x[3]:+.2f},{x[7]:+.2f}) "
+             f"x_dot=({x[1]:+.1f},{x[5]:+.1f},{x[9]:+.1f}) x3={x[8]:.2f} "
              f"cmd=({d(u[0]):+.1f},{d(u[1]):+.1f})° T={u[2]:.1f}N")
         if c.params is not None:
             s += " | " + " ".join(f"{k}={v:.3g}" for k, v in
@@ -323,17 +327,17 @@ def _where_for(param_names: Sequence[str]) -> Callable[[Any], str]:
 
 
 def _combined_tilt_deg(X: np.ndarray) -> np.ndarray:
-    """Angle between the body z axis and the vertical, acos(cos θ1 cos θ2) [deg]."""
+    """Angle between the body z axis and the vertical, acos(cos theta1 cos theta2) [deg]."""
     return np.degrees(np.arccos(np.clip(np.cos(X[:, 2]) * np.cos(X[:, 6]), -1.0, 1.0)))
 
 
 def plot_model_check(result: Any, *, title: str = "", bins: int = 36) -> Any:
     """Figure: one-step velocity errors over tilt and thrust command, D's bound as a contour.
 
-    Left: the vertical velocity error ẋ3; right: the lateral velocity (ẋ1 or ẋ2) with
+    Left: the vertical velocity error x3_dot; right: the lateral velocity (x1_dot or x2_dot) with
     the larger ratio. Colour: the largest |e| of the samples in each (tilt, thrust) bin
     (white at D's half-width, red beyond); black line: the contour |e| = D's half-width.
-    The x axis is the combined tilt acos(cos θ1 cos θ2), so a bin mixes states with the
+    The x axis is the combined tilt acos(cos theta1 cos theta2), so a bin mixes states with the
     same tilt but different speeds and attitude rates; the map is the worst over them.
 
     Parameters
@@ -395,7 +399,7 @@ def plot_model_check(result: Any, *, title: str = "", bins: int = 36) -> Any:
         verdict = "inside D" if c.inside else f"leaves D ({c.ratio:.2f}×)"
         ax.set_title(f"one-step error of {c.name}: max {c.max_abs_error:.3g}, {verdict}",
                      fontsize=10)
-        ax.set_xlabel("tilt acos(cos θ1 cos θ2) [deg]")
+        ax.set_xlabel("tilt acos(cos theta1 cos theta2) [deg]")
         ax.set_ylabel("thrust command u3 [N]")
     fig.suptitle(f"Nominal model vs truth, {result.n_samples} samples — {title}", fontsize=10)
     return fig

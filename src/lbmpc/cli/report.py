@@ -71,7 +71,7 @@ SCENARIO_DIRS: dict[str, tuple[Any, str, tuple[str, ...]]] = {
 
 #: Scenario options of ``--quick`` (shortened runs for a smoke test of the report).
 _QUICK: dict[str, dict[str, Any]] = {
-    "step": {"repeats": 2, "settle": 2.0},
+    "step": dict(step_cli.QUICK),
     "mislearning": {"duration": 14.0, "learn_on": 3.0, "final_window": 3.0},
     "ground-effect": {"t_down": 3.0, "hold": 5.0, "after": 4.0},
     "hover": {"duration": 10.0, "warmup": 3.0},

@@ -190,7 +190,7 @@ def _run(args: argparse.Namespace, ui: _Phases, folder: OutputFolder | None) -> 
     ui.done()
     say(f"  status: {at_one.status.value} after {at_one.iterations} iterations, "
         f"{at_one.elapsed:.2f} s")
-    names = QUADROTOR_STATE_NAMES  # the names of `lbmpc check-model` (theta1_dot as in files)
+    names = QUADROTOR_STATE_NAMES  # the names of `lbmpc check-model` and the trajectory files
     say("  minimal disturbance-invariant set F∞ of A + BK̄ (bounding box half-widths) vs X:")
     for i, nm in enumerate(names):
         flag = "  > X" if fx[i] > half_x[i] * lam else ""
@@ -270,8 +270,8 @@ def _plot(result: Any, omega: Any, path: Path, label: str, alpha: float) -> None
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    pairs = (((0, 1), "x1 [m]", "ẋ1 [m/s]"), ((4, 5), "x2 [m]", "ẋ2 [m/s]"),
-             ((8, 9), "x3 [m]", "ẋ3 [m/s]"))
+    pairs = (((0, 1), "x1 [m]", "x1_dot [m/s]"), ((4, 5), "x2 [m]", "x2_dot [m/s]"),
+             ((8, 9), "x3 [m]", "x3_dot [m/s]"))
     fig, axes = plt.subplots(1, 3, figsize=(13, 4))
     for ax, (dims, xl, yl) in zip(axes, pairs, strict=True):
         for proj, name, style in ((omega.project(list(dims)), "ω (eq. 11), α = 1", "C1--"),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,8 +31,12 @@ from lbmpc.quadrotor.scenarios import (
 if TYPE_CHECKING:
     from lbmpc.campaign.executor import ExecutorSettings
 
-__all__ = ["comparison_rows", "execute", "register", "run", "scenario_from_args", "seed_summary",
-           "sweep", "write_step_outputs"]
+__all__ = ["QUICK", "comparison_rows", "execute", "register", "run", "scenario_from_args",
+           "seed_summary", "sweep", "write_step_outputs"]
+
+#: Scenario fields of ``--quick`` (a shortened run for smoke tests; also ``lbmpc report
+#: --quick``): two up-and-down pairs after a 2 s hover, the closer-spaced variant likewise.
+QUICK: dict[str, Any] = {"repeats": 2, "settle": 2.0}
 
 
 def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -51,15 +56,24 @@ def register(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) ->
     p.add_argument("--height", type=float, default=None, help="hover height [m] (1.0)")
     p.add_argument("--figure-dir", default=None,
                    help="also copy step_response.png there (e.g. docs/figures)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"a shortened run for smoke tests: {QUICK['repeats']} up-and-down pairs "
+                   f"after a {QUICK['settle']:g} s hover (and the closer-spaced variant "
+                   "likewise), the schedule's length; --repeats and --duration given win; the "
+                   "verdicts are not the paper's")
     p.set_defaults(func=run)
 
 
 def scenario_from_args(args: argparse.Namespace, cfg: Any) -> StepScenario:
-    """The scenario: defaults < TOML [scenario] < flags."""
-    return cfg.scenario_as(
+    """The scenario: defaults < TOML [scenario] < ``--quick`` (:data:`QUICK`) < flags."""
+    sc: StepScenario = cfg.scenario_as(
         StepScenario, seed=getattr(args, "seed", None), duration=getattr(args, "duration", None),
         repeats=getattr(args, "repeats", None), hold=getattr(args, "hold", None),
         close_hold=getattr(args, "close_hold", None), height=getattr(args, "height", None))
+    if getattr(args, "quick", False):
+        quick: dict[str, Any] = {**QUICK, "duration": None}  # None: the schedule's length
+        sc = replace(sc, **{k: v for k, v in quick.items() if getattr(args, k, None) is None})
+    return sc
 
 
 def write_step_outputs(result: ScenarioResult, out: Path, *, title: str,

@@ -37,6 +37,7 @@ __all__ = [
     "FullQPPath",
     "QPPath",
     "RiccatiQPPath",
+    "check_qp_path_options",
     "make_qp_path",
     "prediction_growth",
     "split_qp",
@@ -462,6 +463,48 @@ class FullLSQPath(FullQPPath):
         return qp.fixed_rows_ok(x_hat, tol, delta)
 
 
+def check_qp_path_options(path: str, solver: str, qp_form: str,
+                          settings: dict[str, Any] | None = None) -> None:
+    """Whether QP path ``path`` takes backend ``solver`` in ``qp_form`` with ``settings``
+    (the rules that do not depend on the QP; :func:`make_qp_path` checks the rest).
+
+    ``"riccati"`` is its own solver (only the defaults: ``solver="daqp"``,
+    ``qp_form="qp"``, no settings); ``"per_group"`` solves each group's QP with DAQP
+    (``solver="daqp"``, ``qp_form="qp"``, no ``eps_prox``).
+
+    Raises
+    ------
+    ValueError
+        Naming the arguments, what the path needs and what was given.
+
+    Examples
+    --------
+    >>> check_qp_path_options("full", "osqp", "lsq")
+    >>> check_qp_path_options("per_group", "osqp", "qp")  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: qp_path='per_group' solves each group's QP with DAQP: ... got solver='osqp'; ...
+    """
+    if path not in QP_PATHS:
+        raise ValueError(f"qp_path must be one of {', '.join(map(repr, QP_PATHS))}, got {path!r}")
+    settings = settings or {}
+    wrong = [f"{k}={v!r}" for k, v, want in (("solver", solver, "daqp"), ("qp_form", qp_form, "qp"))
+             if v != want]
+    full = "use qp_path='full' for that backend or form"
+    if path == "riccati" and (wrong or settings):
+        if settings:
+            wrong.append(f"solver_settings={settings!r}")
+        raise ValueError(f"qp_path='riccati' is its own solver (a Riccati recursion): it takes "
+                         f"no {' and no '.join(wrong)}; leave solver='daqp' and qp_form='qp' "
+                         f"(the defaults) and no solver_settings, or {full}")
+    if path == "per_group" and (wrong or settings.get("eps_prox")):
+        if settings.get("eps_prox"):
+            wrong.append(f"eps_prox={settings['eps_prox']!r} in solver_settings")
+        raise ValueError(f"qp_path='per_group' solves each group's QP with DAQP: it needs "
+                         f"solver='daqp' and qp_form='qp' (the defaults), got "
+                         f"{' and '.join(wrong)}; {full}, or qp_path='auto'")
+
+
 def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
                  ABk: FloatArray, *, solver: str, qp_form: str, settings: dict[str, Any],
                  soft_weights: FloatArray, path: str = "auto") -> QPPath:
@@ -499,17 +542,8 @@ def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | N
     ('FullLSQPath', 'full')
     """
     n, m = qp.n, qp.m
-    if path not in QP_PATHS:
-        raise ValueError(f"qp_path must be one of {', '.join(map(repr, QP_PATHS))}, got {path!r}")
+    check_qp_path_options(path, solver, qp_form, settings)
     default_backend = solver == "daqp" and qp_form == "qp" and not settings
-    if path == "riccati" and not default_backend:
-        given = ", ".join(f"{k}={v!r}" for k, v in (("solver", solver), ("qp_form", qp_form),
-                                                     ("solver_settings", settings))
-                          if (k == "solver" and v != "daqp") or (k == "qp_form" and v != "qp")
-                          or (k == "solver_settings" and v))
-        raise ValueError(f"qp_path='riccati' is its own solver: it takes no {given} (leave "
-                         "solver='daqp', qp_form='qp' and no solver_settings, or use "
-                         "qp_path='full' for that backend)")
     if path == "riccati" or (path == "auto" and default_backend):
         riccati = _riccati_path(qp, params, oracle, ABk, soft_weights,
                                 max_growth=RICCATI_MAX_GROWTH if path == "auto" else None)
@@ -532,8 +566,8 @@ def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | N
             except ValueError:  # a group DAQP does not take: solve the full QP
                 pass
     if path == "per_group":
-        raise ValueError("qp_path='per_group' needs solver='daqp', qp_form='qp' and a QP that "
-                         "separates into groups (or is small); use qp_path='auto'")
+        raise ValueError("qp_path='per_group' needs a QP that separates into groups (or is "
+                         "small) and that DAQP takes; use qp_path='auto'")
     qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
     bL, bU = qp.bounds(np.zeros(n))
     if qp_form == "lsq":

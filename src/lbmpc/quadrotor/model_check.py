@@ -54,6 +54,7 @@ from numpy.typing import ArrayLike
 
 from lbmpc._validation import FloatArray, as_matrix, as_vector, check_range, frozen_array
 from lbmpc.model import LinearAffineModel, zoh_discretize
+from lbmpc.quadrotor.vehicle import STATE_COLUMNS
 from lbmpc.sets import Box
 
 if TYPE_CHECKING:
@@ -596,12 +597,12 @@ def _call(true_step: Callable[..., ArrayLike], X: FloatArray, U: FloatArray,
 
 # ------------------------------------------------------------------------ quadrotor glue
 
-#: State names of the quadrotor (nominal ordering). ``theta1_dot``, ``theta2_dot`` are the
-#: attitude loop's second state (the realisation state ``w`` of
-#: :mod:`lbmpc.quadrotor.simulator`), named as in the trajectory files
-#: (:data:`lbmpc.quadrotor.vehicle.STATE_COLUMNS`).
-QUADROTOR_STATE_NAMES: tuple[str, ...] = ("x1", "ẋ1", "θ1", "theta1_dot", "x2", "ẋ2", "θ2",
-                                          "theta2_dot", "x3", "ẋ3")
+#: State names of the quadrotor (nominal ordering): the names of the trajectory files
+#: (:data:`lbmpc.quadrotor.vehicle.STATE_COLUMNS`: ``x1``, ``x1_dot``, ``theta1``,
+#: ``theta1_dot``, ..., ``x3_dot``), the one naming of ``lbmpc check-model``'s and
+#: ``lbmpc sets``' output. ``theta1_dot``, ``theta2_dot`` are the attitude loop's second
+#: state (the realisation state ``w`` of :mod:`lbmpc.quadrotor.simulator`).
+QUADROTOR_STATE_NAMES: tuple[str, ...] = STATE_COLUMNS
 #: Input names of the quadrotor.
 QUADROTOR_INPUT_NAMES: tuple[str, ...] = ("pitch_cmd", "roll_cmd", "thrust_cmd")
 #: States put on their bounds in the boundary samples: everything the one-step error
