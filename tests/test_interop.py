@@ -174,10 +174,13 @@ K_BAR_VERTICAL = [-1.389256758065308, -2.0163845714632336]
 
 def test_quadrotor_gains_unchanged_by_the_sign_convention() -> None:
     g = quad.gains()
+    # The stored gains are one machine's digits: the Riccati solve's last digits depend
+    # on the LAPACK build (1.1e-13 relative apart with SciPy 1.17.1's on an AMD EPYC), so
+    # 1e-12 here; the sign convention itself is checked bit for bit below.
     for K, lat, vert in ((g.K, K_LATERAL, K_VERTICAL), (g.K_bar, K_BAR_LATERAL, K_BAR_VERTICAL)):
-        np.testing.assert_allclose(K[0, :4], lat, rtol=1e-13, atol=0)
-        np.testing.assert_allclose(K[1, 4:8], lat, rtol=1e-13, atol=0)
-        np.testing.assert_allclose(K[2, 8:], vert, rtol=1e-13, atol=0)
+        np.testing.assert_allclose(K[0, :4], lat, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(K[1, 4:8], lat, rtol=1e-12, atol=0)
+        np.testing.assert_allclose(K[2, 8:], vert, rtol=1e-12, atol=0)
         assert np.count_nonzero(K) == 10  # exact zeros off the axes
     # Bit for bit the python-control-sign gain negated, axis by axis.
     m = quad.nominal_model()
