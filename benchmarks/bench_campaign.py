@@ -17,7 +17,9 @@ What is measured (``time.perf_counter``, on this machine):
    ``fly``: state checks, status counting, and the metrics at the end), by wrapping those
    methods of the flight's objects with timers (a few hundred ns per call); the wind's share
    of the simulator step by wrapping ``lbmpc.quadrotor.faults.WindField.sample`` (the class attribute,
-   restored afterwards) during the instrumented flight.
+   restored afterwards) during the instrumented flight — "—" when the flight never calls it:
+   the simulator evaluates a ``WindField`` inside its compiled step (then the wind is part of
+   the simulator column).
 2. **Scaling on Dask**: one small campaign (``--dask-draws`` draws × 2 controllers ×
    ``--dask-duration`` s, ``--batch-size`` draws per batch) run with ``run_campaign`` and
    ``ExecutorSettings(workers=w)`` for w in ``--workers`` (default 0, 1, 2: in-process, a
@@ -868,7 +870,9 @@ def report(info: dict[str, Any], tp: dict[str, Any], dk: dict[str, Any] | None,
             "pass, the median over passes, so the parts need not add up exactly; the controller "
             "step's estimate / QP update / solve are its own info (ctrl.last), rest = step − "
             "the three, step median = median single step; simulator = QuadrotorSimulator.step, "
-            "of which wind.sample = the draw's WindField; fault wrapper = FaultyPlant.step − "
+            "of which wind.sample = the draw's WindField when Python calls it (—: the "
+            "simulator's kernel evaluates it, inside the simulator column); fault wrapper = "
+            "FaultyPlant.step − "
             "simulator; loop bookkeeping = fly's wall − setup − controller − plant, the "
             "end-of-flight metrics included; setup = make_plant + resets):", "",
             split_table(tp, md), ""]

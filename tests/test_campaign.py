@@ -196,6 +196,48 @@ def test_flight_records_exceptions_and_bad_commands_without_raising() -> None:
     assert row["exception"] == ""
 
 
+class _WrongShape(_Raising):
+    """A controller whose 5th command has the wrong shape (two entries, all finite)."""
+
+    def step(self, y, sp):
+        self.i += 1
+        return np.array([0.0, 13.6]) if self.i == 5 else np.array([0.0, 0.0, 13.6])
+
+
+class _RaisingPlant:
+    """A plant wrapper that raises at its 7th step (e.g. a third-party plant)."""
+
+    def __init__(self, plant) -> None:
+        self.plant, self.dt, self.i = plant, plant.dt, 0
+
+    def reset(self, x0):
+        return self.plant.reset(x0)
+
+    def step(self, u):
+        self.i += 1
+        if self.i == 7:
+            raise FloatingPointError("plant overflow")
+        return self.plant.step(u)
+
+    def __getattr__(self, name):
+        return getattr(self.plant, name)
+
+
+def test_a_wrong_shape_command_or_a_raising_plant_ends_the_flight_as_an_exception(
+        monkeypatch) -> None:
+    """Regression: a finite command of shape (2,) crashed fly with a broadcast error."""
+    import lbmpc.campaign.flight as flight_module
+
+    draw = make_draw(SMALL, 0)
+    row = fly(draw, _WrongShape(), "x").row
+    assert row["exception"] == "ValueError: the controller's command has shape (2,), expected (3,)"
+    assert row["steps_run"] == 4 and not row["completed"]
+    make = flight_module.make_plant
+    monkeypatch.setattr(flight_module, "make_plant", lambda d: _RaisingPlant(make(d)))
+    row = fly(draw, make_controller("linear"), "x").row
+    assert row["exception"] == "FloatingPointError: plant overflow" and row["steps_run"] == 6
+
+
 def test_ground_contact_and_excursion_are_measured() -> None:
     """A controller that cuts the thrust: the vehicle falls through the floor of X."""
 

@@ -207,18 +207,16 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
         step_times.append(perf() - t0)
         if type(u) is not np.ndarray or u.dtype is not _FLOAT64:  # else asarray returns u
             u = np.asarray(u, dtype=np.float64)
-        if u.shape == (3,):
-            cmd = u.tolist()
-            if isfinite(cmd[0]) and isfinite(cmd[1]) and isfinite(cmd[2]):
-                u_rows.append(cmd)  # checked against U at the end
-            else:
-                n_nonfinite += 1
-                u = np.where(np.isfinite(u), u, 0.0)
-        elif not np.all(np.isfinite(u)):  # another shape: the plant will refuse it
+        if u.shape != (3,):  # a command the plant cannot take: the controller's fault
+            exception = (f"ValueError: the controller's command has shape {u.shape}, "
+                         "expected (3,)")
+            break
+        cmd = u.tolist()
+        if isfinite(cmd[0]) and isfinite(cmd[1]) and isfinite(cmd[2]):
+            u_rows.append(cmd)  # checked against U at the end
+        else:
             n_nonfinite += 1
             u = np.where(np.isfinite(u), u, 0.0)
-        elif np.any(u < quad.U_LOWER - _U_TOL) or np.any(u > quad.U_UPPER + _U_TOL):
-            n_u_out += 1
         info = controller.last
         st = getattr(info, "status", None)
         key = (type(st), st)  # with the type: a StrEnum member equals its value's str
@@ -247,7 +245,11 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
             keep["setpoint"].append(sp.copy())
             keep["status"].append(status)
             keep["estimate_status"].append(est)
-        y = plant.step(u)
+        try:
+            y = plant.step(u)
+        except Exception as exc:  # measured like a controller's exception
+            exception = f"{type(exc).__name__}: {exc}"
+            break
         n += 1
         if sim.done:
             break
