@@ -232,6 +232,24 @@ def test_a_wrong_shape_command_or_a_raising_plant_ends_the_flight_as_an_exceptio
     row = fly(draw, _WrongShape(), "x").row
     assert row["exception"] == "ValueError: the controller's command has shape (2,), expected (3,)"
     assert row["steps_run"] == 4 and not row["completed"]
+    for bad, why in (("abc", "ValueError: could not convert string to float"),
+                     ([1.0, [2.0], 3.0], "ValueError: setting an array element")):
+        ctrl = _WrongShape()
+        ctrl.step = lambda y, sp, bad=bad: bad  # type: ignore[method-assign]
+        row = fly(draw, ctrl, "x").row
+        assert row["exception"].startswith(why) and row["steps_run"] == 0, row["exception"]
+
+    class _BadLast(_Raising):
+        @property
+        def last(self):
+            raise AttributeError("no info")
+
+        @last.setter
+        def last(self, value):
+            pass
+
+    row = fly(draw, _BadLast(), "x").row
+    assert row["exception"] == "AttributeError: no info" and row["steps_run"] == 0
     make = flight_module.make_plant
     monkeypatch.setattr(flight_module, "make_plant", lambda d: _RaisingPlant(make(d)))
     row = fly(draw, make_controller("linear"), "x").row

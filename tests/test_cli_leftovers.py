@@ -225,3 +225,19 @@ def test_check_model_names_the_states_as_the_trajectory_files(tmp_path, capsys):
     data = json.loads((tmp_path / "model_check.json").read_text())
     assert [c["name"] for c in data["result"]["components"]] == list(STATE_COLUMNS)
     assert not re.search("[ẋθ]", _subcommand_help("check-model"))
+
+
+def test_a_controller_refused_at_construction_is_one_line_and_exit_1(tmp_path, capsys,
+                                                                      monkeypatch):
+    """Regression (review): the constructor's QPPathError reached the user as a
+    traceback."""
+    from lbmpc.mpc.riccati import RiccatiQP
+
+    def broken(self):
+        raise TypeError("no such kernel")
+
+    monkeypatch.setattr(RiccatiQP, "solve", broken)
+    assert main(["step", "--quick", "--out", str(tmp_path / "out"), "--no-progress"]) == 1
+    err = capsys.readouterr().err
+    assert "lbmpc step: error: the QP path 'riccati' fails at a steady state" in err
+    assert "Traceback" not in err

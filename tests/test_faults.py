@@ -283,3 +283,12 @@ def test_the_wrapper_delivers_its_own_copy_of_the_measurement() -> None:
                 expected[2, 0] += 10.0
             np.testing.assert_array_equal(np.array(ys), expected)
             assert not np.shares_memory(ys[-1], plant.plant.buf)
+
+
+def test_a_gust_that_is_not_a_gust_is_refused_by_the_wind_field() -> None:
+    """Regression (review): a tuple among the gusts was accepted and failed later, in
+    the simulator's constructor, with an AttributeError."""
+    from lbmpc.quadrotor.faults import WindField
+
+    with pytest.raises(TypeError, match=r"gusts\[0\] must be a Gust"):
+        WindField((0.0, 0.0, 0.0), [(1.0, 1.0, (1.0, 0.0, 0.0))])

@@ -321,6 +321,40 @@ def test_the_plan_is_computed_when_read_and_equals_the_plan_read_at_once() -> No
     assert all(info.status is StepStatus.OPTIMAL for info in kept)
 
 
+def test_a_pending_plan_is_the_step_s_whatever_is_done_to_the_info_first() -> None:
+    """Regressions (review): a plan field assigned before the plan was read was
+    overwritten by the plan; pickling after such an assignment left the pending marker in
+    the other fields; editing (or replacing) the info's arrays changed the plan computed
+    later. The plan is the step's, and what is assigned is kept."""
+    import pickle
+
+    ctrl = make_quadrotor_controller("lbmpc")
+    y0 = quad.nominal_model().C @ hover(0.2, -0.1, 1.0)
+    ctrl.reset(y0)
+    infos, plans = [], []
+    for _ in range(4):
+        ctrl.step(y0, [0.5, 0.0, 1.2])
+        infos.append(ctrl.last)
+    ref = make_quadrotor_controller("lbmpc")
+    ref.reset(y0)
+    for _ in range(4):
+        ref.step(y0, [0.5, 0.0, 1.2])
+        plans.append((ref.last.c.copy(), ref.last.x_bar.copy(), ref.last.objective))
+    a, b, c_, d_ = infos
+    a.objective = 5.0  # assigned before the plan is read: kept, the rest computed
+    np.testing.assert_array_equal(a.c, plans[0][0])
+    assert a.objective == 5.0
+    b.c = None  # then pickled: every other field is a real value
+    twin = pickle.loads(pickle.dumps(b))
+    assert twin.c is None and twin.objective == plans[1][2]
+    np.testing.assert_array_equal(twin.x_bar, plans[1][1])
+    c_.x_hat[:] += 0.3  # edited in place: the plan still starts at the step's x̂
+    c_.u = c_.u.tolist()  # replaced (e.g. for JSON): the plan still computes
+    np.testing.assert_array_equal(c_.x_bar, plans[2][1])
+    assert c_.objective == plans[2][2]
+    assert d_.objective == plans[3][2]
+
+
 @pytest.mark.parametrize("qp_form", ["qp", "lsq"])
 def test_all_solvers_and_both_forms_agree(qp_form: str) -> None:
     names = available_solvers()
@@ -765,5 +799,17 @@ def test_a_qp_path_that_fails_at_a_steady_state_is_refused_when_built(monkeypatc
         raise TypeError("no such kernel")
 
     monkeypatch.setattr(RiccatiQP, "solve", broken)
-    with pytest.raises(RuntimeError, match=r"'riccati' fails at a steady state.*no such kernel"):
+    from lbmpc import QPPathError
+
+    with pytest.raises(QPPathError, match=r"'riccati' fails at a steady state.*no such kernel"):
         make_quadrotor_controller("lbmpc")
+
+
+def test_a_qp_path_that_cannot_solve_a_steady_state_warns_when_built() -> None:
+    """An iteration limit that stops the solver at the warm-up's steady state: the
+    constructor warns (the steps would fall back often), once."""
+    from lbmpc.mpc.controller import LBMPCWarning
+
+    with pytest.warns(LBMPCWarning, match="did not solve the QP at a steady state"):
+        make_quadrotor_controller("lbmpc", qp_path="per_group",
+                                  solver_settings={"iter_limit": 0})

@@ -310,3 +310,22 @@ def test_a_folder_of_a_run_that_wrote_nothing_is_not_refused(tmp_path):
         out.write_text("a.txt", "x")
     with pytest.raises(FileExistsError, match="already holds results"):
         OutputFolder.create(tmp_path / "run")
+
+
+def test_atomic_outputs_get_the_permissions_of_a_plain_open(tmp_path) -> None:
+    """Regression (review): atomic writes went through tempfile.mkstemp, whose 0o600 the
+    output kept (unreadable to the group and others whatever the umask)."""
+    import os
+    import stat
+
+    from lbmpc.outputs import atomic_write
+
+    old = os.umask(0o022)
+    try:
+        out = atomic_write(tmp_path / "a.txt", "x")
+        plain = tmp_path / "b.txt"
+        plain.write_text("x")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(out.stat().st_mode) == stat.S_IMODE(plain.stat().st_mode) == 0o644
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.txt", "b.txt"]

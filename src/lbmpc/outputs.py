@@ -29,10 +29,10 @@ import datetime as _dt
 import hashlib
 import json
 import os
+import secrets
 import shutil
 import subprocess
 import sys
-import tempfile
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -169,7 +169,7 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[IO
         raise ValueError(f"mode must be 'w' or 'wb', got {mode!r}")
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
+    fd, tmp = _new_temporary(p)
     try:
         with os.fdopen(fd, mode, **kwargs) as fh:
             yield fh
@@ -180,6 +180,19 @@ def atomic_open(path: str | Path, mode: str = "w", **kwargs: Any) -> Iterator[IO
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise
+
+
+def _new_temporary(p: Path) -> tuple[int, Path]:
+    """A new, empty hidden file beside ``p`` (its descriptor and path), created with the
+    permissions a plain ``open`` gives (0o666 less the umask): ``tempfile.mkstemp``
+    creates 0o600 files, which ``os.replace`` would hand on to the output."""
+    flags = os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0)
+    while True:
+        tmp = p.parent / f".{p.name}.{secrets.token_hex(6)}.tmp"
+        try:
+            return os.open(tmp, flags, 0o666), tmp
+        except FileExistsError:  # pragma: no cover - 48 random bits
+            continue
 
 
 def atomic_write(path: str | Path, data: str | bytes) -> Path:

@@ -201,12 +201,13 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
         t0 = perf()
         try:
             u = controller.step(y, sp)
+            step_times.append(perf() - t0)
+            if type(u) is not np.ndarray or u.dtype is not _FLOAT64:  # else asarray returns u
+                u = np.asarray(u, dtype=np.float64)  # raises for text or ragged commands
+            info = controller.last
         except Exception as exc:  # the campaign measures it; the flight cannot go on
             exception = f"{type(exc).__name__}: {exc}"
             break
-        step_times.append(perf() - t0)
-        if type(u) is not np.ndarray or u.dtype is not _FLOAT64:  # else asarray returns u
-            u = np.asarray(u, dtype=np.float64)
         if u.shape != (3,):  # a command the plant cannot take: the controller's fault
             exception = (f"ValueError: the controller's command has shape {u.shape}, "
                          "expected (3,)")
@@ -217,7 +218,6 @@ def _fly(draw: Draw, controller: Any, label: str, *, keep_arrays: bool) -> Fligh
         else:
             n_nonfinite += 1
             u = np.where(np.isfinite(u), u, 0.0)
-        info = controller.last
         st = getattr(info, "status", None)
         key = (type(st), st)  # with the type: a StrEnum member equals its value's str
         try:

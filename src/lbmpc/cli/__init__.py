@@ -203,6 +203,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:  # a full disk, a folder removed under the run, ...
         print(f"lbmpc {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except RuntimeError as exc:
+        controller_module = sys.modules.get("lbmpc.mpc.controller")
+        if controller_module is None or not isinstance(exc, controller_module.QPPathError):
+            raise
+        # The options are valid but the controller cannot solve with them (a failure,
+        # not a usage error: exit 1).
+        print(f"lbmpc {args.command}: error: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":  # pragma: no cover

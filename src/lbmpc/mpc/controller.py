@@ -108,6 +108,7 @@ __all__ = [
     "LBMPCStepInfo",
     "LBMPCStrictError",
     "LBMPCWarning",
+    "QPPathError",
     "SetpointProjectionError",
     "SetpointProjectionWarning",
     "StepStatus",
@@ -217,6 +218,26 @@ class LBMPCStrictError(RuntimeError):
         super().__init__(message)
         self.cause = cause
         self.info = info
+
+
+class QPPathError(RuntimeError):
+    """The controller's QP path fails at a steady state while the controller is built:
+    it would fail at every step (e.g. a backend or kernel that raises). Raised by the
+    constructor, never by :meth:`LBMPCController.step`.
+
+    Examples
+    --------
+    >>> issubclass(QPPathError, RuntimeError)
+    True
+    >>> from lbmpc.quadrotor import make_controller
+    >>> try:
+    ...     ctrl = make_controller("lbmpc")
+    ... except QPPathError as exc:  # a broken install: say so, do not fly
+    ...     print(f"cannot run: {exc}")
+    ... else:
+    ...     print("built")
+    built
+    """
 
 
 class LBMPCFallbackError(LBMPCStrictError):
@@ -407,6 +428,13 @@ class LBMPCStepInfo:
         (NaN for the feedback fallback).
     objective : float
         Value of (12) plus the θ regulariser at the plan (NaN when none).
+
+        ``c``, ``u_plan``, ``x_bar``, ``x_tilde`` and ``objective`` are computed from μ
+        and a snapshot of this step's data when one of them is first read (the step
+        itself computes only ``u`` and θ: most loops never read the plan, and its
+        rollouts were ~7 % of a step). The values are the step's, bit for bit, when
+        read many steps later, after a copy, through pickle, or after the info's
+        other arrays were edited; a plan field assigned before is kept.
     iterations : int
         Solver iterations.
     t_estimate, t_build, t_solve, t_total : float
@@ -464,29 +492,35 @@ class LBMPCStepInfo:
     t_total: float
 
     def _fill_plan(self) -> None:
-        """The pending plan fields from μ and this step's data (set by the controller in
-        ``_plan_of``: μ and the model's constant arrays)."""
-        mu, (A, B, k, K, ABk0, Q, R, P, eps) = self.__dict__["_plan_of"]
-        n, m = self.x_hat.shape[0], self.u.shape[0]
-        N = (mu.shape[0] - self.theta.shape[0]) // m
-        ABk = np.concatenate([self.F, self.H, self.z[:, None]], axis=1)
+        """The plan fields still pending, from what the step stored in ``_plan_of``: μ and
+        its inputs (x̂, x_s, u_s, θ_sp, d̂ and this step's box, one snapshot taken at the
+        step, so that editing or replacing the info's arrays does not change the plan),
+        the learned block [F | H | z] and the model's constant arrays. A field assigned
+        before is kept."""
+        snap, F, H, z, (A, B, k, K, ABk0, Q, R, P, eps), (N, n, m, nt) = self.__dict__["_plan_of"]
+        cut = np.cumsum((N * m + nt, n, n, m, nt, m, m))
+        mu, x_hat, x_s, u_s, sp, d, lo, hi = np.split(snap, cut)
+        ABk = np.concatenate([F, H, z[:, None]], axis=1)
         np.add(ABk0, ABk, out=ABk)  # as the controller's learned model, bit for bit
-        c, theta, u = np.empty((N, m)), np.empty(self.theta.shape[0]), np.empty(m)
+        c, theta, u = np.empty((N, m)), np.empty(nt), np.empty(m)
         u_plan, x_bar, x_tilde = np.empty((N, m)), np.empty((N + 1, n)), np.empty((N + 1, n))
+        # Contiguous copies: the kernel's specialisation is for C-ordered, writable arrays.
         objective = float(_kern.plan_and_objective(
-            mu, self.x_hat, A, B, k, K, ABk, self.x_s, self.u_s, self.setpoint, Q, R, P, eps,
-            self.u_lower, self.u_upper, self.disturbance, c, theta, x_bar, u_plan, x_tilde, u))
-        self.c, self.u_plan, self.x_bar, self.x_tilde = c, u_plan, x_bar, x_tilde
-        self.objective = objective
+            mu.copy(), x_hat.copy(), A, B, k, K, ABk, x_s.copy(), u_s.copy(), sp.copy(), Q, R,
+            P, eps, lo.copy(), hi.copy(), d.copy(), c, theta, x_bar, u_plan, x_tilde, u))
+        values = {"_c": c, "_u_plan": u_plan, "_x_bar": x_bar, "_x_tilde": x_tilde,
+                  "_objective": objective}
+        for slot, value in values.items():
+            if self.__dict__.get(slot) is _PENDING:
+                self.__dict__[slot] = value
+        del self.__dict__["_plan_of"]
 
     def __getstate__(self) -> dict[str, Any]:
         """The state to pickle or copy deeply, the plan computed (the pending marker is
         this process's object)."""
-        if self.__dict__.get("_c") is _PENDING:
+        if "_plan_of" in self.__dict__:
             self._fill_plan()
-        state = dict(self.__dict__)
-        state.pop("_plan_of", None)
-        return state
+        return dict(self.__dict__)
 
 
 # The plan's fields are dataclass fields as any other (constructor, fields(), repr); their
@@ -743,6 +777,8 @@ class LBMPCController:
                              own(params.Q), own(params.R), own(params.P),
                              float(params.theta_weight))
         self._K = self._plan_consts[3]
+        self._plan_dims = (N, n, m, nt)
+        self._nan_n, self._nan_m = np.full(n, np.nan), np.full(m, np.nan)
         self._oracle_args: tuple[np.ndarray, ...] | None = None
         if self._trusted_beta:
             o: Any = learned  # an AffineOracle (checked by _trusted_beta)
@@ -794,8 +830,14 @@ class LBMPCController:
         if info.qp_status == "error":
             # An exception at a steady state (e.g. a kernel that does not compile) would be
             # one at every step: the controller falls back forever. Refuse it now.
-            raise RuntimeError(f"the QP path {self._path.name!r} fails at a steady state, so "
-                               f"it would fail at every step: {info.message}")
+            raise QPPathError(f"the QP path {self._path.name!r} fails at a steady state, so "
+                              f"it would fail at every step: {info.message}")
+        if info.status is not StepStatus.OPTIMAL:
+            # Not solved at a steady state (e.g. an iteration limit in solver_settings): the
+            # steps will fall back often. Said once, here; each step's info says it too.
+            warnings.warn(f"the QP path {self._path.name!r} did not solve the QP at a steady "
+                          f"state (qp_status {info.qp_status}: {info.message or 'no message'}); "
+                          "expect fallbacks", LBMPCWarning, stacklevel=3)
         self._target.warm_up(self._ABk_l, theta)
         # The plan kernels, which the optimisation above may not have reached (a fallback).
         mu, d = np.zeros(self._qp.n_var), np.zeros(m)
@@ -1266,7 +1308,9 @@ class LBMPCController:
             u = np.empty(self.m)
             _kern.first_command(mu, x_hat, self._K, lo_t, hi_t, d, u)
             objective = c = u_plan = x_bar = x_tilde = _PENDING
-            plan_of = (mu, self._plan_consts)
+            snap = np.concatenate((mu, x_hat, self._nan_n if x_s is None else x_s,
+                                   self._nan_m if u_s is None else u_s, sp, d, lo_t, hi_t))
+            plan_of = (snap, *self._FHz, self._plan_consts, self._plan_dims)
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:

@@ -570,7 +570,12 @@ class WindField:
     def __post_init__(self) -> None:
         m = as_vector(self.mean, "mean", 3)
         object.__setattr__(self, "mean", (float(m[0]), float(m[1]), float(m[2])))
-        object.__setattr__(self, "gusts", tuple(self.gusts))
+        gusts = tuple(self.gusts)
+        for i, g in enumerate(gusts):
+            if not isinstance(g, Gust):
+                raise TypeError(f"gusts[{i}] must be a Gust(start, duration, amplitude), got "
+                                f"{type(g).__name__} {g!r}")
+        object.__setattr__(self, "gusts", gusts)
 
     def sample(self, times: FloatArray) -> FloatArray:
         """Wind at ``times`` [s], shape (len(times), 3).
