@@ -31,13 +31,6 @@ from lbmpc.quadrotor.scenarios import StepScenario
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _exit_code(argv: list[str]) -> int:
-    try:
-        return main(argv)
-    except SystemExit as exc:
-        return int(exc.code or 0)
-
-
 def _subcommand_help(name: str) -> str:
     return build_parser()._subparsers._group_actions[0].choices[name].format_help()
 
