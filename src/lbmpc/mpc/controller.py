@@ -504,10 +504,10 @@ class LBMPCStepInfo:
         np.add(ABk0, ABk, out=ABk)  # as the controller's learned model, bit for bit
         c, theta, u = np.empty((N, m)), np.empty(nt), np.empty(m)
         u_plan, x_bar, x_tilde = np.empty((N, m)), np.empty((N + 1, n)), np.empty((N + 1, n))
-        # Contiguous copies: the kernel's specialisation is for C-ordered, writable arrays.
+        # The pieces are contiguous, writable views: the kernel's one specialisation.
         objective = float(_kern.plan_and_objective(
-            mu.copy(), x_hat.copy(), A, B, k, K, ABk, x_s.copy(), u_s.copy(), sp.copy(), Q, R,
-            P, eps, lo.copy(), hi.copy(), d.copy(), c, theta, x_bar, u_plan, x_tilde, u))
+            mu, x_hat, A, B, k, K, ABk, x_s, u_s, sp, Q, R, P, eps, lo, hi, d, c, theta,
+            x_bar, u_plan, x_tilde, u))
         values = {"_c": c, "_u_plan": u_plan, "_x_bar": x_bar, "_x_tilde": x_tilde,
                   "_objective": objective}
         for slot, value in values.items():
