@@ -421,8 +421,14 @@ def test_unreachable_scheduler_is_a_clear_error_within_seconds(tmp_path: Path) -
     # The command first builds the controllers (a bad option is an error before anything
     # runs; ~1-2 s), then gives up on the scheduler after 10 s.
     assert code == 2 and time.monotonic() - t0 < 20
-    # Nothing was flown: no store is left behind, the same command can run again.
-    assert not (tmp_path / "s" / "campaign.sqlite").exists()
+    # Nothing was flown: no store is left behind, the same command can run again; the
+    # folder this run created is gone too (regression: an empty folder was left), a
+    # folder that was there before stays.
+    assert not (tmp_path / "s").exists()
+    (tmp_path / "mine").mkdir()
+    assert main(["campaign", "run", str(cfg), "--out", str(tmp_path / "mine"), "--scheduler",
+                 f"tcp://127.0.0.1:{port}", "--no-progress"]) == 2
+    assert (tmp_path / "mine").is_dir() and not any((tmp_path / "mine").iterdir())
 
 
 FAILING = """[campaign]

@@ -16,6 +16,7 @@ building a controller is paid once per worker, not per flight.
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
@@ -242,6 +243,7 @@ def run_campaign(spec: CampaignSpec, folder: str | Path, *,
     check_controllers(spec)
     meta = {"lbmpc_version": __version__, "created": _dt.datetime.now(_dt.UTC).isoformat(),
             "command": command, "source": spec.source}
+    created = not folder.exists()  # made by this run: removed again if nothing is flown
     store = CampaignStore.create(folder, spec_json=spec.to_json(), spec_hash=spec.digest,
                                  meta=meta, draw_columns=DRAW_COLUMNS,
                                  result_columns=RESULT_COLUMNS, overwrite=overwrite)
@@ -256,6 +258,9 @@ def run_campaign(spec: CampaignSpec, folder: str | Path, *,
         if empty:
             for suffix in ("", "-wal", "-shm", "-journal"):
                 (folder / (STORE_FILENAME + suffix)).unlink(missing_ok=True)
+            if created:
+                with contextlib.suppress(OSError):  # only if empty: rmdir refuses otherwise
+                    folder.rmdir()
         raise
     finally:
         store.close()
