@@ -601,6 +601,21 @@ ITEMS = (
     ("estimator.update", "ctrl.estimator.update (dual EKF)"),
 )
 
+#: Why each item of part C is in the step (what it computes, and what it costs beyond its
+#: compiled kernel: the Python around the call). Printed next to the measurements.
+ITEM_WHY = {
+    "_estimate": "x̂[n], β[n] of the last update (fresh copies: the info keeps them)",
+    "_disturbance": "d̂ of the offset-free input disturbance (the plan is on u + d̂)",
+    "_input_box": "the tilt limit (a Python policy of the application) and the bound shift Δ",
+    "_admissible": "θ_sp's steady state in X ⊖ D ⊖ D, U (one compiled row check)",
+    "_use_beta": "[A+F | B+H | k+z] at β (one compiled call; the solver is told it moved)",
+    "_target": "the learned steady state x_s, u_s of the cost (12) (one compiled solve)",
+    "path.update": "x̂, x_s, u_s, θ_sp, Δ to the solver; the rows no input moves checked",
+    "path.solve": "the solver call and its result (μ, multipliers, copies the caller keeps)",
+    "path.violation": "the solver's point checked against (15) (computed in the kernel)",
+    "estimator.update": "eq. (19)–(25) with the measurement screen (one compiled call)",
+}
+
 
 def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
                    seed: int = 0) -> dict[str, Any]:
@@ -627,6 +642,21 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
     est: Any = inst.estimator
     est.update = _timed(est.update, stores["estimator.update"])
     bare_names: list[str] = []
+    # Every compiled kernel the step calls from Python (module attributes, looked up per
+    # call), timed on the instrumented controller only: what the step computes outside
+    # the solver, against what it spends in Python between the calls.
+    from numba.core.registry import CPUDispatcher
+
+    import lbmpc.mpc._kernels as kern_module
+
+    modules: dict[str, Any] = {"_kernels": kern_module, "_riccati_kernels": rk_module}
+    orig_kernels = {(mod, k): v for mod, module in modules.items()
+                    for k, v in vars(module).items()
+                    if isinstance(v, CPUDispatcher) and k != "solve_groups"}
+    kernel_names = sorted(f"{mod}.{k}" for mod, k in orig_kernels)
+    stores["compiled kernels"] = []
+    timed_kernels = {key: _timed(f, stores["compiled kernels"])
+                     for key, f in orig_kernels.items()}
     orig_solve_groups = rk.solve_groups
     patched_solve_groups = None
     if path == "riccati":
@@ -661,12 +691,16 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
                 if who == "inst":
                     if patched_solve_groups is not None:
                         rk.solve_groups = patched_solve_groups
+                    for (mod, k), f in timed_kernels.items():
+                        setattr(modules[mod], k, f)
                     try:
                         t0 = perf()
                         u_i = inst.step(y, sp)
                         t1 = perf()
                     finally:
                         rk.solve_groups = orig_solve_groups
+                        for (mod, k), f in orig_kernels.items():
+                            setattr(modules[mod], k, f)
                     t_i = t1 - t0
                 else:
                     t0 = perf()
@@ -694,6 +728,8 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
     # The timers nested in an item (the bare solver's) add their outside cost to it.
     nested = {"path.solve": [k for k in bare_names if not k.endswith(".update")],
               "path.update": [k for k in bare_names if k.endswith(".update")]}
+    # The kernel timers sit inside the items (not attributed per item): their outside
+    # cost is taken off the step below, and they are not summed into the items.
     items: dict[str, dict[str, float]] = {}
     item_sum = np.zeros_like(step_arr)
     for k in stores:
@@ -702,8 +738,10 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
             v = v - np.asarray(calls[inner]) * ovh["outer_us"] * 1e-6
         items[k] = {"median": float(np.median(v)) * 1e6, "mean": float(np.mean(v)) * 1e6,
                     "calls_per_step": float(np.mean(calls[k]))}
-        if not k.startswith("bare"):
+        if not k.startswith("bare") and k != "compiled kernels":
             item_sum += v
+    # Each item that holds kernel calls also holds their timers' outside cost.
+    item_sum = item_sum - np.asarray(calls["compiled kernels"]) * ovh["outer_us"] * 1e-6
     rest = step_corr - item_sum
     bare = np.sum([np.asarray(per_step[k]) - np.asarray(calls[k]) * ovh["inner_us"] * 1e-6
                    for k in bare_names], axis=0)
@@ -715,7 +753,18 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
         "share": float(np.mean(rest)) * 1e6 / step_mean, "calls_per_step": 1.0}
     bare_med = float(np.median(bare)) * 1e6
     bare_mean = float(np.mean(bare)) * 1e6
+    kern = (np.asarray(per_step["compiled kernels"])
+            - np.asarray(calls["compiled kernels"]) * ovh["inner_us"] * 1e-6)
+    # Riccati path only: per_group's bare DAQP update holds Python and kernel calls itself.
+    compiled = bare + kern
+    compiled_med = float(np.median(compiled)) * 1e6
     return {
+        "compiled": None if path != "riccati" else {
+            "kernels": kernel_names, "median_us": compiled_med,
+            "kernels_median_us": float(np.median(kern)) * 1e6,
+            "kernel_calls_per_step": float(np.mean(calls["compiled kernels"])),
+            "glue_median_us": float(np.median(step_corr - compiled)) * 1e6,
+            "floor_ratio": compiled_med / bare_med},
         "path": path, "qp_path": inst.qp_path, "N": inst.N, "steps": len(step_inst),
         "wrapper_overhead": ovh, "wrapped_calls_per_step": float(np.mean(n_calls)),
         "step_instrumented": stats_us(step_inst),
@@ -1152,23 +1201,28 @@ def table_b_change(b: dict[str, Any], md: bool) -> str:
 
 
 def table_c(c: dict[str, Any], md: bool) -> str:
-    head = ["item", "median µs", "mean µs", "share of step (means)", "calls / step"]
+    head = ["item", "median µs", "mean µs", "share of step (means)", "calls / step",
+            "why it is in the step"]
     rows = []
     for k, label in ITEMS:
         v = c["items"][k]
         rows.append([label, _f(v["median"], 1), _f(v["mean"], 1), f"{100 * v['share']:.1f} %",
-                     f"{v['calls_per_step']:.2f}"])
+                     f"{v['calls_per_step']:.2f}", ITEM_WHY[k]])
     rk = next(k for k in c["items"] if k.startswith("rest"))
     v = c["items"][rk]
-    rows.append([rk, _f(v["median"], 1), _f(v["mean"], 1), f"{100 * v['share']:.1f} %", ""])
+    rows.append([rk, _f(v["median"], 1), _f(v["mean"], 1), f"{100 * v['share']:.1f} %", "",
+                 "argument checks, the info (28 fields), the plan's snapshot, the command"])
     s = c["step_corrected"]
     rows.append(["**whole step** (timers' overhead subtracted)" if md else
                  "WHOLE STEP (timers' overhead subtracted)", _f(s["median"], 1),
-                 _f(s["mean"], 1), "100 %", ""])
-    for k in c["bare"]["items"]:
+                 _f(s["mean"], 1), "100 %", "", ""])
+    for k in c["bare"]["items"] + (["compiled kernels"] if "compiled kernels" in c["items"]
+                                   else []):
         v = c["items"][k]
         rows.append([f"{k} (inside the items above)", _f(v["median"], 1), _f(v["mean"], 1),
-                     f"{100 * v['share']:.1f} %", f"{v['calls_per_step']:.2f}"])
+                     f"{100 * v['share']:.1f} %", f"{v['calls_per_step']:.2f}",
+                     "lbmpc.mpc._kernels called from Python (EKF, learned block, target, box, "
+                     "rows, command)" if k == "compiled kernels" else "the solver alone"])
     return _table(head, rows, md, n_left=1)
 
 
@@ -1255,6 +1309,14 @@ def report(payload: dict[str, Any], md: bool) -> str:
                     f"Bare work = {' + '.join(r['bare']['items'])} (median "
                     f"{r['bare']['median']:.1f} µs; the solver's own solve_time "
                     f"{r['bare_from_result']['median']:.1f} µs).", ""]
+            comp = r.get("compiled")
+            if comp:
+                out += [f"  compiled work of the step: {comp['median_us']:.1f} µs (median; the "
+                        f"bare solver and {comp['kernel_calls_per_step']:.1f} other kernel calls "
+                        f"per step, {comp['kernels_median_us']:.1f} µs); the Python between "
+                        f"them: {comp['glue_median_us']:.1f} µs. A step that ran every kernel "
+                        f"with no Python between them would still be "
+                        f"{comp['floor_ratio']:.2f}× its bare solver work.", ""]
     d = payload.get("D")
     if d:
         out += ["D. Peers on the same QPs (recorded from the riccati LBMPC; per QP the "

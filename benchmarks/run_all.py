@@ -245,7 +245,15 @@ def summary(folder: Path, parts: list[dict[str, Any]] | None = None) -> str:
             lines += _table(["item", "median µs", "share of the step"], irows, 1)
             ratio = c.get("ratio_plain_step_over_bare_median", float("nan"))
             lines += ["", f"Step {c['step_plain']['median']:.0f} µs, bare solver "
-                      f"{c['bare']['median']:.0f} µs: {ratio:.2f}×.", ""]
+                      f"{c['bare']['median']:.0f} µs: {ratio:.2f}×."]
+            comp = c.get("compiled")
+            if comp:
+                lines += [f"Compiled work in the step {comp['median_us']:.0f} µs (the solver and "
+                          f"{comp['kernel_calls_per_step']:.0f} other kernel calls, "
+                          f"{comp['kernels_median_us']:.0f} µs; Python between them "
+                          f"{comp['glue_median_us']:.0f} µs): with no Python at all the step "
+                          f"would be {comp['floor_ratio']:.2f}× the bare solver."]
+            lines.append("")
             targets.append(["default step ≤ 1.5 × the bare solver work", f"{ratio:.2f}×",
                             _verdict(ratio <= TARGET_STEP_OVER_BARE)])
         drows = []

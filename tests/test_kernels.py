@@ -131,17 +131,23 @@ def test_learned_target_solves_the_square_system_and_reports_singular() -> None:
          rng.standard_normal((n, 1))], axis=1))
     S, s0, sp = rng.standard_normal((nt, n)), rng.standard_normal(nt), rng.standard_normal(nt)
     x_s, u_s = np.empty(n), np.empty(m)
-    assert K.learned_target(ABk, S, s0, sp, x_s, u_s)
+    work = np.full(K.target_work_length(n, nt), np.nan)  # its content never matters
+    assert K.learned_target(ABk, S, s0, sp, x_s, u_s, work)
     M = np.block([[ABk[:, :n] - np.eye(n), ABk[:, n : n + m]], [S, np.zeros((nt, m))]])
     ref = np.linalg.solve(M, np.r_[-ABk[:, -1], sp + s0])
     np.testing.assert_allclose(np.r_[x_s, u_s], ref, rtol=1e-12, atol=1e-12)
+    again = (np.empty(n), np.empty(m))
+    assert K.learned_target(ABk, S, s0, sp, *again, np.full_like(work, 1e300))
+    assert np.r_[again].tobytes() == np.r_[x_s, u_s].tobytes()
     singular = ABk.copy()
     singular[:, n:-1] = 0.0  # no input acts: [A − I, 0; S, 0] has zero columns
     x_s[:] = 7.0
-    assert not K.learned_target(singular, S, s0, sp, x_s, u_s)
+    assert not K.learned_target(singular, S, s0, sp, x_s, u_s, work)
     assert np.all(x_s == 7.0)  # outputs untouched
     assert not K.learned_target(ABk[:, 1:].copy(), S[:, 1:].copy(), s0, sp, x_s[1:].copy(),
-                                u_s)  # not square
+                                u_s, work)  # not square
+    assert not K.learned_target(ABk, S, s0, sp, x_s, u_s, work[:-1])  # too short
+    assert np.all(x_s == 7.0)
 
 
 def test_learned_block_equals_the_oracle_and_detects_no_change() -> None:
@@ -160,6 +166,26 @@ def test_learned_block_equals_the_oracle_and_detects_no_change() -> None:
     assert np.all(block == -1.0)  # unchanged β: nothing written
     assert K.learned_block(np.zeros(12), used, ABk0, *o.coordinates, block, ABk) == 1
     np.testing.assert_array_equal(ABk, ABk0)
+
+
+def test_command_and_snapshot_equal_first_command_and_concatenate() -> None:
+    """The step's command and plan snapshot in one call: the bits of first_command and of
+    np.concatenate; a snapshot of the wrong length is refused and left untouched."""
+    rng = np.random.default_rng(4)
+    n, m, nt, N = 5, 2, 1, 4
+    parts = [rng.standard_normal(k) for k in (N * m + nt, n, n, m, nt, m, m, m)]
+    mu, x_hat, x_s, u_s, sp, d, lo, hi = parts
+    lo, hi = -np.abs(lo), np.abs(hi)
+    Kf = rng.standard_normal((m, n))
+    u_ref, u = np.empty(m), np.empty(m)
+    K.first_command(mu, x_hat, Kf, lo, hi, d, u_ref)
+    snap = np.empty(sum(p.size for p in parts))
+    assert K.command_and_snapshot(mu, x_hat, x_s, u_s, sp, d, lo, hi, Kf, u, snap)
+    assert u.tobytes() == u_ref.tobytes()
+    assert snap.tobytes() == np.concatenate((mu, x_hat, x_s, u_s, sp, d, lo, hi)).tobytes()
+    short = np.full(snap.size - 1, 7.0)
+    assert not K.command_and_snapshot(mu, x_hat, x_s, u_s, sp, d, lo, hi, Kf, u, short)
+    assert np.all(short == 7.0)
 
 
 def test_rows_hold() -> None:
@@ -195,9 +221,9 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
         # kernels only called from other kernels are not used by the default (Riccati) path.
         unused = {f"lbmpc.mpc._kernels.{k}" for k in (
             "screen_measurement", "propagate_error_covariance", "rows_hold", "refresh_groups",
-            "stage_vectors", "stacked_violation")}
+            "stage_vectors", "stacked_violation", "first_command")}
         unused |= {f"lbmpc.mpc._riccati_kernels.{k}" for k in (
-            "extract_learned", "factor", "sweep")}
+            "extract_learned", "factor", "sweep", "refactor_dense")}
         assert all(c == 1 for k, c in loaded.items() if k not in unused), loaded
         assert all(c <= 1 for c in loaded.values()), loaded
         for kind in ("lbmpc", "linear"):

@@ -355,6 +355,84 @@ def test_a_pending_plan_is_the_step_s_whatever_is_done_to_the_info_first() -> No
     assert d_.objective == plans[3][2]
 
 
+def test_the_step_s_info_is_the_one_the_dataclass_constructor_builds() -> None:
+    """The step builds its info from a dict of its fields (``_of_step``, not the
+    constructor's 28 keyword arguments): the same instance state as the constructor
+    gives from the same values (every field, the plan's slots, nothing else), with its
+    repr, ``dataclasses.replace`` and ``asdict`` working; an optimal step's and a
+    feedback fallback's."""
+    import dataclasses
+
+    from lbmpc.mpc.controller import LBMPCStepInfo
+
+    ctrl = make_quadrotor_controller("lbmpc")
+    y0 = quad.nominal_model().C @ hover(0.2, -0.1, 1.0)
+    ctrl.reset(y0)
+    ctrl.step(y0, [0.5, 0.0, 1.2])
+    # Outside X with no recovery: x̄_1 ∈ X ⊖ D cannot hold, the feedback law.
+    feedback = _fresh("lbmpc", recovery=False).solve_at(hover(2.5), SP, np.zeros(12))
+    assert ctrl.last is not None and feedback.status is StepStatus.FALLBACK_FEEDBACK
+    infos = [ctrl.last, feedback]
+    names = [f.name for f in dataclasses.fields(LBMPCStepInfo)]
+    for info in infos:
+        values = {f: getattr(info, f) for f in names}
+        built = LBMPCStepInfo(**values)
+        assert set(built.__dict__) == set(info.__dict__) - {"_plan_of"}
+        for f in names:
+            a, b = getattr(built, f), getattr(info, f)
+            if isinstance(a, np.ndarray):
+                np.testing.assert_array_equal(a, b, err_msg=f)
+            else:
+                assert a == b or (a != a and b != b), f
+        assert repr(built) == repr(info)
+        twin = dataclasses.replace(info, message="edited")
+        assert twin.message == "edited" and twin.status is info.status
+        assert dataclasses.asdict(info).keys() == set(names)
+
+
+def test_osqp_holds_the_rows_to_the_feasibility_tolerance_by_default() -> None:
+    """Regression: at OSQP's former defaults (eps 1e-7) its points were off the rows of
+    (15) by 1–2e-6 on 36 of the first 300 steps of the step manoeuvre (12 % of the steps
+    fell back, some to the feedback law); at the defaults now none is."""
+    from lbmpc.quadrotor.scenarios import hover_state
+    from lbmpc.quadrotor.simulator import QuadrotorSimulator
+    from lbmpc.simulation.closed_loop import step_manoeuvre
+
+    ctrl = make_quadrotor_controller("lbmpc", solver="osqp", qp_path="full")
+    sim = QuadrotorSimulator(seed=0)
+    sched = step_manoeuvre(low=-1.0, high=1.0, height=1.0, hold=1.5, repeats=2, settle=0.5)
+    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=0)
+    ctrl.reset(y)
+    statuses = []
+    for i in range(120):
+        y = sim.step(ctrl.step(y, sched.at(i * sim.dt)))
+        assert ctrl.last is not None
+        statuses.append(ctrl.last.status)
+        assert "violates" not in ctrl.last.message, (i, ctrl.last.message)
+    assert all(s is StepStatus.OPTIMAL for s in statuses)
+
+
+def test_the_full_path_recovers_with_daqp_whatever_the_backend(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Regression: the full path's recovery QP (state rows soft, penalty 1e4) went to the
+    step's backend; with OSQP that took 3–4 s a recovery and often failed. It is DAQP's,
+    as on the per-group paths."""
+    import lbmpc.mpc.qp_paths as qp_paths
+
+    used: list[str] = []
+    real = qp_paths.solve_soft_qp
+
+    def recording(*args: object, solver: str = "daqp", **kw: object) -> object:
+        used.append(solver)
+        return real(*args, solver=solver, **kw)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(qp_paths, "solve_soft_qp", recording)
+    ctrl = make_quadrotor_controller("lbmpc", solver="osqp", qp_path="full")
+    info = ctrl.solve_at(hover(2.5), SP, np.zeros(12))  # outside X: the QP is infeasible
+    assert used == ["daqp"]
+    assert info.status in (StepStatus.FALLBACK_RECOVERY, StepStatus.FALLBACK_FEEDBACK)
+
+
 @pytest.mark.parametrize("qp_form", ["qp", "lsq"])
 def test_all_solvers_and_both_forms_agree(qp_form: str) -> None:
     names = available_solvers()

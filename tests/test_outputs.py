@@ -216,8 +216,9 @@ def test_a_flight_that_ends_on_the_ground_exits_1_with_a_reason(tmp_path, capsys
     assert code == 1
     assert "plant ground_contact" in captured.out  # every flight's status is printed
     assert "estimator rejected" in captured.out and "fallback" in captured.out
-    err = captured.err.strip().splitlines()
-    assert len(err) == 1 and "ended in ground contact" in err[0]
+    # The one line of the problem (numba's notices of a cold or stale cache aside).
+    err = [line for line in captured.err.strip().splitlines() if "numba" not in line.lower()]
+    assert len(err) == 1 and "ended in ground contact" in err[0], captured.err
     man = read_manifest(out)
     assert man.status == "complete" and man.data["problems"]
     metrics = json.loads((out / "metrics.json").read_text())

@@ -462,3 +462,80 @@ def test_regression_a_long_degenerate_sequence_ends_at_the_exact_minimiser() -> 
             assert solver.violation() < 1e-10
             compared += 1
     assert compared == 1
+
+
+@pytest.mark.parametrize(("n", "m"), [(16, 1), (16, 8), (20, 5)])
+def test_the_dense_factor_equals_the_loop_factor(n: int, m: int) -> None:
+    """Groups of DENSE_FACTOR_MIN_STATES states and more are factored with BLAS products
+    (refactor_dense): the same recursion as factor's loops, to round-off; a factor that
+    fails (Hzz not positive definite) marks the block and the solve reports it."""
+    from lbmpc.mpc import _riccati_kernels as rk
+
+    assert n >= rk.DENSE_FACTOR_MIN_STATES
+    rng = np.random.default_rng(n + m)
+    N = 12
+    A = np.eye(n) + 0.1 * rng.standard_normal((n, n))
+    B = rng.standard_normal((n, m))
+    k = 0.1 * rng.standard_normal(n)
+    Qw = np.diag(rng.uniform(0.5, 5.0, n))[None]
+    Pw = 3.0 * Qw
+    Rw = np.diag(rng.uniform(0.1, 2.0, m))[None]
+    ABk = np.concatenate([A, B, k[:, None]], axis=1)
+    S_idx, I_idx = np.arange(n)[None], np.arange(m)[None]
+
+    def arrays() -> list[np.ndarray]:
+        return [np.zeros((1, n, n)), np.zeros((1, n, m)), np.zeros((1, n)),
+                np.full((1, n, n + m + 1), np.nan), np.zeros((1, N + 1, n, n)),
+                np.zeros((1, N, m, m)), np.zeros((1, N, m, n)), np.zeros((1, N, m, n)),
+                np.zeros((1, N + 1, n))]
+
+    Al, Bl, kl, blocks, Sm, Hinv, Hzx, Kfb, Sk = arrays()
+    rk.refactor_dense(ABk, S_idx, I_idx, Al, Bl, kl, blocks, Qw, Pw, Rw, Sm, Hinv, Hzx, Kfb,
+                      Sk)
+    ref = [np.zeros_like(a[0]) for a in (Sm, Hinv, Hzx, Kfb, Sk)]
+    SA, SB, Hzz, Lz, col = (np.zeros((n, n)), np.zeros((n, m)), np.zeros((m, m)),
+                            np.zeros((m, m)), np.zeros(m))
+    assert rk.factor(A, B, k, Qw[0], Pw[0], Rw[0], n, *ref, SA, SB, Hzz, Lz, col)
+    for got, want, name in zip((Sm[0], Hinv[0], Hzx[0], Kfb[0], Sk[0]), ref,
+                               ("S", "Hzz⁻¹", "Hzx", "K", "Sk"), strict=True):
+        scale = max(1.0, float(np.max(np.abs(want))))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-11 * scale, err_msg=name)
+    np.testing.assert_array_equal(blocks[0], ABk)  # the block it is the factor of
+    # Unchanged block: nothing is refactored (the factor's arrays are left as they are).
+    Sm[...] = -1.0
+    rk.refactor_dense(ABk, S_idx, I_idx, Al, Bl, kl, blocks, Qw, Pw, Rw, Sm, Hinv, Hzx, Kfb,
+                      Sk)
+    assert np.all(Sm == -1.0)
+    # An indefinite R: Hzz is not positive definite at some stage, the block is marked.
+    bad = arrays()
+    rk.refactor_dense(ABk, S_idx, I_idx, *bad[:4], Qw, Pw, -1e6 * Rw, *bad[4:])
+    assert np.isnan(bad[3][0, 0, 0])
+
+
+def test_a_large_group_on_the_dense_factor_equals_the_dense_qp() -> None:
+    """A 16-state system (the dense factor's path) solved over consecutive steps with
+    its model moving: the minimiser of the densely formed QP (DAQP), as on the loops."""
+    rng = np.random.default_rng(7)
+    n, m, N = 16, 4, 10
+    qp, _dq, solver, d = _generic_qp(rng, n, m, N)
+    assert solver._dense_factor  # private: the path this test is about
+    learned = d["learned"]
+    solved = 0
+    for step in range(8):
+        learned = learned.copy()
+        learned[:, n : n + m] += 0.01 * rng.standard_normal((n, m))  # the model moves
+        solver.set_learned(learned)
+        x_hat = 0.05 * rng.uniform(-1.0, 1.0, n)
+        x_s, u_s, sp = rng.uniform(-0.1, 0.1, n), rng.uniform(-0.1, 0.1, m), np.zeros(1)
+        solver.update(x_hat, x_s, u_s, sp, None)
+        res = solver.solve()
+        ref, (W, v, *_rows) = _dense_solution(qp, learned, x_hat, x_s, u_s, sp)
+        assert res.success == ref.success, (step, res.status, ref.status)
+        if not res.success:
+            continue
+        solved += 1
+        assert res.x is not None and ref.x is not None
+        assert res.objective == pytest.approx(0.5 * ref.x @ W @ ref.x + v @ ref.x,
+                                              rel=1e-8, abs=1e-8)
+        np.testing.assert_allclose(res.x, ref.x, atol=1e-6 * max(1.0, np.abs(ref.x).max()))
+    assert solved >= 4, solved

@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import IO, Any
 
 __all__ = [
+    "ASIDE_PREFIX",
     "MANIFEST_NAME",
     "STATUSES",
     "IncompleteOutputError",
@@ -435,13 +436,17 @@ def check_file(path: str | Path, *, rows: int | None = None) -> Manifest:
     return man
 
 
-def check_output_dir(path: str | Path, *, overwrite: bool = False, option: str = "--out") -> Path:
+def check_output_dir(path: str | Path, *, overwrite: bool = False, option: str = "--out",
+                     clear: bool = True, markers: tuple[str, ...] = ()) -> Path:
     """Validate an output folder before anything is flown or written; return it.
 
     The folder may not exist yet (its nearest existing ancestor must be a writable
     folder), or exist and be empty. A folder that already holds files is refused unless
-    ``overwrite``; with ``overwrite`` it must hold an lbmpc manifest (so that a typo
-    cannot clear an unrelated folder) and is cleared.
+    ``overwrite``; with ``overwrite`` it must hold an lbmpc manifest (or one of the files
+    named in ``markers``, e.g. a campaign store: so that a typo cannot clear an unrelated
+    folder) and is cleared, unless ``clear`` is false: then it is only checked and left as
+    it is (:meth:`OutputFolder.create` sets its content aside instead, and puts it back
+    if the new run writes nothing).
 
     Raises
     ------
@@ -482,15 +487,63 @@ def check_output_dir(path: str | Path, *, overwrite: bool = False, option: str =
         if not overwrite:
             raise FileExistsError(f"{option} {p} already holds results; pass --overwrite to "
                                   "replace them, or choose another folder")
-        if not (p / MANIFEST_NAME).is_file():
+        if not any((p / name).is_file() for name in (MANIFEST_NAME, *markers)):
             raise FileExistsError(f"{option} {p} holds files but no {MANIFEST_NAME}: it is not "
                                   "an lbmpc results folder, so --overwrite will not clear it")
+        if not clear:
+            return p
         for child in p.iterdir():
             if child.is_dir() and not child.is_symlink():
                 shutil.rmtree(child)
             else:
                 child.unlink()
     return p
+
+
+#: Name prefix of the hidden folder in which ``OutputFolder.create(overwrite=True)`` keeps
+#: the results it replaces until the run finishes (never part of a run's files).
+ASIDE_PREFIX = ".lbmpc-replaced-"
+
+
+def _ignored(name: str) -> bool:
+    """Whether a path (relative to a run's folder) lies in a folder of replaced results."""
+    return name.split("/", 1)[0].startswith(ASIDE_PREFIX)
+
+
+def _set_aside(p: Path, option: str) -> Path | None:
+    """Move everything ``p`` holds into a new hidden folder inside it; return that folder
+    (None if ``p`` was empty). All or nothing: a move that fails puts the others back."""
+    children = sorted(p.iterdir())
+    if not children:
+        return None
+    aside = p / f"{ASIDE_PREFIX}{secrets.token_hex(6)}"
+    try:
+        aside.mkdir()
+    except OSError as exc:
+        raise PermissionError(f"{option} {p}: cannot replace its results ({exc.strerror})") from None
+    moved: list[Path] = []
+    try:
+        for child in children:
+            os.rename(child, aside / child.name)
+            moved.append(child)
+    except BaseException:
+        for child in moved:
+            os.rename(aside / child.name, child)
+        aside.rmdir()
+        raise
+    return aside
+
+
+def _file_stats(root: Path) -> dict[str, tuple[int, int, int]]:
+    """Every file under ``root`` but the manifest: name -> (size, mtime in ns, inode)."""
+    out: dict[str, tuple[int, int, int]] = {}
+    for p in root.rglob("*"):
+        name = p.relative_to(root).as_posix()
+        if name == MANIFEST_NAME or _ignored(name) or not p.is_file():
+            continue
+        st = p.stat()
+        out[name] = (st.st_size, st.st_mtime_ns, st.st_ino)
+    return out
 
 
 class OutputFolder:
@@ -501,7 +554,16 @@ class OutputFolder:
     with :meth:`write_text` / :meth:`write_bytes` / :meth:`add` (a file written by other
     code, e.g. a figure saved by matplotlib through :meth:`path_for`), then
     :meth:`finish`. Used as a context manager, it finishes ``complete`` on success,
-    ``interrupted`` on Ctrl-C and ``failed`` on any other exception.
+    ``interrupted`` on Ctrl-C and ``failed`` on any other exception, except that an
+    exception before the run wrote anything (a set-up error: a controller that cannot
+    be built, an option the library refuses) leaves nothing: the folder is taken back
+    (:meth:`discard`), since there is no result its manifest could describe.
+
+    With ``overwrite``, the results a folder already holds are not removed when the run
+    starts: :meth:`create` moves them aside (into a hidden folder inside it, so the new
+    run never sits beside stale files), :meth:`finish` removes them, and a run that
+    writes nothing (a set-up error, or Ctrl-C before the first file) puts them back as
+    they were, byte for byte (:meth:`discard`).
 
     Examples
     --------
@@ -517,12 +579,24 @@ class OutputFolder:
         self.path = path
         self._data = data
         self._finished = False
+        # The folders create() made (deepest first), which discard() removes again; None
+        # for a folder that held results before (reopen), which discard() leaves alone.
+        self._created: list[Path] | None = None
+        # What the folder held before create(overwrite=True), moved aside until finish().
+        self._aside: Path | None = None
+        # reopen(): the manifest as it was (None: the folder had none), and the files as
+        # they were (name -> (size, mtime, inode)); the manifest on disk is left as it was
+        # until finish(), and put back with a note of the failed update on an exception.
+        self._reopened = False
+        self._previous: dict[str, Any] | None = None
+        self._before: dict[str, tuple[int, int, int]] = {}
 
     @classmethod
     def create(cls, path: str | Path, *, command: str | None = None,
                options: Mapping[str, Any] | None = None, config: Any = None,
                overwrite: bool = False, option: str = "--out",
-               used: Mapping[str, Any] | None = None) -> OutputFolder:
+               used: Mapping[str, Any] | None = None,
+               markers: tuple[str, ...] = ()) -> OutputFolder:
         """Validate ``path`` (:func:`check_output_dir`), create it, write the manifest.
 
         Parameters
@@ -536,19 +610,30 @@ class OutputFolder:
         config : any, optional
             The configuration (e.g. the TOML file's content as a dict).
         overwrite : bool
-            Replace a folder that holds results.
+            Replace a folder that holds results: they are moved aside now, removed by
+            :meth:`finish`, and put back if the run writes nothing (:meth:`discard`).
         option : str
             The flag named in error messages.
         used : mapping, optional
             The values the command actually ran with, where ``options`` leaves them to a
             configuration file, a scenario or a default (the manifest's ``"used"``; None
             when the options are the values).
+        markers : tuple of str
+            Files besides the manifest that mark a folder lbmpc wrote (``overwrite`` may
+            replace it), e.g. a campaign's store.
         """
-        p = check_output_dir(path, overwrite=overwrite, option=option)
+        p = check_output_dir(path, overwrite=overwrite, option=option, clear=False,
+                             markers=markers)
+        created: list[Path] = []
+        missing = p
+        while not missing.exists():
+            created.append(missing)
+            missing = missing.parent
         try:
             p.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise PermissionError(f"{option} {p}: cannot create the folder ({exc.strerror})") from None
+        aside = _set_aside(p, option)
         prov = provenance(command)
         data: dict[str, Any] = {
             "status": "running",
@@ -561,7 +646,13 @@ class OutputFolder:
             "files": {},
         }
         folder = cls(p, data)
-        folder._save()
+        folder._created = created
+        folder._aside = aside
+        try:
+            folder._save()
+        except BaseException:
+            folder.discard()
+            raise
         return folder
 
     @classmethod
@@ -569,9 +660,20 @@ class OutputFolder:
                options: Mapping[str, Any] | None = None, option: str = "--out") -> OutputFolder:
         """Add files to an existing folder (e.g. a report of results already there).
 
-        The folder's manifest, if it has one, is kept (its files stay recorded) and set
-        back to ``running`` until :meth:`finish`; a folder without one gets a new one.
-        The command that adds files is appended to ``"updates"``.
+        The folder's manifest, if it has one, is kept (its files stay recorded); a folder
+        without one gets a new one. Nothing is written to the manifest until
+        :meth:`finish`: until then it says what it said, and vouches for the earlier
+        files only (a file the update replaces no longer matches its checksum, so it is
+        refused until :meth:`finish` records it). :meth:`finish` records the files and
+        appends the command that added them to ``"updates"`` (with its status).
+
+        An update that fails or is interrupted (an exception in the ``with`` block) does
+        not take the earlier results with it: the manifest stays as it was (status,
+        files, every field), with the failed update appended to ``"updates"`` (status
+        ``failed`` or ``interrupted``, why, and ``changed_files``: the files it replaced,
+        created or removed, which the manifest does not vouch for). A folder that had no
+        manifest is left without one, unless the update changed a file (then it is
+        marked ``failed`` or ``interrupted``, as a new run would be).
 
         Raises
         ------
@@ -588,15 +690,23 @@ class OutputFolder:
                                     "command": prov.pop("command"), "options": dict(options or {}),
                                     "config": None, "provenance": prov, "files": {}}
         else:
-            data = dict(man.data)
+            data = json.loads(json.dumps(man.data))  # a deep copy (the manifest is JSON)
             data.setdefault("files", {})
             data.setdefault("updates", []).append(
                 {"command": prov.pop("command"), "options": dict(options or {}), "provenance": prov,
                  "previous_status": man.status})
             data["status"] = "running"
         folder = cls(p, data)
-        folder._save()
+        folder._reopened = True
+        folder._previous = None if man is None else json.loads(json.dumps(man.data))
+        folder._before = _file_stats(p)
         return folder
+
+    @property
+    def replacing(self) -> bool:
+        """Whether :meth:`create` set results aside (``overwrite``) that :meth:`finish`
+        will remove, or :meth:`discard` put back."""
+        return self._aside is not None and not self._finished
 
     # -- writing -------------------------------------------------------------------------
     def path_for(self, name: str) -> Path:
@@ -652,7 +762,7 @@ class OutputFolder:
         files: dict[str, dict[str, Any]] = {}
         for p in sorted(self.path.rglob("*")):
             name = p.relative_to(self.path).as_posix()
-            if (not p.is_file() or name == MANIFEST_NAME
+            if (not p.is_file() or name == MANIFEST_NAME or _ignored(name)
                     or (p.name.startswith(".") and p.name.endswith(".tmp"))):
                 continue
             entry: dict[str, Any] = {"bytes": p.stat().st_size, "sha256": _sha256(p)}
@@ -673,10 +783,85 @@ class OutputFolder:
         why, if it is not ``complete``)."""
         if status not in STATUSES or status == "running":
             raise ValueError(f"status must be one of {STATUSES[1:]}, got {status!r}")
+        self._drop_aside()  # the results this run replaces
+        self._reopened = False  # from now on the manifest is this update's
         self.record_all()
+        now = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        if self._previous is not None and self._data.get("updates"):
+            self._data["updates"][-1].update(status=status, reason=reason, finished=now)
         self._data["status"] = status
         self._data["reason"] = reason
-        self._data["finished"] = _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+        self._data["finished"] = now
+        self._finished = True
+        self._save()
+
+    def discard(self) -> bool:
+        """Take back a folder the run wrote nothing to: no partial output is left.
+
+        If the folder holds only its manifest (no file was written, none is half
+        written), the manifest is removed, and the folders :meth:`create` made for the
+        run too (an existing folder stays, empty); what ``overwrite`` set aside is put
+        back as it was. Otherwise (files written, or a folder from :meth:`reopen`)
+        nothing is removed and False is returned. Afterwards the folder counts as
+        finished.
+
+        Examples
+        --------
+        >>> import tempfile, pathlib
+        >>> root = pathlib.Path(tempfile.mkdtemp())
+        >>> OutputFolder.create(root / "run" / "a", command="lbmpc example").discard()
+        True
+        >>> (root / "run").exists()
+        False
+        """
+        if self._created is None or self._finished:
+            return False
+        try:
+            names = [c.name for c in self.path.iterdir()
+                     if self._aside is None or c.name != self._aside.name]
+        except OSError:
+            return False
+        if names not in ([], [MANIFEST_NAME]):
+            return False
+        (self.path / MANIFEST_NAME).unlink(missing_ok=True)
+        if self._aside is not None:  # the old results, back where they were
+            for child in list(self._aside.iterdir()):
+                os.rename(child, self.path / child.name)
+            self._aside.rmdir()
+            self._aside = None
+        else:
+            for folder in self._created:  # deepest first; an rmdir refuses a non-empty one
+                try:
+                    folder.rmdir()
+                except OSError:
+                    break
+        self._finished = True
+        return True
+
+    def _drop_aside(self) -> None:
+        """Remove what ``overwrite`` set aside (the results the run replaces)."""
+        if self._aside is not None:
+            shutil.rmtree(self._aside, ignore_errors=True)
+            self._aside = None
+
+    def _abandon_update(self, status: str, reason: str) -> None:
+        """An update of a reopened folder failed: keep the earlier manifest (its status,
+        files and fields) and note the attempt in ``"updates"`` (see :meth:`reopen`)."""
+        changed = sorted(name for name, st in {**self._before, **_file_stats(self.path)}.items()
+                         if self._before.get(name) != st
+                         or not (self.path / name).is_file())
+        self._reopened = False
+        if self._previous is None:
+            if changed:  # a folder without a manifest, now with files nobody vouches for
+                self.finish(status, reason)
+            self._finished = True
+            return
+        data = self._previous
+        entry = dict(self._data.get("updates", [{}])[-1])
+        entry.update(status=status, reason=reason, changed_files=changed,
+                     finished=_dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
+        data.setdefault("updates", []).append(entry)
+        self._data = data
         self._finished = True
         self._save()
 
@@ -686,6 +871,8 @@ class OutputFolder:
         return json.loads(json_text(self._data))
 
     def _save(self) -> None:
+        if self._reopened:  # an update: the manifest on disk changes at finish() only
+            return
         atomic_write(self.path / MANIFEST_NAME, json_text(self._data))
 
     # -- context manager -----------------------------------------------------------------
@@ -697,7 +884,13 @@ class OutputFolder:
             return
         if exc_type is None:
             self.finish("complete")
-        elif issubclass(exc_type, KeyboardInterrupt):
-            self.finish("interrupted", "stopped by Ctrl-C")
-        else:
-            self.finish("failed", f"{exc_type.__name__}: {exc}")
+            return
+        interrupted = issubclass(exc_type, KeyboardInterrupt)
+        status = "interrupted" if interrupted else "failed"
+        reason = "stopped by Ctrl-C" if interrupted else f"{exc_type.__name__}: {exc}"
+        if self._reopened:  # a failed update: the earlier results stay as they were
+            self._abandon_update(status, reason)
+        elif interrupted and not self.replacing:
+            self.finish(status, reason)  # a new folder says it was interrupted
+        elif not self.discard():  # nothing written: the folder as it was before the run
+            self.finish(status, reason)

@@ -34,14 +34,16 @@ previous solution. :func:`make_solver` picks a backend by name from the registry
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import io
+import numbers
 import os
 import sys
 import time
 import warnings
 from abc import ABC, abstractmethod
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any, ClassVar, NamedTuple
@@ -62,6 +64,7 @@ __all__ = [
     "QPStatus",
     "SoftQPResult",
     "available_solvers",
+    "check_solver_settings",
     "lsq_to_qp",
     "make_lsq_solver",
     "make_solver",
@@ -243,6 +246,48 @@ def _row_multipliers(
     return y, z
 
 
+def _kind_name(kind: type) -> str:
+    """How a setting's expected type reads in a message."""
+    return {bool: "a bool (True/False)", int: "an integer", float: "a number",
+            str: "a string"}.get(kind, f"a {kind.__name__}")
+
+
+def _value_fits(value: Any, kind: type | None) -> bool:
+    """Whether ``value`` is of a setting's ``kind`` (the type of the backend's default).
+
+    ``bool``: a bool; ``int``: an integer (bools included, the C backends store flags
+    as integers); ``float``: a real number but not a bool; ``str``: a string; any other
+    type (an enum of the backend): an instance of it; None: not checked.
+    """
+    if kind is None:
+        return True
+    if kind is bool:
+        return isinstance(value, bool | np.bool_)
+    if kind is int:
+        return isinstance(value, numbers.Integral | np.bool_)
+    if kind is float:
+        return isinstance(value, numbers.Real) and not isinstance(value, bool | np.bool_)
+    return isinstance(value, kind)
+
+
+def _kinds_of(defaults: Mapping[str, Any]) -> dict[str, type | None]:
+    """Setting name → the type its values must have, from the backend's default values
+    (lists and other containers: None, left to the backend)."""
+    kinds: dict[str, type | None] = {}
+    for key, default in defaults.items():
+        kind: type | None = type(default)
+        if kind in (list, tuple, dict, type(None)):
+            kind = None
+        kinds[key] = kind
+    return kinds
+
+
+@functools.cache
+def _accepted_settings(cls: type[QPSolver]) -> dict[str, type | None]:
+    """:meth:`QPSolver.accepted_settings`, read from the backend package once per class."""
+    return {**cls._backend_settings(), **cls.ADAPTER_SETTINGS}
+
+
 class QPSolver(ABC):
     """Persistent dense QP solver: set up once, then ``update`` and ``solve``.
 
@@ -261,7 +306,10 @@ class QPSolver(ABC):
         (the missing side is ∓inf); whether bounds exist is fixed at set-up.
     **settings
         Backend settings passed through (e.g. ``iter_limit`` for DAQP, ``eps_abs``
-        for OSQP, ``max_iter`` for Clarabel).
+        for OSQP, ``max_iter`` for Clarabel). Checked here, at set-up
+        (:meth:`check_settings`): an unknown name raises ValueError, a value of the
+        wrong type TypeError, both naming the backend and listing the accepted names
+        (:meth:`accepted_settings`); ``update`` and ``solve`` check nothing.
 
     Notes
     -----
@@ -271,6 +319,82 @@ class QPSolver(ABC):
     """
 
     name: ClassVar[str] = ""
+    #: Settings the adapter reads itself (not passed to the backend): name → type.
+    ADAPTER_SETTINGS: ClassVar[dict[str, type]] = {}
+    #: Earlier names of settings the backend renamed: old → new (named in the error).
+    _RENAMED_SETTINGS: ClassVar[dict[str, str]] = {}
+    #: Settings that take one of a few values: name → the values.
+    _SETTING_CHOICES: ClassVar[dict[str, tuple[Any, ...]]] = {}
+
+    @classmethod
+    def _backend_settings(cls) -> dict[str, type | None]:
+        """The backend's own settings: name → type of the values (None: not checked)."""
+        return {}
+
+    @classmethod
+    def accepted_settings(cls) -> dict[str, type | None]:
+        """Every setting this backend takes: name → the type of its values (None: not
+        checked here). Read from the backend package (imported on the first call).
+
+        Examples
+        --------
+        >>> SOLVERS["daqp"].accepted_settings()["iter_limit"]
+        <class 'int'>
+        >>> SOLVERS["quadprog"].accepted_settings()
+        {}
+        """
+        return dict(_accepted_settings(cls))
+
+    @classmethod
+    def check_settings(cls, settings: Mapping[str, Any]) -> dict[str, Any]:
+        """``settings`` as a new dict, once every name is known and every value of its type.
+
+        Raises
+        ------
+        ValueError
+            If a name is not a setting of this backend: the message names the backend,
+            the unknown names and the accepted ones.
+        TypeError
+            If a value has the wrong type (e.g. a string for an iteration limit).
+
+        Examples
+        --------
+        >>> SOLVERS["daqp"].check_settings({"iter_limit": 100})
+        {'iter_limit': 100}
+        >>> SOLVERS["daqp"].check_settings({"max_iter": 100})
+        Traceback (most recent call last):
+        ...
+        ValueError: QP solver 'daqp': unknown setting 'max_iter'; accepted: ...
+        """
+        out = dict(settings)
+        if not out:
+            return out
+        accepted = cls.accepted_settings()
+        unknown = [key for key in out if key not in accepted]
+        if unknown:
+            names = ", ".join(repr(k) for k in unknown)
+            hints = "".join(f" ({cls.name} renamed {k!r} to {cls._RENAMED_SETTINGS[k]!r})"
+                            for k in unknown if k in cls._RENAMED_SETTINGS)
+            listed = ", ".join(sorted(accepted)) if accepted else (
+                f"none ({cls.name} takes no settings)")
+            raise ValueError(f"QP solver {cls.name!r}: unknown setting"
+                             f"{'s' if len(unknown) > 1 else ''} {names}{hints}; "
+                             f"accepted: {listed}")
+        for key, value in out.items():
+            choices = cls._SETTING_CHOICES.get(key)
+            if choices is not None:
+                if not any(value is c or (isinstance(value, str) and value == c)
+                           for c in choices):
+                    raise ValueError(f"QP solver {cls.name!r}: setting {key!r} must be one of "
+                                     f"{', '.join(repr(c) for c in choices)}, got {value!r}")
+                continue
+            kind = accepted[key]
+            if not _value_fits(value, kind):
+                assert kind is not None
+                raise TypeError(f"QP solver {cls.name!r}: setting {key!r} must be "
+                                f"{_kind_name(kind)}, got {value!r} "
+                                f"({type(value).__name__})")
+        return out
 
     def __init__(
         self,
@@ -303,7 +427,7 @@ class QPSolver(ABC):
         self._obj_const = 0.0
         self._W1: FloatArray | None = None
         self._v1: FloatArray | None = None
-        self._settings = dict(settings)
+        self._settings = self.check_settings(settings)
         self._crossed = False
         self._sanitise_bounds()
         self._setup()
@@ -578,6 +702,13 @@ class DAQPSolver(QPSolver):
     """
 
     name = "daqp"
+    ADAPTER_SETTINGS: ClassVar[dict[str, type]] = {"least_distance": bool}
+
+    @classmethod
+    def _backend_settings(cls) -> dict[str, type | None]:
+        import daqp
+
+        return _kinds_of(daqp.Model().settings)
 
     @property
     def least_distance(self) -> bool:
@@ -729,7 +860,8 @@ class QuadprogSolver(QPSolver):
     Only finite bound sides become rows of quadprog's ``C'x ≥ b``; rows with
     ``b_L == b_U`` become equalities. The least-squares form uses quadprog's
     ``factorized`` mode: with ``W₁ = QR`` (thin QR), ``W = 2R'R`` and quadprog is given
-    ``(√2 R)⁻¹`` instead of factoring ``W`` itself.
+    ``(√2 R)⁻¹`` instead of factoring ``W`` itself. quadprog has no settings: any
+    keyword is refused (:meth:`~QPSolver.check_settings`).
     """
 
     name = "quadprog"
@@ -850,8 +982,12 @@ class OSQPSolver(QPSolver):
 
     ``P`` and ``A = [U; I]`` are stored with a full (dense) pattern so that any
     update of ``W`` or ``U`` is a value update (``Px``/``Ax``) without a new set-up.
-    Default settings are tightened (``eps_abs = eps_rel = 1e-7``) so its answers agree
-    with the active-set backends; pass others as keywords. Polishing is off by default:
+    Default settings are tightened (``eps_abs = eps_rel = 1e-8``) so its answers agree
+    with the active-set backends and hold the rows to the controller's feasibility
+    tolerance (1e-6): OSQP's criterion lets a row be off by ``eps_abs + eps_rel·‖Ux‖``, and
+    at 1e-7 that was 1–2e-6 on the quadrotor's rows (5 % of the steps of its step
+    manoeuvre fell back; none at 1e-8, the median step 5 % longer). Pass others as
+    keywords. Polishing is off by default:
     OSQP's C library prints "Polishing not needed - no active set detected at optimal
     point" to the process's stdout whenever no constraint is active, whatever
     ``verbose`` says. With ``polishing=True`` the solve runs with file descriptor 1
@@ -860,11 +996,29 @@ class OSQPSolver(QPSolver):
     """
 
     name = "osqp"
+    _RENAMED_SETTINGS: ClassVar[dict[str, str]] = {"polish": "polishing",
+                                                   "warm_start": "warm_starting"}
+    _SETTING_CHOICES: ClassVar[dict[str, tuple[Any, ...]]] = {
+        "solver_type": ("direct", "indirect"), "cg_preconditioner": (None, "diagonal")}
+
+    @classmethod
+    def _backend_settings(cls) -> dict[str, type | None]:
+        import osqp
+
+        ext = osqp.OSQP().ext  # the default algebra's extension, as _setup uses
+        defaults = ext.OSQPSettings()
+        ext.osqp_set_default_settings(defaults)
+        names = [k for k in vars(ext.OSQPSettings) if not k.startswith("_")]
+        kinds = _kinds_of({k: getattr(defaults, k) for k in names
+                           if not callable(getattr(defaults, k))})
+        # The Python names of the linear-system choices (osqp.OSQP.update_settings).
+        kinds.update(solver_type=None, cg_preconditioner=None)
+        return kinds
 
     _DEFAULTS: ClassVar[dict[str, Any]] = {
         "verbose": False,
-        "eps_abs": 1e-7,
-        "eps_rel": 1e-7,
+        "eps_abs": 1e-8,
+        "eps_rel": 1e-8,
         "polishing": False,
         "max_iter": 20000,
         "warm_starting": True,
@@ -981,6 +1135,14 @@ class ClarabelSolver(QPSolver):
 
     _DEFAULTS: ClassVar[dict[str, Any]] = {"verbose": False}
 
+    @classmethod
+    def _backend_settings(cls) -> dict[str, type | None]:
+        import clarabel
+
+        defaults = clarabel.DefaultSettings()
+        return _kinds_of({k: getattr(defaults, k) for k in dir(defaults)
+                          if not k.startswith("_") and not callable(getattr(defaults, k))})
+
     def _setup(self) -> None:
         import clarabel
         import scipy.sparse as sp
@@ -989,9 +1151,7 @@ class ClarabelSolver(QPSolver):
         self._sp = sp
         settings = clarabel.DefaultSettings()
         for key, value in {**self._DEFAULTS, **self._settings}.items():
-            if not hasattr(settings, key):
-                raise ValueError(f"unknown clarabel setting {key!r}")
-            setattr(settings, key, value)
+            setattr(settings, key, value)  # names and types checked at construction
         self._cl_settings = settings
         self._status_map = {
             clarabel.SolverStatus.Solved: QPStatus.OPTIMAL,
@@ -1093,6 +1253,37 @@ def _solver_class(name: str) -> type[QPSolver]:
         raise ValueError(f"unknown QP solver {name!r}; installed: {installed}") from None
 
 
+def check_solver_settings(name: str, settings: Mapping[str, Any] | None) -> dict[str, Any]:
+    """Check the settings of backend ``name`` as its constructor does, without a problem.
+
+    For callers that take settings long before a solver is built (a command line, a
+    configuration file): the same errors, up front.
+
+    Returns
+    -------
+    dict
+        The settings (a new dict).
+
+    Raises
+    ------
+    ValueError
+        If ``name`` is not installed, or a setting is not one of the backend's (the
+        message names the backend, the setting and the accepted ones).
+    TypeError
+        If a setting's value has the wrong type.
+
+    Examples
+    --------
+    >>> check_solver_settings("osqp", {"eps_abs": 1e-6})
+    {'eps_abs': 1e-06}
+    >>> check_solver_settings("quadprog", {"max_iter": 10})
+    Traceback (most recent call last):
+    ...
+    ValueError: QP solver 'quadprog': unknown setting 'max_iter'; accepted: none (quadprog takes no settings)
+    """
+    return _solver_class(name).check_settings(settings or {})
+
+
 def make_solver(
     name: str = DEFAULT_SOLVER,
     *,
@@ -1110,7 +1301,10 @@ def make_solver(
     Raises
     ------
     ValueError
-        If ``name`` is not installed (the message lists the installed ones).
+        If ``name`` is not installed (the message lists the installed ones), or a
+        setting is unknown to the backend (the message lists the accepted ones).
+    TypeError
+        If a setting's value has the wrong type.
     """
     return _solver_class(name)(W, v, U, b_L, b_U, lb, ub, **settings)
 

@@ -34,6 +34,7 @@ from lbmpc.campaign.store import STORE_FILENAME, CampaignStore
 __all__ = [
     "CampaignRun",
     "build_controller",
+    "check_campaign_folder",
     "fly_batch",
     "open_campaign",
     "replay",
@@ -44,6 +45,8 @@ __all__ = [
 
 #: Folder of the per-flight NPZ files inside a campaign folder.
 TRAJECTORY_DIR = "trajectories"
+#: Folder of ``lbmpc campaign replay``'s default outputs inside a campaign folder.
+REPLAY_DIR = "replay"
 
 
 @dataclass(frozen=True)
@@ -187,37 +190,18 @@ def _execute(store: CampaignStore, spec: CampaignSpec, settings: ExecutorSetting
     return before, report
 
 
-def run_campaign(spec: CampaignSpec, folder: str | Path, *,
-                 settings: ExecutorSettings | None = None, overwrite: bool = False,
-                 command: str = "", on_batch: Callable[[int], None] | None = None) -> CampaignRun:
-    """Fly every draw of ``spec`` with every controller; results in ``folder``.
-
-    Parameters
-    ----------
-    spec : CampaignSpec
-    folder : path
-        The campaign folder (created). One that already holds a campaign is refused
-        (FileExistsError) unless ``overwrite``; with the same spec, resume it instead.
-    settings : ExecutorSettings, optional
-        Where to run (default: a local Dask cluster, one worker per core).
-    overwrite : bool
-        Replace a campaign already in ``folder``.
-    command : str
-        The command line, kept in the store's meta.
-    on_batch : callable(n_flights), optional
-        Called after each batch is stored.
-
-    Returns
-    -------
-    CampaignRun
+def check_campaign_folder(spec: CampaignSpec, folder: str | Path, *,
+                          overwrite: bool = False) -> Path:
+    """Check that ``folder`` can take the campaign ``spec`` (nothing is changed); return it.
 
     Raises
     ------
-    KeyboardInterrupt
-        On Ctrl-C; what finished is stored, ``resume_campaign`` completes the rest.
+    NotADirectoryError
+        If ``folder`` is a file.
+    FileExistsError
+        If it holds a campaign and ``overwrite`` is false: this one (resume it) or another.
     """
     folder = Path(folder)
-    settings = settings or ExecutorSettings()
     if folder.exists() and not folder.is_dir():
         raise NotADirectoryError(f"the campaign folder {folder} is a file: choose another --out")
     if (folder / STORE_FILENAME).exists() and not overwrite:
@@ -234,13 +218,65 @@ def run_campaign(spec: CampaignSpec, folder: str | Path, *,
                 f"{folder}` to finish it, or pass --overwrite to start again")
         raise FileExistsError(f"{folder} holds another campaign: choose another --out or pass "
                               "--overwrite to replace it")
-    if overwrite and (folder / TRAJECTORY_DIR).is_dir():
+    return folder
+
+
+def _remove_reports(folder: Path) -> None:
+    """Remove the report of a campaign folder (``report.md``, ``report.html``,
+    ``summary.json``, its figures), before the store changes: a report never describes
+    another store than the one beside it."""
+    from lbmpc.campaign.report import REPORT_FILES
+
+    for name in REPORT_FILES:
+        (folder / name).unlink(missing_ok=True)
+
+
+def run_campaign(spec: CampaignSpec, folder: str | Path, *,
+                 settings: ExecutorSettings | None = None, overwrite: bool = False,
+                 command: str = "", on_batch: Callable[[int], None] | None = None) -> CampaignRun:
+    """Fly every draw of ``spec`` with every controller; results in ``folder``.
+
+    Parameters
+    ----------
+    spec : CampaignSpec
+    folder : path
+        The campaign folder (created). One that already holds a campaign is refused
+        (FileExistsError) unless ``overwrite``; with the same spec, resume it instead.
+    settings : ExecutorSettings, optional
+        Where to run (default: a local Dask cluster, one worker per core).
+    overwrite : bool
+        Replace a campaign already in ``folder``: once every controller is built, its
+        report (first), trajectories and replays are removed, then its store replaced,
+        so that no report is ever beside a store it does not describe.
+    command : str
+        The command line, kept in the store's meta.
+    on_batch : callable(n_flights), optional
+        Called after each batch is stored.
+
+    Returns
+    -------
+    CampaignRun
+
+    Raises
+    ------
+    KeyboardInterrupt
+        On Ctrl-C; what finished is stored, ``resume_campaign`` completes the rest.
+    """
+    folder = check_campaign_folder(spec, folder, overwrite=overwrite)
+    settings = settings or ExecutorSettings()
+    # Every controller is built before anything in the folder changes: one that cannot
+    # be (an exact terminal set that is empty) leaves an old campaign as it was, not its
+    # store without the trajectories --overwrite would have removed.
+    check_controllers(spec)
+    if overwrite and folder.is_dir():
         import shutil
 
-        shutil.rmtree(folder / TRAJECTORY_DIR)
+        _remove_reports(folder)  # first: the old report never sits beside the new store
+        for sub in (TRAJECTORY_DIR, REPLAY_DIR):
+            if (folder / sub).is_dir():
+                shutil.rmtree(folder / sub)
     from lbmpc import __version__
 
-    check_controllers(spec)
     meta = {"lbmpc_version": __version__, "created": _dt.datetime.now(_dt.UTC).isoformat(),
             "command": command, "source": spec.source}
     created = not folder.exists()  # made by this run: removed again if nothing is flown
@@ -273,7 +309,10 @@ def resume_campaign(folder: str | Path, *, settings: ExecutorSettings | None = N
     """Fly what a campaign folder does not have yet (never repeats a stored flight).
 
     ``spec`` (e.g. the config file given again) must be the folder's own: a different
-    one is refused (ValueError), since its draws would not be the stored ones.
+    one is refused (ValueError), since its draws would not be the stored ones. A report
+    of the campaign as it was (``lbmpc campaign report`` of an unfinished campaign) is
+    removed before new flights are stored: it would describe fewer flights than the
+    store holds.
     """
     folder = Path(folder)
     store, stored = open_campaign(folder)
@@ -283,6 +322,8 @@ def resume_campaign(folder: str | Path, *, settings: ExecutorSettings | None = N
                              "campaign must fly the same draws; one started with --quick "
                              "keeps only its quick draws: resume it without --config); start "
                              "a new campaign instead")
+        if len(store.done()) < stored.draws * len(stored.labels):
+            _remove_reports(folder)
         before, report = _execute(store, stored, settings or ExecutorSettings(), on_batch)
         n_done = len(store.done())
     finally:

@@ -71,7 +71,8 @@ RESULT_COLUMNS: tuple[Column, ...] = (
 #: Measurement columns: they differ from run to run; everything else is deterministic.
 TIMING_COLUMNS: frozenset[str] = frozenset({"step_us_median", "step_us_max", "wall_s"})
 
-_STATE_NAMES = ("x1", "ẋ1", "θ1", "theta1_dot", "x2", "ẋ2", "θ2", "theta2_dot", "x3", "ẋ3")
+#: The state coordinates' names in ``worst_state``: those of the trajectory files (one list).
+_STATE_NAMES: tuple[str, ...] = quad.STATE_COLUMNS
 _POSITIONS = np.array([0, 4, 8])
 _SETTLE_WINDOW = 2.0  # s
 _SETTLE_POSITION = 0.05  # m

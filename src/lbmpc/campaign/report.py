@@ -29,6 +29,7 @@ from lbmpc.quadrotor.faults import MEASUREMENT_FAULTS
 
 __all__ = [
     "HOVER_CAPABLE",
+    "REPORT_FILES",
     "SENSOR_EXCURSION_LIMIT",
     "CampaignSummary",
     "Criterion",
@@ -41,6 +42,11 @@ __all__ = [
 HOVER_CAPABLE: float = 0.9
 #: Largest allowed excursion outside X in draws with sensor faults [m].
 SENSOR_EXCURSION_LIMIT: float = 0.05
+#: The files :func:`write_report` writes (the figures as PNG files, the Markdown and HTML
+#: report, the summary): what a campaign folder's report is, removed before its store
+#: changes (:mod:`lbmpc.campaign.engine`).
+REPORT_FILES: tuple[str, ...] = ("report.md", "report.html", "summary.json", "outcomes.png",
+                                 "final_error.png", "min_height.png", "excursion.png")
 
 
 def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:

@@ -52,6 +52,7 @@ __all__ = [
     "output_dir",
     "progress_factory",
     "run_scenario_command",
+    "scenario_builds",
     "scenario_entry",
     "scenario_summary",
     "scenario_used",
@@ -596,11 +597,12 @@ def validate_controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
                                 opts: Mapping[str, Mapping[str, Any]]) -> None:
     """Check each MPC kind's options (``opts``: kind → options) before anything is built.
 
-    Every value (:class:`~lbmpc.quadrotor.controllers.ControllerOptions`) and the
+    Every value (:class:`~lbmpc.quadrotor.controllers.ControllerOptions`), the
     combinations of QP path and backend the controller would refuse when it is built
     (:func:`lbmpc.mpc.qp_paths.check_qp_path_options`, e.g. ``--qp-path per_group`` takes
-    no other ``--solver``). Messages name the flags as typed, or the TOML keys of
-    ``--config`` (:func:`in_cli_terms`).
+    no other ``--solver``) and the backend's settings (``solver_settings``,
+    :func:`lbmpc.solvers.check_solver_settings`). Messages name the flags as typed, or
+    the TOML keys of ``--config`` (:func:`in_cli_terms`).
 
     Raises
     ------
@@ -609,6 +611,7 @@ def validate_controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
     """
     from lbmpc.mpc.qp_paths import check_qp_path_options
     from lbmpc.quadrotor.controllers import ControllerOptions
+    from lbmpc.solvers import check_solver_settings
 
     found: dict[str, list[str]] = {}
     for kind, given in opts.items():
@@ -618,6 +621,10 @@ def validate_controller_options(args: argparse.Namespace, cfg: ExperimentConfig,
             co = ControllerOptions().replace(**dict(given))
             check_qp_path_options(co.qp_path, co.solver, co.qp_form,
                                   dict(co.solver_settings or {}))
+            try:  # the names and types the backend takes (its constructor's check)
+                check_solver_settings(co.solver, co.solver_settings)
+            except (TypeError, ValueError) as exc:
+                raise type(exc)(f"solver_settings: {exc}") from None
         except (TypeError, ValueError) as exc:
             found.setdefault(in_cli_terms(str(exc), args, cfg), []).append(kind)
     if found:
@@ -682,6 +689,21 @@ def fly_scenario(run: Callable[..., ScenarioResult], sc: Any,
     truth and plant options; ``kw`` (``progress``, ...) is passed on."""
     return run(sc, controller_options=opts, truth=cfg.truth, plant_options=cfg.plant_options,
                **kw)
+
+
+def scenario_builds(sc: Any, opts: Mapping[str, Mapping[str, Any]],
+                    controllers: Sequence[str] | None = None) -> list[tuple[str, dict[str, Any]]]:
+    """``(kind, options)`` of every controller a scenario command flies for ``sc`` (and,
+    for the step manoeuvre, its closer-spaced variant), for
+    :func:`lbmpc.quadrotor.scenarios.built_ahead`: the controllers are built before
+    ``--out`` is touched, and the flights use them."""
+    from lbmpc.quadrotor.scenarios import MPC_CONTROLLERS, StepScenario, scenario_controllers
+
+    kinds = MPC_CONTROLLERS if controllers is None else tuple(controllers)
+    flown = [sc]
+    if isinstance(sc, StepScenario) and (close := sc.close_variant()) is not None:
+        flown.append(close)
+    return [b for scen in flown for b in scenario_controllers(scen, opts, kinds)]
 
 
 def scenario_summary(key: str, run: Callable[..., ScenarioResult], sc: Any,
@@ -847,8 +869,10 @@ def run_scenario_command(
 ) -> int:
     """The ``run`` of a scenario subcommand (step, mislearning, ground-effect, hover).
 
-    Read ``--config``, build the scenario and controller options, check ``--out`` (and
-    start its manifest) before anything flies, ``execute`` it into ``--out`` and print
+    Read ``--config``, build the scenario and controller options, build the controllers
+    (:func:`scenario_builds`: an exact terminal set that is empty fails here), check
+    ``--out`` (and start its manifest, setting aside what ``--overwrite`` replaces)
+    before anything flies, ``execute`` it into ``--out`` and print
     its text and each flight's health; then ``after(args, out)`` if given; with
     ``--seeds N`` (N > 1) ``sweep(sc, seeds, opts, cfg, settings=...)`` the seeds (on
     Dask, per ``--workers`` / ``--scheduler``) and write ``seeds.json``.
@@ -865,7 +889,11 @@ def run_scenario_command(
     sc = scenario_from_args(args, cfg)
     opts = controller_options(args, cfg)
     seeds = seed_list(sc.seed, args.seeds) if getattr(args, "seeds", 1) > 1 else None
-    with open_output(args, used=scenario_used(sc, opts, cfg, seeds=seeds)) as folder:
+    from lbmpc.quadrotor.scenarios import built_ahead
+
+    # The controllers first (the flights take them): a set-up error leaves --out untouched.
+    with built_ahead(scenario_builds(sc, opts)), \
+            open_output(args, used=scenario_used(sc, opts, cfg, seeds=seeds)) as folder:
         out = folder.path
         summaries, text = execute(sc, opts, cfg, out, formats=figure_formats(args),
                                   progress=progress_factory(args))

@@ -5,6 +5,14 @@ Subcommands: ``run CONFIG.toml --out DIR``, ``resume DIR``, ``report DIR``,
 every safety criterion holding; 1 some batches failed (resume to retry them), a safety
 criterion failed, or (``report``) the campaign is incomplete; 2 bad input; 130
 interrupted (Ctrl-C; what finished is stored).
+
+The campaign folder's ``manifest.json`` (:class:`lbmpc.outputs.OutputFolder`) says what
+the last ``run`` or ``resume`` did: ``complete`` (every flight stored, the report
+written), ``incomplete`` (batches failed), ``interrupted`` (Ctrl-C) or ``failed``; the
+store itself is the record of the flights. ``run --overwrite`` sets the old campaign
+aside until its own set-up (the controllers) has succeeded and a flight is stored: a run
+that stops before that puts it back as it was; the old report is never left beside the
+new store.
 """
 
 from __future__ import annotations
@@ -103,6 +111,17 @@ def _settings(args: argparse.Namespace) -> Any:
                             progress=not args.no_progress, description="flights")
 
 
+def _campaign_status(run_: Any) -> tuple[str, str | None]:
+    """The manifest's status of a run or resume that returned, and why if not complete."""
+    ex = run_.execution
+    if ex.n_failed:
+        return "incomplete", (f"{ex.n_failed} batch(es) failed; `lbmpc campaign resume "
+                              f"{run_.folder}` retries them")
+    if not run_.complete:
+        return "incomplete", f"{run_.n_done} of {run_.n_flights} flights stored"
+    return "complete", None
+
+
 def _finish(run_: Any) -> int:
     ex = run_.execution
     print(f"{run_.n_done} of {run_.n_flights} flights stored in {run_.folder} "
@@ -135,34 +154,85 @@ def _interrupted(folder: Path) -> int:
     return 130
 
 
+def _stored_flights(folder: Path) -> int:
+    """Flights in the store of ``folder`` (0 without a readable store)."""
+    from lbmpc.campaign.store import CampaignStore
+
+    try:
+        with CampaignStore.open(folder) as store:
+            return len(store.done())
+    except (OSError, ValueError):
+        return 0
+
+
+def _remove_store(folder: Path) -> None:
+    from lbmpc.campaign.store import STORE_FILENAME
+
+    for suffix in ("", "-wal", "-shm", "-journal"):
+        (folder / (STORE_FILENAME + suffix)).unlink(missing_ok=True)
+
+
 def _run(args: argparse.Namespace) -> int:
-    from lbmpc.campaign.engine import run_campaign
+    from lbmpc.campaign.engine import check_campaign_folder, run_campaign
     from lbmpc.campaign.spec import load_spec
+    from lbmpc.campaign.store import STORE_FILENAME
+    from lbmpc.outputs import OutputFolder
 
     spec = load_spec(args.config)
     if args.quick:
         spec = dataclasses.replace(spec, draws=min(spec.draws, QUICK_DRAWS),
                                    duration=min(spec.duration, QUICK_DURATION), batch_size=2)
     out = Path(args.out)
-    try:
-        run_ = run_campaign(spec, out, settings=_settings(args), overwrite=args.overwrite,
-                            command=shlex.join(["lbmpc", *sys.argv[1:]]))
-    except KeyboardInterrupt:
-        return _interrupted(out)
-    return _finish(run_)
+    settings = _settings(args)
+    command = shlex.join(["lbmpc", *sys.argv[1:]])
+    check_campaign_folder(spec, out, overwrite=args.overwrite)  # "resume it" before the rest
+    # The old campaign (--overwrite) is set aside, not removed: a run that stores no flight
+    # (its controllers cannot be built, the scheduler is unreachable, Ctrl-C during the
+    # start-up) puts it back as it was; its report is never beside the new store.
+    folder = OutputFolder.create(out, command=command, options=command_options(args),
+                                 overwrite=args.overwrite, markers=(STORE_FILENAME,))
+    with folder:
+        try:
+            run_ = run_campaign(spec, out, settings=settings, overwrite=args.overwrite,
+                                command=command)
+        except KeyboardInterrupt:
+            if folder.replacing and _stored_flights(out) == 0:
+                _remove_store(out)
+                folder.discard()
+                print(f"\ninterrupted before any flight was stored: {out} holds the campaign "
+                      "it held before", file=sys.stderr)
+                return 130
+            folder.finish("interrupted", f"stopped by Ctrl-C; `lbmpc campaign resume {out}` "
+                          "flies the rest")
+            return _interrupted(out)
+        code = _finish(run_)
+        folder.finish(*_campaign_status(run_))
+    return code
 
 
 def _resume(args: argparse.Namespace) -> int:
     from lbmpc.campaign.engine import resume_campaign
     from lbmpc.campaign.spec import load_spec
+    from lbmpc.campaign.store import CampaignStore
+    from lbmpc.outputs import OutputFolder
 
     spec = load_spec(args.config) if args.config else None
     folder = Path(args.folder)
-    try:
-        run_ = resume_campaign(folder, settings=_settings(args), spec=spec)
-    except KeyboardInterrupt:
-        return _interrupted(folder)
-    return _finish(run_)
+    settings = _settings(args)
+    CampaignStore.open(folder).close()  # "no campaign store in DIR" before anything else
+    # The manifest says what this resume did once it ends; one that fails before flying
+    # (another spec) leaves it as it was.
+    with OutputFolder.reopen(folder, command=shlex.join(["lbmpc", *sys.argv[1:]]),
+                             options=command_options(args), option="DIR") as manifest:
+        try:
+            run_ = resume_campaign(folder, settings=settings, spec=spec)
+        except KeyboardInterrupt:
+            manifest.finish("interrupted", f"stopped by Ctrl-C; `lbmpc campaign resume {folder}` "
+                            "flies the rest")
+            return _interrupted(folder)
+        code = _finish(run_)
+        manifest.finish(*_campaign_status(run_))
+    return code
 
 
 def _print_criteria(summary: Any) -> None:
@@ -176,9 +246,19 @@ def _print_criteria(summary: Any) -> None:
 
 def _report(args: argparse.Namespace) -> int:
     from lbmpc.campaign.report import summarise, write_report
+    from lbmpc.outputs import OutputFolder, read_manifest
 
     summary = summarise(Path(args.folder), worst=args.worst)
-    written = write_report(summary, args.out)
+    man = read_manifest(args.folder) if args.out is None else None
+    if man is None or man.status == "running":  # no manifest, or a run not finished
+        written = write_report(summary, args.out)
+    else:
+        # The report goes into the campaign folder: its manifest records the new files and
+        # keeps what the last run or resume said; a report that fails leaves it as it was.
+        with OutputFolder.reopen(args.folder, options=command_options(args),
+                                 option="DIR") as folder:
+            written = write_report(summary)
+            folder.finish(man.status, man.data.get("reason"))
     _print_criteria(summary)
     if not summary.complete:
         print(f"(incomplete: {summary.n_flights_done} of "

@@ -171,8 +171,9 @@ def _check_args(args: argparse.Namespace) -> None:
         raise ValueError(f"--samples must be >= 1, got {args.samples}")
     if args.n_truths < 1:
         raise ValueError(f"--n-truths must be >= 1, got {args.n_truths}")
-    if args.out is not None:  # before the sampling, which takes a while
-        check_output_dir(args.out, overwrite=args.overwrite)
+    if args.out is not None:  # before the sampling, which takes a while; cleared (set
+        # aside) only once there is a result to write (open_output)
+        check_output_dir(args.out, overwrite=args.overwrite, clear=False)
 
 
 # --------------------------------------------------------------------------------- run

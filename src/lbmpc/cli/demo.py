@@ -17,6 +17,7 @@ from lbmpc.cli._common import (
     open_output,
     positive_int,
     progress_factory,
+    scenario_builds,
     scenario_used,
 )
 from lbmpc.cli.step import COMPARISON_HEADERS, comparison_rows, write_step_outputs
@@ -72,7 +73,11 @@ def run(args: argparse.Namespace) -> int:
                          duration=args.duration)
     sc = replace(sc, close_hold=0.0)
     opts = controller_options(args, cfg, kinds=args.controllers)
-    with open_output(args, used=scenario_used(sc, opts, cfg, kinds=args.controllers)) as folder:
+    from lbmpc.quadrotor.scenarios import built_ahead
+
+    # The controllers first (the flight takes them): a set-up error leaves --out untouched.
+    with built_ahead(scenario_builds(sc, opts, args.controllers)), \
+            open_output(args, used=scenario_used(sc, opts, cfg, kinds=args.controllers)) as folder:
         out = folder.path
         result = fly_scenario(run_step_scenario, sc, opts, cfg, controllers=args.controllers,
                               progress=progress_factory(args))

@@ -32,6 +32,7 @@ from lbmpc.cli._common import (
     output_dir,
     positive_int,
     progress_factory,
+    scenario_builds,
     scenario_used,
     seed_list,
     sweep_failed,
@@ -312,23 +313,33 @@ def run(args: argparse.Namespace) -> int:
     if args.study is not None and not (Path(args.study) / "study.json").is_file():
         raise FileNotFoundError(f"--study {args.study}: no study.json there (run `lbmpc study "
                                 "learning --out DIR` first)")
+    from lbmpc.quadrotor.scenarios import built_ahead
+
     if args.from_results:
-        jobs = None
+        # The manifest is left as it is until the new report is written: the earlier
+        # results stay loadable while they are read, and if this run fails.
         folder = OutputFolder.reopen(args.out, options=command_options(args))
-    else:
-        jobs = scenario_jobs(args)  # a bad <scenario>.toml is an error before --out is touched
-        seeds = seed_list(args.seed, args.seeds) if args.seeds > 1 else None
-        used = {"seed": args.seed, "seeds": seeds, "quick": args.quick,
-                "scenarios": {job.name: scenario_used(job.scenario, job.opts, job.cfg)
-                              for job in jobs}}
-        folder = open_output(args, used=used)
+        return _finish_run(args, settings, limits, folder, None)
+    jobs = scenario_jobs(args)  # a bad <scenario>.toml is an error before --out is touched
+    seeds = seed_list(args.seed, args.seeds) if args.seeds > 1 else None
+    used = {"seed": args.seed, "seeds": seeds, "quick": args.quick,
+            "scenarios": {job.name: scenario_used(job.scenario, job.opts, job.cfg)
+                          for job in jobs}}
+    # Every scenario's controllers are built before --out is touched (the flights take
+    # them): a set-up error in the last scenario does not come after the first's results.
+    with built_ahead(b for job in jobs for b in scenario_builds(job.scenario, job.opts)):
+        return _finish_run(args, settings, limits, open_output(args, used=used), jobs)
+
+
+def _finish_run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLimits,
+                folder: OutputFolder, jobs: list[SweepJob] | None) -> int:
+    """:func:`_run` in ``folder`` (its manifest finished as the run ends)."""
     with folder:
         try:
             return _run(args, settings, limits, folder, jobs)
         except SeedSweepError as exc:
             folder.finish("incomplete", "seed runs failed; the report was not written")
             return sweep_failed(args, exc, "report_seeds.json, claims.json and the report")
-
 
 
 def _run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLimits,
@@ -367,11 +378,15 @@ def _run(args: argparse.Namespace, settings: ExecutorSettings, limits: HealthLim
         study_dir = Path(args.study)
         study = _read_checked(study_dir / "study.json")
     claims = evaluate_claims(summaries)
-    write_json(out / "claims.json", [c.to_dict() for c in claims])
     blocks = build_blocks(out, claims, summaries, per_seed, quick=args.quick, configs=configs,
                           study=study, study_dir=study_dir)
-    md = atomic_write(out / "report.md", render_markdown(blocks, relative_to=out))
-    page = atomic_write(out / "report.html", render_html(blocks, title="LBMPC reproduction report"))
+    # Rendered before anything is written: a report that cannot be made leaves the
+    # earlier claims.json, report.md and report.html as they were.
+    md_text = render_markdown(blocks, relative_to=out)
+    html_text = render_html(blocks, title="LBMPC reproduction report")
+    write_json(out / "claims.json", [c.to_dict() for c in claims])
+    md = atomic_write(out / "report.md", md_text)
+    page = atomic_write(out / "report.html", html_text)
     print()
     print(claims_table_markdown(claims, with_why=False))
     print(f"\nwrote {md} and {page}")

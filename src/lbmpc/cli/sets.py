@@ -118,6 +118,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--lam must lie in (0, 1], got {args.lam}")
     if args.alpha is not None and not 0.0 < args.alpha <= 1.0:
         raise ValueError(f"--alpha must lie in (0, 1], got {args.alpha}")
+    # Every value the computation checks, checked here: before --out is touched.
+    for flag, value in (("--max-seconds", args.max_seconds), ("--bisect-tol", args.bisect_tol)):
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{flag} must be finite and > 0, got {value:g}")
     # --out is checked (and its manifest started) before the minutes of computation.
     folder = open_output(args) if (args.save or args.plot) else None
     ui = _Phases(4, enabled=not getattr(args, "no_progress", False))
@@ -228,6 +232,10 @@ def _run(args: argparse.Namespace, ui: _Phases, folder: OutputFolder | None) -> 
     ui.start("writing")
     if result is None:
         say("  no α > 0 certified")
+        # Nothing to save: no folder is left claiming a result (and --overwrite's old
+        # results are put back).
+        if folder is not None and not folder.discard():
+            folder.finish("failed", "no α > 0 certified: no set to save")
         return 1
     say(f"Ω(αD) at α = {alpha:.4f}: {result.status.value}, {result.rows} rows, "
         f"{result.iterations} iterations, {result.elapsed:.1f} s")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import dataclasses
+import importlib.util
 import io
 import itertools
 import json
@@ -87,11 +88,14 @@ def _settings(args: argparse.Namespace) -> Any:
     elif not args.quick:
         changes["tunings"] = ("paper", "matched")
     try:
-        if args.quick:
-            return StudySettings.quick(**changes)
-        return StudySettings(**changes)
+        settings = StudySettings.quick(**changes) if args.quick else StudySettings(**changes)
     except ValueError as exc:
         raise ValueError(str(exc).replace("mismatches:", "--mismatches:")) from None
+    if "rotorpy" in settings.plants and importlib.util.find_spec("rotorpy") is None:
+        # Checked here, before --out is touched: every flight on it would fail.
+        raise ValueError("--plants rotorpy needs rotorpy, which is not installed: pip install "
+                         "'lbmpc[rotorpy]' (or --plants simulator)")
+    return settings
 
 
 def _rows_csv(rows: list[dict[str, Any]]) -> str:
@@ -132,8 +136,14 @@ def run(args: argparse.Namespace) -> int:
     used = {"settings": _jsonable(settings)}  # the defaults of --seeds, --mismatches, ... resolved
     with open_output(args, config=used, used=used) as folder:
         out = folder.path
-        rows = (earlier["rows"] if earlier is not None
-                else study.run_study(settings, executor=executor))
+        try:
+            rows = (earlier["rows"] if earlier is not None
+                    else study.run_study(settings, executor=executor))
+        except RuntimeError as exc:  # flights failed (run_study names the first)
+            if not folder.discard():  # nothing written: the folder as it was
+                folder.finish("failed", str(exc))
+            print(f"lbmpc study: error: {exc}", file=sys.stderr)
+            return 1
         summaries = study.summarise_study(rows)
         text = study.conclusions(summaries, rows)
         folder.write_text("rows.csv", _rows_csv(rows))

@@ -402,7 +402,9 @@ class DualEKF:
     is zero): that is how to freeze part of the oracle.
 
     *Speed.* An update is one compiled call (:func:`lbmpc.mpc._kernels.dual_ekf_update`),
-    loaded by the constructor.
+    loaded by the constructor. It allocates nothing and is compiled without numba's
+    reference counting: its temporaries are views of two workspaces the constructor
+    allocates.
 
     *Protocol.* It is an :class:`lbmpc.learning.observer.Estimator` (``x_hat``, ``reset``,
     ``update``) with ``beta``: what :class:`lbmpc.mpc.controller.LBMPCController` needs with an
@@ -542,6 +544,10 @@ class DualEKF:
         w = sc.reinit_window
         self._hist_y = np.full((w, ny), np.nan)
         self._hist_u = np.zeros((w, m))
+        # The update kernel's workspaces (it allocates nothing: every temporary is a view).
+        n_work, n_iwork = _kernels.ekf_work_lengths(na, p, ny)
+        self._work = np.zeros(n_work)
+        self._iwork = np.zeros(n_iwork, dtype=np.int64)
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
         with logged():  # the first run after an install: numba compiles, and says so
             self._warm_up()
@@ -555,7 +561,7 @@ class DualEKF:
         return int(_kernels.dual_ekf_update(
             Z, ABk, self._ABk0, P3, beta, y, u, C, K, CtXi, Xi, Ups, bb, oi, os_, Pe, Pe_ss, W, R,
             yb, y_prev, ch, self._x_bounds, hist_y, hist_u, counters, zeta, self._fcfg,
-            self._icfg))
+            self._icfg, self._work, self._iwork))
 
     def _warm_up(self) -> None:
         """Compile (or load) the update kernel on scratch copies, so the first update
@@ -772,6 +778,9 @@ class DualEKF:
             return self._Z[: self._n, 0].copy(), self._beta.copy()
         if flags & _kernels.EKF_BAD_INPUT:
             as_vector(u, "u", self._m)  # raises with the usual wording
+        if flags & _kernels.EKF_BAD_WORKSPACE:
+            raise RuntimeError("the dual EKF's workspaces are too short for its dimensions "
+                               "(replaced after construction?): nothing was updated")
         rejected = bool(flags & _kernels.EKF_REJECTED)
         self._last_rejected = rejected
         self._last_reinit = False

@@ -41,7 +41,9 @@ __all__ = [
     "EKF_STATE_CLIPPED",
     "STAGE_CROSSED",
     "STAGE_FIXED_VIOLATED",
+    "command_and_snapshot",
     "dual_ekf_update",
+    "ekf_work_lengths",
     "first_command",
     "input_box",
     "learned_block",
@@ -55,12 +57,17 @@ __all__ = [
     "screen_measurement",
     "stacked_violation",
     "stage_vectors",
+    "target_work_length",
 ]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
-# The small per-step kernels that allocate nothing, without numba's reference counting
-# (NRT): a call from Python then costs ~20 ns per array argument instead of ~70 (no
-# MemInfo per array). See lbmpc.mpc._riccati_kernels for the option.
+# The per-step kernels that allocate nothing, without numba's reference counting (NRT): a
+# call from Python then costs ~20 ns per array argument instead of ~70 (no MemInfo per
+# array), and the loops skip the increments and decrements of the views they take. See
+# lbmpc.mpc._riccati_kernels for the option. numba compiles a kernel's callees with the
+# kernel's flags and refuses an allocation there too: the dual EKF update and all it
+# calls work in the two workspaces of DualEKF (ekf_work_lengths); an array temporary
+# (``a[i] = b[j]`` on rows, a mask like ``status == 0``, ``x.copy()``) is a loop instead.
 _jit_no_nrt = njit(cache=True, nogil=True, error_model="numpy", _nrt=False)  # type: ignore[call-overload]
 
 
@@ -82,6 +89,7 @@ EKF_BAD_INPUT = 16  # u has a non-finite entry: nothing was changed
 EKF_REINIT = 32  # a channel has been gated out ``reinit_after`` times in a row: re-initialise
 EKF_STATE_CLIPPED = 64  # a state estimate (e.g. a disturbance) was clipped into its bounds
 EKF_RETURNED = 128  # a channel came back after a gap: covariance-weighted correction
+EKF_BAD_WORKSPACE = 256  # the workspaces are shorter than ekf_work_lengths: nothing was changed
 
 #: Per-channel screening codes written by :func:`dual_ekf_update` into ``status``.
 CH_ACCEPTED = 0
@@ -96,13 +104,14 @@ STAGE_FIXED_VIOLATED = 2  # a row that μ cannot move is violated at x̂
 
 
 # ----------------------------------------------------------------------------- helpers
-@_jit
-def _is_positive_definite(S: FloatArray) -> bool:
+@_jit_no_nrt
+def _is_positive_definite(S: FloatArray, work: FloatArray) -> bool:
     """Whether the Cholesky factorisation of symmetric ``S`` succeeds (as LAPACK potrf),
     on its support: rows and columns that are exactly zero (frozen parameters, with zero
-    prior variance and random walk) are left out."""
+    prior variance and random walk) are left out. ``work``: p² entries (the factor)."""
     p = S.shape[0]
-    L = np.zeros((p, p))
+    L = work[: p * p].reshape((p, p))
+    L[:, :] = 0.0
     for j in range(p):
         zero = True
         for k in range(p):
@@ -126,7 +135,7 @@ def _is_positive_definite(S: FloatArray) -> bool:
     return True
 
 
-@_jit
+@_jit_no_nrt
 def _all_finite(a: FloatArray) -> bool:
     for v in a.flat:  # noqa: SIM110 (a loop compiles to a tight loop in numba)
         if not math.isfinite(v):
@@ -134,21 +143,24 @@ def _all_finite(a: FloatArray) -> bool:
     return True
 
 
-@_jit
-def _masked_inverse(Xi: FloatArray, acc: np.ndarray, out: FloatArray) -> bool:
-    """Inverse of the accepted block of Ξ into ``out`` (zeros on rejected rows/columns).
+@_jit_no_nrt
+def _masked_inverse(Xi: FloatArray, status: np.ndarray, out: FloatArray, work: FloatArray,
+                    iwork: np.ndarray) -> bool:
+    """Inverse of the accepted block of Ξ (channels with ``status == CH_ACCEPTED``) into
+    ``out`` (zeros on rejected rows/columns).
 
     Gauss–Jordan with partial pivoting on the accepted channels only (a handful of
-    them); False if that block is singular.
+    them); False if that block is singular. ``work``: 2 ny² entries, ``iwork``: ny.
     """
     ny = Xi.shape[0]
-    idx = np.empty(ny, dtype=np.int64)
+    idx = iwork[:ny]
     k = 0
     for r in range(ny):
-        if acc[r]:
+        if status[r] == CH_ACCEPTED:
             idx[k] = r
             k += 1
-    M = np.zeros((k, 2 * k))
+    M = work[: 2 * k * k].reshape((k, 2 * k))
+    M[:, :] = 0.0
     for a in range(k):
         for b in range(k):
             M[a, b] = Xi[idx[a], idx[b]]
@@ -182,12 +194,16 @@ def _masked_inverse(Xi: FloatArray, acc: np.ndarray, out: FloatArray) -> bool:
     return True
 
 
+
+
 # ----------------------------------------------------------------------------- dual EKF
-@_jit
-def _predict_only(Z: FloatArray, ABk: FloatArray) -> None:
-    """Replace an overflowing update by the prediction ``ABk [x̂; u; 1]`` (if finite)."""
+@_jit_no_nrt
+def _predict_only(Z: FloatArray, ABk: FloatArray, work: FloatArray) -> None:
+    """Replace an overflowing update by the prediction ``ABk [x̂; u; 1]`` (if finite).
+    ``work``: n entries."""
     n, w = ABk.shape
-    pred = np.zeros(n)
+    pred = work[:n]
+    pred[:] = 0.0
     for i in range(n):
         for c in range(w):
             pred[i] += ABk[i, c] * Z[c, 0]
@@ -196,7 +212,7 @@ def _predict_only(Z: FloatArray, ABk: FloatArray) -> None:
             Z[i, 0] = pred[i]
 
 
-@_jit
+@_jit_no_nrt
 def screen_measurement(
     y: FloatArray, x_hat: FloatArray, C: FloatArray, Pe: FloatArray, Pe_ss: FloatArray,
     R_meas: FloatArray, gate: float, y_lo: FloatArray, y_hi: FloatArray, y_prev: FloatArray,
@@ -259,7 +275,7 @@ def screen_measurement(
     return n_acc
 
 
-@_jit
+@_jit_no_nrt
 def returning_channel(zeta: FloatArray, status: np.ndarray, C: FloatArray, Pe_ss: FloatArray,
                       R_meas: FloatArray, gate: float) -> bool:
     """Whether an accepted channel's innovation is beyond the steady-state gate (it got in
@@ -279,9 +295,10 @@ def returning_channel(zeta: FloatArray, status: np.ndarray, C: FloatArray, Pe_ss
     return False
 
 
-@_jit
+@_jit_no_nrt
 def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: np.ndarray,
-                          zeta: FloatArray, R_meas: FloatArray) -> bool:
+                          zeta: FloatArray, R_meas: FloatArray, work: FloatArray,
+                          iwork: np.ndarray) -> bool:
     """Measurement update of x̂ (column 0 of ``Z``) and ``Pe`` with the accepted channels:
     ``x̂ ← x̂ + L ζ``, ``Pe ← Pe − L C_s Pe``, ``L = Pe C_s' (C_s Pe C_s' + R_s)⁻¹``.
 
@@ -289,11 +306,25 @@ def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: 
     (its lateral velocity gain is 18 s⁻¹: 0.3 m of drift after a dropout would become a
     5 m/s velocity error); after a gap the innovation is weighted by the covariance the
     gap built up instead. False (nothing changed) if the innovation covariance is
-    singular or the result not finite.
+    singular or the result not finite. ``work``: ``_cc_work(n, ny)`` entries, ``iwork``:
+    ny.
     """
     ny, n = C.shape
-    S = np.zeros((ny, ny))
-    CP = np.zeros((ny, n))
+    o = 0
+    S = work[o : o + ny * ny].reshape((ny, ny))
+    o += ny * ny
+    CP = work[o : o + ny * n].reshape((ny, n))
+    o += ny * n
+    Si = work[o : o + ny * ny].reshape((ny, ny))
+    o += ny * ny
+    Lt = work[o : o + ny * n].reshape((ny, n))
+    o += ny * n
+    x_new = work[o : o + n]
+    o += n
+    P_new = work[o : o + n * n].reshape((n, n))
+    o += n * n
+    S[:, :] = 0.0
+    CP[:, :] = 0.0
     for r in range(ny):
         if status[r] != CH_ACCEPTED:
             continue
@@ -313,17 +344,25 @@ def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: 
             for j in range(n):
                 s += CP[r, j] * C[q, j]
             S[r, q] = s
-    Si = np.zeros((ny, ny))
-    if not _masked_inverse(S, status == CH_ACCEPTED, Si):
+    Si[:, :] = 0.0
+    if not _masked_inverse(S, status, Si, work[o:], iwork):
         return False
-    Lt = Si @ CP  # (ny × n): L' on the accepted rows, zero elsewhere
-    x_new = np.empty(n)
+    # Lt = Si CP (ny × n): L' on the accepted rows, zero elsewhere. A loop, not BLAS: a
+    # kernel without NRT cannot call numba's np.dot (it returns an array); this path runs
+    # only when a channel returns after a gap.
+    for r in range(ny):
+        for j in range(n):
+            Lt[r, j] = 0.0
+        for q in range(ny):
+            a = Si[r, q]
+            if a != 0.0:
+                for j in range(n):
+                    Lt[r, j] += a * CP[q, j]
     for i in range(n):
         s = Z[i, 0]
         for r in range(ny):
             s += Lt[r, i] * zeta[r]
         x_new[i] = s
-    P_new = np.empty((n, n))
     for i in range(n):
         for j in range(i, n):
             s = Pe[i, j]
@@ -340,18 +379,15 @@ def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: 
     return True
 
 
-@_jit
-def propagate_error_covariance(
+@_jit_no_nrt
+def _propagate_error_covariance(
     Pe: FloatArray, AF: FloatArray, K_hat: FloatArray, C: FloatArray, status: np.ndarray,
-    W: FloatArray, R_meas: FloatArray,
+    W: FloatArray, R_meas: FloatArray, work: FloatArray,
 ) -> None:
-    """``Pe ← Φ Pe Φ' + W + K̂_s diag(R) K̂_s'`` in place, ``Φ = (A+F) − K̂_s C``.
-
-    ``K̂_s`` is K̂ with the columns of rejected channels zeroed: the error covariance of
-    the state observer (19) given which channels were used. Symmetrised.
-    """
+    """:func:`propagate_error_covariance` on a workspace of 2 n² entries (Φ and Φ Pe)."""
     n, ny = K_hat.shape
-    Phi = np.empty((n, n))
+    Phi = work[: n * n].reshape((n, n))
+    T = work[n * n : 2 * n * n].reshape((n, n))
     for i in range(n):
         for j in range(n):
             s = AF[i, j]
@@ -359,7 +395,7 @@ def propagate_error_covariance(
                 if status[r] == CH_ACCEPTED:
                     s -= K_hat[i, r] * C[r, j]
             Phi[i, j] = s
-    T = np.zeros((n, n))
+    T[:, :] = 0.0
     for i in range(n):
         for k in range(n):
             a = Phi[i, k]
@@ -378,6 +414,21 @@ def propagate_error_covariance(
             Pe[j, i] = s
 
 
+@_jit
+def propagate_error_covariance(
+    Pe: FloatArray, AF: FloatArray, K_hat: FloatArray, C: FloatArray, status: np.ndarray,
+    W: FloatArray, R_meas: FloatArray,
+) -> None:
+    """``Pe ← Φ Pe Φ' + W + K̂_s diag(R) K̂_s'`` in place, ``Φ = (A+F) − K̂_s C``.
+
+    ``K̂_s`` is K̂ with the columns of rejected channels zeroed: the error covariance of
+    the state observer (19) given which channels were used. Symmetrised. (Allocates its
+    workspace; the update kernel calls the workspace form.)
+    """
+    n = K_hat.shape[0]
+    _propagate_error_covariance(Pe, AF, K_hat, C, status, W, R_meas, np.empty(2 * n * n))
+
+
 #: Indices of ``counters`` in :func:`dual_ekf_update`.
 EKF_HIST_POS, EKF_HIST_LEN, EKF_PE_MODE = 0, 1, 2
 #: Relative distance to the steady state below which the error covariance is taken to be
@@ -385,7 +436,27 @@ EKF_HIST_POS, EKF_HIST_LEN, EKF_PE_MODE = 0, 1, 2
 EKF_PE_STEADY_TOL = 0.03
 
 
-@_jit
+def ekf_work_lengths(n: int, p: int, ny: int) -> tuple[int, int]:
+    """Entries of the float64 and int64 workspaces of :func:`dual_ekf_update` for ``n``
+    (augmented) states, ``p`` parameters and ``ny`` channels.
+
+    The kernel's own temporaries come first (ζ, x̂, XP, ZC, M, P3n, β_new, G, Ξ_s⁻¹, L),
+    then one region that each callee carves in turn (they never run at the same time):
+    the prediction (n), the masked inverse of Ξ (2 ny²), the covariance-weighted
+    correction with its masked inverse (4 ny² + 2 ny n + n + n²), the propagation of
+    Pe (2 n²) and the positive-definite test of P3 (p²). The int64 workspace holds the
+    channels used (ny) and the masked inverse's index (ny).
+    """
+    c = 1 + p
+    own = ny + n + n * c + ny * c + n * p + p * p + p + n * ny + ny * ny + p * ny
+    callees = max(n, 2 * ny * ny, 4 * ny * ny + 2 * ny * n + n + n * n, 2 * n * n, p * p)
+    return own + callees, 2 * ny
+
+
+_ekf_work_lengths = _jit_no_nrt(ekf_work_lengths)
+
+
+@_jit_no_nrt
 def dual_ekf_update(
     Z: FloatArray, ABk: FloatArray, ABk0: FloatArray, P3: FloatArray, beta: FloatArray,
     y: FloatArray, u: FloatArray, C: FloatArray, K_hat: FloatArray, CtXi: FloatArray,
@@ -393,7 +464,8 @@ def dual_ekf_update(
     o_scale: FloatArray, Pe: FloatArray, Pe_ss: FloatArray, W: FloatArray,
     R_meas: FloatArray, y_bounds: FloatArray, y_prev: FloatArray, ch: np.ndarray,
     x_bounds: FloatArray, hist_y: FloatArray, hist_u: FloatArray, counters: np.ndarray,
-    zeta_out: FloatArray, fcfg: FloatArray, icfg: np.ndarray,
+    zeta_out: FloatArray, fcfg: FloatArray, icfg: np.ndarray, work: FloatArray,
+    iwork: np.ndarray,
 ) -> int:
     """One step of eq. (19)–(25) in place, with per-channel screening; returns ``EKF_*`` flags.
 
@@ -419,14 +491,48 @@ def dual_ekf_update(
     An update with a non-finite result is replaced by the prediction (or, if that
     overflows too, leaves x̂ as it was), learning on or off. Every right-hand side uses
     step-n quantities.
+
+    ``work`` (float64) and ``iwork`` (int64) are the workspaces, at least
+    :func:`ekf_work_lengths` long (else ``EKF_BAD_WORKSPACE``, nothing changed): the
+    kernel allocates nothing (it is compiled without NRT), its temporaries and its
+    callees' are views of them. Their content between calls does not matter.
     """
     n, ny = K_hat.shape
     m = u.shape[0]
     p = beta.shape[0]
     w = ABk.shape[1]
+    n_work, n_iwork = _ekf_work_lengths(n, p, ny)
+    if work.shape[0] < n_work or iwork.shape[0] < n_iwork:
+        return EKF_BAD_WORKSPACE
     gate, delta = fcfg[0], fcfg[1]
     stale_after, reinit_after = icfg[0], icfg[1]
     learning, xi_diagonal = icfg[2] != 0, icfg[3] != 0
+    # Workspace views, in the order of ekf_work_lengths; ``tail`` is the callees' region.
+    c1 = 1 + p
+    o = 0
+    zeta = work[o : o + ny]
+    o += ny
+    x_hat = work[o : o + n]
+    o += n
+    xp_buf = work[o : o + n * c1]
+    o += n * c1
+    zc_buf = work[o : o + ny * c1]
+    o += ny * c1
+    M = work[o : o + n * p].reshape((n, p))
+    o += n * p
+    P3n = work[o : o + p * p].reshape((p, p))
+    o += p * p
+    beta_new = work[o : o + p]
+    o += p
+    G_buf = work[o : o + n * ny].reshape((n, ny))
+    o += n * ny
+    Xs = work[o : o + ny * ny].reshape((ny, ny))
+    o += ny * ny
+    L = work[o : o + p * ny].reshape((p, ny))
+    o += p * ny
+    tail = work[o:]
+    missing = iwork[:ny]
+    itail = iwork[ny:]
     for i in range(m):
         if not math.isfinite(u[i]):
             return EKF_BAD_INPUT
@@ -441,8 +547,6 @@ def dual_ekf_update(
             hist_u[k, i] = u[i]
         counters[EKF_HIST_POS] = (k + 1) % nh
         counters[EKF_HIST_LEN] = min(counters[EKF_HIST_LEN] + 1, nh)
-    zeta = np.empty(ny)
-    x_hat = np.empty(n)
     for i in range(n):
         x_hat[i] = Z[i, 0]
     for r in range(ny):
@@ -463,25 +567,29 @@ def dual_ekf_update(
     used = status
     if (accept and counters[EKF_PE_MODE] != 0
             and returning_channel(zeta, status, C, Pe_ss, R_meas, gate)
-            and covariance_correction(Z, Pe, C, status, zeta, R_meas)):
+            and covariance_correction(Z, Pe, C, status, zeta, R_meas, tail, itail)):
         # Back after a gap: x̂ and Pe corrected above; this step is then a prediction
         # from the corrected x̂, and the gap's innovation is not learnt from.
         flags |= EKF_RETURNED
-        used = np.full(ny, CH_MISSING, dtype=np.int64)
+        for r in range(ny):
+            missing[r] = CH_MISSING
+        used = missing
         accept = False
         n_acc = 0
         for i in range(n):
             x_hat[i] = Z[i, 0]
     cols = 1 + p if learning else 1
     # [(A+F)x̂ + (B+H)u + k + z, (A+F)P2] = [A+F | B+H | k+z] Z (eq. 19, 22).
-    XP = np.zeros((n, cols))
+    XP = xp_buf[: n * cols].reshape((n, cols))
+    XP[:, :] = 0.0
     for i in range(n):
         for c in range(w):
             a = ABk[i, c]
             if a != 0.0:
                 for j in range(cols):
                     XP[i, j] += a * Z[c, j]
-    ZC = np.zeros((ny, cols))
+    ZC = zc_buf[: ny * cols].reshape((ny, cols))
+    ZC[:, :] = 0.0
     if accept:
         # ZC = [ζ, −C_s P2]: ζ of (20) and Ξ_s L' = C_s P2 in one product (rejected rows 0).
         for r in range(ny):
@@ -502,16 +610,17 @@ def dual_ekf_update(
     AF = ABk[:, :n]
     if not learning:
         if not _all_finite(XP):
-            _predict_only(Z, ABk)
+            _predict_only(Z, ABk, tail)
             _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny,
-                                   counters)
+                                   counters, tail)
             return flags | EKF_DISCARDED | EKF_REJECTED
         for i in range(n):
             Z[i, 0] = XP[i, 0]
-        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny, counters)
+        _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny, counters,
+                               tail)
         return flags | _clip_states(Z, x_bounds)
     # (24) M = ∂(F x̂ + H u + z)/∂β at (x̂, u); (22) adds M P3.
-    M = np.zeros((n, p))
+    M[:, :] = 0.0
     for e in range(o_idx.shape[1]):
         M[o_idx[1, e], o_idx[0, e]] += o_scale[e] * Z[o_idx[2, e], 0]
     for i in range(n):
@@ -521,33 +630,33 @@ def dual_ekf_update(
                 for j in range(p):
                     XP[i, 1 + j] += a * P3[k, j]
     # (23) P3 − LΞL' − δ P3 P3' + Υ, and (25) β + Lζ, with L = P2'C_s'Ξ_s⁻¹ (21).
-    P3n = np.empty((p, p))
     for i in range(p):
         for j in range(p):
             s = 0.0
             for k in range(p):
                 s += P3[i, k] * P3[j, k]
             P3n[i, j] = P3[i, j] - delta * s + Ups[i, j]
-    beta_new = beta.copy()
+    for i in range(p):
+        beta_new[i] = beta[i]
     if accept:
         G = CtXi
         if n_acc < ny:
-            G = np.zeros((n, ny))
+            G = G_buf
+            G[:, :] = 0.0
             if xi_diagonal:
                 for c in range(n):
                     for r in range(ny):
                         if used[r] == CH_ACCEPTED:
                             G[c, r] = CtXi[c, r]
             else:
-                Xs = np.empty((ny, ny))
-                if _masked_inverse(Xi, used == CH_ACCEPTED, Xs):
+                if _masked_inverse(Xi, used, Xs, tail, itail):
                     for c in range(n):
                         for r in range(ny):
                             s = 0.0
                             for q in range(ny):
                                 s += C[q, c] * Xs[q, r]
                             G[c, r] = s
-        L = np.zeros((p, ny))
+        L[:, :] = 0.0
         for i in range(p):
             for c in range(n):
                 a = Z[c, 1 + i]
@@ -574,11 +683,11 @@ def dual_ekf_update(
             P3n[i, j] = s
             P3n[j, i] = s
     if not (_all_finite(XP) and _all_finite(P3n) and _all_finite(beta_new)):
-        _predict_only(Z, ABk)
+        _predict_only(Z, ABk, tail)
         _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny,
-                               counters)
+                               counters, tail)
         return (flags & ~EKF_CLIPPED) | EKF_DISCARDED | EKF_REJECTED
-    if not _is_positive_definite(P3n):
+    if not _is_positive_definite(P3n, tail):
         flags |= EKF_REPAIR
     for i in range(n):
         for j in range(1 + p):
@@ -587,7 +696,8 @@ def dual_ekf_update(
         for j in range(p):
             P3[i, j] = P3n[i, j]
     # Pe with the model of step n (the one the prediction used), before β moves.
-    _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny, counters)
+    _error_covariance_step(Pe, Pe_ss, AF, K_hat, C, used, W, R_meas, n_acc == ny, counters,
+                           tail)
     if accept:
         for i in range(p):
             beta[i] = beta_new[i]
@@ -599,14 +709,15 @@ def dual_ekf_update(
     return flags | _clip_states(Z, x_bounds)
 
 
-@_jit
+@_jit_no_nrt
 def _error_covariance_step(Pe: FloatArray, Pe_ss: FloatArray, AF: FloatArray, K_hat: FloatArray,
                            C: FloatArray, status: np.ndarray, W: FloatArray, R_meas: FloatArray,
-                           all_used: bool, counters: np.ndarray) -> None:
-    """Propagate ``Pe``, or keep it at the steady state (see :func:`dual_ekf_update`)."""
+                           all_used: bool, counters: np.ndarray, work: FloatArray) -> None:
+    """Propagate ``Pe``, or keep it at the steady state (see :func:`dual_ekf_update`);
+    ``work``: 2 n² entries."""
     if all_used and counters[EKF_PE_MODE] == 0:
         return
-    propagate_error_covariance(Pe, AF, K_hat, C, status, W, R_meas)
+    _propagate_error_covariance(Pe, AF, K_hat, C, status, W, R_meas, work)
     if not all_used:
         counters[EKF_PE_MODE] = 1
         return
@@ -625,7 +736,7 @@ def _error_covariance_step(Pe: FloatArray, Pe_ss: FloatArray, AF: FloatArray, K_
         counters[EKF_PE_MODE] = 0
 
 
-@_jit
+@_jit_no_nrt
 def _clip_states(Z: FloatArray, x_bounds: FloatArray) -> int:
     """Clip x̂ (column 0 of Z) into ``x_bounds`` (2 × n); EKF_STATE_CLIPPED if it moved."""
     flags = 0
@@ -790,26 +901,36 @@ def refresh_groups(
                             Hs[col, row] += run + term
 
 
-@_jit
+def target_work_length(n: int, n_theta: int) -> int:
+    """The length of :func:`learned_target`'s workspace for n states and n_θ tracked
+    outputs (the square system's matrix and two vectors)."""
+    size = n + n_theta
+    return size * size + 2 * size
+
+
+@_jit_no_nrt
 def learned_target(
     ABk: FloatArray, S: FloatArray, s0: FloatArray, theta_sp: FloatArray, x_s: FloatArray,
-    u_s: FloatArray,
+    u_s: FloatArray, work: FloatArray,
 ) -> bool:
     """The learned steady state: solve ``[(A+F) − I, B+H; S, 0](x_s, u_s) = (−(k+z), θ_sp + s0)``.
 
     ``ABk = [A+F | B+H | k+z]``; ``S`` (n_θ × n) selects the tracked outputs. Gaussian
     elimination with partial pivoting (as LAPACK gesv); returns False, leaving the
-    outputs untouched, if the matrix is not square or a pivot is exactly zero
-    (singular), for the caller's least-squares fallback.
+    outputs untouched, if the matrix is not square, a pivot is exactly zero
+    (singular), for the caller's least-squares fallback, or ``work`` is shorter than
+    :func:`target_work_length` (its content never matters).
     """
     n = ABk.shape[0]
     m = ABk.shape[1] - n - 1
     nt = S.shape[0]
     size = n + nt
-    if n + m != size:
+    if n + m != size or work.shape[0] < size * size + 2 * size:
         return False
-    M = np.zeros((size, size))
-    rhs = np.empty(size)
+    M = work[: size * size].reshape((size, size))
+    M[:, :] = 0.0
+    rhs = work[size * size : size * size + size]
+    sol = work[size * size + size : size * size + 2 * size]
     for i in range(n):
         for j in range(n + m):
             M[i, j] = ABk[i, j]
@@ -843,7 +964,6 @@ def learned_target(
                 for j in range(col, size):
                     M[r, j] -= f * M[col, j]
                 rhs[r] -= f * rhs[col]
-    sol = np.empty(size)
     for i in range(size - 1, -1, -1):
         s = rhs[i]
         for j in range(i + 1, size):
@@ -1097,6 +1217,37 @@ def first_command(mu: FloatArray, x_hat: FloatArray, K: FloatArray, u_lo: FloatA
         for i in range(n):
             s += K[q, i] * x_hat[i]
         u[q] = min(max(s - d[q], u_lo[q]), u_hi[q])
+
+
+@_jit_no_nrt
+def _put(src: FloatArray, out: FloatArray, o: int) -> int:
+    for i in range(src.shape[0]):
+        out[o + i] = src[i]
+    return o + src.shape[0]
+
+
+@_jit_no_nrt
+def command_and_snapshot(mu: FloatArray, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+                         sp: FloatArray, d: FloatArray, u_lo: FloatArray, u_hi: FloatArray,
+                         K: FloatArray, u: FloatArray, snap: FloatArray) -> bool:
+    """:func:`first_command` into ``u``, and the step's data the plan is computed from
+    later, ``snap = (μ, x̂, x_s, u_s, θ_sp, d̂, u_lo, u_hi)`` (as ``np.concatenate``: one
+    call instead of two, ~2 µs a step). False, ``snap`` untouched, if its length is not
+    the sum of the others'."""
+    first_command(mu, x_hat, K, u_lo, u_hi, d, u)
+    total = (mu.shape[0] + x_hat.shape[0] + x_s.shape[0] + u_s.shape[0] + sp.shape[0]
+             + d.shape[0] + u_lo.shape[0] + u_hi.shape[0])
+    if total != snap.shape[0]:
+        return False
+    o = _put(mu, snap, 0)
+    o = _put(x_hat, snap, o)
+    o = _put(x_s, snap, o)
+    o = _put(u_s, snap, o)
+    o = _put(sp, snap, o)
+    o = _put(d, snap, o)
+    o = _put(u_lo, snap, o)
+    _put(u_hi, snap, o)
+    return True
 
 
 @_jit_no_nrt

@@ -35,6 +35,7 @@ from numba import njit
 from lbmpc._validation import FloatArray
 
 __all__ = [
+    "DENSE_FACTOR_MIN_STATES",
     "RICCATI_INFEASIBLE",
     "RICCATI_MAX_ITER",
     "RICCATI_NUMERICAL",
@@ -42,6 +43,7 @@ __all__ = [
     "extract_learned",
     "factor",
     "fixed_violation",
+    "refactor_dense",
     "row_gradients",
     "scratch_length",
     "solve_groups",
@@ -105,6 +107,22 @@ def _chol_solve(L: FloatArray, b: FloatArray, out: FloatArray) -> None:
 
 
 # ----------------------------------------------------------------------- the Riccati factor
+@_jit
+def _spd_inverse(M: FloatArray, L: FloatArray, col: FloatArray, out: FloatArray) -> bool:
+    """``out = M⁻¹`` through the Cholesky factor ``L`` of ``M`` (workspace, as ``col``),
+    column by column; False if ``M`` is not positive definite."""
+    m = M.shape[0]
+    if not _chol_inplace(M, L):
+        return False
+    for j in range(m):
+        for i in range(m):
+            col[i] = 1.0 if i == j else 0.0
+        _chol_solve(L, col, col)
+        for i in range(m):
+            out[i, j] = col[i]
+    return True
+
+
 @_jit
 def extract_learned(ABk: FloatArray, S_idx: np.ndarray, I_idx: np.ndarray,
                     Al: FloatArray, Bl: FloatArray, kl: FloatArray) -> None:
@@ -186,15 +204,8 @@ def factor(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray, Pw: F
             if not Hzz[0, 0] > 0.0:
                 return False
             Hi[0, 0] = 1.0 / Hzz[0, 0]
-        else:
-            if not _chol_inplace(Hzz, Lz):
-                return False
-            for j in range(m):  # the inverse, column by column
-                for i in range(m):
-                    col[i] = 1.0 if i == j else 0.0
-                _chol_solve(Lz, col, col)
-                for i in range(m):
-                    Hi[i, j] = col[i]
+        elif not _spd_inverse(Hzz, Lz, col, Hi):
+            return False
         Kf = Kfb[jj]
         for i in range(m):
             for j in range(n):
@@ -232,6 +243,104 @@ def factor(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray, Pw: F
                 t += Sm[jj, i, k] * kl[k]
             Sk[jj, i] = t
     return True
+
+
+#: Groups of at least this many states (and no padding) are factored by
+#: :func:`refactor_dense` (BLAS products) instead of :func:`factor`'s loops: measured on
+#: the 2-core benchmark VM, the loops are faster up to about 12 states, BLAS 1.2× at 16 and
+#: 1.7× at 24 (n = 2m).
+DENSE_FACTOR_MIN_STATES = 16
+
+
+@_jit
+def _block_moved(a: int, blocks: FloatArray, Al: FloatArray, Bl: FloatArray,
+                 kl: FloatArray, n: int, m: int) -> bool:
+    """Whether group ``a``'s learned block differs from the one it was last factored at."""
+    for i in range(n):
+        for j in range(n):
+            if blocks[a, i, j] != Al[a, i, j]:
+                return True
+        for j in range(m):
+            if blocks[a, i, n + j] != Bl[a, i, j]:
+                return True
+        if blocks[a, i, n + m] != kl[a, i]:
+            return True
+    return False
+
+
+@_jit
+def _keep_block(a: int, blocks: FloatArray, Al: FloatArray, Bl: FloatArray, kl: FloatArray,
+                n: int, m: int) -> None:
+    """Remember group ``a``'s learned block as the one its factor is of."""
+    for i in range(n):
+        for j in range(n):
+            blocks[a, i, j] = Al[a, i, j]
+        for j in range(m):
+            blocks[a, i, n + j] = Bl[a, i, j]
+        blocks[a, i, n + m] = kl[a, i]
+
+
+@_jit_alloc
+def refactor_dense(ABk: FloatArray, S_idx: np.ndarray, I_idx: np.ndarray, Al: FloatArray,
+                   Bl: FloatArray, kl: FloatArray, blocks: FloatArray, Qw: FloatArray,
+                   Pw: FloatArray, Rw: FloatArray, Sm: FloatArray, Hinv: FloatArray,
+                   Hzx: FloatArray, Kfb: FloatArray, Sk: FloatArray) -> None:
+    """The groups' learned blocks out of ``ABk`` and the factor of each group whose block
+    moved, the recursion of :func:`factor` with its products by BLAS (``np.dot`` into
+    the factor's arrays; the same quantities to round-off). For groups without padding
+    (every state real); a group whose ``Hzz_j`` is not positive definite gets its
+    block marked (NaN) so that :func:`solve_groups` reports it. With reference counting:
+    numba's ``np.dot`` returns its output array.
+    """
+    extract_learned(ABk, S_idx, I_idx, Al, Bl, kl)
+    G, n = S_idx.shape
+    m = I_idx.shape[1]
+    N = Hinv.shape[1]
+    SA, SB, HK = np.empty((n, n)), np.empty((n, m)), np.empty((n, n))
+    Hzz, Lz, col = np.empty((m, m)), np.empty((m, m)), np.empty(m)
+    for a in range(G):
+        if not _block_moved(a, blocks, Al, Bl, kl, n, m):
+            continue
+        A_, B_ = Al[a], Bl[a]
+        ok = True
+        Sm[a, N] = 2.0 * Pw[a]
+        for jj in range(N - 1, -1, -1):
+            S1 = Sm[a, jj + 1]
+            H = Hzx[a, jj]
+            np.dot(S1, A_, SA)
+            np.dot(S1, B_, SB)
+            np.dot(B_.T, SB, Hzz)
+            np.dot(SB.T, A_, H)
+            for i in range(m):
+                for j in range(i + 1):
+                    h = 0.5 * (Hzz[i, j] + Hzz[j, i]) + 2.0 * Rw[a, i, j]
+                    Hzz[i, j] = h
+                    Hzz[j, i] = h
+            Hi = Hinv[a, jj]
+            if not _spd_inverse(Hzz, Lz, col, Hi):
+                ok = False
+                break
+            np.dot(Hi, H, Kfb[a, jj])
+            if jj == 0:
+                break
+            Sj = Sm[a, jj]
+            np.dot(A_.T, SA, Sj)
+            np.dot(H.T, Kfb[a, jj], HK)
+            for i in range(n):
+                for j in range(i + 1):
+                    h = 0.5 * ((Sj[i, j] - HK[i, j]) + (Sj[j, i] - HK[j, i])) + 2.0 * Qw[a, i, j]
+                    Sj[i, j] = h
+                    Sj[j, i] = h
+        if not ok:
+            blocks[a, 0, 0] = math.nan  # solve_groups: numerical trouble; refactor next time
+            continue
+        for jj in range(1, N + 1):
+            for i in range(n):
+                t = 0.0
+                for k in range(n):
+                    t += Sm[a, jj, i, k] * kl[a, k]
+                Sk[a, jj, i] = t
+        _keep_block(a, blocks, Al, Bl, kl, n, m)
 
 
 @_jit
@@ -694,28 +803,13 @@ def _solve_group(
     """Group ``a`` of :func:`solve_groups`; its status."""
     # ---- the factor, if this group's learned model moved
     if model_changed:
-        same = True
-        for i in range(n):
-            for j in range(n):
-                if blocks[a, i, j] != Al[a, i, j]:
-                    same = False
-            for j in range(m):
-                if blocks[a, i, n + j] != Bl[a, i, j]:
-                    same = False
-            if blocks[a, i, n + m] != kl[a, i]:
-                same = False
-        if not same:
+        if _block_moved(a, blocks, Al, Bl, kl, n, m):
             if not factor(Al[a], Bl[a], kl[a], Qw[a], Pw[a], Rw[a], n_real[a], Sm[a], Hinv[a],
                           Hzx[a], Kfb[a], Sk[a], SA, SB, Hzz, Lz, col):
                 blocks[a, 0, 0] = math.nan  # refactor next time
                 return RICCATI_NUMERICAL
-            for i in range(n):
-                for j in range(n):
-                    blocks[a, i, j] = Al[a, i, j]
-                for j in range(m):
-                    blocks[a, i, n + j] = Bl[a, i, j]
-                blocks[a, i, n + m] = kl[a, i]
-    elif blocks[a, 0, 0] != blocks[a, 0, 0]:  # never factored (NaN)
+            _keep_block(a, blocks, Al, Bl, kl, n, m)
+    elif blocks[a, 0, 0] != blocks[a, 0, 0]:  # never factored, or the factor failed (NaN)
         return RICCATI_NUMERICAL
     # ---- this step's group data
     for i in range(n):

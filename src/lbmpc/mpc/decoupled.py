@@ -380,7 +380,10 @@ class DecoupledDAQP:
 
         self.dq = dq
         G, nv, rm = dq.G, dq.n_var_a, dq.r_max
-        self._settings = dict(settings or {})
+        # Checked as DAQPSolver checks them (daqp.Model ignores a name it does not know);
+        # the adapter's own (least_distance) mean nothing here: DAQP factors each group.
+        self._settings = {k: v for k, v in DAQPSolver.check_settings(settings or {}).items()
+                          if k not in DAQPSolver.ADAPTER_SETTINGS}
         self.v = np.zeros((G, nv))
         self.bupper = np.zeros((G, rm))
         self.blower = np.zeros((G, rm))

@@ -414,9 +414,11 @@ class FullQPPath:
         qp = self._qp
         bL, bU = qp.bounds(x_hat, delta)
         v = -2.0 * (qp.W1.T @ qp.lsq_target(x_hat, x_s, u_s, theta_sp))
-        # The soft QP's own backend: DAQP (the default) unless another was chosen.
+        # DAQP whatever the step's backend, as on the per-group paths: an exact active set
+        # on a one-off QP. (With OSQP the soft QP's penalty 1e4 made ADMM take seconds and
+        # often fail: measured 3–4 s a recovery on the quadrotor's step manoeuvre.)
         soft = solve_soft_qp(qp.hessian, v, qp.U, bL.copy(), bU.copy(), self._weights,
-                             solver=self.solver.name)
+                             solver="daqp")
         if not soft.success:
             return None, "recovery QP failed"
         return np.asarray(soft.x), (f"recovery: state rows softened (largest violation "

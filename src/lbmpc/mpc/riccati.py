@@ -195,6 +195,8 @@ class RiccatiQP:
         S_idx, I_idx, T_idx = (np.ascontiguousarray(a, dtype=np.int64)
                                for a in dq.group_indices)
         n_real = np.ascontiguousarray((S_idx >= 0).sum(axis=1), dtype=np.int64)
+        # Larger groups without padding: the factor's products by BLAS (refactor_dense).
+        self._dense_factor = bool(npd >= _rk.DENSE_FACTOR_MIN_STATES and np.all(n_real == npd))
         A0, B0, rx, ru = c(pads["A"]), c(pads["B"]), c(rows["rx"]), c(rows["ru"])
         self._const = (
             A0, B0, c(pads["k"]), c(pads["K"]), c(pads["Q"]), c(pads["P"]), c(pads["R"]),
@@ -281,8 +283,14 @@ class RiccatiQP:
         t0 = time.perf_counter()
         gu, mu_idx, row_global = self._grad
         mu, y = self._mu, self._y
+        model_changed = self._model_changed
+        if model_changed and self._dense_factor:
+            c = self._const
+            _rk.refactor_dense(self._ABk, c[8], c[9], *self._learned[:4], c[4], c[5], c[6],
+                               *self._learned[4:])
+            model_changed = False  # factored: the solve only checks for a failed factor
         n_failed, first_bad, iters, objective, self._worst_violation = _rk.solve_groups(
-            *self._const, gu, mu_idx, row_global, self._ABk, self._model_changed,
+            *self._const, gu, mu_idx, row_global, self._ABk, model_changed,
             *self._learned, x_hat, x_s, u_s, theta_sp, delta, self.primal_tol, self.max_iter,
             self._n_act, self._act_row, self._act_side, self._lam, *self._work,
             mu, y, self.status, self.iterations, self.objectives, self.violations)

@@ -115,11 +115,14 @@ class SteadyStateTarget:
         self.M[:n, n:] = model.B
         self.M[n:, :n] = S
         self._ABk0 = np.concatenate([model.A, model.B, model.k[:, None]], axis=1)
+        # The compiled solve's workspace (it allocates nothing; the content never matters).
+        self._work = np.zeros(_kern.target_work_length(n, nt))
 
     def warm_up(self, ABk: FloatArray, theta_sp: FloatArray) -> None:
         """Load the compiled solve of the learned target now (the controller calls it
         when it is built, so that no control period pays for the compilation)."""
-        _kern.learned_target(ABk, self.S, self.s0, theta_sp, np.empty(self.n), np.empty(self.m))
+        _kern.learned_target(ABk, self.S, self.s0, theta_sp, np.empty(self.n), np.empty(self.m),
+                             self._work)
 
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
@@ -142,7 +145,7 @@ class SteadyStateTarget:
         x_s, u_s = np.empty(n), np.empty(self.m)
         # Square system: LU with partial pivoting (compiled); singular or not square:
         # the least-squares (pseudo-inverse) solution.
-        if _kern.learned_target(ABk, self.S, self.s0, theta_sp, x_s, u_s):
+        if _kern.learned_target(ABk, self.S, self.s0, theta_sp, x_s, u_s, self._work):
             return x_s, u_s
         M = self.M.copy()  # its last n_θ rows (S, 0) never change
         M[:n] += ABk[:, : M.shape[1]] - self._ABk0[:, : M.shape[1]]

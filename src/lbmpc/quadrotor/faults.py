@@ -38,6 +38,7 @@ True
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from collections import deque
@@ -423,6 +424,20 @@ class FaultyPlant:
         self._delay_max = max((f.samples for f in self._delays), default=0)
         self._loss_from = min((f.start - 1e-9 for f in self._losses), default=math.inf)
         self._mass_next = self._next_mass_change()
+
+    def __copy__(self) -> FaultyPlant:
+        """``copy.copy``: an independent wrapper around ``copy.copy(plant)``: stepping one
+        neither steps the other's plant nor moves its delay line or its faults' progress
+        (the faults themselves are frozen and shared)."""
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new.plant = copy.copy(self.plant)
+        new._mass_done = set(self._mass_done)
+        new._queue = deque(q.copy() for q in self._queue)
+        new._last_y = None if self._last_y is None else self._last_y.copy()
+        if self.applied_command is not None:
+            new.applied_command = np.array(self.applied_command, copy=True)
+        return new
 
     # -- the protocol -----------------------------------------------------------
     @property

@@ -18,6 +18,7 @@ Examples
 
 from __future__ import annotations
 
+import copy
 from typing import Any
 
 import numpy as np
@@ -90,6 +91,24 @@ class QuadrotorEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         high = np.array([lat, np.pi, lat, np.pi, top, lat, lat, top])
         low = np.array([-lat, -np.pi, -lat, -np.pi, -1.0, -lat, -lat, -1.0])
         self.observation_space = spaces.Box(low, high, dtype=np.float64)
+
+    def __copy__(self) -> QuadrotorEnv:
+        """``copy.copy``: an independent environment in the same state.
+
+        The copy steps its own simulator (``copy.copy`` of this one's: state, run and
+        noise generator its own) and draws from copies of gymnasium's generator and of
+        the spaces' generators: stepping, resetting or sampling one moves nothing of the
+        other, and the two, given the same actions, see the same observations. The
+        truth and the options are shared (nothing changes them in place).
+        """
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new._sim = copy.copy(self._sim)
+        new._setpoint = self._setpoint.copy()
+        new._np_random = copy.deepcopy(self._np_random)
+        new.action_space = copy.deepcopy(self.action_space)
+        new.observation_space = copy.deepcopy(self.observation_space)
+        return new
 
     @property
     def simulator(self) -> QuadrotorSimulator:

@@ -332,6 +332,27 @@ class RotorpyPlant:
         self._status = SimStatus.OK
         self._last_y = np.zeros(5)
 
+    def __copy__(self) -> RotorpyPlant:
+        """``copy.copy``: an independent plant in the same state.
+
+        The copy has its own rotorpy vehicle (a deep copy of the ``Multirotor``: editing
+        ``copy.vehicle`` leaves this plant's alone), its own rotorpy state (the dict of
+        arrays that ``step`` writes the wind into), its own run and a copy of the noise
+        generator (it draws the noise this plant would draw next, and neither advances
+        the other's). A wind profile (``wind=`` an object with ``update``) is the
+        caller's and shared, as the project's simulator shares its wind.
+        """
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new._vehicle = copy.deepcopy(self._vehicle)
+        new._rng = copy.deepcopy(self._rng)
+        if self._rp is not None:
+            new._rp = {k: np.array(v, dtype=np.float64, copy=True) for k, v in self._rp.items()}
+        new._x = self._x.copy()
+        new._last_y = self._last_y.copy()
+        new._wind = self._wind.copy()
+        return new
+
     # -- read-only views -------------------------------------------------------------
 
     @property

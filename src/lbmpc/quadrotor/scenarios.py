@@ -21,7 +21,9 @@ figure can be regenerated from Python as well.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Mapping, Sequence
+import contextlib
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from contextvars import ContextVar
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
@@ -47,6 +49,7 @@ __all__ = [
     "MislearningScenario",
     "ScenarioResult",
     "StepScenario",
+    "built_ahead",
     "ground_effect_summary",
     "hover_state",
     "hover_summary",
@@ -59,6 +62,7 @@ __all__ = [
     "run_mislearning_scenario",
     "run_runs",
     "run_step_scenario",
+    "scenario_controllers",
     "step_comparison",
     "summarise_run",
 ]
@@ -208,11 +212,83 @@ def paper_options(kind: str, options: Mapping[str, Any] | None) -> dict[str, Any
     return out
 
 
+#: Controllers :func:`built_ahead` built, not flown yet: (kind, options key) -> instances.
+_BUILT_AHEAD: ContextVar[dict[tuple[str, str], list[Any]] | None] = ContextVar(
+    "lbmpc_built_ahead", default=None)
+
+
+def _build_key(kind: str, options: Mapping[str, Any]) -> tuple[str, str]:
+    return kind, repr(sorted(dict(options).items()))
+
+
+def _build(kind: str, options: Mapping[str, Any]) -> Any:
+    """``quad.make_controller(kind, **options)``, or the one :func:`built_ahead` built for
+    the same kind and options (each used once)."""
+    ahead = _BUILT_AHEAD.get()
+    if ahead:
+        ready = ahead.get(_build_key(kind, options))
+        if ready:
+            return ready.pop(0)
+    return quad.make_controller(kind, **options)
+
+
+@contextlib.contextmanager
+def built_ahead(builds: Iterable[tuple[str, Mapping[str, Any]]]) -> Iterator[None]:
+    """Build controllers now; the ``run_*_scenario`` calls inside fly them.
+
+    ``builds`` are ``(kind, options)`` pairs, as :func:`scenario_controllers` lists them.
+    Everything that can fail in building a controller (an empty exact terminal set, a QP
+    path refused at construction) fails here, at the start: a command builds what it
+    will fly before it touches its output folder. Inside the block, a run that builds
+    a controller of the same kind and options takes the one built here instead (each
+    is used once, by one flight; a controller built earlier flies as one built at the
+    time: construction is deterministic), so nothing is built twice (an exact Ω takes
+    about 1.5 min). Others are built as usual.
+
+    Examples
+    --------
+    >>> sc = HoverScenario(duration=0.5, warmup=0.1)
+    >>> with built_ahead(scenario_controllers(sc)):
+    ...     result = run_hover_scenario(sc)
+    >>> sorted(result.trajectories)
+    ['lbmpc', 'linear']
+    """
+    ahead: dict[tuple[str, str], list[Any]] = {}
+    for kind, options in builds:
+        ahead.setdefault(_build_key(kind, options), []).append(
+            quad.make_controller(kind, **dict(options)))
+    token = _BUILT_AHEAD.set(ahead)
+    try:
+        yield
+    finally:
+        _BUILT_AHEAD.reset(token)
+
+
+def scenario_controllers(scenario: Any, controller_options: Mapping[str, Mapping[str, Any]]
+                         | None = None, controllers: Sequence[str] = MPC_CONTROLLERS
+                         ) -> list[tuple[str, dict[str, Any]]]:
+    """``(kind, options)`` of each controller the ``run_*_scenario`` of ``scenario`` builds,
+    with ``controller_options`` (and ``controllers``: the kinds flown, for the scenarios
+    that take them); what :func:`built_ahead` builds before the run.
+
+    Examples
+    --------
+    >>> [kind for kind, _ in scenario_controllers(MislearningScenario())]
+    ['lbmpc', 'linear']
+    >>> scenario_controllers(HoverScenario(), {"lbmpc": {"horizon": 20}})[0]
+    ('lbmpc', {'horizon': 20, 'preset': 'paper'})
+    """
+    opts = controller_options or {}
+    if isinstance(scenario, MislearningScenario):
+        return [("lbmpc", _mislearning_options(scenario, opts)),
+                ("linear", paper_options("linear", opts.get("linear")))]
+    return [(kind, paper_options(kind, opts.get(kind))) for kind in controllers]
+
+
 def _make_controllers(kinds: Sequence[str],
                       options: Mapping[str, Mapping[str, Any]] | None) -> dict[str, Any]:
     opts = options or {}
-    return {kind: quad.make_controller(kind, **paper_options(kind, opts.get(kind))) for kind
-            in kinds}
+    return {kind: _build(kind, paper_options(kind, opts.get(kind))) for kind in kinds}
 
 
 def _config(scenario: Any, controllers: Sequence[str],
@@ -621,6 +697,16 @@ def mislearning_summary(traj: Trajectory, sc: MislearningScenario, *,
     return out
 
 
+def _mislearning_options(sc: MislearningScenario,
+                         options: Mapping[str, Mapping[str, Any]]) -> dict[str, Any]:
+    """The options of the mis-learning's LBMPC: the scenario's Υ scale, learning switched
+    by :class:`LearningSwitch`."""
+    lb_opts = paper_options("lbmpc", options.get("lbmpc"))
+    lb_opts["upsilon_scale"] = sc.upsilon_scale
+    lb_opts.pop("learning", None)
+    return lb_opts
+
+
 def run_mislearning_scenario(
     scenario: MislearningScenario | None = None,
     *,
@@ -644,15 +730,10 @@ def run_mislearning_scenario(
     """
     sc = scenario or MislearningScenario()
     opts = {k: dict(v) for k, v in (controller_options or {}).items()}
-    lb_opts = paper_options("lbmpc", opts.get("lbmpc"))
-    lb_opts["upsilon_scale"] = sc.upsilon_scale
-    lb_opts.pop("learning", None)
-    ctrls: dict[str, Any] = {
-        "lbmpc": LearningSwitch(quad.make_controller("lbmpc", **lb_opts), sc.learn_on)
-    }
+    lb_opts = _mislearning_options(sc, opts)
+    ctrls: dict[str, Any] = {"lbmpc": LearningSwitch(_build("lbmpc", lb_opts), sc.learn_on)}
     if with_linear:
-        ctrls["linear"] = quad.make_controller("linear", **paper_options("linear",
-                                                                         opts.get("linear")))
+        ctrls["linear"] = _build("linear", paper_options("linear", opts.get("linear")))
     opts["lbmpc"] = lb_opts
     contact_height = _truth_or_default(truth).ground_contact_height
 

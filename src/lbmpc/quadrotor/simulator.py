@@ -98,6 +98,8 @@ gymnasium.
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import functools
 import math
 from collections import deque
@@ -1167,6 +1169,30 @@ class QuadrotorSimulator:
         # the kernel reads: bind them to the (copied) buffer again, which holds the values.
         self.__dict__.update(state)
         self._bind_buffer()
+
+    def __copy__(self) -> QuadrotorSimulator:
+        """``copy.copy``: an independent simulator in the same state.
+
+        Everything a step changes is the copy's own: the kernel's buffer (state,
+        parameters, inputs), the run (time, status, delay lines, last output) and the
+        random generator (a copy of it: the copy draws the noise the original would
+        draw next, and neither advances the other's). Only what no step changes is
+        shared: the truth, the envelope, the noise levels and a callable or sampled wind
+        or force (the caller's object).
+        """
+        state = self.__dict__.copy()
+        state["_buf"] = self._buf.copy()
+        state["_wind"] = copy.copy(self._wind)  # their rows: views of the new buffer
+        state["_force"] = copy.copy(self._force)
+        state["_rng"] = copy.deepcopy(self._rng)
+        run = self._run
+        if run is not None:
+            state["_run"] = dataclasses.replace(
+                run, commands=deque(run.commands), outputs=deque(run.outputs),
+                last_y=run.last_y.copy())
+        new = object.__new__(type(self))
+        new.__setstate__(state)
+        return new
 
     def _warm_up(self) -> None:
         """Compile (or load) the kernels on a scratch copy, so the first ``step`` does not

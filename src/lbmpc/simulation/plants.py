@@ -7,6 +7,7 @@ and the plant of the controller's unit tests.
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 
 import numpy as np
@@ -77,6 +78,19 @@ class LinearAffinePlant:
         self._x = np.zeros(n)
         self._rng = np.random.default_rng()
         self._status = PlantStatus.OK
+
+    def __copy__(self) -> LinearAffinePlant:
+        """``copy.copy``: an independent plant in the same state, with a copy of the noise
+        generator (stepping one neither moves the other nor advances its noise). The
+        model and ``h`` are shared."""
+        new = object.__new__(type(self))
+        new.__dict__.update(self.__dict__)
+        new._x = self._x.copy()
+        new._rng = copy.deepcopy(self._rng)
+        for name in ("measurement_std", "process_std", "state_lower", "state_upper"):
+            value = getattr(self, name)
+            setattr(new, name, None if value is None else value.copy())
+        return new
 
     @property
     def state(self) -> FloatArray:
