@@ -655,8 +655,9 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
                     if isinstance(v, CPUDispatcher) and k != "solve_groups"}
     kernel_names = sorted(f"{mod}.{k}" for mod, k in orig_kernels)
     stores["compiled kernels"] = []
+    # Riccati path only: per_group's kernels run inside its bare DAQP update as well.
     timed_kernels = {key: _timed(f, stores["compiled kernels"])
-                     for key, f in orig_kernels.items()}
+                     for key, f in orig_kernels.items()} if path == "riccati" else {}
     orig_solve_groups = rk.solve_groups
     patched_solve_groups = None
     if path == "riccati":
@@ -763,7 +764,9 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
             "kernels": kernel_names, "median_us": compiled_med,
             "kernels_median_us": float(np.median(kern)) * 1e6,
             "kernel_calls_per_step": float(np.mean(calls["compiled kernels"])),
-            "glue_median_us": float(np.median(step_corr - compiled)) * 1e6,
+            # Against the uninstrumented twin (the timers' cost is not fully subtracted
+            # from the instrumented step: ~3 µs remain, measured).
+            "glue_median_us": stats_us(step_plain)["median"] - compiled_med,
             "floor_ratio": compiled_med / bare_med},
         "path": path, "qp_path": inst.qp_path, "N": inst.N, "steps": len(step_inst),
         "wrapper_overhead": ovh, "wrapped_calls_per_step": float(np.mean(n_calls)),
@@ -1216,13 +1219,12 @@ def table_c(c: dict[str, Any], md: bool) -> str:
     rows.append(["**whole step** (timers' overhead subtracted)" if md else
                  "WHOLE STEP (timers' overhead subtracted)", _f(s["median"], 1),
                  _f(s["mean"], 1), "100 %", "", ""])
-    for k in c["bare"]["items"] + (["compiled kernels"] if "compiled kernels" in c["items"]
-                                   else []):
+    for k in c["bare"]["items"] + (["compiled kernels"] if c.get("compiled") else []):
         v = c["items"][k]
         rows.append([f"{k} (inside the items above)", _f(v["median"], 1), _f(v["mean"], 1),
                      f"{100 * v['share']:.1f} %", f"{v['calls_per_step']:.2f}",
-                     "lbmpc.mpc._kernels called from Python (EKF, learned block, target, box, "
-                     "rows, command)" if k == "compiled kernels" else "the solver alone"])
+                     "the kernels the step calls from Python (EKF, learned block, target, "
+                     "box, rows, command)" if k == "compiled kernels" else "the solver alone"])
     return _table(head, rows, md, n_left=1)
 
 
@@ -1314,8 +1316,10 @@ def report(payload: dict[str, Any], md: bool) -> str:
                 out += [f"  compiled work of the step: {comp['median_us']:.1f} µs (median; the "
                         f"bare solver and {comp['kernel_calls_per_step']:.1f} other kernel calls "
                         f"per step, {comp['kernels_median_us']:.1f} µs); the Python between "
-                        f"them: {comp['glue_median_us']:.1f} µs. A step that ran every kernel "
-                        f"with no Python between them would still be "
+                        f"them: {comp['glue_median_us']:.1f} µs (the uninstrumented twin's "
+                        f"median step minus the compiled work's median: medians of each, so "
+                        f"the items above need not add up to the step). A step that ran every "
+                        f"kernel with no Python between them would still be "
                         f"{comp['floor_ratio']:.2f}× its bare solver work.", ""]
     d = payload.get("D")
     if d:

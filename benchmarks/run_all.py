@@ -238,7 +238,9 @@ def summary(folder: Path, parts: list[dict[str, Any]] | None = None) -> str:
         c = scale.get("C", {}).get("riccati")
         if c:
             items = c.get("items", {})
-            irows = [[k, f"{v['median']:.1f}", f"{100 * v.get('share', 0.0):.0f} %"]
+            irows = [[k + (" (inside the items above)" if k.startswith("bare")
+                           or k == "compiled kernels" else ""),
+                      f"{v['median']:.1f}", f"{100 * v.get('share', 0.0):.0f} %"]
                      for k, v in items.items()]
             lines += ["**The default step item by item** (`bench_scale.py` C; lbmpc, N = 15, "
                       "Riccati path; medians, µs; *bare solver* = the compiled solver call):", ""]

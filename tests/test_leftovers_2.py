@@ -111,10 +111,11 @@ def test_the_controller_refuses_an_unknown_daqp_setting() -> None:
     models and the full QP's DAQP ignored it); the adapter's own setting still works."""
     from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
-    with pytest.raises(ValueError, match=r"^QP solver 'daqp': unknown setting 'bogus'; "
-                                         r"accepted: .*iter_limit"):
+    with pytest.raises(ValueError, match=r"^solver_settings: QP solver 'daqp': unknown setting "
+                                         r"'bogus'; accepted: .*iter_limit"):
         make_quadrotor_controller("lbmpc", solver_settings={"bogus": 1})
-    with pytest.raises(TypeError, match=r"^QP solver 'daqp': setting 'iter_limit' must be"):
+    with pytest.raises(TypeError, match=r"^solver_settings: QP solver 'daqp': setting "
+                                        r"'iter_limit' must be"):
         make_quadrotor_controller("lbmpc", solver_settings={"iter_limit": "many"})
     ctrl = make_quadrotor_controller("lbmpc", solver_settings={"least_distance": False,
                                                                "iter_limit": 1000})

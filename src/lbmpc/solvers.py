@@ -366,6 +366,9 @@ class QPSolver(ABC):
         ...
         ValueError: QP solver 'daqp': unknown setting 'max_iter'; accepted: ...
         """
+        if not isinstance(settings, Mapping):
+            raise TypeError(f"QP solver {cls.name!r}: settings must be a mapping of setting "
+                            f"names to values, got {type(settings).__name__} {settings!r}")
         out = dict(settings)
         if not out:
             return out
@@ -1011,7 +1014,10 @@ class OSQPSolver(QPSolver):
         names = [k for k in vars(ext.OSQPSettings) if not k.startswith("_")]
         kinds = _kinds_of({k: getattr(defaults, k) for k in names
                            if not callable(getattr(defaults, k))})
-        # The Python names of the linear-system choices (osqp.OSQP.update_settings).
+        # The linear-system choices by their Python names (osqp.OSQP.setup maps them to
+        # the C fields linsys_solver and cg_precond, which take no Python value).
+        kinds.pop("linsys_solver", None)
+        kinds.pop("cg_precond", None)
         kinds.update(solver_type=None, cg_preconditioner=None)
         return kinds
 

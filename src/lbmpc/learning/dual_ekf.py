@@ -23,8 +23,10 @@ and :func:`quadrotor_ekf_tuning` (the tuning of ``docs/quadrotor-numbers.md``).
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -562,6 +564,17 @@ class DualEKF:
             Z, ABk, self._ABk0, P3, beta, y, u, C, K, CtXi, Xi, Ups, bb, oi, os_, Pe, Pe_ss, W, R,
             yb, y_prev, ch, self._x_bounds, hist_y, hist_u, counters, zeta, self._fcfg,
             self._icfg, self._work, self._iwork))
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """After a deep copy or unpickling: the per-channel counters are views of one
+        array the kernel writes (``_ch``), bound again (a copy made them separate)."""
+        self.__dict__.update(state)
+        self._same, self._run, self._status = self._ch[0], self._ch[1], self._ch[2]
+
+    def __copy__(self) -> DualEKF:
+        """An independent estimator, as :func:`copy.deepcopy` (a shallow copy would share
+        every state array with this one: stepping either would move both)."""
+        return copy.deepcopy(self)
 
     def _warm_up(self) -> None:
         """Compile (or load) the update kernel on scratch copies, so the first update

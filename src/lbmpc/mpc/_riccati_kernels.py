@@ -247,8 +247,8 @@ def factor(Al: FloatArray, Bl: FloatArray, kl: FloatArray, Qw: FloatArray, Pw: F
 
 #: Groups of at least this many states (and no padding) are factored by
 #: :func:`refactor_dense` (BLAS products) instead of :func:`factor`'s loops: measured on
-#: the 2-core benchmark VM, the loops are faster up to about 12 states, BLAS 1.2× at 16 and
-#: 1.7× at 24 (n = 2m).
+#: the 2-core benchmark VM, the loops are faster up to about 12 states (BLAS 0.8× there),
+#: BLAS 1.2–1.3× at 16–24 states (m = n/2 to n/4).
 DENSE_FACTOR_MIN_STATES = 16
 
 

@@ -497,7 +497,10 @@ class LBMPCStepInfo:
         step, so that editing or replacing the info's arrays does not change the plan),
         the learned block [F | H | z] and the model's constant arrays. A field assigned
         before is kept."""
-        snap, F, H, z, (A, B, k, K, ABk0, Q, R, P, eps), (N, n, m, nt) = self.__dict__["_plan_of"]
+        plan_of = self.__dict__.get("_plan_of")
+        if plan_of is None:  # filled meanwhile (another thread reading the same info)
+            return
+        snap, F, H, z, (A, B, k, K, ABk0, Q, R, P, eps), (N, n, m, nt) = plan_of
         cut = np.cumsum((N * m + nt, n, n, m, nt, m, m))
         mu, x_hat, x_s, u_s, sp, d, lo, hi = np.split(snap, cut)
         ABk = np.concatenate([F, H, z[:, None]], axis=1)
@@ -513,7 +516,9 @@ class LBMPCStepInfo:
         for slot, value in values.items():
             if self.__dict__.get(slot) is _PENDING:
                 self.__dict__[slot] = value
-        del self.__dict__["_plan_of"]
+        # Last, and tolerant of a second thread that computed the same plan: whoever
+        # finds "_plan_of" gone finds every slot filled.
+        self.__dict__.pop("_plan_of", None)
 
     @classmethod
     def _of_step(cls, fields: dict[str, Any]) -> LBMPCStepInfo:
@@ -903,6 +908,26 @@ class LBMPCController:
         and clipped there), rather than by ``oracle.matrices``."""
         return self._trusted_beta
 
+    def __getstate__(self) -> dict[str, Any]:
+        """The state to copy deeply or pickle: the BLAS switches (C functions) are looked
+        up again by the copy (:meth:`__setstate__`). Only on the Riccati path: the other
+        paths' DAQP (or other backend) models are C objects that cannot be copied."""
+        if self._path.name != "riccati":
+            raise TypeError(
+                f"an LBMPCController on QP path {self._path.name!r} cannot be copied or "
+                "pickled: its QP backend keeps its state in C objects; build another "
+                "controller with the same arguments (one on the default 'riccati' path can "
+                "be copied)")
+        state = dict(self.__dict__)
+        state["_blas_gets"] = state["_blas_puts"] = ()
+        state["_limit_blas"] = bool(self._blas_gets)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        limit = bool(state.pop("_limit_blas", False))
+        self.__dict__.update(state)
+        self.limit_blas_threads = limit
+
     @property
     def limit_blas_threads(self) -> bool:
         """Whether :meth:`step` runs with one BLAS thread (settable; see the class)."""
@@ -1156,8 +1181,8 @@ class LBMPCController:
         is on effective inputs ``u + d̂``, whose box is that one shifted by d̂:
         ``Δ = (lower_t + d̂ − lower, upper_t + d̂ − upper)``.
         """
-        if not self._moving_box:
-            return self._u_lo, self._u_hi, self._delta
+        if not self._moving_box:  # copies: the info keeps them, the user may edit them
+            return self._u_lo.copy(), self._u_hi.copy(), self._delta
         llo, lhi = self._u_lo, self._u_hi
         if self._input_limits is not None and all_finite(x_hat):
             try:

@@ -26,7 +26,14 @@ from lbmpc._validation import FloatArray
 from lbmpc.mpc._kernels import STAGE_CROSSED, STAGE_FIXED_VIOLATED
 from lbmpc.mpc.condensing import CondensedLBMPC
 from lbmpc.mpc.problem import LBMPCParameters, Oracle
-from lbmpc.solvers import QPResult, QPSolver, make_lsq_solver, make_solver, solve_soft_qp
+from lbmpc.solvers import (
+    QPResult,
+    QPSolver,
+    check_solver_settings,
+    make_lsq_solver,
+    make_solver,
+    solve_soft_qp,
+)
 
 __all__ = [
     "ONE_GROUP_MAX_VARIABLES",
@@ -505,6 +512,13 @@ def check_qp_path_options(path: str, solver: str, qp_form: str,
         raise ValueError(f"qp_path='per_group' solves each group's QP with DAQP: it needs "
                          f"solver='daqp' and qp_form='qp' (the defaults), got "
                          f"{' and '.join(wrong)}; {full}, or qp_path='auto'")
+    if settings and path != "riccati":
+        # The backend's names and types, said here whatever path takes them (a group
+        # solver that refused them would otherwise read as a QP that does not split).
+        try:
+            check_solver_settings(solver, settings)
+        except (TypeError, ValueError) as exc:
+            raise type(exc)(f"solver_settings: {exc}") from None
 
 
 def make_qp_path(qp: CondensedLBMPC, params: LBMPCParameters, oracle: Oracle | None,
