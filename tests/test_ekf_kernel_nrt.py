@@ -144,15 +144,36 @@ def test_covariance_correction_is_a_kalman_update_on_the_accepted_channels(seed:
     Z0 = Z.copy()
     iw = np.full(ny, -1, np.int64)
     assert K.covariance_correction(Z, Pe, C, status, zeta, R,
-                                   _nan_work(4 * ny * ny + 2 * ny * n + n + n * n), iw)
+                                   _nan_work(4 * ny * ny + 2 * ny * n + n + 3 * n * n), iw)
     np.testing.assert_allclose(Z[:n, 0], x_ref, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(Pe, 0.5 * (P_ref + P_ref.T), rtol=1e-9, atol=1e-11)
     np.testing.assert_array_equal(Z[n:], Z0[n:])
     # A singular innovation covariance (no noise, no uncertainty): False, nothing changed.
     Z, Pe = Z0.copy(), np.zeros((n, n))
     assert not K.covariance_correction(Z, Pe, C, status, zeta, np.zeros(ny),
-                                       _nan_work(4 * ny * ny + 2 * ny * n + n + n * n), iw)
+                                       _nan_work(4 * ny * ny + 2 * ny * n + n + 3 * n * n), iw)
     assert Z.tobytes() == Z0.tobytes() and not Pe.any()
+
+
+def test_covariance_correction_stays_positive_semi_definite_after_a_long_gap() -> None:
+    """Regression (review fuzz): after a long gap (Pe ~ 1e15) with a small R the short
+    form Pe − L C_s Pe cancelled into eigenvalues of −124; the Joseph form keeps Pe
+    positive semi-definite, and the measured directions at about R."""
+    rng = np.random.default_rng(0)
+    n, ny = 4, 2
+    worst = 0.0
+    for _ in range(200):
+        M = rng.standard_normal((n, n))
+        Pe = M @ M.T * 1e15 + np.eye(n)
+        C, R = rng.standard_normal((ny, n)), np.full(ny, 0.1)
+        Z = np.zeros((n + 2, 1))
+        status = np.zeros(ny, dtype=np.int64)  # every channel accepted
+        assert K.covariance_correction(Z, Pe, C, status, rng.standard_normal(ny), R,
+                                       _nan_work(4 * ny * ny + 2 * ny * n + n + 3 * n * n),
+                                       np.full(ny, -1, np.int64))
+        # eigvalsh's own error is ~1e16 · 2.2e-16 ≈ 2 here; the short form gave −124.
+        worst = min(worst, float(np.linalg.eigvalsh(Pe).min()))
+    assert worst > -10.0, worst
 
 
 def test_predict_only_uses_a_finite_prediction_and_keeps_x_otherwise() -> None:

@@ -300,13 +300,14 @@ def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: 
                           zeta: FloatArray, R_meas: FloatArray, work: FloatArray,
                           iwork: np.ndarray) -> bool:
     """Measurement update of x̂ (column 0 of ``Z``) and ``Pe`` with the accepted channels:
-    ``x̂ ← x̂ + L ζ``, ``Pe ← Pe − L C_s Pe``, ``L = Pe C_s' (C_s Pe C_s' + R_s)⁻¹``.
+    ``x̂ ← x̂ + L ζ``, ``Pe ← (I − L C_s) Pe (I − L C_s)' + L R_s L'`` (Joseph form of
+    ``Pe − L C_s Pe``), ``L = Pe C_s' (C_s Pe C_s' + R_s)⁻¹``.
 
     The fixed observer gain K̂ is tuned for the small innovations of steady operation
     (its lateral velocity gain is 18 s⁻¹: 0.3 m of drift after a dropout would become a
     5 m/s velocity error); after a gap the innovation is weighted by the covariance the
     gap built up instead. False (nothing changed) if the innovation covariance is
-    singular or the result not finite. ``work``: ``_cc_work(n, ny)`` entries, ``iwork``:
+    singular or the result not finite. ``work``: 4 ny² + 2 ny n + n + 3 n² entries, ``iwork``:
     ny.
     """
     ny, n = C.shape
@@ -322,6 +323,10 @@ def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: 
     x_new = work[o : o + n]
     o += n
     P_new = work[o : o + n * n].reshape((n, n))
+    o += n * n
+    IA = work[o : o + n * n].reshape((n, n))
+    o += n * n
+    T = work[o : o + n * n].reshape((n, n))
     o += n * n
     S[:, :] = 0.0
     CP[:, :] = 0.0
@@ -363,13 +368,32 @@ def covariance_correction(Z: FloatArray, Pe: FloatArray, C: FloatArray, status: 
         for r in range(ny):
             s += Lt[r, i] * zeta[r]
         x_new[i] = s
+    # Joseph form, Pe ← (I − L C_s) Pe (I − L C_s)' + L R_s L': positive semi-definite by
+    # construction. The short form Pe − L C_s Pe is the same in exact arithmetic but
+    # cancels when Pe ≫ R (a long gap): eigenvalues of −124 for Pe ~ 1e15, R = 0.1.
+    for i in range(n):
+        for k in range(n):
+            t = 1.0 if i == k else 0.0
+            for r in range(ny):
+                if status[r] == CH_ACCEPTED:
+                    t -= Lt[r, i] * C[r, k]
+            IA[i, k] = t
+    for i in range(n):
+        for j in range(n):
+            t = 0.0
+            for k in range(n):
+                t += IA[i, k] * Pe[k, j]
+            T[i, j] = t
     for i in range(n):
         for j in range(i, n):
-            s = Pe[i, j]
+            t = 0.0
+            for k in range(n):
+                t += T[i, k] * IA[j, k]
             for r in range(ny):
-                s -= Lt[r, i] * CP[r, j]
-            P_new[i, j] = s
-            P_new[j, i] = s
+                if status[r] == CH_ACCEPTED:
+                    t += Lt[r, i] * R_meas[r] * Lt[r, j]
+            P_new[i, j] = t
+            P_new[j, i] = t
     if not (_all_finite(x_new) and _all_finite(P_new)):
         return False
     for i in range(n):
@@ -443,13 +467,13 @@ def ekf_work_lengths(n: int, p: int, ny: int) -> tuple[int, int]:
     The kernel's own temporaries come first (ζ, x̂, XP, ZC, M, P3n, β_new, G, Ξ_s⁻¹, L),
     then one region that each callee carves in turn (they never run at the same time):
     the prediction (n), the masked inverse of Ξ (2 ny²), the covariance-weighted
-    correction with its masked inverse (4 ny² + 2 ny n + n + n²), the propagation of
+    correction with its masked inverse (4 ny² + 2 ny n + n + 3 n²), the propagation of
     Pe (2 n²) and the positive-definite test of P3 (p²). The int64 workspace holds the
     channels used (ny) and the masked inverse's index (ny).
     """
     c = 1 + p
     own = ny + n + n * c + ny * c + n * p + p * p + p + n * ny + ny * ny + p * ny
-    callees = max(n, 2 * ny * ny, 4 * ny * ny + 2 * ny * n + n + n * n, 2 * n * n, p * p)
+    callees = max(n, 2 * ny * ny, 4 * ny * ny + 2 * ny * n + n + 3 * n * n, 2 * n * n, p * p)
     return own + callees, 2 * ny
 
 
