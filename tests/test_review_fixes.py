@@ -156,3 +156,26 @@ def test_a_controller_copied_mid_flight_flies_on_as_the_original() -> None:
             assert twin.last is not None and ctrl.last is not None
         assert u.tobytes() == ctrl.last.u.tobytes()
         assert twin.x_hat.tobytes() == ctrl.x_hat.tobytes()
+
+
+def test_a_campaign_report_elsewhere_is_a_results_folder(tmp_path, capsys) -> None:
+    """Regression: ``campaign report DIR --out DIR2`` wrote its files without a manifest
+    (and over whatever DIR2 held). DIR2 is checked and recorded as every command's --out:
+    a manifest of the files, refused when it holds results unless --overwrite."""
+    from lbmpc.cli import main
+    from lbmpc.outputs import read_manifest
+
+    cfg = tmp_path / "q.toml"
+    cfg.write_text("[campaign]\nseed = 2\ndraws = 2\nduration = 1.0\n")
+    camp, out = tmp_path / "q", tmp_path / "elsewhere"
+    assert main(["campaign", "run", str(cfg), "--out", str(camp), "--workers", "0",
+                 "--no-progress"]) in (0, 1)
+    assert main(["campaign", "report", str(camp), "--out", str(out)]) in (0, 1)
+    man = read_manifest(out)
+    assert man is not None and man.status == "complete"
+    assert {"report.md", "report.html", "summary.json"} <= set(man.data["files"])
+    capsys.readouterr()
+    assert main(["campaign", "report", str(camp), "--out", str(out)]) == 2
+    assert "already holds results" in capsys.readouterr().err
+    assert main(["campaign", "report", str(camp), "--out", str(out), "--overwrite"]) in (0, 1)
+    assert read_manifest(out).status == "complete"  # type: ignore[union-attr]

@@ -74,7 +74,10 @@ def register(subparsers: Any) -> None:
                        description="Write report.md, report.html, summary.json and the figures "
                        "into DIR (or --out) and print the safety criteria.")
     t.add_argument("folder", metavar="DIR")
-    t.add_argument("--out", default=None, metavar="DIR2", help="write the report there instead")
+    t.add_argument("--out", default=None, metavar="DIR2",
+                   help="write the report there instead (a results folder with its manifest)")
+    t.add_argument("--overwrite", action="store_true",
+                   help="replace the results DIR2 already holds")
     t.add_argument("--worst", type=positive_int, default=10,
                    help="how many worst flights to list (default %(default)s)")
     t.set_defaults(func=_report)
@@ -250,8 +253,15 @@ def _report(args: argparse.Namespace) -> int:
 
     summary = summarise(Path(args.folder), worst=args.worst)
     man = read_manifest(args.folder) if args.out is None else None
-    if man is None or man.status == "running":  # no manifest, or a run not finished
-        written = write_report(summary, args.out)
+    if args.out is not None:
+        # A folder of its own: checked and created as every command's --out, with a
+        # manifest of the files (and put back as it was if the report fails).
+        with OutputFolder.create(args.out, command=shlex.join(["lbmpc", *sys.argv[1:]]),
+                                 options=command_options(args),
+                                 overwrite=args.overwrite) as folder:
+            written = write_report(summary, folder.path)
+    elif man is None or man.status == "running":  # no manifest, or a run not finished
+        written = write_report(summary)
     else:
         # The report goes into the campaign folder: its manifest records the new files and
         # keeps what the last run or resume said; a report that fails leaves it as it was.
