@@ -145,7 +145,7 @@ def test_a_controller_copied_mid_flight_flies_on_as_the_original() -> None:
     ctrl.reset(y)
     for i in range(30):
         y = sim.step(ctrl.step(y, [0.5 if i > 5 else -0.5, 0.0, 1.0]))
-    twins = [copy.deepcopy(ctrl), pickle.loads(pickle.dumps(ctrl))]
+    twins = [copy.deepcopy(ctrl), pickle.loads(pickle.dumps(ctrl)), copy.copy(ctrl)]
     assert all(t.limit_blas_threads == ctrl.limit_blas_threads for t in twins)
     ys = [y]
     for _ in range(20):

@@ -76,6 +76,7 @@ BLAS threads.
 from __future__ import annotations
 
 import contextlib
+import copy
 import ctypes
 import enum
 import functools
@@ -927,6 +928,11 @@ class LBMPCController:
         limit = bool(state.pop("_limit_blas", False))
         self.__dict__.update(state)
         self.limit_blas_threads = limit
+
+    def __copy__(self) -> LBMPCController:
+        """An independent controller, as :func:`copy.deepcopy` (a shallow copy would share
+        the estimator, the solver's working sets and the plan memory with this one)."""
+        return copy.deepcopy(self)
 
     @property
     def limit_blas_threads(self) -> bool:
