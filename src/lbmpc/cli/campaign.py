@@ -151,7 +151,10 @@ def _criteria_hold(summary: Any) -> bool:
     return all(all(c.passed.values()) for c in summary.criteria)
 
 
-def _interrupted(folder: Path) -> int:
+def _interrupted(folder: Path, manifest: Any) -> int:
+    """Ctrl-C during a run or resume: the manifest says so, the user how to go on."""
+    manifest.finish("interrupted", f"stopped by Ctrl-C; `lbmpc campaign resume {folder}` "
+                    "flies the rest")
     print(f"\ninterrupted: what finished is stored; `lbmpc campaign resume {folder}` flies the "
           "rest", file=sys.stderr)
     return 130
@@ -205,9 +208,7 @@ def _run(args: argparse.Namespace) -> int:
                 print(f"\ninterrupted before any flight was stored: {out} holds the campaign "
                       "it held before", file=sys.stderr)
                 return 130
-            folder.finish("interrupted", f"stopped by Ctrl-C; `lbmpc campaign resume {out}` "
-                          "flies the rest")
-            return _interrupted(out)
+            return _interrupted(out, folder)
         code = _finish(run_)
         folder.finish(*_campaign_status(run_))
     return code
@@ -230,9 +231,7 @@ def _resume(args: argparse.Namespace) -> int:
         try:
             run_ = resume_campaign(folder, settings=settings, spec=spec)
         except KeyboardInterrupt:
-            manifest.finish("interrupted", f"stopped by Ctrl-C; `lbmpc campaign resume {folder}` "
-                            "flies the rest")
-            return _interrupted(folder)
+            return _interrupted(folder, manifest)
         code = _finish(run_)
         manifest.finish(*_campaign_status(run_))
     return code
