@@ -205,6 +205,8 @@ def fly_interleaved(ctrls: dict[str, Any], plant: Any, y0: Any, setpoint: Callab
     ``step`` is timed (the order alternates between periods). Returns the per-path
     samples (after ``warmup``) and the largest command differences from ``lead``.
     """
+    import copy
+
     import numpy as np
 
     names = list(ctrls)
@@ -213,8 +215,16 @@ def fly_interleaved(ctrls: dict[str, Any], plant: Any, y0: Any, setpoint: Callab
         for p in names}
     max_du = {p: 0.0 for p in names if p != lead}
     max_du_opt = {p: 0.0 for p in names if p != lead}
+    # A controller whose step is one compiled call cannot time its solver alone: a twin
+    # that runs the same step as Python between the kernels (bit for bit the same
+    # commands, hence QPs), stepped untimed after it, gives its bare solver time.
+    twins = {}
+    for p, c in ctrls.items():
+        if getattr(c, "_compiled", None) is not None:
+            twins[p] = copy.deepcopy(c)
+            twins[p]._compiled = None
     y = y0
-    for c in ctrls.values():
+    for c in [*ctrls.values(), *twins.values()]:
         c.reset(y)
     perf = time.perf_counter
     done = 0
@@ -228,13 +238,15 @@ def fly_interleaved(ctrls: dict[str, Any], plant: Any, y0: Any, setpoint: Callab
             u = c.step(y, sp)
             t1 = perf()
             us[p] = u
+            if p in twins:
+                twins[p].step(y, sp)
             if i >= warmup:
                 s = samples[p]
                 info = c.last
                 s["step"].append(t1 - t0)
                 s["build"].append(info.t_build)
                 s["solve"].append(info.t_solve)
-                res = c.last_qp_result
+                res = twins.get(p, c).last_qp_result
                 if res is not None and res.solve_time == res.solve_time:
                     s["bare"].append(res.solve_time)
                 s["iters"].append(info.iterations)
@@ -631,6 +643,11 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
 
     inst = make_quadrotor_controller("lbmpc", qp_path=path)
     plain = make_quadrotor_controller("lbmpc", qp_path=path)
+    # The items of the step as Python between its kernels (``_compiled = None``: the
+    # controller's general step, bit for bit the same commands as the default one-call
+    # step, which run_default_step measures).
+    inst._compiled = None
+    plain._compiled = None
     stores: dict[str, list[float]] = {name: [] for name, _ in ITEMS}
     # Private attributes: the step's parts, wrapped on this instance only.
     for name in ("_estimate", "_disturbance", "_input_box", "_admissible", "_use_beta",
@@ -760,6 +777,8 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
     compiled = bare + kern
     compiled_med = float(np.median(compiled)) * 1e6
     return {
+        "default_step": (run_default_step(steps, warmup, seed, ovh["inner_us"])
+                         if path == "riccati" else None),
         "compiled": None if path != "riccati" else {
             "kernels": kernel_names, "median_us": compiled_med,
             "kernels_median_us": float(np.median(kern)) * 1e6,
@@ -782,6 +801,94 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
     }
 
 
+def _fly_alone(ctrl: Any, steps: int, warmup: int, seed: int,
+               bare: list[float] | None = None) -> tuple[list[float], list[float], list[Any]]:
+    """Fly ``ctrl`` alone on the step manoeuvre: its step times and t_solve after
+    ``warmup``, and every command. With ``bare``, ``_rk.solve_groups`` is timed into it
+    while the controller steps (the Python step's solver call)."""
+    import lbmpc.mpc._riccati_kernels as rk_module
+
+    rk: Any = rk_module
+    orig = rk.solve_groups
+    timed = _timed(orig, bare) if bare is not None else None
+    sim, sched, y = quadrotor_setup(seed)
+    ctrl.reset(y)
+    times: list[float] = []
+    solves: list[float] = []
+    us: list[Any] = []
+    perf = time.perf_counter
+    gc.collect()
+    with _Silence():
+        for i in range(steps):
+            sp = sched.at(i * sim.dt)
+            if timed is not None:
+                rk.solve_groups = timed
+            try:
+                t0 = perf()
+                u = ctrl.step(y, sp)
+                t1 = perf()
+            finally:
+                rk.solve_groups = orig
+            if i >= warmup:
+                times.append(t1 - t0)
+                solves.append(ctrl.last.t_solve)
+                if bare is not None and len(bare) > len(times):
+                    del bare[: len(bare) - len(times)]  # the warm-up steps' calls
+            us.append(u)
+            y = sim.step(u)
+            if sim.done:
+                break
+    return times, solves, us
+
+
+def run_default_step(steps: int = 680, warmup: int = 20, seed: int = 0,
+                     timer_inner_us: float = 0.0, rounds: int = 5) -> dict[str, Any]:
+    """The default step (one compiled call) against its bare solver work, each flown alone
+    on the same manoeuvre (its own closed loop, as a control loop runs it): the default
+    controller, then a twin that runs the same step as Python between its kernels
+    (``_compiled = None``) with ``_rk.solve_groups`` timed (the bare solver, less the
+    timer's inside cost ``timer_inner_us``). The same commands bit for bit, hence the same
+    QPs; ``rounds`` alternations: the ratio is the median of the rounds' own ratios
+    (median step over median bare solver, each round's two flights in the same minute:
+    the machine's regimes change the two alike, the pooled medians less so)."""
+    import numpy as np
+
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+
+    step: list[float] = []
+    call: list[float] = []
+    bare: list[float] = []
+    python_step: list[float] = []
+    ratios: list[float] = []
+    max_du = 0.0
+    for _ in range(rounds):
+        fast = make_quadrotor_controller("lbmpc")
+        if fast._compiled is None:
+            return {}
+        t_fast, t_call, u_fast = _fly_alone(fast, steps, warmup, seed)
+        twin = make_quadrotor_controller("lbmpc")
+        twin._compiled = None
+        b: list[float] = []
+        t_twin, _, u_twin = _fly_alone(twin, steps, warmup, seed, b)
+        step += t_fast
+        call += t_call
+        python_step += t_twin
+        b = [v - timer_inner_us * 1e-6 for v in b]
+        bare += b
+        # The round's own ratio: both flights in the same minute, the same regime.
+        ratios.append(float(np.median(t_fast) / np.median(b)))
+        max_du = max(max_du, max(float(np.max(np.abs(a - c))) for a, c in zip(u_fast, u_twin,
+                                                                                strict=False)))
+    st, ca, ba = stats_us(step), stats_us(call), stats_us(bare)
+    return {"step": st, "call": ca, "bare": ba, "python_step": stats_us(python_step),
+            "python_around_median_us": st["median"] - ca["median"],
+            "ratio_over_bare_median": float(np.median(ratios)),
+            "ratio_over_bare_rounds": [round(r, 3) for r in ratios],
+            "ratio_pooled_medians": st["median"] / ba["median"],
+            "ratio_over_bare_mean": st["mean"] / ba["mean"],
+            "max_abs_du_vs_python_step": max_du, "rounds": rounds}
+
+
 def run_step_breakdown(steps: int = 680, warmup: int = 20, seed: int = 0) -> dict[str, Any]:
     """Part C for the riccati (default) and the per_group path."""
     out = {}
@@ -801,6 +908,9 @@ def record_riccati_qps(N: int, records: int, warmup: int, seed: int) -> dict[str
     from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
     ctrl = make_quadrotor_controller("lbmpc", horizon=N, qp_path="riccati")
+    # The Python step (the same QPs bit for bit): its solver's update() shows the bound
+    # shift Δ, which the one-call step writes inside the kernel.
+    ctrl._compiled = None
     solver = ctrl.qp_solver  # RiccatiQP
     seen: dict[str, Any] = {}
     orig_update = solver.update
@@ -1086,7 +1196,7 @@ def run_peers(horizons: Sequence[int] = PEER_HORIZONS, records: int = 300,
             our = dict(ours[N], source="part A (interleaved run, riccati lbmpc)")
         else:
             our = {"step_median": _median(rec["t_step"]), "bare_median": _median(rec["t_bare"]),
-                   "source": "the recording pass"}
+                   "source": "the recording pass (the step as Python between its kernels)"}
         peers: list[dict[str, Any]] = []
         if not recs:
             runs.append({"N": N, "records": 0, "ours": our, "peers": peers})
@@ -1275,7 +1385,10 @@ def report(payload: dict[str, Any], md: bool) -> str:
         out += [f"A. Scaling with the horizon (quadrotor, default preset; riccati and per_group "
                 f"flown interleaved on the same measurements, {a['steps']} steps each after "
                 f"{a['warmup']} warm-up steps; µs; build / solve = the step's own t_build, "
-                "t_solve; bare solver = the solver's compiled call alone (riccati: "
+                "t_solve (riccati lbmpc and linear: the step is one compiled call, build 0 and "
+                "solve that call); bare solver = the solver's compiled call alone (riccati: "
+                "from a twin flown untimed on the same measurements that runs the step as "
+                "Python between its kernels, the same commands bit for bit; "
                 "_rk.solve_groups, the factorisation of a changed model included; per_group: "
                 "the groups' daqp solve() calls, DAQP's refactorisation is in its update, in "
                 "build); max abs Δu = largest command difference from riccati over the run; "
@@ -1295,9 +1408,30 @@ def report(payload: dict[str, Any], md: bool) -> str:
     if c:
         for r in c.values():
             ovh = r["wrapper_overhead"]
-            met = r["ratio_plain_step_over_bare_median"] <= TARGET_STEP_OVER_BARE
-            verdict = "met" if met else "NOT met"
-            out += [f"C. The default step item by item ({r['qp_path']} path, lbmpc, N = {r['N']}, "
+            ds = r.get("default_step")
+            ratio = (ds["ratio_over_bare_median"] if ds
+                     else r["ratio_plain_step_over_bare_median"])
+            verdict = "met" if ratio <= TARGET_STEP_OVER_BARE else "NOT met"
+            if ds:
+                out += [f"C. The default step ({r['qp_path']} path, lbmpc, N = {r['N']}, "
+                        f"{r['steps']} steps): median {ds['step']['median']:.1f} µs (mean "
+                        f"{ds['step']['mean']:.1f}, p99 {ds['step']['p99']:.1f}), of which "
+                        f"its one compiled call {ds['call']['median']:.1f} µs and the Python "
+                        f"around it {ds['python_around_median_us']:.1f} µs (the argument "
+                        "checks, the fresh output arrays, the info) → "
+                        f"**{ratio:.2f}× its bare solver work** (_rk.solve_groups as the "
+                        f"Python step calls it, median {ds['bare']['median']:.1f} µs, on the "
+                        f"same QPs; each flown alone, the median of {ds['rounds']} rounds' "
+                        f"ratios {ds['ratio_over_bare_rounds']}; pooled medians "
+                        f"{ds['ratio_pooled_medians']:.2f}×, means "
+                        f"{ds['ratio_over_bare_mean']:.2f}×); target ≤ "
+                        f"{TARGET_STEP_OVER_BARE}×: {verdict}. Largest "
+                        f"|Δu| against the Python step: {ds['max_abs_du_vs_python_step']:.1e}. "
+                        "The items of the step, timed on a twin that runs it as Python "
+                        "between the kernels (the general step, for every other "
+                        "configuration and the unusual steps), flown interleaved:", ""]
+            out += [f"C. The step item by item, as Python between the kernels "
+                    f"({r['qp_path']} path, lbmpc, N = {r['N']}, "
                     f"{r['steps']} steps; timers around {r['wrapped_calls_per_step']:.1f} calls "
                     f"per step cost {ovh['outer_us']:.2f} µs each outside and "
                     f"{ovh['inner_us']:.2f} µs inside, subtracted):", "", table_c(r, md), "",
@@ -1307,8 +1441,8 @@ def report(payload: dict[str, Any], md: bool) -> str:
                     f"(instrumented {r['step_instrumented']['median']:.1f}, corrected "
                     f"{r['step_corrected']['median']:.1f}) → "
                     f"{r['ratio_plain_step_over_bare_median']:.2f}× its bare solver work; "
-                    f"target ≤ {TARGET_STEP_OVER_BARE}×: {verdict}. "
-                    f"Bare work = {' + '.join(r['bare']['items'])} (median "
+                    + ("" if ds else f"target ≤ {TARGET_STEP_OVER_BARE}×: {verdict}. ")
+                    + f"Bare work = {' + '.join(r['bare']['items'])} (median "
                     f"{r['bare']['median']:.1f} µs; the solver's own solve_time "
                     f"{r['bare_from_result']['median']:.1f} µs).", ""]
             comp = r.get("compiled")
@@ -1318,9 +1452,9 @@ def report(payload: dict[str, Any], md: bool) -> str:
                         f"per step, {comp['kernels_median_us']:.1f} µs); the Python between "
                         f"them: {comp['glue_median_us']:.1f} µs (the uninstrumented twin's "
                         f"median step minus the compiled work's median: medians of each, so "
-                        f"the items above need not add up to the step). A step that ran every "
-                        f"kernel with no Python between them would still be "
-                        f"{comp['floor_ratio']:.2f}× its bare solver work.", ""]
+                        f"the items above need not add up to the step): "
+                        f"{comp['floor_ratio']:.2f}× its bare solver work with no Python "
+                        "between the kernels (the default step runs them in one call).", ""]
     d = payload.get("D")
     if d:
         out += ["D. Peers on the same QPs (recorded from the riccati LBMPC; per QP the "

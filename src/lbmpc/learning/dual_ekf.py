@@ -550,6 +550,10 @@ class DualEKF:
         n_work, n_iwork = _kernels.ekf_work_lengths(na, p, ny)
         self._work = np.zeros(n_work)
         self._iwork = np.zeros(n_iwork, dtype=np.int64)
+        # β, P3 and the learned model, written in place from here on (reset, learning).
+        self._beta = np.zeros(p)
+        self._P3 = np.zeros((p, p))
+        self._ABk = self._ABk0.copy()
         self.reset(np.zeros(n) if x_hat0 is None else x_hat0, beta0)
         with logged():  # the first run after an install: numba compiles, and says so
             self._warm_up()
@@ -564,6 +568,46 @@ class DualEKF:
             Z, ABk, self._ABk0, P3, beta, y, u, C, K, CtXi, Xi, Ups, bb, oi, os_, Pe, Pe_ss, W, R,
             yb, y_prev, ch, self._x_bounds, hist_y, hist_u, counters, zeta, self._fcfg,
             self._icfg, self._work, self._iwork))
+
+    def compiled_update_arguments(self) -> tuple[np.ndarray, ...]:
+        """The arguments of the compiled update (``dual_ekf_update`` of
+        :mod:`lbmpc.mpc._kernels`) but ``y`` and ``u``, in its order: this estimator's own
+        arrays, which keep their identity for its lifetime (and are bound again after a
+        copy). For a caller that runs the update inside its own compiled step
+        (:class:`~lbmpc.mpc.controller.LBMPCController`); it then calls
+        :meth:`finish_compiled_update` with the kernel's flags, which is what
+        :meth:`update` does after the kernel.
+
+        Examples
+        --------
+        >>> from lbmpc.quadrotor.controllers import make_quadrotor_controller
+        >>> est = make_quadrotor_controller("lbmpc").estimator
+        >>> args = est.compiled_update_arguments()
+        >>> len(args), args[0] is est.compiled_update_arguments()[0]
+        (29, True)
+        """
+        C, K, CtXi, Xi, Ups, bb, oi, os_ = self._kernel_const
+        Pe_ss, W, R, yb = self._kernel_screen
+        return (self._Z, self._ABk, self._ABk0, self._P3, self._beta, C, K, CtXi, Xi, Ups, bb,
+                oi, os_, self._Pe, Pe_ss, W, R, yb, self._y_prev, self._ch, self._x_bounds,
+                self._hist_y, self._hist_u, self._counters, self._zeta, self._fcfg,
+                self._icfg, self._work, self._iwork)
+
+    def disturbance_rows(self) -> np.ndarray:
+        """For each input, the row of the disturbance estimate in the compiled update's
+        ``Z`` (:meth:`compiled_update_arguments`), −1 where there is none: the entries of
+        :attr:`input_disturbance`.
+
+        Examples
+        --------
+        >>> from lbmpc.quadrotor.controllers import make_quadrotor_controller
+        >>> make_quadrotor_controller("lbmpc").estimator.disturbance_rows().tolist()
+        [-1, -1, 10]
+        """
+        rows = np.full(self._m, -1, dtype=np.int64)
+        if self._disturbance is not None:
+            rows[self._disturbance_inputs] = np.arange(self._n, self._na)
+        return rows
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         """After a deep copy or unpickling: the per-channel counters are views of one
@@ -727,7 +771,8 @@ class DualEKF:
         n, m, p, na = self._n, self._m, self._p, self._na
         x0 = as_vector(x_hat0, "x_hat0", n)
         beta = self._oracle.zero() if beta0 is None else beta0
-        self._beta = self._oracle.clip(as_vector(beta, "beta0", p))
+        # In place: the state arrays keep their identity (compiled_update_arguments).
+        self._beta[...] = self._oracle.clip(as_vector(beta, "beta0", p))
         Z = self._Z
         Z[na:] = 0.0
         Z[:na] = 0.0
@@ -735,7 +780,7 @@ class DualEKF:
         Z[n:na, 0] = np.clip(0.0, self._x_bounds[0, n:], self._x_bounds[1, n:])
         Z[:n, 1:] = self._tuning.P2_0
         Z[na + m, 0] = 1.0
-        self._P3 = np.array(self._tuning.P3_0, copy=True)
+        self._P3[...] = self._tuning.P3_0
         self._Pe[...] = self._screen.reinit_inflation * self._Pe_ss
         self._y_prev[:] = np.nan
         self._ch[:] = 0
@@ -753,7 +798,7 @@ class DualEKF:
         self._refresh_model()
 
     def _refresh_model(self) -> None:
-        self._ABk = self._ABk0 + self._oracle_aug.block(self._beta)
+        np.add(self._ABk0, self._oracle_aug.block(self._beta), out=self._ABk)
 
     def update(self, y: ArrayLike, u: ArrayLike) -> tuple[FloatArray, FloatArray]:
         """One step of eq. (19)–(25) with measurement y[n] and applied input u[n].
@@ -785,10 +830,30 @@ class DualEKF:
         flags = self._kernel_call(self._Z, self._ABk, self._P3, self._beta, yv, uv, self._Pe,
                                   self._y_prev, self._ch, self._hist_y, self._hist_u,
                                   self._counters, self._zeta)
+        self.finish_compiled_update(flags, u)
+        n = self._n
+        return self._Z[:n, 0].copy(), self._beta.copy()
+
+    def finish_compiled_update(self, flags: int, u: ArrayLike) -> None:
+        """What :meth:`update` does after its compiled kernel returned ``flags`` (the
+        ``EKF_*`` codes of :mod:`lbmpc.mpc._kernels`) for the input ``u``: the
+        diagnostics, a re-initialisation, the repair of P3. For a caller that ran the
+        kernel itself (:meth:`compiled_update_arguments`). Raises as :meth:`update` for
+        a non-finite ``u`` or workspaces replaced after construction.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from lbmpc.quadrotor.controllers import make_quadrotor_controller
+        >>> est = make_quadrotor_controller("lbmpc").estimator
+        >>> est.finish_compiled_update(0, np.zeros(3))
+        >>> est.last_rejected, est.last_message
+        (False, '')
+        """
         if flags == 0:  # the usual step: every channel used, nothing to report
             self._last_rejected = self._last_reinit = self._last_clipped = False
             self._last_message = ""
-            return self._Z[: self._n, 0].copy(), self._beta.copy()
+            return
         if flags & _kernels.EKF_BAD_INPUT:
             as_vector(u, "u", self._m)  # raises with the usual wording
         if flags & _kernels.EKF_BAD_WORKSPACE:
@@ -820,8 +885,6 @@ class DualEKF:
             P3 = (V * np.maximum(lam, self._eig_floor)) @ V.T
             self._P3[np.ix_(live, live)] = 0.5 * (P3 + P3.T)
             self._n_repairs += 1
-        n = self._n
-        return self._Z[:n, 0].copy(), self._beta.copy()
 
     def _describe(self) -> str:
         """The rejected channels of this update and why (for the step info)."""

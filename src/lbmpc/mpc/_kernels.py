@@ -48,6 +48,7 @@ __all__ = [
     "input_box",
     "learned_block",
     "learned_target",
+    "nominal_target",
     "owned",
     "plan_and_objective",
     "propagate_error_covariance",
@@ -930,6 +931,24 @@ def target_work_length(n: int, n_theta: int) -> int:
     outputs (the square system's matrix and two vectors)."""
     size = n + n_theta
     return size * size + 2 * size
+
+
+@_jit_no_nrt
+def nominal_target(Lambda: FloatArray, x0: FloatArray, Psi: FloatArray, u0: FloatArray,
+                   theta_sp: FloatArray, x_s: FloatArray, u_s: FloatArray) -> None:
+    """The nominal steady state ``x_s = Λθ + x0``, ``u_s = Ψθ + u0`` (the target with the
+    oracle at zero), each entry summed in the order of θ."""
+    nt = theta_sp.shape[0]
+    for i in range(x_s.shape[0]):
+        s = 0.0
+        for j in range(nt):
+            s += Lambda[i, j] * theta_sp[j]
+        x_s[i] = s + x0[i]
+    for i in range(u_s.shape[0]):
+        s = 0.0
+        for j in range(nt):
+            s += Psi[i, j] * theta_sp[j]
+        u_s[i] = s + u0[i]
 
 
 @_jit_no_nrt

@@ -93,10 +93,12 @@ from lbmpc._compilation import logged
 from lbmpc._validation import FloatArray, all_finite, as_vector, check_positive, frozen_array
 from lbmpc.learning.observer import Estimator, check_estimator
 from lbmpc.mpc import _kernels as _kern
+from lbmpc.mpc import _step_kernel as _sk
 from lbmpc.mpc.condensing import CondensedLBMPC, nominal_prediction
+from lbmpc.mpc.limits import ThrustTiltLimit
 from lbmpc.mpc.lqr import initial_estimate
 from lbmpc.mpc.problem import QP_FORMS, LBMPCParameters, Oracle, build_constraints, input_box_shift
-from lbmpc.mpc.qp_paths import QPPath, make_qp_path
+from lbmpc.mpc.qp_paths import QPPath, RiccatiQPPath, make_qp_path
 from lbmpc.mpc.target import SteadyStateTarget
 from lbmpc.solvers import DEFAULT_SOLVER, QPResult, available_solvers, solve_qp
 
@@ -357,9 +359,14 @@ class InputLimits(Protocol):
 
 
 class _Planned:
-    """A field of :class:`LBMPCStepInfo` that holds a part of the plan (c, ǔ, x̄, x̃, the
-    objective), computed from the step's μ on first read: most control loops read only
-    the command and the statuses, and the rollouts of the plan are ~7 % of a step."""
+    """A field of :class:`LBMPCStepInfo` made when first read: a part of the plan (c, ǔ,
+    x̄, x̃, the objective), computed from the step's μ (``filler`` ``"_fill_plan"``: most
+    control loops read only the command and the statuses, and the rollouts of the plan
+    are ~7 % of a step), or one of the compiled step's arrays, cut from its snapshot
+    (``"_fill_snapshot"``: x̂, d̂, the box, the target, θ, F, H, z)."""
+
+    def __init__(self, filler: str = "_fill_plan") -> None:
+        self._filler = filler
 
     def __set_name__(self, owner: type, name: str) -> None:
         self._slot = f"_{name}"
@@ -369,7 +376,7 @@ class _Planned:
             raise AttributeError(self._slot[1:])
         value = info.__dict__[self._slot]
         if value is _PENDING:
-            info._fill_plan()
+            getattr(info, self._filler)()
             value = info.__dict__[self._slot]
         return value
 
@@ -379,6 +386,8 @@ class _Planned:
 
 #: The value of a :class:`_Planned` field until it is read.
 _PENDING: Any = object()
+#: The controller's last QP result until it is read (the compiled step's is made then).
+_RESULT_PENDING: Any = object()
 
 
 @dataclass(eq=False)
@@ -501,10 +510,14 @@ class LBMPCStepInfo:
         plan_of = self.__dict__.get("_plan_of")
         if plan_of is None:  # filled meanwhile (another thread reading the same info)
             return
-        snap, F, H, z, (A, B, k, K, ABk0, Q, R, P, eps), (N, n, m, nt) = plan_of
+        snap, fhz, (A, B, k, K, ABk0, Q, R, P, eps), (N, n, m, nt) = plan_of
         cut = np.cumsum((N * m + nt, n, n, m, nt, m, m))
         mu, x_hat, x_s, u_s, sp, d, lo, hi = np.split(snap, cut)
-        ABk = np.concatenate([F, H, z[:, None]], axis=1)
+        if isinstance(fhz, tuple):  # (F, H, z)
+            F, H, z = fhz
+            ABk = np.concatenate([F, H, z[:, None]], axis=1)
+        else:  # the block [F | H | z] itself (the compiled step)
+            ABk = np.array(fhz)
         np.add(ABk0, ABk, out=ABk)  # as the controller's learned model, bit for bit
         c, theta, u = np.empty((N, m)), np.empty(nt), np.empty(m)
         u_plan, x_bar, x_tilde = np.empty((N, m)), np.empty((N + 1, n)), np.empty((N + 1, n))
@@ -521,6 +534,29 @@ class LBMPCStepInfo:
         # finds "_plan_of" gone finds every slot filled.
         self.__dict__.pop("_plan_of", None)
 
+    def _fill_snapshot(self) -> None:
+        """The fields the compiled step left in its snapshot (``_snap_of``: the snapshot of
+        the plan's data, and the learned block or (F, H, z)): x̂, x_s, u_s, d̂, the box, θ
+        as fresh arrays, F, H, z as read-only views of the block. A field assigned before
+        is kept."""
+        snap_of = self.__dict__.get("_snap_of")
+        if snap_of is None:  # filled meanwhile (another thread)
+            return
+        snap, fhz, (N, n, m, nt) = snap_of
+        nv = N * m + nt
+        F, H, z = fhz if isinstance(fhz, tuple) else (fhz[:, :n], fhz[:, n : n + m],
+                                                       fhz[:, n + m])
+        o = np.cumsum((nv, n, n, m, nt, m, m, m))
+        values = {"_theta": snap[N * m : nv].copy(), "_x_hat": snap[o[0] : o[1]].copy(),
+                  "_x_s": snap[o[1] : o[2]].copy(), "_u_s": snap[o[2] : o[3]].copy(),
+                  "_disturbance": snap[o[4] : o[5]].copy(),
+                  "_u_lower": snap[o[5] : o[6]].copy(), "_u_upper": snap[o[6] : o[7]].copy(),
+                  "_F": F, "_H": H, "_z": z}
+        for slot, value in values.items():
+            if self.__dict__.get(slot) is _PENDING:
+                self.__dict__[slot] = value
+        self.__dict__.pop("_snap_of", None)
+
     @classmethod
     def _of_step(cls, fields: dict[str, Any]) -> LBMPCStepInfo:
         """The info of a step from its fields by name, the plan's under their slots
@@ -532,8 +568,10 @@ class LBMPCStepInfo:
         return info
 
     def __getstate__(self) -> dict[str, Any]:
-        """The state to pickle or copy deeply, the plan computed (the pending marker is
-        this process's object)."""
+        """The state to pickle or copy deeply, the plan computed and the snapshot's fields
+        cut (the pending marker is this process's object)."""
+        if "_snap_of" in self.__dict__:
+            self._fill_snapshot()
         if "_plan_of" in self.__dict__:
             self._fill_plan()
         return dict(self.__dict__)
@@ -541,11 +579,29 @@ class LBMPCStepInfo:
 
 # The plan's fields are dataclass fields as any other (constructor, fields(), repr); their
 # class attributes, set after the dataclass is made, compute them on first read.
-for _name in ("c", "u_plan", "x_bar", "x_tilde", "objective"):
-    _planned = _Planned()
+for _name, _filler in (("c", "_fill_plan"), ("u_plan", "_fill_plan"), ("x_bar", "_fill_plan"),
+                      ("x_tilde", "_fill_plan"), ("objective", "_fill_plan"),
+                      ("x_hat", "_fill_snapshot"), ("disturbance", "_fill_snapshot"),
+                      ("u_lower", "_fill_snapshot"), ("u_upper", "_fill_snapshot"),
+                      ("F", "_fill_snapshot"), ("H", "_fill_snapshot"), ("z", "_fill_snapshot"),
+                      ("x_s", "_fill_snapshot"), ("u_s", "_fill_snapshot"),
+                      ("theta", "_fill_snapshot")):
+    _planned = _Planned(_filler)
     _planned.__set_name__(LBMPCStepInfo, _name)
     setattr(LBMPCStepInfo, _name, _planned)
-del _name, _planned
+del _name, _filler, _planned
+
+#: The fields of a compiled step's info that do not change from step to step (the info of
+#: the usual step: optimal, nothing to report); the others are filled in per step.
+_USUAL_STEP_FIELDS: dict[str, Any] = {
+    "status": StepStatus.OPTIMAL, "qp_status": "optimal", "message": "",
+    "estimate_status": "ok", "n_rejected_channels": 0, "_x_hat": _PENDING, "beta": None,
+    "_disturbance": _PENDING, "_u_lower": _PENDING, "_u_upper": _PENDING, "_F": _PENDING,
+    "_H": _PENDING, "_z": _PENDING, "setpoint": None, "_x_s": _PENDING, "_u_s": _PENDING,
+    "u": None, "_c": _PENDING, "_theta": _PENDING, "_u_plan": _PENDING, "_x_bar": _PENDING,
+    "_x_tilde": _PENDING, "_objective": _PENDING, "iterations": 0, "t_estimate": 0.0,
+    "t_build": 0.0, "t_solve": 0.0, "t_total": 0.0,
+}
 
 
 def _join(a: str, b: str) -> str:
@@ -732,6 +788,7 @@ class LBMPCController:
         # Exactly the library's DualEKF (not a subclass): its x̂, β and d̂ are read
         # without the checks and copies an unknown estimator needs (~4 µs a step).
         self._own_ekf = self._trusted_beta and type(estimator) is DualEKF
+        self._exact_ekf = type(estimator) is DualEKF
         self._target = SteadyStateTarget(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
         constraints = build_constraints(params)
@@ -777,7 +834,9 @@ class LBMPCController:
         self._u_lo, self._u_hi = _kern.owned(box.lower), _kern.owned(box.upper)
         self._zeros = (frozen_array(np.zeros((n, n))), frozen_array(np.zeros((n, m))),
                        frozen_array(np.zeros(n)))
-        self._FHz = self._zeros
+        self._fhz: tuple[FloatArray, FloatArray, FloatArray] | None = self._zeros
+        self._fhz_block: FloatArray = np.zeros((n, n + m + 1))
+        self._fhz_block.setflags(write=False)
         self._oracle_zero = True
         # β of the current learned model (NaN: none yet, the next β always "moves").
         self._beta_used = np.full(self._n_beta, np.nan)
@@ -810,6 +869,12 @@ class LBMPCController:
             settings=settings, soft_weights=self._soft_weights, path=qp_path)
         self._solver: Any = self._path.solver  # also read by benchmarks/bench_step.py
         self._model_dirty = False
+        # The step as one compiled call where the configuration allows (_step_compiled).
+        self._y_shape, self._sp_shape = (md.n_outputs,), (nt,)
+        self._iout = np.zeros(_sk.IOUT_LENGTH, dtype=np.int64)
+        self._fout = np.zeros(3)
+        self._compiled_arrays: tuple[np.ndarray, ...] = ()
+        self._compiled = self._compiled_step_arguments()
         self._prev_mu: FloatArray | None = None
         self._last_result: QPResult | None = None
         self._theta_last: FloatArray | None = None
@@ -867,12 +932,94 @@ class LBMPCController:
             mu, x_s, A, B, k, K, self._ABk_l, x_s, st.Psi @ theta + st.u0, theta, Q, R, P, eps,
             self._u_lo, self._u_hi, d, np.empty((N, m)), np.empty(self.n_theta),
             np.empty((N + 1, n)), np.empty((N, m)), np.empty((N + 1, n)), np.empty(m))
+        if self._compiled is not None:
+            # A set point that is not admissible (NaN) returns before anything is written
+            # that the controller keeps: compiled (or loaded), nothing else.
+            m, p = self.m, self._n_beta
+            code = _sk.lbmpc_step(
+                *self._compiled, False, True, self._moving_box, self.feasibility_tol, 1e-9, 1,
+                np.zeros(self.params.model.n_outputs), np.full(self.n_theta, np.nan),
+                np.empty_like(self._ABk0), np.empty(p), np.empty(m), np.empty(self._snap_size),
+                np.zeros(_sk.IOUT_LENGTH, dtype=np.int64), np.zeros(3))
+            assert code == _sk.STEP_GENERAL
         self._prev_mu = None
         self._theta_last = None
         self._last_result = None
         self._path.reset_warm_start()
 
+    def _compiled_step_arguments(self) -> tuple[np.ndarray, np.ndarray, float, bool] | None:
+        """The arguments of the step as one compiled call (:mod:`lbmpc.mpc._step_kernel`)
+        that stay the same from step to step (arrays kept by identity), or None where the
+        step runs its kernels from Python: an estimator other than exactly the library's
+        :class:`~lbmpc.learning.dual_ekf.DualEKF` with the controller's oracle (or with
+        no oracle for the controller: linear MPC), a QP path other than
+        ``"riccati"`` or one whose groups are factored by BLAS (``dense_factor``), the
+        ``"paper"`` target (least squares), input limits other than a
+        :class:`~lbmpc.mpc.limits.ThrustTiltLimit` (a Python policy is called). The arrays
+        go to the kernel by address (:func:`lbmpc.mpc._step_kernel.pack_arrays`: one
+        argument instead of 119, ~5 µs of dispatch a step), so the controller keeps them
+        (``_compiled_arrays``) and builds the addresses again after a copy."""
+        path = self._path
+        if not (self._exact_ekf and (self._own_ekf or self._oracle is None)
+                and isinstance(path, RiccatiQPPath)
+                and self._target.kind in ("learned", "nominal")):
+            return None
+        solver = path.solver
+        if solver.dense_factor:
+            return None
+        m = self.m
+        lim = self._input_limits
+        if lim is None:
+            law, tilt = np.full(1, -1.0), np.zeros(0, dtype=np.int64)
+        elif (isinstance(lim, ThrustTiltLimit) and lim.n_inputs_needed() <= m
+              and type(lim).__call__ is ThrustTiltLimit.__call__
+              and type(lim).command_limit is ThrustTiltLimit.command_limit):
+            law = lim.law()
+            tilt = np.array(lim.tilt_inputs, dtype=np.int64)
+        else:
+            return None
+        est: Any = self.estimator  # exactly a DualEKF
+        d_row = (est.disturbance_rows() if self._has_disturbance
+                 else np.full(m, -1, dtype=np.int64))
+        theta_S = (self._theta_S if self._theta_S is not None
+                   else np.zeros((self._theta_F.shape[0], 0)))
+        head, tail, fixed = solver.compiled_solve_arguments()
+        self._compiled_est = est
+        no_index = np.zeros(0, dtype=np.int64)
+        param, row, col, scale = self._oracle_args or (no_index, no_index, no_index,
+                                                       np.zeros(0))
+        eps = float(head[7])  # the θ weight: the one number among the solver's arrays
+        arrays = (*est.compiled_update_arguments(), d_row, self._u_lo, self._u_hi, law, tilt,
+                  np.empty(m), np.empty(m), self._eff_lo, self._eff_hi, self._theta_F,
+                  self._theta_h, theta_S, self._beta_used, self._ABk0, param, row, col, scale,
+                  np.empty_like(self._ABk0), self._ABk_l, *self._target.compiled_arguments(),
+                  *fixed, *head[:7], *head[8:], *tail, self._K,
+                  # this step's x̂, d̂, box, Δ, x_s, u_s (overwritten by the next step)
+                  np.zeros(self.n), np.zeros(m), np.zeros(m), np.zeros(m),
+                  np.zeros(self._delta.shape[0] if not self._moving_box else 2 * m),
+                  np.zeros(self.n), np.zeros(m))
+        packed = _sk.pack_arrays(arrays)
+        if packed is None:  # an array not as the kernel takes it: the Python step
+            return None
+        self._compiled_arrays = arrays  # alive while the kernel has their addresses
+        self._compiled_step_data: tuple[FloatArray, ...] = tuple(arrays[-7:])  # type: ignore[arg-type]
+        return (*packed, eps, self._target.kind == "nominal")
+
     # ------------------------------------------------------------------ properties
+    @property
+    def _FHz(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """F, H, z of the current learned model: read-only views of the block the compiled
+        step left (``_fhz_block``, cut when first asked for), or as set."""
+        fhz = self._fhz
+        if fhz is None:
+            b, n, m = self._fhz_block, self.n, self.m
+            fhz = self._fhz = (b[:, :n], b[:, n : n + m], b[:, n + m])
+        return fhz
+
+    @_FHz.setter
+    def _FHz(self, fhz: tuple[FloatArray, FloatArray, FloatArray]) -> None:
+        self._fhz = fhz
+
     @property
     def qp(self) -> CondensedLBMPC:
         """The condensed QP (eq. 26–30) for the current learned model."""
@@ -919,15 +1066,23 @@ class LBMPCController:
                 "pickled: its QP backend keeps its state in C objects; build another "
                 "controller with the same arguments (one on the default 'riccati' path can "
                 "be copied)")
+        self.last_qp_result  # noqa: B018  (a pending result is made: its marker is this process's)
         state = dict(self.__dict__)
         state["_blas_gets"] = state["_blas_puts"] = ()
+        # Addresses of this process's arrays: the copy takes its own (__setstate__).
+        state["_compiled"] = None
+        state["_compiled_arrays"] = ()
+        state["_compiled_again"] = self._compiled is not None
         state["_limit_blas"] = bool(self._blas_gets)
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         limit = bool(state.pop("_limit_blas", False))
+        again = bool(state.pop("_compiled_again", False))
         self.__dict__.update(state)
         self.limit_blas_threads = limit
+        if again:
+            self._compiled = self._compiled_step_arguments()
 
     def __copy__(self) -> LBMPCController:
         """An independent controller, as :func:`copy.deepcopy` (a shallow copy would share
@@ -1005,7 +1160,7 @@ class LBMPCController:
             est.reset(x0, b0)
         self._prev_mu = None
         self._theta_last = None
-        self._beta_used.fill(np.nan)
+        self._beta_used.fill(np.nan)  # in place: the compiled step holds it
         self._last = None
         self._path.reset_warm_start()
         self._initialised = True
@@ -1036,15 +1191,26 @@ class LBMPCController:
         :class:`LBMPCStrictError` with ``strict=True``). Runs with one BLAS thread
         (``limit_blas_threads``).
         """
+        est = self.estimator
+        if (self._compiled is not None and self._initialised and est is self._compiled_est
+                and "update" not in est.__dict__):  # (an update replaced on the instance)
+            # One compiled call with no BLAS product in it: no thread limit to set.
+            return self._step_compiled(y, setpoint)
+        return self._general(y, setpoint, 6)
+
+    def _general(self, y: ArrayLike, setpoint: ArrayLike, stacklevel: int) -> FloatArray:
+        """:meth:`_step` with one BLAS thread (``stacklevel`` of the warnings, as seen from
+        :meth:`_report` called by :meth:`_finish` under :meth:`_step`)."""
         # One BLAS thread for the step, whatever the environment said at numpy's import:
         # a read per library (~0.7 µs each in the loop); a set and a restore only where it
         # is > 1.
         for get in self._blas_gets:
             if get() > 1:
-                return self._step_one_thread(y, setpoint)
-        return self._step(y, setpoint)
+                return self._step_one_thread(y, setpoint, stacklevel + 1)
+        return self._step(y, setpoint, stacklevel)
 
-    def _step_one_thread(self, y: ArrayLike, setpoint: ArrayLike) -> FloatArray:
+    def _step_one_thread(self, y: ArrayLike, setpoint: ArrayLike,
+                         stacklevel: int) -> FloatArray:
         """:meth:`_step` with every BLAS library at one thread, restored after it."""
         puts = self._blas_puts
         saved = [int(get()) for get in self._blas_gets]
@@ -1052,15 +1218,16 @@ class LBMPCController:
             if k > 1:
                 put(1)
         try:
-            return self._step(y, setpoint, 5)
+            return self._step(y, setpoint, stacklevel)
         finally:
             for put, k in zip(puts, saved, strict=True):
                 if k > 1:
                     put(k)
 
-    def _step(self, y: ArrayLike, setpoint: ArrayLike, stacklevel: int = 4) -> FloatArray:
-        """:meth:`step` without the BLAS thread limit (``stacklevel``: of the warnings, so
-        that they point at the caller of :meth:`step`)."""
+    def _step(self, y: ArrayLike, setpoint: ArrayLike, stacklevel: int) -> FloatArray:
+        """:meth:`step` as Python between the kernels, without the BLAS thread limit
+        (``stacklevel``: of the warnings, so that they point at the caller of
+        :meth:`step`)."""
         t_start = time.perf_counter()
         yv = _fast_vector(y, "y", self.params.model.n_outputs, finite=False)
         sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=True)
@@ -1081,11 +1248,102 @@ class LBMPCController:
             info.message = _join(info.message, (
                 f"set point {np.round(sp, 4).tolist()} is not an admissible steady state; "
                 f"tracking its projection {np.round(sp_used, 4).tolist()}"))
+        self._finish(info, yv, sp, sp_used, t_start, "initialised" if init_note else "ok",
+                     None, stacklevel)
+        return info.u.copy()
+
+    def _step_compiled(self, y: ArrayLike, setpoint: ArrayLike) -> FloatArray:
+        """:meth:`step` as one compiled call (:mod:`lbmpc.mpc._step_kernel`) where it is
+        the usual step; the Python step where it is not (bit for bit the same)."""
+        t_start = time.perf_counter()
+        # _fast_vector's copies, its checks and messages only for what is not as expected;
+        # the set point's finiteness is checked by the kernel (it hands it to _step).
+        if type(y) is np.ndarray and y.dtype == np.float64 and y.shape == self._y_shape:
+            yv = y.copy()  # C-ordered, writable: the kernel's one specialisation
+        else:
+            yv = _fast_vector(y, "y", self._y_shape[0], finite=False)
+        if (type(setpoint) is np.ndarray and setpoint.dtype == np.float64
+                and setpoint.shape == self._sp_shape):
+            sp = setpoint.copy()
+        else:
+            sp = _fast_vector(setpoint, "setpoint", self.n_theta, finite=False)
+        # Fresh outputs (the info keeps them); x̂, d̂, the box and the target go to the
+        # plan's snapshot, from which the info cuts them when they are read.
+        beta, u, snap = np.empty(self._n_beta), np.empty(self.m), np.empty(self._snap_size)
+        block = np.empty(self._ABk0.shape)
+        solver = self._solver
+        iout, fout = self._iout, self._fout
+        moving = self._moving_box
+        compiled: Any = self._compiled  # not None: step() checked it
+        t_call = time.perf_counter()
+        code = _sk.lbmpc_step(*compiled, solver.model_changed, self._oracle_zero, moving,
+                              self.feasibility_tol, solver.primal_tol, solver.max_iter, yv, sp,
+                              block, beta, u, snap, iout, fout)
+        t_kernel = time.perf_counter() - t_call
+        if code == _sk.STEP_GENERAL:  # nothing kept was written: the Python step
+            return self._general(yv, sp, 7)
+        moved, n_failed, first_bad, iterations, flags = iout.tolist()
+        objective, worst, fixed = fout.tolist()
+        if moved:  # the learned model moved (written by the kernel)
+            block.setflags(write=False)
+            self._fhz, self._fhz_block = None, block
+            self._oracle_zero = moved == 1
+            path: Any = self._path  # a RiccatiQPPath (_compiled_step_arguments)
+            path.learned_in_place(self._ABk_l)
+        x_hat, d, lo_t, hi_t, delta, x_s, u_s = self._compiled_step_data
+        dl = delta if moving else None
+        solver.solved_by_caller(x_hat, x_s, u_s, sp, dl, n_failed, first_bad, iterations,
+                                objective, worst, t_kernel, moved != 0)
+        self._model_dirty = False
+        if code == _sk.STEP_SOLVED:  # not the usual step: the fallbacks, from its result
+            res = solver.last_result()
+            self._last_result = res
+            mu, qp_status, message = self._checked_solution(res, fixed <= self.feasibility_tol)
+            info = self._conclude(x_hat.copy(), beta, sp, d.copy(), lo_t.copy(), hi_t.copy(),
+                                  delta.copy(), None if dl is None else delta.copy(),
+                                  x_s.copy(), u_s.copy(), fixed <= self.feasibility_tol, True,
+                                  mu, qp_status, message, res.iterations, 0.0, t_kernel, None,
+                                  None)
+            self._finish(info, yv, sp, sp, t_start, "ok", None, 5)
+            return info.u.copy()
+        # The usual step: μ, θ and the plan's inputs are in the snapshot.
+        self._last_result = _RESULT_PENDING
+        nv = self._qp.n_var
+        self._prev_mu = snap[:nv]
+        self._theta_last = snap[self.N * self.m : nv]
+        fhz = self._fhz if self._fhz is not None else self._fhz_block
+        # A copy of the usual step's fields and five entries: a third of a dict display.
+        fields = _USUAL_STEP_FIELDS.copy()
+        fields["beta"] = beta
+        fields["setpoint"] = sp
+        fields["u"] = u
+        fields["iterations"] = iterations
+        fields["t_solve"] = t_kernel
+        fields["_plan_of"] = (snap, fhz, self._plan_consts, self._plan_dims)
+        fields["_snap_of"] = (snap, fhz, self._plan_dims)
+        info = LBMPCStepInfo._of_step(fields)
+        if flags:  # the estimator has something to say (rejected channels, ...)
+            self._finish(info, yv, sp, sp, t_start, "ok", flags, 5)
+        else:
+            self._compiled_est.finish_compiled_update(0, u)
+            info.t_total = time.perf_counter() - t_start
+            self._last = info
+        return u.copy()
+
+    def _finish(self, info: LBMPCStepInfo, yv: FloatArray, sp: FloatArray, sp_used: FloatArray,
+                t_start: float, estimate_status: str, flags: int | None,
+                stacklevel: int) -> None:
+        """The estimator's update with (y[n], u[n]) — with ``flags``, what follows the one
+        the compiled step ran — and what it did into the info; the timings; the report
+        of a fallback or a projected set point."""
         t_est0 = time.perf_counter()
-        info.estimate_status = "initialised" if init_note else "ok"
+        info.estimate_status = estimate_status
         try:
-            self.estimator.update(yv, info.u)
             est: Any = self.estimator
+            if flags is None:
+                est.update(yv, info.u)
+            else:
+                est.finish_compiled_update(flags, info.u)
             if getattr(est, "last_rejected", False):
                 info.n_rejected_channels = int(getattr(est, "last_n_rejected", 1))
                 info.estimate_status = "rejected"
@@ -1103,7 +1361,6 @@ class LBMPCController:
         self._last = info
         if info.status is not StepStatus.OPTIMAL or sp_used is not sp:
             self._report(info, sp, sp_used, stacklevel)
-        return info.u.copy()
 
     def _report(self, info: LBMPCStepInfo, sp: FloatArray, sp_used: FloatArray,
                 stacklevel: int) -> None:
@@ -1275,6 +1532,8 @@ class LBMPCController:
     @property
     def last_qp_result(self) -> QPResult | None:
         """The solver's result of the last QP solved (multipliers for KKT checks), if any."""
+        if self._last_result is _RESULT_PENDING:  # the compiled step's: made when asked for
+            self._last_result = self._solver.last_result()
         return self._last_result
 
     def _control(
@@ -1283,7 +1542,6 @@ class LBMPCController:
     ) -> LBMPCStepInfo:
         """The QP, or a fallback, from ``x̂``; never raises."""
         path = self._path
-        status = StepStatus.OPTIMAL
         qp_status, message, iterations = "not_solved", "", 0
         mu: FloatArray | None = None
         t_build = t_solve = 0.0
@@ -1314,28 +1572,49 @@ class LBMPCController:
             solved = True
             t_solve = time.perf_counter() - t_built
             self._last_result = res
-            qp_status = res.status.value
             iterations = res.iterations
-            if res.success and res.x is not None:
-                # Fixed rows: checked above; only the QP rows can be violated here.
-                viol = path.violation(res.x)
-                if viol > self.feasibility_tol:
-                    message = f"solver point violates (15) by {viol:.3g}"
-                elif not fixed_ok:
-                    message = ("x̂ violates rows of (15) that no input can change (outside "
-                               "X): QP infeasible")
-                    qp_status = "infeasible"
-                else:
-                    mu = np.array(res.x)
-            else:
-                message = f"QP {qp_status}"
-                if not fixed_ok:
-                    message += "; x̂ violates rows of (15) that no input can change (outside X)"
+            mu, qp_status, message = self._checked_solution(res, fixed_ok)
         except Exception as exc:  # step() must never raise at run time
             qp_status = "error" if qp_status == "not_solved" else qp_status
             message = f"{type(exc).__name__}: {exc}"
             mu = None
             solved = False
+        return self._conclude(x_hat, beta, sp, d, lo_t, hi_t, delta, dl, x_s, u_s, fixed_ok,
+                              solved, mu, qp_status, message, iterations, t_build, t_solve,
+                              None, None)
+
+    def _checked_solution(self, res: QPResult, fixed_ok: bool
+                          ) -> tuple[FloatArray | None, str, str]:
+        """μ of the solver's result if it is optimal and satisfies (15), else None; the
+        step's qp_status and message."""
+        qp_status = res.status.value
+        if res.success and res.x is not None:
+            # Fixed rows: checked above; only the QP rows can be violated here.
+            viol = self._path.violation(res.x)
+            if viol > self.feasibility_tol:
+                return None, qp_status, f"solver point violates (15) by {viol:.3g}"
+            if not fixed_ok:
+                return None, "infeasible", ("x̂ violates rows of (15) that no input can change "
+                                            "(outside X): QP infeasible")
+            return np.array(res.x), qp_status, ""
+        message = f"QP {qp_status}"
+        if not fixed_ok:
+            message += "; x̂ violates rows of (15) that no input can change (outside X)"
+        return None, qp_status, message
+
+    def _conclude(
+        self, x_hat: FloatArray, beta: FloatArray, sp: FloatArray, d: FloatArray,
+        lo_t: FloatArray, hi_t: FloatArray, delta: FloatArray, dl: FloatArray | None,
+        x_s: FloatArray | None,
+        u_s: FloatArray | None, fixed_ok: bool, solved: bool, mu: FloatArray | None,
+        qp_status: str, message: str, iterations: int, t_build: float, t_solve: float,
+        u: FloatArray | None, snap: FloatArray | None,
+    ) -> LBMPCStepInfo:
+        """The step's command and info from the QP's checked μ (None: the fallbacks, in
+        order); ``delta`` the bound shift of this step's box, ``dl`` the one the QP used
+        (None: none); ``u`` and ``snap``: the command and the plan's snapshot of μ, if the
+        compiled step computed them already."""
+        status = StepStatus.OPTIMAL
         F, H, z = self._FHz
         if mu is None:
             mu = self._shifted_plan(x_hat, dl)
@@ -1349,14 +1628,16 @@ class LBMPCController:
         if mu is not None:
             # The command and θ now; the rest of the plan when the info is read.
             theta = mu[self.N * self.m :].copy()
-            u = np.empty(self.m)
-            snap = np.empty(self._snap_size)
             xs_, us_ = self._nan_n if x_s is None else x_s, self._nan_m if u_s is None else u_s
-            if not _kern.command_and_snapshot(mu, x_hat, xs_, us_, sp, d, lo_t, hi_t, self._K,
-                                              u, snap):  # a μ of another length: as it is
-                snap = np.concatenate((mu, x_hat, xs_, us_, sp, d, lo_t, hi_t))
+            if u is None or snap is None:
+                u = np.empty(self.m)
+                snap = np.empty(self._snap_size)
+                if not _kern.command_and_snapshot(mu, x_hat, xs_, us_, sp, d, lo_t, hi_t,
+                                                  self._K, u, snap):
+                    snap = np.concatenate((mu, x_hat, xs_, us_, sp, d, lo_t, hi_t))  # μ of
+                    # another length: as it is
             objective = c = u_plan = x_bar = x_tilde = _PENDING
-            plan_of = (snap, *self._FHz, self._plan_consts, self._plan_dims)
+            plan_of = (snap, (F, H, z), self._plan_consts, self._plan_dims)
             self._prev_mu = mu
             self._theta_last = theta.copy()
         else:
@@ -1376,20 +1657,20 @@ class LBMPCController:
             "message": message,
             "estimate_status": "ok",
             "n_rejected_channels": 0,
-            "x_hat": x_hat,
+            "_x_hat": x_hat,
             "beta": beta,
-            "disturbance": d,
-            "u_lower": lo_t,
-            "u_upper": hi_t,
-            "F": F,
-            "H": H,
-            "z": z,
+            "_disturbance": d,
+            "_u_lower": lo_t,
+            "_u_upper": hi_t,
+            "_F": F,
+            "_H": H,
+            "_z": z,
             "setpoint": sp,
-            "x_s": np.full(self.n, np.nan) if x_s is None else np.asarray(x_s),
-            "u_s": np.full(self.m, np.nan) if u_s is None else np.asarray(u_s),
+            "_x_s": np.full(self.n, np.nan) if x_s is None else np.asarray(x_s),
+            "_u_s": np.full(self.m, np.nan) if u_s is None else np.asarray(u_s),
             "u": u,
             "_c": c,
-            "theta": theta,
+            "_theta": theta,
             "_u_plan": u_plan,
             "_x_bar": x_bar,
             "_x_tilde": x_tilde,

@@ -313,6 +313,13 @@ class RiccatiQPPath(_GroupPath):
         self.solver.set_learned(ABk)  # copies it
         self._ABk = ABk
 
+    def learned_in_place(self, ABk: FloatArray) -> None:
+        """The learned model ``ABk`` was written into the solver's own array by a compiled
+        caller (:meth:`~lbmpc.mpc.riccati.RiccatiQP.compiled_solve_arguments`), which
+        also solves it: only the full QP is told that it lags behind (as
+        :meth:`set_learned`)."""
+        self._ABk = ABk
+
     def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
                theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,
                tol: float) -> bool:

@@ -189,25 +189,28 @@ class RiccatiQP:
         self.n_groups = G
         f64 = np.float64
 
-        def c(a: Any) -> np.ndarray:
-            return np.ascontiguousarray(a, dtype=f64)
+        # Private, writable, C-ordered copies of every kernel argument: a read-only array
+        # is another type to numba, and its dispatch takes ~1 µs per such argument and
+        # call instead of ~20 ns (measured: 7 of them cost the solve ~8 µs a step).
+        def c(a: Any, dtype: type = f64) -> np.ndarray:
+            return np.array(a, dtype=dtype, order="C", copy=True)
 
-        S_idx, I_idx, T_idx = (np.ascontiguousarray(a, dtype=np.int64)
-                               for a in dq.group_indices)
+        S_idx, I_idx, T_idx = (c(a, np.int64) for a in dq.group_indices)
         n_real = np.ascontiguousarray((S_idx >= 0).sum(axis=1), dtype=np.int64)
         # Larger groups without padding: the factor's products by BLAS (refactor_dense).
         self._dense_factor = bool(npd >= _rk.DENSE_FACTOR_MIN_STATES and np.all(n_real == npd))
         A0, B0, rx, ru = c(pads["A"]), c(pads["B"]), c(rows["rx"]), c(rows["ru"])
         self._const = (
             A0, B0, c(pads["k"]), c(pads["K"]), c(pads["Q"]), c(pads["P"]), c(pads["R"]),
-            float(qp.theta_weight), S_idx, I_idx, T_idx, n_real, rows["n_rows"],
-            rows["rx_stage"], rx, rows["ru_stage"], ru, c(rows["rt"]), c(rows["lo"]),
+            float(qp.theta_weight), S_idx, I_idx, T_idx, n_real, c(rows["n_rows"], np.int64),
+            c(rows["rx_stage"], np.int64), rx, c(rows["ru_stage"], np.int64), ru, c(rows["rt"]),
+            c(rows["lo"]),
             c(rows["hi"]), c(rows["S_lo"]), c(rows["S_hi"]),
         )
         gu = np.zeros((G, r_max, N, ma))
         _rk.row_gradients(A0, B0, rows["n_rows"], rows["rx_stage"], rx, rows["ru_stage"], ru, gu)
-        mu_idx = np.ascontiguousarray(dq.mu_index, dtype=np.int64)
-        self._grad = (gu, mu_idx, np.ascontiguousarray(rows["row_global"]))
+        mu_idx = c(dq.mu_index, np.int64)
+        self._grad = (gu, mu_idx, c(rows["row_global"], np.int64))
         # Learned model and factor.
         self._ABk = np.array(ABk, dtype=f64, order="C")
         self._model_changed = True
@@ -228,8 +231,7 @@ class RiccatiQP:
                       np.zeros((G, N + 1, npd)),
                       np.zeros(_rk.scratch_length(N, npd, ma, nta, cap)))
         # The rows no input moves (checked at update(), before the solve).
-        self._fixed = tuple(np.ascontiguousarray(a, dtype=f64)
-                            for a in qp.row_data(fixed=True))
+        self._fixed = tuple(c(a) for a in qp.row_data(fixed=True))
         self.primal_tol = float(primal_tol)
         self.max_iter = int(max_iter if max_iter is not None
                             else 4 * (int(rows["n_rows"].max(initial=0)) + nvm))
@@ -243,6 +245,7 @@ class RiccatiQP:
         self._worst_violation = 0.0
         self._zero_delta = np.zeros(rows["S_lo"].shape[2])
         self._step: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None = None
+        self._last_solve: tuple[int, int, int, float, float] | None = None
         # The per-group condensed QPs (group_qps) lag behind _ABk until asked for.
         self._groups_stale = True
         self._group_buffers = (np.zeros((G, dq.n_var_a)), np.zeros((G, dq.r_max)),
@@ -295,15 +298,78 @@ class RiccatiQP:
             self._n_act, self._act_row, self._act_side, self._lam, *self._work,
             mu, y, self.status, self.iterations, self.objectives, self.violations)
         self._model_changed = False
-        elapsed = time.perf_counter() - t0
+        self._last_solve = (n_failed, first_bad, iters, objective, time.perf_counter() - t0)
+        return self.last_result()
+
+    def last_result(self) -> QPResult:
+        """The result of the last solve (fresh read-only copies of μ and the row
+        multipliers; their values until the next solve)."""
+        if self._last_solve is None:
+            raise RuntimeError("solve() has not been called yet")
+        n_failed, first_bad, iters, objective, elapsed = self._last_solve
         if n_failed == 0:
-            x = mu.copy()
-            yy = y.copy()
+            x = self._mu.copy()
+            yy = self._y.copy()
             x.setflags(write=False)
             yy.setflags(write=False)
             return QPResult(QPStatus.OPTIMAL, x, objective, iters, elapsed, self.name,
                             dual_rows=yy, dual_bounds=None)
         return QPResult(_STATUS[first_bad], None, float("nan"), iters, elapsed, self.name)
+
+    # ------------------------------------------------------------------ compiled callers
+    @property
+    def model_changed(self) -> bool:
+        """Whether the learned model moved since the last factorisation (set by
+        :meth:`set_learned`, cleared by a solve)."""
+        return self._model_changed
+
+    @property
+    def dense_factor(self) -> bool:
+        """Whether a moved model is factored by BLAS products before the compiled solve
+        (groups of ≥ ``DENSE_FACTOR_MIN_STATES`` states), not inside it."""
+        return self._dense_factor
+
+    def compiled_solve_arguments(self) -> tuple[tuple[Any, ...], tuple[Any, ...],
+                                                tuple[np.ndarray, ...]]:
+        """For a caller that runs the solve inside its own compiled step (the controller's
+        :mod:`lbmpc.mpc._step_kernel`): ``solve_groups``'s arguments (of
+        :mod:`lbmpc.mpc._riccati_kernels`) before ``model_changed`` (``head``: the
+        constant data and the learned model), those after the step's data but the
+        tolerance and the iteration limit (``tail``: the factor, working sets, workspace
+        and outputs; the zero bound shift first), and the rows no input moves
+        (``fixed``: ``fixed_violation``'s). This object's own arrays, which keep their
+        identity; after such a solve, the caller hands the outcome to
+        :meth:`solved_by_caller`.
+
+        Examples
+        --------
+        >>> from lbmpc.quadrotor.controllers import make_quadrotor_controller
+        >>> head, tail, fixed = make_quadrotor_controller("lbmpc").qp_solver.compiled_solve_arguments()
+        >>> len(head), len(tail), len(fixed)
+        (26, 32, 5)
+        """
+        gu, mu_idx, row_global = self._grad
+        head = (*self._const, gu, mu_idx, row_global, self._ABk)
+        tail = (*self._learned, self._zero_delta, self._n_act, self._act_row, self._act_side,
+                self._lam, *self._work, self._mu, self._y, self.status, self.iterations,
+                self.objectives, self.violations)
+        return head, tail, self._fixed
+
+    def solved_by_caller(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
+                         theta_sp: FloatArray, delta: FloatArray | None, n_failed: int,
+                         first_bad: int, iterations: int, objective: float,
+                         worst_violation: float, elapsed: float, moved: bool) -> None:
+        """Record a solve a compiled caller ran on :meth:`compiled_solve_arguments`: this
+        step's data (as :meth:`update`; the arrays are not copied), the factor up to date,
+        what ``solve_groups`` returned, ``elapsed`` seconds for :meth:`last_result`, and
+        whether the caller wrote a new learned model into the solver's array first (as
+        :meth:`set_learned`)."""
+        self._step = (x_hat, x_s, u_s, theta_sp, self._zero_delta if delta is None else delta)
+        self._model_changed = False
+        if moved:
+            self._groups_stale = True
+        self._worst_violation = worst_violation
+        self._last_solve = (n_failed, first_bad, iterations, objective, elapsed)
 
     @property
     def group_ok(self) -> np.ndarray:

@@ -117,12 +117,30 @@ class SteadyStateTarget:
         self._ABk0 = np.concatenate([model.A, model.B, model.k[:, None]], axis=1)
         # The compiled solve's workspace (it allocates nothing; the content never matters).
         self._work = np.zeros(_kern.target_work_length(n, nt))
+        own = _kern.owned
+        self._nominal = (own(steady.Lambda), own(steady.x0), own(steady.Psi), own(steady.u0))
 
     def warm_up(self, ABk: FloatArray, theta_sp: FloatArray) -> None:
         """Load the compiled solve of the learned target now (the controller calls it
         when it is built, so that no control period pays for the compilation)."""
         _kern.learned_target(ABk, self.S, self.s0, theta_sp, np.empty(self.n), np.empty(self.m),
                              self._work)
+        _kern.nominal_target(*self._nominal, theta_sp, np.empty(self.n), np.empty(self.m))
+
+    def compiled_arguments(self) -> tuple[FloatArray, ...]:
+        """``(S, s0, work)`` of the compiled solve (``learned_target`` of
+        :mod:`lbmpc.mpc._kernels`) and ``(Λ, x0, Ψ, u0)`` of the nominal one
+        (``nominal_target``), for a caller that runs them inside its own compiled step;
+        this object's arrays.
+
+        Examples
+        --------
+        >>> from lbmpc.quadrotor.vehicle import nominal_model, steady_state
+        >>> target = SteadyStateTarget(nominal_model(), steady_state(), "learned")
+        >>> [a.shape for a in target.compiled_arguments()][:2]
+        [(3, 10), (3,)]
+        """
+        return (self.S, self.s0, self._work, *self._nominal)
 
     def __call__(
         self, F: FloatArray, H: FloatArray, z: FloatArray, theta_sp: FloatArray,
@@ -134,7 +152,9 @@ class SteadyStateTarget:
             oracle_zero = not (np.any(F) or np.any(H) or np.any(z))
         if self.kind == "nominal" or oracle_zero:
             # Learning off: the learned and nominal targets coincide by construction.
-            return st.Lambda @ theta_sp + st.x0, st.Psi @ theta_sp + st.u0
+            x_s, u_s = np.empty(n), np.empty(self.m)
+            _kern.nominal_target(*self._nominal, theta_sp, x_s, u_s)
+            return x_s, u_s
         if self.kind == "paper":
             x_s = st.Lambda @ theta_sp + st.x0
             r = x_s - (md.A + F) @ x_s - md.k - z

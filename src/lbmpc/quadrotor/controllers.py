@@ -7,7 +7,6 @@ Built on the generic :class:`lbmpc.mpc.controller.LBMPCController`.
 from __future__ import annotations
 
 import dataclasses
-import math
 import types
 import typing
 from collections.abc import Callable, Mapping
@@ -16,9 +15,10 @@ from typing import Any
 
 import numpy as np
 
-from lbmpc._validation import FloatArray, check_positive
+from lbmpc._validation import check_positive
 from lbmpc.model import dlqr_paper
 from lbmpc.mpc.controller import Estimator, LBMPCController
+from lbmpc.mpc.limits import ThrustTiltLimit
 from lbmpc.mpc.problem import (
     QP_FORMS,
     TERMINAL_SETS,
@@ -53,17 +53,23 @@ __all__ = ["MPC_KINDS", "QUADROTOR_PRESETS", "SAFETY_OPTIONS", "ControllerOption
 MPC_KINDS: tuple[str, ...] = ("lbmpc", "linear", "offset_free")
 
 
+_THRUST_MAX = float(U_UPPER[2])
+_ANGLE_CMD_MAX = float(U_UPPER[0])
+
+
 @dataclass(frozen=True)
-class TiltLimit:
+class TiltLimit(ThrustTiltLimit):
     """Limit the pitch and roll commands when the thrust margin is short (an InputLimits).
 
-    Tilting by φ1, φ2 leaves ``T cos φ1 cos φ2`` of the thrust T for the height. The
-    nominal model does not know this, so the command limit is chosen such that at full
-    thrust the vertical component still exceeds the (estimated) hover thrust by
-    ``reserve``: ``18 cos²φ ≥ (1 + reserve)·hover`` with the hover command estimated as
+    :class:`lbmpc.mpc.limits.ThrustTiltLimit` with the quadrotor's numbers: tilting by
+    φ1, φ2 leaves ``T cos φ1 cos φ2`` of the thrust T for the height. The nominal model
+    does not know this, so the command limit is chosen such that at full thrust the
+    vertical component still exceeds the (estimated) hover thrust by ``reserve``:
+    ``18 cos²φ ≥ (1 + reserve)·hover`` with the hover command estimated as
     ``HOVER_THRUST − d̂`` (the offset-free thrust disturbance), both axes at the limit.
     The attitude loop reaches at most ``tilt_per_command`` times the command (DC gain
     0.5, about 20 % overshoot, 0.71 on a full reversal). Never below ``min_command``.
+    Its law is compiled, so the controller's step stays one compiled call.
 
     Parameters
     ----------
@@ -73,28 +79,25 @@ class TiltLimit:
         Largest tilt per unit of command (default 0.71).
     min_command : float
         Smallest command limit [rad] (default 5°).
+    thrust_input, tilt_inputs, hover_command, thrust_max, command_max
+        The quadrotor's (inputs (pitch, roll, thrust), ``HOVER_THRUST``, U's bounds).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> lo, hi = TiltLimit()(np.zeros(10), np.zeros(3))
+    >>> bool(hi[0] == -lo[0] > 0), hi.tolist()[2]
+    (True, inf)
     """
 
+    thrust_input: int = 2
+    tilt_inputs: tuple[int, ...] = (0, 1)
+    hover_command: float = HOVER_THRUST
+    thrust_max: float = _THRUST_MAX
+    command_max: float = _ANGLE_CMD_MAX
     reserve: float = 0.05
     tilt_per_command: float = 0.71
     min_command: float = float(np.deg2rad(5.0))
-
-    def __call__(self, x_hat: FloatArray, input_disturbance: FloatArray
-                 ) -> tuple[FloatArray, FloatArray]:
-        # Scalars and math: this runs in every control period.
-        hover = max(HOVER_THRUST - float(input_disturbance[2]), 1e-9)
-        ratio = (1.0 + self.reserve) * hover / _THRUST_MAX
-        cmax = _ANGLE_CMD_MAX
-        if ratio < 1.0:
-            tilt = math.acos(math.sqrt(ratio))
-            cmax = min(cmax, max(tilt / self.tilt_per_command, self.min_command))
-        else:
-            cmax = self.min_command
-        return (np.array((-cmax, -cmax, -math.inf)), np.array((cmax, cmax, math.inf)))
-
-
-_THRUST_MAX = float(U_UPPER[2])
-_ANGLE_CMD_MAX = float(U_UPPER[0])
 
 
 def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
