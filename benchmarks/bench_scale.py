@@ -31,18 +31,24 @@ B. **Bigger generic systems.** A chain of k carts coupled by springs (walls at b
    current one and one 1e-6 away on a learned entry): ``set_learned`` + ``update`` +
    ``solve`` against ``update`` + ``solve`` with the model unchanged. That is where the
    paths part ways: with the dual EKF learning, the model changes at every step.
-C. **The default step item by item.** The default quadrotor controller (lbmpc, N = 15,
-   riccati) flies one closed loop with timers wrapped around its parts (bound methods
-   replaced on the instance: ``_estimate``, ``_disturbance``, ``_input_box``,
-   ``_admissible``, ``_use_beta``, ``_target``, ``_path.update``, ``_path.solve``,
-   ``_path.violation``, ``estimator.update``; the plan's rollouts are not in the step:
-   an info computes them when they are read) and around the bare solver call
-   (``lbmpc.mpc._riccati_kernels.solve_groups`` as ``lbmpc.mpc.riccati`` calls it:
-   ``_rk.solve_groups``, patched only while the instrumented controller steps). An
-   uninstrumented twin flies interleaved in the same loop (same measurements), which
-   shows what the timers cost; their overhead is also measured on an empty function
-   and subtracted. The same for the per_group path, whose bare solver work is
-   ``DecoupledDAQP.update`` + ``DecoupledDAQP.solve``.
+C. **The default step against its bare solver, and item by item.** The default
+   quadrotor controller's flight of the step manoeuvre (lbmpc, N = 15, riccati: its step
+   one compiled call) is recorded, and its measurements and set points are replayed to
+   the default controller (step timed) and to a twin that runs the same step as Python
+   between its kernels (``ctrl._compiled = None``; the same commands bit for bit, so the
+   same QPs, checked) with ``lbmpc.mpc._riccati_kernels.solve_groups`` timed as
+   ``lbmpc.mpc.riccati`` calls it (``_rk.solve_groups``, patched only while the twin
+   steps): the bare solver. The two take turns by blocks of 20 steps (each its steps in
+   order, as a control loop; both in the machine's same regimes); the ratio is that of
+   the medians. Then the Python step item by item: a twin
+   with timers around its parts (bound methods replaced on the instance: ``_estimate``,
+   ``_disturbance``, ``_input_box``, ``_admissible``, ``_use_beta``, ``_target``,
+   ``_path.update``, ``_path.solve``, ``_path.violation``, ``estimator.update``; the
+   plan's rollouts are not in the step: an info computes them when they are read) and
+   around the bare solver call, and an uninstrumented twin flown interleaved in the same
+   loop (same measurements), which shows what the timers cost; their overhead is also
+   measured on an empty function and subtracted. The same for the per_group path, whose
+   bare solver work is ``DecoupledDAQP.update`` + ``DecoupledDAQP.solve``.
 D. **Peers on the same QPs.** A separate, untimed pass of the riccati LBMPC at N = 15
    and 60 records each step's condensed QP (``ctrl.qp_solver.qp_data()``, O(N³), hence
    not in a timed loop), its solution, the step's x̂, target, set point, learned model
@@ -801,92 +807,107 @@ def run_step_items(path: str = "riccati", steps: int = 680, warmup: int = 20,
     }
 
 
-def _fly_alone(ctrl: Any, steps: int, warmup: int, seed: int,
-               bare: list[float] | None = None) -> tuple[list[float], list[float], list[Any]]:
-    """Fly ``ctrl`` alone on the step manoeuvre: its step times and t_solve after
-    ``warmup``, and every command. With ``bare``, ``_rk.solve_groups`` is timed into it
-    while the controller steps (the Python step's solver call)."""
-    import lbmpc.mpc._riccati_kernels as rk_module
-
-    rk: Any = rk_module
-    orig = rk.solve_groups
-    timed = _timed(orig, bare) if bare is not None else None
-    sim, sched, y = quadrotor_setup(seed)
-    ctrl.reset(y)
-    times: list[float] = []
-    solves: list[float] = []
-    us: list[Any] = []
-    perf = time.perf_counter
-    gc.collect()
-    with _Silence():
-        for i in range(steps):
-            sp = sched.at(i * sim.dt)
-            if timed is not None:
-                rk.solve_groups = timed
-            try:
-                t0 = perf()
-                u = ctrl.step(y, sp)
-                t1 = perf()
-            finally:
-                rk.solve_groups = orig
-            if i >= warmup:
-                times.append(t1 - t0)
-                solves.append(ctrl.last.t_solve)
-                if bare is not None and len(bare) > len(times):
-                    del bare[: len(bare) - len(times)]  # the warm-up steps' calls
-            us.append(u)
-            y = sim.step(u)
-            if sim.done:
-                break
-    return times, solves, us
-
-
-def run_default_step(steps: int = 680, warmup: int = 20, seed: int = 0,
-                     timer_inner_us: float = 0.0, rounds: int = 5) -> dict[str, Any]:
-    """The default step (one compiled call) against its bare solver work, each flown alone
-    on the same manoeuvre (its own closed loop, as a control loop runs it): the default
-    controller, then a twin that runs the same step as Python between its kernels
-    (``_compiled = None``) with ``_rk.solve_groups`` timed (the bare solver, less the
-    timer's inside cost ``timer_inner_us``). The same commands bit for bit, hence the same
-    QPs; ``rounds`` alternations: the ratio is the median of the rounds' own ratios
-    (median step over median bare solver, each round's two flights in the same minute:
-    the machine's regimes change the two alike, the pooled medians less so)."""
+def _record_measurements(steps: int, seed: int) -> tuple[list[Any], list[Any], list[Any]]:
+    """The measurements, set points and commands of the default controller flying the
+    step manoeuvre (untimed): what the replays of part C feed their controllers."""
     import numpy as np
 
     from lbmpc.quadrotor.controllers import make_quadrotor_controller
 
-    step: list[float] = []
-    call: list[float] = []
+    ctrl = make_quadrotor_controller("lbmpc")
+    sim, sched, y = quadrotor_setup(seed)
+    ctrl.reset(y)
+    ys, sps, us = [], [], []
+    with _Silence():
+        for i in range(steps):
+            sp = sched.at(i * sim.dt)
+            u = ctrl.step(y, sp)
+            ys.append(np.array(y))
+            sps.append(np.array(sp))
+            us.append(u)
+            y = sim.step(u)
+            if sim.done:
+                break
+    return ys, sps, us
+
+
+def run_default_step(steps: int = 680, warmup: int = 20, seed: int = 0,
+                     timer_inner_us: float = 0.0, block: int = 20) -> dict[str, Any]:
+    """The default step (one compiled call) against its bare solver work on the same QPs.
+
+    The default controller's flight of the step manoeuvre is recorded (measurements and
+    set points), then replayed to two controllers: the default one (its step timed) and a
+    twin that runs the same step as Python between its kernels (``_compiled = None``)
+    with ``_rk.solve_groups`` timed as ``lbmpc.mpc.riccati`` calls it (the bare solver,
+    less the timer's inside cost ``timer_inner_us``). Deterministic controllers on the
+    same inputs: the same commands bit for bit (checked), hence the same QPs. They take
+    turns by blocks of ``block`` steps (each controller's steps in their order), so both
+    see the machine's same regimes while each runs ``block`` steps in a row as a control
+    loop would, without the other's work between its steps."""
+    import numpy as np
+
+    import lbmpc.mpc._riccati_kernels as rk_module
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+
+    rk: Any = rk_module
+    ys, sps, u_ref = _record_measurements(steps, seed)
+    fast = make_quadrotor_controller("lbmpc")
+    if fast._compiled is None:
+        return {}
+    twin = make_quadrotor_controller("lbmpc")
+    twin._compiled = None
+    orig = rk.solve_groups
+    bare_calls: list[float] = []
+    timed = _timed(orig, bare_calls)
+    fast.reset(ys[0])
+    twin.reset(ys[0])
+    t_fast: list[float] = []
+    t_call: list[float] = []
+    t_twin: list[float] = []
     bare: list[float] = []
-    python_step: list[float] = []
-    ratios: list[float] = []
-    max_du = 0.0
-    for _ in range(rounds):
-        fast = make_quadrotor_controller("lbmpc")
-        if fast._compiled is None:
-            return {}
-        t_fast, t_call, u_fast = _fly_alone(fast, steps, warmup, seed)
-        twin = make_quadrotor_controller("lbmpc")
-        twin._compiled = None
-        b: list[float] = []
-        t_twin, _, u_twin = _fly_alone(twin, steps, warmup, seed, b)
-        step += t_fast
-        call += t_call
-        python_step += t_twin
-        b = [v - timer_inner_us * 1e-6 for v in b]
-        bare += b
-        # The round's own ratio: both flights in the same minute, the same regime.
-        ratios.append(float(np.median(t_fast) / np.median(b)))
-        max_du = max(max_du, max(float(np.max(np.abs(a - c))) for a, c in zip(u_fast, u_twin,
-                                                                                strict=False)))
-    st, ca, ba = stats_us(step), stats_us(call), stats_us(bare)
-    return {"step": st, "call": ca, "bare": ba, "python_step": stats_us(python_step),
+    u_fast: list[Any] = []
+    u_twin: list[Any] = []
+    perf = time.perf_counter
+    gc.collect()
+    with _Silence():
+        for start in range(0, len(ys), block):
+            stop = min(start + block, len(ys))
+            for i in range(start, stop):
+                t0 = perf()
+                u = fast.step(ys[i], sps[i])
+                t1 = perf()
+                u_fast.append(u)
+                if i >= warmup:
+                    t_fast.append(t1 - t0)
+                    t_call.append(fast.last.t_solve)
+            rk.solve_groups = timed
+            try:
+                for i in range(start, stop):
+                    del bare_calls[:]
+                    t0 = perf()
+                    u = twin.step(ys[i], sps[i])
+                    t1 = perf()
+                    u_twin.append(u)
+                    if i >= warmup:
+                        t_twin.append(t1 - t0)
+                        bare.extend(v - timer_inner_us * 1e-6 for v in bare_calls)
+            finally:
+                rk.solve_groups = orig
+    max_du = max(float(np.max(np.abs(a - b))) for a, b in zip(u_fast, u_twin, strict=True))
+    max_du_rec = max(float(np.max(np.abs(a - b))) for a, b in zip(u_fast, u_ref, strict=True))
+    st, ca, ba = stats_us(t_fast), stats_us(t_call), stats_us(bare)
+    # Per block of steps (both controllers within milliseconds): how the ratio spreads.
+    per_block = [float(np.median(t_fast[k : k + block]) / np.median(bare[k : k + block]))
+                 for k in range(0, min(len(t_fast), len(bare)) - block + 1, block)]
+    return {"step": st, "call": ca, "bare": ba, "python_step": stats_us(t_twin),
             "python_around_median_us": st["median"] - ca["median"],
-            "ratio_over_bare_median": float(np.median(ratios)),
-            "ratio_over_bare_rounds": [round(r, 3) for r in ratios],
-            "ratio_pooled_medians": st["median"] / ba["median"],
+            "ratio_over_bare_median": st["median"] / ba["median"],
             "ratio_over_bare_mean": st["mean"] / ba["mean"],
-            "max_abs_du_vs_python_step": max_du, "rounds": rounds}
+            "ratio_blocks_quartiles": [round(float(q), 3) for q in
+                                       np.percentile(per_block, [25, 50, 75])] if per_block
+            else [],
+            "max_abs_du_vs_python_step": max_du, "max_abs_du_vs_recording": max_du_rec,
+            "block": block, "steps": len(t_fast)}
 
 
 def run_step_breakdown(steps: int = 680, warmup: int = 20, seed: int = 0) -> dict[str, Any]:
@@ -1421,10 +1442,10 @@ def report(payload: dict[str, Any], md: bool) -> str:
                         "checks, the fresh output arrays, the info) → "
                         f"**{ratio:.2f}× its bare solver work** (_rk.solve_groups as the "
                         f"Python step calls it, median {ds['bare']['median']:.1f} µs, on the "
-                        f"same QPs; each flown alone, the median of {ds['rounds']} rounds' "
-                        f"ratios {ds['ratio_over_bare_rounds']}; pooled medians "
-                        f"{ds['ratio_pooled_medians']:.2f}×, means "
-                        f"{ds['ratio_over_bare_mean']:.2f}×); target ≤ "
+                        f"same QPs, replayed measurements, the two controllers taking turns "
+                        f"by blocks of {ds['block']} steps; means "
+                        f"{ds['ratio_over_bare_mean']:.2f}×, quartiles over the blocks "
+                        f"{ds['ratio_blocks_quartiles']}); target ≤ "
                         f"{TARGET_STEP_OVER_BARE}×: {verdict}. Largest "
                         f"|Δu| against the Python step: {ds['max_abs_du_vs_python_step']:.1e}. "
                         "The items of the step, timed on a twin that runs it as Python "
@@ -1441,7 +1462,8 @@ def report(payload: dict[str, Any], md: bool) -> str:
                     f"(instrumented {r['step_instrumented']['median']:.1f}, corrected "
                     f"{r['step_corrected']['median']:.1f}) → "
                     f"{r['ratio_plain_step_over_bare_median']:.2f}× its bare solver work; "
-                    + ("" if ds else f"target ≤ {TARGET_STEP_OVER_BARE}×: {verdict}. ")
+                    + ("" if ds or r["path"] != "riccati"
+                       else f"target ≤ {TARGET_STEP_OVER_BARE}×: {verdict}. ")
                     + f"Bare work = {' + '.join(r['bare']['items'])} (median "
                     f"{r['bare']['median']:.1f} µs; the solver's own solve_time "
                     f"{r['bare_from_result']['median']:.1f} µs).", ""]

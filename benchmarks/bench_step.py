@@ -4,7 +4,9 @@ What is timed: the whole ``LBMPCController.step(y, setpoint)`` (estimate + QP up
 solve + plan), end to end with ``time.perf_counter``, at every period of the paper's step
 manoeuvre flown on the nonlinear simulator (``lbmpc.quadrotor.simulator.QuadrotorSimulator``,
 ``lbmpc.simulation.closed_loop.step_manoeuvre``). The breakdown comes from the step's own info
-(``ctrl.last``: ``t_estimate``, ``t_build``, ``t_solve``, ``t_total``).
+(``ctrl.last``: ``t_estimate``, ``t_build``, ``t_solve``, ``t_total``); where the step is
+one compiled call (the default riccati path), ``t_solve`` is that whole call and
+``t_estimate``, ``t_build`` are 0.
 
 Runs
   1. every installed QP backend × QP form (``qp``, ``lsq``) × kind (``lbmpc``, ``linear``),

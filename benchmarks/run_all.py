@@ -237,24 +237,45 @@ def summary(folder: Path, parts: list[dict[str, Any]] | None = None) -> str:
                             _verdict(big <= TARGET_128_US)])
         c = scale.get("C", {}).get("riccati")
         if c:
+            ds = c.get("default_step") or {}
+            if ds:
+                ratio = ds["ratio_over_bare_median"]
+                lines += [f"**The default step against its bare solver** (`bench_scale.py` C; "
+                          f"lbmpc, N = 15, Riccati path, its step one compiled call; each "
+                          f"replayed the same measurements, taking turns with its twin by "
+                          f"blocks of {ds['block']} steps): step "
+                          f"{ds['step']['median']:.1f} µs (median; the compiled call "
+                          f"{ds['call']['median']:.1f} µs, the Python around it "
+                          f"{ds['python_around_median_us']:.1f} µs), bare solver "
+                          f"{ds['bare']['median']:.1f} µs (`_rk.solve_groups` on the same "
+                          f"QPs, from the Python step): **{ratio:.2f}×** (ratio of the "
+                          f"medians; over the blocks, quartiles "
+                          f"{ds['ratio_blocks_quartiles']}); "
+                          f"the same step as Python between its kernels "
+                          f"{ds['python_step']['median']:.0f} µs.", ""]
+            else:
+                ratio = c.get("ratio_plain_step_over_bare_median", float("nan"))
             items = c.get("items", {})
             irows = [[k + (" (inside the items above)" if k.startswith("bare")
                            or k == "compiled kernels" else ""),
                       f"{v['median']:.1f}", f"{100 * v.get('share', 0.0):.0f} %"]
                      for k, v in items.items()]
-            lines += ["**The default step item by item** (`bench_scale.py` C; lbmpc, N = 15, "
-                      "Riccati path; medians, µs; *bare solver* = the compiled solver call):", ""]
+            lines += ["**The step as Python between its kernels, item by item** "
+                      "(`bench_scale.py` C; the general step of every other configuration "
+                      "and of the unusual steps; medians, µs; *bare solver* = the compiled "
+                      "solver call):", ""]
             lines += _table(["item", "median µs", "share of the step"], irows, 1)
-            ratio = c.get("ratio_plain_step_over_bare_median", float("nan"))
-            lines += ["", f"Step {c['step_plain']['median']:.0f} µs, bare solver "
-                      f"{c['bare']['median']:.0f} µs: {ratio:.2f}×."]
+            lines += ["", f"That step {c['step_plain']['median']:.0f} µs, bare solver "
+                      f"{c['bare']['median']:.0f} µs: "
+                      f"{c['ratio_plain_step_over_bare_median']:.2f}×."]
             comp = c.get("compiled")
             if comp:
-                lines += [f"Compiled work in the step {comp['median_us']:.0f} µs (the solver and "
+                lines += [f"Its compiled work {comp['median_us']:.0f} µs (the solver and "
                           f"{comp['kernel_calls_per_step']:.0f} other kernel calls, "
                           f"{comp['kernels_median_us']:.0f} µs; Python between them "
-                          f"{comp['glue_median_us']:.0f} µs): with no Python at all the step "
-                          f"would be {comp['floor_ratio']:.2f}× the bare solver."]
+                          f"{comp['glue_median_us']:.0f} µs): "
+                          f"{comp['floor_ratio']:.2f}× the bare solver with no Python between "
+                          "the kernels."]
             lines.append("")
             targets.append(["default step ≤ 1.5 × the bare solver work", f"{ratio:.2f}×",
                             _verdict(ratio <= TARGET_STEP_OVER_BARE)])

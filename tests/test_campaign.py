@@ -306,8 +306,9 @@ def test_killed_campaign_resumes_without_repeating(tmp_path: Path) -> None:
     result equals an uninterrupted campaign."""
     spec_file = tmp_path / "kill.toml"
     # Enough draws that the kill lands mid-run even on a loaded machine (12 finished
-    # between two polls once, under a load of 5 on 2 cores).
-    spec_file.write_text("[campaign]\nseed = 5\ndraws = 40\nduration = 2.0\nbatch_size = 1\n"
+    # between two polls once, under a load of 5 on 2 cores; with the step as one compiled
+    # call all 40 of an earlier version finished before the first poll saw 3).
+    spec_file.write_text("[campaign]\nseed = 5\ndraws = 200\nduration = 2.0\nbatch_size = 1\n"
                          'controllers = ["linear"]\n')
     out = tmp_path / "k"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -319,7 +320,7 @@ def test_killed_campaign_resumes_without_repeating(tmp_path: Path) -> None:
     deadline = time.monotonic() + 120
     n = 0
     while time.monotonic() < deadline:
-        time.sleep(0.2)
+        time.sleep(0.05)
         if (out / "campaign.sqlite").exists():
             try:
                 with CampaignStore.open(out) as s:
@@ -330,13 +331,13 @@ def test_killed_campaign_resumes_without_repeating(tmp_path: Path) -> None:
                 break
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait(timeout=30)
-    assert 3 <= n < 40, f"the campaign should have been killed mid-run ({n} done)"
+    assert 3 <= n < 200, f"the campaign should have been killed mid-run ({n} done)"
     run = resume_campaign(out, settings=IN_PROCESS)
     assert run.complete and run.n_done_before >= n
     whole = run_campaign(load_spec(spec_file), tmp_path / "whole", settings=IN_PROCESS)
     assert whole.complete
     with CampaignStore.open(out) as s, CampaignStore.open(tmp_path / "whole") as w:
-        assert len(s.result_rows()) == 40
+        assert len(s.result_rows()) == 200
         assert _det(s.result_rows()) == _det(w.result_rows())
 
 

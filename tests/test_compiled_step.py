@@ -339,3 +339,183 @@ def test_the_tilt_law_refuses_bad_numbers(options: dict[str, object], error: typ
                                "reserve": 0.05, "tilt_per_command": 0.71, "min_command": 0.08}
     with pytest.raises(error, match=match):
         ThrustTiltLimit(**{**base, **options})  # type: ignore[arg-type]
+
+
+def test_a_compiled_step_that_does_not_build_leaves_the_python_step_with_a_warning(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Regression guard: a numba that cannot compile the one-call step (it uses numba's
+    extension API) must not stop a controller from being built."""
+    from lbmpc.mpc.controller import LBMPCWarning
+
+    def broken(*args: object) -> int:
+        raise TypeError("no such intrinsic")
+
+    monkeypatch.setattr(sk, "lbmpc_step", broken)
+    with pytest.warns(LBMPCWarning, match="not available .*TypeError: no such intrinsic"):
+        ctrl = make_quadrotor_controller("lbmpc")
+    assert ctrl._compiled is None
+    y0 = quad.nominal_model().C @ hover_state(0.0, 0.0, 1.0)
+    ctrl.reset(y0)
+    assert np.all(np.isfinite(ctrl.step(y0, [0.0, 0.0, 1.0])))
+
+
+@pytest.mark.parametrize("bad", [[np.nan, 0.0, 1.0], [0.0, np.inf, 1.0]])
+def test_a_non_finite_set_point_raises_as_before(bad: list[float]) -> None:
+    fast, slow = _twins("lbmpc")
+    y0 = quad.nominal_model().C @ hover_state(0.0, 0.0, 1.0)
+    messages = []
+    for c in (fast, slow):
+        c.reset(y0)
+        with pytest.raises(ValueError, match="setpoint") as err:
+            c.step(y0, np.array(bad))
+        messages.append(str(err.value))
+    assert messages[0] == messages[1]
+    for c in (fast, slow):  # and the controller flies on
+        c.step(y0, [0.0, 0.0, 1.0])
+    _assert_same_step(fast, slow, "after the error")
+
+
+@pytest.mark.parametrize("y", [[0.0] * 5, np.zeros(5, dtype=np.int64), np.zeros((5, 2))[:, 0]])
+def test_measurements_of_any_array_like_take_the_same_step(y: object) -> None:
+    fast, slow = _twins("lbmpc")
+    y0 = quad.nominal_model().C @ hover_state(0.0, 0.0, 1.0)
+    for c in (fast, slow):
+        c.reset(y0)
+        c.step(y, [0.1, 0.0, 1.0])
+    _assert_same_step(fast, slow, "array-like y")
+    frozen = np.array(y0)
+    frozen.setflags(write=False)
+    for c in (fast, slow):
+        c.step(frozen, frozen[:3] * 0 + np.array([0.1, 0.0, 1.0]))
+    _assert_same_step(fast, slow, "read-only y")
+
+
+# ------------------------------------------------------------------ review regressions
+class _Wrap:
+    """Delegates to a DualEKF (an Estimator, not a DualEKF)."""
+
+    def __init__(self, inner: object) -> None:
+        self.inner = inner
+
+    def __getattr__(self, name: str) -> object:
+        if name == "inner":  # not set yet (unpickling)
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+
+def test_a_copy_of_a_controller_with_a_replaced_estimator_uses_that_estimator() -> None:
+    """Regression (review B1): a copy rebuilt the compiled step for whatever estimator was
+    installed: a DualEKF subclass's update was never called; a duck-typed estimator made
+    the copy raise AttributeError."""
+    from lbmpc.learning.dual_ekf import DualEKF
+
+    calls = []
+
+    class Logging(DualEKF):
+        def update(self, y: object, u: object) -> object:  # type: ignore[override]
+            calls.append(1)
+            return super().update(y, u)  # type: ignore[arg-type]
+
+    ctrl = make_quadrotor_controller("lbmpc")
+    sub = copy.deepcopy(ctrl.estimator)
+    sub.__class__ = Logging
+    ctrl.estimator = sub
+    y0 = quad.nominal_model().C @ hover_state(0.0, 0.0, 1.0)
+    ctrl.reset(y0)
+    ctrl.step(y0, [0.0, 0.0, 1.0])
+    twin = copy.deepcopy(ctrl)
+    assert twin._compiled is None
+    calls.clear()
+    twin.step(y0, [0.0, 0.0, 1.0])
+    twin.step(y0, [0.0, 0.0, 1.0])
+    assert len(calls) == 2
+
+    ctrl = make_quadrotor_controller("lbmpc")
+    ctrl.estimator = _Wrap(ctrl.estimator)  # type: ignore[assignment]
+    ctrl.reset(y0)
+    ctrl.step(y0, [0.0, 0.0, 1.0])
+    for twin in (copy.deepcopy(ctrl), pickle.loads(pickle.dumps(ctrl))):
+        assert twin._compiled is None
+        assert np.all(np.isfinite(twin.step(y0, [0.0, 0.0, 1.0])))
+
+
+def test_the_python_continuations_of_a_compiled_step_run_with_one_blas_thread(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """Regression (review B2): the fallbacks after a failed compiled solve ran with every
+    BLAS thread (the compiled call itself has no BLAS in it)."""
+    ctrl = make_quadrotor_controller("lbmpc")
+    seen: list[int] = []
+    threads = [4]
+    gets = (lambda: threads[0],)
+
+    def put(k: int) -> None:
+        threads[0] = k
+
+    monkeypatch.setattr(ctrl, "_blas_gets", gets)
+    monkeypatch.setattr(ctrl, "_blas_puts", (put,))
+    real = ctrl._checked_solution
+
+    def spy(*args: object) -> object:
+        seen.append(threads[0])
+        return real(*args)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(ctrl, "_checked_solution", spy)
+    codes = _count_codes(monkeypatch)
+    plant = FaultyPlant(QuadrotorSimulator(seed=4), [ThrustLoss(start=6.0, fraction=0.45)])
+    y = plant.reset(hover_state(-1.0, 0.0, 1.0), seed=4)
+    ctrl.reset(y)
+    for i in range(420):
+        with _quiet():
+            y = plant.step(ctrl.step(y, _manoeuvre(i)))
+        if plant.done:
+            break
+    assert codes.get(sk.STEP_SOLVED, 0) >= 1, codes
+    assert seen and set(seen) == {1}, seen
+    assert threads[0] == 4  # restored
+
+
+def test_tolerances_set_as_ints_do_not_make_the_kernel_compile_again() -> None:
+    """Regression (review B3): an int feasibility_tol (or a float max_iter) was another
+    specialisation of the kernel, compiled for ~12 s inside the control loop."""
+    ctrl = make_quadrotor_controller("lbmpc")
+    y0 = quad.nominal_model().C @ hover_state(0.0, 0.0, 1.0)
+    ctrl.reset(y0)
+    ctrl.step(y0, [0.0, 0.0, 1.0])
+    n_sigs = len(sk.lbmpc_step.signatures)
+    ctrl.feasibility_tol = 1
+    ctrl.qp_solver.primal_tol = 0
+    ctrl.qp_solver.max_iter = 300.0
+    ctrl.step(y0, [0.0, 0.0, 1.0])
+    assert len(sk.lbmpc_step.signatures) == n_sigs
+
+
+def test_a_step_handed_to_python_leaves_the_solver_s_step_data_alone() -> None:
+    """Regression (review B4): the kernel wrote x̂ into the buffer the solver keeps as its
+    step's data before it found a non-finite set point; qp_data() then mixed two steps."""
+    fast, slow = _twins("lbmpc")
+    sim = QuadrotorSimulator(seed=6)
+    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=6)
+    fast.reset(y)
+    slow.reset(y)
+    for i in range(50):
+        u = fast.step(y, _manoeuvre(i))
+        slow.step(y, _manoeuvre(i))
+        y = sim.step(u)
+    for c in (fast, slow):
+        with pytest.raises(ValueError, match="setpoint"):
+            c.step(y, [np.nan, 0.0, 1.0])
+    da, db = fast.qp_solver.qp_data(), slow.qp_solver.qp_data()
+    for name in ("W", "v", "b_L", "b_U"):
+        np.testing.assert_array_equal(getattr(da, name), getattr(db, name), err_msg=name)
+
+
+def test_tilt_limit_keeps_its_positional_order_and_must_fit_the_inputs() -> None:
+    lim = TiltLimit(0.1, 0.6)
+    assert (lim.reserve, lim.tilt_per_command, lim.thrust_input) == (0.1, 0.6, 2)
+    ctrl = make_quadrotor_controller("lbmpc")
+    wide = ThrustTiltLimit(0.05, 0.7, 0.08, thrust_input=5, tilt_inputs=(0, 1),
+                           hover_command=9.0, thrust_max=18.0, command_max=0.3)
+    with pytest.raises(ValueError, match="input_limits: a ThrustTiltLimit for inputs up to "
+                                         "index 5, the model has 3 inputs"):
+        LBMPCController(ctrl.params, make_quadrotor_controller("lbmpc").estimator,
+                        ctrl.oracle, input_limits=wide)

@@ -202,14 +202,14 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
     code = textwrap.dedent("""
         import copy
         import numpy as np
-        from lbmpc.mpc import _kernels as K, _riccati_kernels as RK
+        from lbmpc.mpc import _kernels as K, _riccati_kernels as RK, _step_kernel as SK
         from lbmpc.simulation.closed_loop import step_manoeuvre
         from lbmpc.quadrotor.controllers import make_quadrotor_controller
         from lbmpc.quadrotor.scenarios import hover_state
         from lbmpc.quadrotor.simulator import QuadrotorSimulator
         def counts():
             return {f"{mod.__name__}.{name}": len(getattr(mod, name).signatures)
-                    for mod in (K, RK) for name in mod.__all__
+                    for mod in (K, RK, SK) for name in mod.__all__
                     if hasattr(getattr(mod, name), "signatures")}
         ctrl = make_quadrotor_controller("lbmpc")
         make_quadrotor_controller("lbmpc", preset="paper")
@@ -221,9 +221,11 @@ def test_kernels_are_loaded_by_the_constructor_and_never_recompiled() -> None:
         # kernels only called from other kernels are not used by the default (Riccati) path.
         unused = {f"lbmpc.mpc._kernels.{k}" for k in (
             "screen_measurement", "propagate_error_covariance", "rows_hold", "refresh_groups",
-            "stage_vectors", "stacked_violation", "first_command")}
+            "stage_vectors", "stacked_violation", "first_command", "beta_moved",
+            "oracle_block")}
         unused |= {f"lbmpc.mpc._riccati_kernels.{k}" for k in (
             "extract_learned", "factor", "sweep", "refactor_dense")}
+        unused |= {"lbmpc.mpc._step_kernel.thrust_tilt_bounds"}
         assert all(c == 1 for k, c in loaded.items() if k not in unused), loaded
         assert all(c <= 1 for c in loaded.values()), loaded
         for kind in ("lbmpc", "linear"):

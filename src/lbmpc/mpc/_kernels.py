@@ -41,6 +41,7 @@ __all__ = [
     "EKF_STATE_CLIPPED",
     "STAGE_CROSSED",
     "STAGE_FIXED_VIOLATED",
+    "beta_moved",
     "command_and_snapshot",
     "dual_ekf_update",
     "ekf_work_lengths",
@@ -49,6 +50,7 @@ __all__ = [
     "learned_block",
     "learned_target",
     "nominal_target",
+    "oracle_block",
     "owned",
     "plan_and_objective",
     "propagate_error_covariance",
@@ -656,11 +658,14 @@ def dual_ekf_update(
                     XP[i, 1 + j] += a * P3[k, j]
     # (23) P3 − LΞL' − δ P3 P3' + Υ, and (25) β + Lζ, with L = P2'C_s'Ξ_s⁻¹ (21).
     for i in range(p):
-        for j in range(p):
+        for j in range(i, p):
+            # (P3 P3')_ij = (P3 P3')_ji to the bit (the same products in the same order):
+            # one sum for both.
             s = 0.0
             for k in range(p):
                 s += P3[i, k] * P3[j, k]
             P3n[i, j] = P3[i, j] - delta * s + Ups[i, j]
+            P3n[j, i] = P3[j, i] - delta * s + Ups[j, i]
     for i in range(p):
         beta_new[i] = beta[i]
     if accept:
@@ -1136,20 +1141,32 @@ def learned_block(
     """The oracle (eq. 5) and learned model at β, if β differs from ``beta_used``.
 
     Returns 0 (β equals ``beta_used``: nothing written), else writes
-    ``block = [F | H | z]`` (entry e adds ``o_scale[e]·β[o_param[e]]`` at
-    ``(o_row[e], o_col[e])``), ``ABk = ABk0 + block`` and ``beta_used = β``, and returns
-    1 if the block is all zero (oracle off), 2 otherwise.
+    ``block = [F | H | z]`` and ``ABk = ABk0 + block`` (:func:`oracle_block`) and
+    ``beta_used = β``, and returns 1 if the block is all zero (oracle off), 2 otherwise.
     """
-    p = beta.shape[0]
-    same = True
-    for i in range(p):
-        if beta[i] != beta_used[i]:  # NaN never equals: treated as moved
-            same = False
-            break
-    if same:
+    if not beta_moved(beta, beta_used):
         return 0
-    for i in range(p):
+    for i in range(beta.shape[0]):
         beta_used[i] = beta[i]
+    return oracle_block(beta, ABk0, o_param, o_row, o_col, o_scale, block, ABk)
+
+
+@_jit_no_nrt
+def beta_moved(beta: FloatArray, beta_used: FloatArray) -> bool:
+    """Whether β differs from ``beta_used`` in an entry (NaN never equals: moved)."""
+    for i in range(beta.shape[0]):  # noqa: SIM110  (a loop: no generator without NRT)
+        if beta[i] != beta_used[i]:
+            return True
+    return False
+
+
+@_jit_no_nrt
+def oracle_block(beta: FloatArray, ABk0: FloatArray, o_param: np.ndarray, o_row: np.ndarray,
+                 o_col: np.ndarray, o_scale: FloatArray, block: FloatArray,
+                 ABk: FloatArray) -> int:
+    """``block = [F | H | z]`` at β (entry e adds ``o_scale[e]·β[o_param[e]]`` at
+    ``(o_row[e], o_col[e])``) and ``ABk = ABk0 + block``; 1 if the block is all zero, else
+    2."""
     block[:, :] = 0.0
     for e in range(o_param.shape[0]):
         block[o_row[e], o_col[e]] += o_scale[e] * beta[o_param[e]]

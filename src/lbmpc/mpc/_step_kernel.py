@@ -100,7 +100,8 @@ _int_view = _view_intrinsic(types.int64)
 #: scratch); the targets (``SteadyStateTarget.compiled_arguments``); the rows no input
 #: moves and the Riccati solver (``RiccatiQP.compiled_solve_arguments``: fixed, head but
 #: the θ weight, tail); the command's gain; this step's x̂, d̂, box, bound shift Δ and
-#: target (the controller's buffers: the snapshot keeps their values for the info).
+#: target (the controller's buffers: the snapshot keeps their values for the info); x̂ and
+#: Δ until the step is committed (scratch: the solver keeps the buffers as its step's data).
 STATIC_ARRAYS: tuple[tuple[str, str, int], ...] = (
     ("Z", "f", 2),
     ("e_ABk", "f", 2),
@@ -228,6 +229,8 @@ STATIC_ARRAYS: tuple[tuple[str, str, int], ...] = (
     ("delta", "f", 1),
     ("x_s", "f", 1),
     ("u_s", "f", 1),
+    ("x_hat_w", "f", 1),
+    ("delta_w", "f", 1),
 )
 
 
@@ -418,11 +421,13 @@ def lbmpc_step(
     delta = _float_view(ptrs[123], (dims[492],))
     x_s = _float_view(ptrs[124], (dims[496],))
     u_s = _float_view(ptrs[125], (dims[500],))
-    n = x_hat.shape[0]
+    x_hat_w = _float_view(ptrs[126], (dims[504],))
+    delta_w = _float_view(ptrs[127], (dims[508],))
+    n = x_hat_w.shape[0]
     m = u.shape[0]
     # x̂[n], β[n] of the last update and d̂ (the controller's _estimate, _disturbance).
     for i in range(n):
-        x_hat[i] = Z[i, 0]
+        x_hat_w[i] = Z[i, 0]
     for i in range(beta.shape[0]):
         beta[i] = e_beta[i]
     finite_d = True
@@ -435,7 +440,7 @@ def lbmpc_step(
         for i in range(m):
             d[i] = 0.0
     for i in range(n):
-        if not math.isfinite(x_hat[i]):
+        if not math.isfinite(x_hat_w[i]):
             return STEP_GENERAL  # the fallbacks, with their messages
     for i in range(sp.shape[0]):
         if not math.isfinite(sp[i]):
@@ -444,37 +449,21 @@ def lbmpc_step(
     if moving:
         if law[0] >= 0.0:
             thrust_tilt_bounds(law, tilt, d, lim_lo, lim_hi)
-            _kern.input_box(u_lo, u_hi, lim_lo, lim_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta)
+            _kern.input_box(u_lo, u_hi, lim_lo, lim_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta_w)
         else:
-            _kern.input_box(u_lo, u_hi, u_lo, u_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta)
+            _kern.input_box(u_lo, u_hi, u_lo, u_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta_w)
     else:
         for i in range(m):
             lo_t[i] = u_lo[i]
             hi_t[i] = u_hi[i]
-        for i in range(delta.shape[0]):
-            delta[i] = 0.0
-    if not _kern.rows_hold_shifted(theta_F, theta_h, theta_S, delta, sp, 1e-9):
+        for i in range(delta_w.shape[0]):
+            delta_w[i] = 0.0
+    if not _kern.rows_hold_shifted(theta_F, theta_h, theta_S, delta_w, sp, 1e-9):
         return STEP_GENERAL  # the projection of the set point (a QP)
-    dl = delta if moving else zero_delta
-    # The learned model at β (_use_beta), first into scratch arrays.
+    # The learned model at β (_use_beta: learned_block), first into scratch arrays.
     moved = 0
-    for i in range(beta.shape[0]):
-        if beta[i] != beta_used[i]:  # NaN never equals: moved
-            moved = 2
-            break
-    if moved:
-        block[:, :] = 0.0
-        for e in range(o_param.shape[0]):
-            block[o_row[e], o_col[e]] += o_scale[e] * beta[o_param[e]]
-        nonzero = False
-        for i in range(ABk_new.shape[0]):
-            for j in range(ABk_new.shape[1]):
-                b = block[i, j]
-                if b != 0.0:
-                    nonzero = True
-                ABk_new[i, j] = ABk0[i, j] + b
-        if not nonzero:
-            moved = 1  # the oracle is zero at β
+    if _kern.beta_moved(beta, beta_used):
+        moved = _kern.oracle_block(beta, ABk0, o_param, o_row, o_col, o_scale, block, ABk_new)
         ABk = ABk_new
     else:
         ABk = ABk_l
@@ -485,6 +474,11 @@ def lbmpc_step(
         return STEP_GENERAL  # the least-squares target
     # Committed from here on: the learned model, the solver's data, its working sets.
     iout[IOUT_MOVED] = moved
+    for i in range(n):
+        x_hat[i] = x_hat_w[i]
+    for i in range(delta.shape[0]):
+        delta[i] = delta_w[i]
+    dl = delta if moving else zero_delta
     if moved:
         for i in range(beta.shape[0]):
             beta_used[i] = beta[i]

@@ -82,7 +82,7 @@ import enum
 import functools
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -442,13 +442,19 @@ class LBMPCStepInfo:
         ``c``, ``u_plan``, ``x_bar``, ``x_tilde`` and ``objective`` are computed from μ
         and a snapshot of this step's data when one of them is first read (the step
         itself computes only ``u`` and θ: most loops never read the plan, and its
-        rollouts were ~7 % of a step). The values are the step's, bit for bit, when
-        read many steps later, after a copy, through pickle, or after the info's
-        other arrays were edited; a plan field assigned before is kept.
+        rollouts were ~7 % of a step); after a compiled step, ``x_hat``,
+        ``disturbance``, ``u_lower``, ``u_upper``, ``x_s``, ``u_s``, ``theta``, ``F``,
+        ``H`` and ``z`` are cut from that snapshot when first read, too. The values
+        are the step's, bit for bit, when read many steps later, after a copy, through
+        pickle, or after the info's other arrays were edited; a plan field assigned
+        before is kept.
     iterations : int
         Solver iterations.
     t_estimate, t_build, t_solve, t_total : float
-        Seconds: estimator update, QP data update, solver call, whole step.
+        Seconds: estimator update, QP data update, solver call, whole step. Where the
+        step is one compiled call (:meth:`LBMPCController.step`), ``t_solve`` is that
+        call (the estimate, the QP data, the solve and the estimator's update),
+        ``t_build`` and ``t_estimate`` are 0.
 
     Examples
     --------
@@ -799,6 +805,9 @@ class LBMPCController:
         # that know how to move: U must be a box.
         self._has_disturbance = hasattr(estimator, "input_disturbance") and (
             getattr(estimator, "disturbance_model", True) is not None)
+        if isinstance(input_limits, ThrustTiltLimit) and input_limits.n_inputs_needed() > m:
+            raise ValueError(f"input_limits: a ThrustTiltLimit for inputs up to index "
+                             f"{input_limits.n_inputs_needed() - 1}, the model has {m} inputs")
         self._input_limits = input_limits
         self._moving_box = self._has_disturbance or input_limits is not None
         if self._moving_box and self._qp.n_shift != 2 * m:
@@ -936,12 +945,21 @@ class LBMPCController:
             # A set point that is not admissible (NaN) returns before anything is written
             # that the controller keeps: compiled (or loaded), nothing else.
             m, p = self.m, self._n_beta
-            code = _sk.lbmpc_step(
-                *self._compiled, False, True, self._moving_box, self.feasibility_tol, 1e-9, 1,
-                np.zeros(self.params.model.n_outputs), np.full(self.n_theta, np.nan),
-                np.empty_like(self._ABk0), np.empty(p), np.empty(m), np.empty(self._snap_size),
-                np.zeros(_sk.IOUT_LENGTH, dtype=np.int64), np.zeros(3))
-            assert code == _sk.STEP_GENERAL
+            try:
+                code = _sk.lbmpc_step(
+                    *self._compiled, False, True, self._moving_box, self.feasibility_tol, 1e-9,
+                    1, np.zeros(self.params.model.n_outputs), np.full(self.n_theta, np.nan),
+                    np.empty_like(self._ABk0), np.empty(p), np.empty(m),
+                    np.empty(self._snap_size), np.zeros(_sk.IOUT_LENGTH, dtype=np.int64),
+                    np.zeros(3))
+                if code != _sk.STEP_GENERAL:
+                    raise RuntimeError(f"returned {code} for a NaN set point")
+            except Exception as exc:  # e.g. a numba that does not compile it: the Python step
+                self._compiled, self._compiled_arrays = None, ()
+                warnings.warn(f"the step as one compiled call is not available "
+                              f"({type(exc).__name__}: {exc}); the step runs as Python "
+                              "between its kernels (the same results, slower)", LBMPCWarning,
+                              stacklevel=3)
         self._prev_mu = None
         self._theta_last = None
         self._last_result = None
@@ -957,12 +975,24 @@ class LBMPCController:
         ``"paper"`` target (least squares), input limits other than a
         :class:`~lbmpc.mpc.limits.ThrustTiltLimit` (a Python policy is called). The arrays
         go to the kernel by address (:func:`lbmpc.mpc._step_kernel.pack_arrays`: one
-        argument instead of 119, ~5 µs of dispatch a step), so the controller keeps them
+        argument instead of 126, ~5 µs of dispatch a step), so the controller keeps them
         (``_compiled_arrays``) and builds the addresses again after a copy."""
+        try:
+            return self._pack_compiled_step()
+        except Exception:  # an estimator or path it cannot take (e.g. after a copy): Python
+            return None
+
+    def _pack_compiled_step(self) -> tuple[np.ndarray, np.ndarray, float, bool] | None:
+        """:meth:`_compiled_step_arguments` without the guard."""
+        from lbmpc.learning.dual_ekf import DualEKF
+
         path = self._path
-        if not (self._exact_ekf and (self._own_ekf or self._oracle is None)
-                and isinstance(path, RiccatiQPPath)
-                and self._target.kind in ("learned", "nominal")):
+        est: Any = self.estimator  # the current one (it may have been replaced)
+        if type(est) is not DualEKF or not (isinstance(path, RiccatiQPPath)
+                                            and self._target.kind in ("learned", "nominal")):
+            return None
+        if self._oracle is not None and not (
+                self._own_ekf and est.oracle.n_params == self._n_beta):
             return None
         solver = path.solver
         if solver.dense_factor:
@@ -978,7 +1008,6 @@ class LBMPCController:
             tilt = np.array(lim.tilt_inputs, dtype=np.int64)
         else:
             return None
-        est: Any = self.estimator  # exactly a DualEKF
         d_row = (est.disturbance_rows() if self._has_disturbance
                  else np.full(m, -1, dtype=np.int64))
         theta_S = (self._theta_S if self._theta_S is not None
@@ -989,20 +1018,21 @@ class LBMPCController:
         param, row, col, scale = self._oracle_args or (no_index, no_index, no_index,
                                                        np.zeros(0))
         eps = float(head[7])  # the θ weight: the one number among the solver's arrays
+        n_delta = 2 * m if self._moving_box else self._delta.shape[0]
         arrays = (*est.compiled_update_arguments(), d_row, self._u_lo, self._u_hi, law, tilt,
                   np.empty(m), np.empty(m), self._eff_lo, self._eff_hi, self._theta_F,
                   self._theta_h, theta_S, self._beta_used, self._ABk0, param, row, col, scale,
                   np.empty_like(self._ABk0), self._ABk_l, *self._target.compiled_arguments(),
                   *fixed, *head[:7], *head[8:], *tail, self._K,
-                  # this step's x̂, d̂, box, Δ, x_s, u_s (overwritten by the next step)
-                  np.zeros(self.n), np.zeros(m), np.zeros(m), np.zeros(m),
-                  np.zeros(self._delta.shape[0] if not self._moving_box else 2 * m),
-                  np.zeros(self.n), np.zeros(m))
+                  # this step's x̂, d̂, box, Δ, x_s, u_s (overwritten by the next step),
+                  # and x̂, Δ until it is committed
+                  np.zeros(self.n), np.zeros(m), np.zeros(m), np.zeros(m), np.zeros(n_delta),
+                  np.zeros(self.n), np.zeros(m), np.zeros(self.n), np.zeros(n_delta))
         packed = _sk.pack_arrays(arrays)
         if packed is None:  # an array not as the kernel takes it: the Python step
             return None
         self._compiled_arrays = arrays  # alive while the kernel has their addresses
-        self._compiled_step_data: tuple[FloatArray, ...] = tuple(arrays[-7:])  # type: ignore[arg-type]
+        self._compiled_step_data: tuple[FloatArray, ...] = tuple(arrays[-9:-2])  # type: ignore[arg-type]
         return (*packed, eps, self._target.kind == "nominal")
 
     # ------------------------------------------------------------------ properties
@@ -1071,7 +1101,7 @@ class LBMPCController:
         state["_blas_gets"] = state["_blas_puts"] = ()
         # Addresses of this process's arrays: the copy takes its own (__setstate__).
         state["_compiled"] = None
-        state["_compiled_arrays"] = ()
+        state["_compiled_arrays"] = state["_compiled_step_data"] = ()
         state["_compiled_again"] = self._compiled is not None
         state["_limit_blas"] = bool(self._blas_gets)
         return state
@@ -1190,6 +1220,16 @@ class LBMPCController:
         notes), with a warning the first time for each cause (or an
         :class:`LBMPCStrictError` with ``strict=True``). Runs with one BLAS thread
         (``limit_blas_threads``).
+
+        In the default configuration (the library's own
+        :class:`~lbmpc.learning.dual_ekf.DualEKF`, the Riccati path, the learned or
+        nominal target, U's box or a :class:`~lbmpc.mpc.limits.ThrustTiltLimit`) the
+        step is one compiled call (:mod:`lbmpc.mpc._step_kernel`, no BLAS in it), which
+        hands over to the step as Python between its kernels wherever the step is not
+        the usual one; the two give the same results bit for bit. The compiled call runs
+        the estimator's update kernel itself: an ``update`` replaced on the estimator
+        instance (or another estimator) makes the controller take the Python step, a
+        method patched on the DualEKF class does not.
         """
         est = self.estimator
         if (self._compiled is not None and self._initialised and est is self._compiled_est
@@ -1212,13 +1252,19 @@ class LBMPCController:
     def _step_one_thread(self, y: ArrayLike, setpoint: ArrayLike,
                          stacklevel: int) -> FloatArray:
         """:meth:`_step` with every BLAS library at one thread, restored after it."""
+        with self._one_blas_thread():
+            return self._step(y, setpoint, stacklevel)
+
+    @contextlib.contextmanager
+    def _one_blas_thread(self) -> Iterator[None]:
+        """Every BLAS library at one thread inside (those above one set and restored)."""
         puts = self._blas_puts
         saved = [int(get()) for get in self._blas_gets]
         for put, k in zip(puts, saved, strict=True):
             if k > 1:
                 put(1)
         try:
-            return self._step(y, setpoint, stacklevel)
+            yield
         finally:
             for put, k in zip(puts, saved, strict=True):
                 if k > 1:
@@ -1276,37 +1322,56 @@ class LBMPCController:
         moving = self._moving_box
         compiled: Any = self._compiled  # not None: step() checked it
         t_call = time.perf_counter()
+        # The tolerances as float and int (public attributes: an int would be another
+        # specialisation of the kernel, compiled in the control loop).
         code = _sk.lbmpc_step(*compiled, solver.model_changed, self._oracle_zero, moving,
-                              self.feasibility_tol, solver.primal_tol, solver.max_iter, yv, sp,
-                              block, beta, u, snap, iout, fout)
+                              float(self.feasibility_tol), float(solver.primal_tol),
+                              int(solver.max_iter), yv, sp, block, beta, u, snap, iout, fout)
         t_kernel = time.perf_counter() - t_call
         if code == _sk.STEP_GENERAL:  # nothing kept was written: the Python step
             return self._general(yv, sp, 7)
         moved, n_failed, first_bad, iterations, flags = iout.tolist()
-        objective, worst, fixed = fout.tolist()
+        objective, worst, _ = fout.tolist()
         if moved:  # the learned model moved (written by the kernel)
             block.setflags(write=False)
             self._fhz, self._fhz_block = None, block
             self._oracle_zero = moved == 1
             path: Any = self._path  # a RiccatiQPPath (_compiled_step_arguments)
             path.learned_in_place(self._ABk_l)
-        x_hat, d, lo_t, hi_t, delta, x_s, u_s = self._compiled_step_data
+        x_hat, _, _, _, delta, x_s, u_s = self._compiled_step_data
         dl = delta if moving else None
         solver.solved_by_caller(x_hat, x_s, u_s, sp, dl, n_failed, first_bad, iterations,
                                 objective, worst, t_kernel, moved != 0)
         self._model_dirty = False
         if code == _sk.STEP_SOLVED:  # not the usual step: the fallbacks, from its result
-            res = solver.last_result()
-            self._last_result = res
-            mu, qp_status, message = self._checked_solution(res, fixed <= self.feasibility_tol)
-            info = self._conclude(x_hat.copy(), beta, sp, d.copy(), lo_t.copy(), hi_t.copy(),
-                                  delta.copy(), None if dl is None else delta.copy(),
-                                  x_s.copy(), u_s.copy(), fixed <= self.feasibility_tol, True,
-                                  mu, qp_status, message, res.iterations, 0.0, t_kernel, None,
-                                  None)
-            self._finish(info, yv, sp, sp, t_start, "ok", None, 5)
-            return info.u.copy()
+            with self._one_blas_thread():
+                return self._after_failed_solve(yv, sp, beta, t_start, t_kernel, moving)
         # The usual step: μ, θ and the plan's inputs are in the snapshot.
+        self._usual_step(yv, sp, t_start, t_kernel, beta, u, snap, iterations, flags)
+        return u.copy()
+
+    def _after_failed_solve(self, yv: FloatArray, sp: FloatArray, beta: FloatArray,
+                            t_start: float, t_kernel: float, moving: bool) -> FloatArray:
+        """The compiled step's QP failed (or its point violates (15)): the fallbacks of the
+        Python step from its result, then the estimator's update."""
+        res = self._solver.last_result()
+        self._last_result = res
+        x_hat, d, lo_t, hi_t, delta, x_s, u_s = self._compiled_step_data
+        fixed_ok = float(self._fout[_sk.FOUT_FIXED]) <= self.feasibility_tol
+        mu, qp_status, message = self._checked_solution(res, fixed_ok)
+        # Copies: the info keeps them, the buffers are the next step's.
+        info = self._conclude(x_hat.copy(), beta, sp, d.copy(), lo_t.copy(), hi_t.copy(),
+                              delta.copy(), delta.copy() if moving else None, x_s.copy(),
+                              u_s.copy(), fixed_ok, True, mu, qp_status, message,
+                              res.iterations, 0.0, t_kernel, None, None)
+        self._finish(info, yv, sp, sp, t_start, "ok", None, 6)
+        return info.u.copy()
+
+    def _usual_step(self, yv: FloatArray, sp: FloatArray, t_start: float, t_kernel: float,
+                    beta: FloatArray, u: FloatArray, snap: FloatArray, iterations: int,
+                    flags: int) -> None:
+        """The compiled step's info when it was the usual step (optimal, checked), and what
+        the estimator's flags say (under one BLAS thread, if there is something)."""
         self._last_result = _RESULT_PENDING
         nv = self._qp.n_var
         self._prev_mu = snap[:nv]
@@ -1323,12 +1388,12 @@ class LBMPCController:
         fields["_snap_of"] = (snap, fhz, self._plan_dims)
         info = LBMPCStepInfo._of_step(fields)
         if flags:  # the estimator has something to say (rejected channels, ...)
-            self._finish(info, yv, sp, sp, t_start, "ok", flags, 5)
+            with self._one_blas_thread():
+                self._finish(info, yv, sp, sp, t_start, "ok", flags, 6)
         else:
             self._compiled_est.finish_compiled_update(0, u)
             info.t_total = time.perf_counter() - t_start
             self._last = info
-        return u.copy()
 
     def _finish(self, info: LBMPCStepInfo, yv: FloatArray, sp: FloatArray, sp_used: FloatArray,
                 t_start: float, estimate_status: str, flags: int | None,
@@ -1531,7 +1596,8 @@ class LBMPCController:
 
     @property
     def last_qp_result(self) -> QPResult | None:
-        """The solver's result of the last QP solved (multipliers for KKT checks), if any."""
+        """The solver's result of the last QP solved (multipliers for KKT checks), if any.
+        After a compiled step its ``solve_time`` is the whole compiled call's."""
         if self._last_result is _RESULT_PENDING:  # the compiled step's: made when asked for
             self._last_result = self._solver.last_result()
         return self._last_result

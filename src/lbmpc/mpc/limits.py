@@ -37,6 +37,12 @@ class ThrustTiltLimit:
 
     Parameters
     ----------
+    reserve : float
+        Fraction of the hover thrust kept for the height at full tilt (≥ 0).
+    tilt_per_command : float
+        Largest tilt per unit of tilt command (> 0).
+    min_command : float
+        Smallest tilt command limit [rad] (≥ 0).
     thrust_input : int
         Index of the thrust command in u.
     tilt_inputs : tuple of int
@@ -47,12 +53,6 @@ class ThrustTiltLimit:
         The largest thrust command [units of u].
     command_max : float
         The tilt commands' own limit [rad].
-    reserve : float
-        Fraction of the hover thrust kept for the height at full tilt (≥ 0).
-    tilt_per_command : float
-        Largest tilt per unit of tilt command (> 0).
-    min_command : float
-        Smallest tilt command limit [rad] (≥ 0).
 
     Examples
     --------
@@ -68,14 +68,16 @@ class ThrustTiltLimit:
     (0.1288, 0.087)
     """
 
+    # The margins first: the quadrotor's TiltLimit(reserve, tilt_per_command, min_command)
+    # keeps its positional order.
+    reserve: float
+    tilt_per_command: float
+    min_command: float
     thrust_input: int
     tilt_inputs: tuple[int, ...]
     hover_command: float
     thrust_max: float
     command_max: float
-    reserve: float
-    tilt_per_command: float
-    min_command: float
 
     def __post_init__(self) -> None:
         if isinstance(self.thrust_input, bool) or not isinstance(self.thrust_input,

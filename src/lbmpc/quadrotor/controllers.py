@@ -90,14 +90,14 @@ class TiltLimit(ThrustTiltLimit):
     (True, inf)
     """
 
+    reserve: float = 0.05
+    tilt_per_command: float = 0.71
+    min_command: float = float(np.deg2rad(5.0))
     thrust_input: int = 2
     tilt_inputs: tuple[int, ...] = (0, 1)
     hover_command: float = HOVER_THRUST
     thrust_max: float = _THRUST_MAX
     command_max: float = _ANGLE_CMD_MAX
-    reserve: float = 0.05
-    tilt_per_command: float = 0.71
-    min_command: float = float(np.deg2rad(5.0))
 
 
 def make_controller(kind: str = "lbmpc", **options: Any) -> Any:
