@@ -519,3 +519,17 @@ def test_tilt_limit_keeps_its_positional_order_and_must_fit_the_inputs() -> None
                                          "index 5, the model has 3 inputs"):
         LBMPCController(ctrl.params, make_quadrotor_controller("lbmpc").estimator,
                         ctrl.oracle, input_limits=wide)
+
+
+def test_the_full_qp_follows_the_model_the_compiled_step_learns() -> None:
+    """ctrl.qp (formed on demand) is at the learned model the kernel wrote into the
+    solver, as after the Python step's set_learned (its Hessian and learned cost)."""
+    fast, slow = _twins("lbmpc")
+    _fly(fast, slow, QuadrotorSimulator(seed=7), 60, _manoeuvre, seed=7)
+    np.testing.assert_array_equal(fast.qp_solver.learned_model, slow.qp_solver.learned_model)
+    assert not np.array_equal(fast.qp_solver.learned_model, fast._ABk0)  # it learned
+    qa, qb = fast.qp, slow.qp
+    for name in ("_H", "_W1"):
+        np.testing.assert_array_equal(getattr(qa, name), getattr(qb, name), err_msg=name)
+    fresh = make_quadrotor_controller("lbmpc")
+    assert not np.array_equal(fresh.qp._H, qa._H)  # and it moved with it

@@ -384,6 +384,8 @@ class _Planned:
         info.__dict__[self._slot] = value
 
 
+_F64 = np.dtype(np.float64)
+
 #: The value of a :class:`_Planned` field until it is read.
 _PENDING: Any = object()
 #: The controller's last QP result until it is read (the compiled step's is made then).
@@ -880,6 +882,7 @@ class LBMPCController:
         self._model_dirty = False
         # The step as one compiled call where the configuration allows (_step_compiled).
         self._y_shape, self._sp_shape = (md.n_outputs,), (nt,)
+        self._n_var, self._theta_at = self._qp.n_var, N * m
         self._iout = np.zeros(_sk.IOUT_LENGTH, dtype=np.int64)
         self._fout = np.zeros(3)
         self._compiled_arrays: tuple[np.ndarray, ...] = ()
@@ -1304,11 +1307,11 @@ class LBMPCController:
         t_start = time.perf_counter()
         # _fast_vector's copies, its checks and messages only for what is not as expected;
         # the set point's finiteness is checked by the kernel (it hands it to _step).
-        if type(y) is np.ndarray and y.dtype == np.float64 and y.shape == self._y_shape:
+        if type(y) is np.ndarray and y.dtype is _F64 and y.shape == self._y_shape:
             yv = y.copy()  # C-ordered, writable: the kernel's one specialisation
         else:
             yv = _fast_vector(y, "y", self._y_shape[0], finite=False)
-        if (type(setpoint) is np.ndarray and setpoint.dtype == np.float64
+        if (type(setpoint) is np.ndarray and setpoint.dtype is _F64
                 and setpoint.shape == self._sp_shape):
             sp = setpoint.copy()
         else:
@@ -1336,8 +1339,6 @@ class LBMPCController:
             block.setflags(write=False)
             self._fhz, self._fhz_block = None, block
             self._oracle_zero = moved == 1
-            path: Any = self._path  # a RiccatiQPPath (_compiled_step_arguments)
-            path.learned_in_place(self._ABk_l)
         x_hat, _, _, _, delta, x_s, u_s = self._compiled_step_data
         dl = delta if moving else None
         solver.solved_by_caller(x_hat, x_s, u_s, sp, dl, n_failed, first_bad, iterations,
@@ -1346,8 +1347,31 @@ class LBMPCController:
         if code == _sk.STEP_SOLVED:  # not the usual step: the fallbacks, from its result
             with self._one_blas_thread():
                 return self._after_failed_solve(yv, sp, beta, t_start, t_kernel, moving)
-        # The usual step: μ, θ and the plan's inputs are in the snapshot.
-        self._usual_step(yv, sp, t_start, t_kernel, beta, u, snap, iterations, flags)
+        # The usual step: μ, θ and the plan's inputs are in the snapshot (inline: a call
+        # is ~0.3 µs of a ~5 µs budget).
+        self._last_result = _RESULT_PENDING
+        nv = self._n_var
+        self._prev_mu = snap[:nv]
+        self._theta_last = snap[self._theta_at : nv]
+        fhz = self._fhz if self._fhz is not None else self._fhz_block
+        # A copy of the usual step's fields and seven entries: a third of a dict display.
+        fields = _USUAL_STEP_FIELDS.copy()
+        fields["beta"] = beta
+        fields["setpoint"] = sp
+        fields["u"] = u
+        fields["iterations"] = iterations
+        fields["t_solve"] = t_kernel
+        fields["_plan_of"] = (snap, fhz, self._plan_consts, self._plan_dims)
+        fields["_snap_of"] = (snap, fhz, self._plan_dims)
+        info = object.__new__(LBMPCStepInfo)  # LBMPCStepInfo._of_step, inline
+        info.__dict__ = fields
+        if flags:  # the estimator has something to say (rejected channels, ...)
+            with self._one_blas_thread():
+                self._finish(info, yv, sp, sp, t_start, "ok", flags, 5)
+        else:
+            self._compiled_est.finish_compiled_update(0, u)
+            info.t_total = time.perf_counter() - t_start
+            self._last = info
         return u.copy()
 
     def _after_failed_solve(self, yv: FloatArray, sp: FloatArray, beta: FloatArray,
@@ -1366,34 +1390,6 @@ class LBMPCController:
                               res.iterations, 0.0, t_kernel, None, None)
         self._finish(info, yv, sp, sp, t_start, "ok", None, 6)
         return info.u.copy()
-
-    def _usual_step(self, yv: FloatArray, sp: FloatArray, t_start: float, t_kernel: float,
-                    beta: FloatArray, u: FloatArray, snap: FloatArray, iterations: int,
-                    flags: int) -> None:
-        """The compiled step's info when it was the usual step (optimal, checked), and what
-        the estimator's flags say (under one BLAS thread, if there is something)."""
-        self._last_result = _RESULT_PENDING
-        nv = self._qp.n_var
-        self._prev_mu = snap[:nv]
-        self._theta_last = snap[self.N * self.m : nv]
-        fhz = self._fhz if self._fhz is not None else self._fhz_block
-        # A copy of the usual step's fields and five entries: a third of a dict display.
-        fields = _USUAL_STEP_FIELDS.copy()
-        fields["beta"] = beta
-        fields["setpoint"] = sp
-        fields["u"] = u
-        fields["iterations"] = iterations
-        fields["t_solve"] = t_kernel
-        fields["_plan_of"] = (snap, fhz, self._plan_consts, self._plan_dims)
-        fields["_snap_of"] = (snap, fhz, self._plan_dims)
-        info = LBMPCStepInfo._of_step(fields)
-        if flags:  # the estimator has something to say (rejected channels, ...)
-            with self._one_blas_thread():
-                self._finish(info, yv, sp, sp, t_start, "ok", flags, 6)
-        else:
-            self._compiled_est.finish_compiled_update(0, u)
-            info.t_total = time.perf_counter() - t_start
-            self._last = info
 
     def _finish(self, info: LBMPCStepInfo, yv: FloatArray, sp: FloatArray, sp_used: FloatArray,
                 t_start: float, estimate_status: str, flags: int | None,

@@ -305,20 +305,27 @@ class RiccatiQPPath(_GroupPath):
         self.solver = solver
         self.groups = groups
         self._qp = qp
-        self._ABk: FloatArray | None = np.array(ABk, dtype=np.float64)
+        self._ABk: FloatArray | None = None  # (condensed() follows the solver's model)
+        self._condensed_version = -1
         self._weights = [soft_weights[r] for r in groups.rows]
 
     def set_learned(self, ABk: FloatArray) -> None:
         """The learned model to the solver (factored at the next solve)."""
         self.solver.set_learned(ABk)  # copies it
-        self._ABk = ABk
 
-    def learned_in_place(self, ABk: FloatArray) -> None:
-        """The learned model ``ABk`` was written into the solver's own array by a compiled
-        caller (:meth:`~lbmpc.mpc.riccati.RiccatiQP.compiled_solve_arguments`), which
-        also solves it: only the full QP is told that it lags behind (as
-        :meth:`set_learned`)."""
-        self._ABk = ABk
+    def condensed(self) -> CondensedLBMPC:
+        """The full QP at the solver's learned model (brought up to date here when the
+        solver's :attr:`~lbmpc.mpc.riccati.RiccatiQP.learned_version` moved, also by a
+        compiled caller that writes the model into the solver's array itself; not on the
+        per-step path)."""
+        solver = self.solver
+        if self._condensed_version != solver.learned_version:
+            qp = self._qp
+            n, m = qp.n, qp.m
+            ABk = solver.learned_model
+            qp.set_learned_model(ABk[:, :n], ABk[:, n : n + m], ABk[:, n + m])
+            self._condensed_version = solver.learned_version
+        return self._qp
 
     def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
                theta_sp: FloatArray, delta: FloatArray | None, model_changed: bool,

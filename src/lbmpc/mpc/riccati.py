@@ -246,8 +246,10 @@ class RiccatiQP:
         self._zero_delta = np.zeros(rows["S_lo"].shape[2])
         self._step: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None = None
         self._last_solve: tuple[int, int, int, float, float] | None = None
-        # The per-group condensed QPs (group_qps) lag behind _ABk until asked for.
+        # The per-group condensed QPs (group_qps) lag behind _ABk until asked for; the
+        # version counts the learned models (for whoever else lags behind, as the full QP).
         self._groups_stale = True
+        self.learned_version = 0
         self._group_buffers = (np.zeros((G, dq.n_var_a)), np.zeros((G, dq.r_max)),
                                np.zeros((G, dq.r_max)))
 
@@ -258,6 +260,7 @@ class RiccatiQP:
         self._ABk[...] = ABk
         self._model_changed = True
         self._groups_stale = True
+        self.learned_version += 1
 
     def update(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
                theta_sp: FloatArray, delta: FloatArray | None) -> None:
@@ -329,6 +332,12 @@ class RiccatiQP:
         (groups of ≥ ``DENSE_FACTOR_MIN_STATES`` states), not inside it."""
         return self._dense_factor
 
+    @property
+    def learned_model(self) -> FloatArray:
+        """The learned model ``[A+F | B+H | k+z]`` of the solver (its own array: read it,
+        do not write it; :attr:`learned_version` counts its changes)."""
+        return self._ABk
+
     def compiled_solve_arguments(self) -> tuple[tuple[Any, ...], tuple[Any, ...],
                                                 tuple[np.ndarray, ...]]:
         """For a caller that runs the solve inside its own compiled step (the controller's
@@ -368,6 +377,7 @@ class RiccatiQP:
         self._model_changed = False
         if moved:
             self._groups_stale = True
+            self.learned_version += 1
         self._worst_violation = worst_violation
         self._last_solve = (n_failed, first_bad, iterations, objective, elapsed)
 
