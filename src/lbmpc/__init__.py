@@ -64,6 +64,7 @@ _EXPORTS: dict[str, str] = {
     "LBMPCParameters": "lbmpc.mpc.problem",
     "LBMPCStepInfo": "lbmpc.mpc.controller",
     "StepStatus": "lbmpc.mpc.controller",
+    "ThrustTiltLimit": "lbmpc.mpc.limits",
     "lbmpc_parameters": "lbmpc.mpc.problem",
     "LBMPCWarning": "lbmpc.mpc.controller",
     "LBMPCFallbackWarning": "lbmpc.mpc.controller",
