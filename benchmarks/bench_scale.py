@@ -868,29 +868,30 @@ def run_default_step(steps: int = 680, warmup: int = 20, seed: int = 0,
     u_fast: list[Any] = []
     u_twin: list[Any] = []
     perf = time.perf_counter
+
+    def replay(ctrl: Any, start: int, stop: int, times: list[float], us: list[Any],
+               after: Callable[[], None]) -> None:
+        """Steps ``start``…``stop`` of the recording, each timed; ``after`` each one."""
+        for i in range(start, stop):
+            del bare_calls[:]
+            t0 = perf()
+            u = ctrl.step(ys[i], sps[i])
+            t1 = perf()
+            us.append(u)
+            if i >= warmup:
+                times.append(t1 - t0)
+                after()
+
     gc.collect()
     with _Silence():
         for start in range(0, len(ys), block):
             stop = min(start + block, len(ys))
-            for i in range(start, stop):
-                t0 = perf()
-                u = fast.step(ys[i], sps[i])
-                t1 = perf()
-                u_fast.append(u)
-                if i >= warmup:
-                    t_fast.append(t1 - t0)
-                    t_call.append(fast.last.t_solve)
+            replay(fast, start, stop, t_fast, u_fast,
+                   lambda: t_call.append(fast.last.t_solve))
             rk.solve_groups = timed
             try:
-                for i in range(start, stop):
-                    del bare_calls[:]
-                    t0 = perf()
-                    u = twin.step(ys[i], sps[i])
-                    t1 = perf()
-                    u_twin.append(u)
-                    if i >= warmup:
-                        t_twin.append(t1 - t0)
-                        bare.extend(v - timer_inner_us * 1e-6 for v in bare_calls)
+                replay(twin, start, stop, t_twin, u_twin, lambda: bare.extend(
+                    v - timer_inner_us * 1e-6 for v in bare_calls))
             finally:
                 rk.solve_groups = orig
     max_du = max(float(np.max(np.abs(a - b))) for a, b in zip(u_fast, u_twin, strict=True))
