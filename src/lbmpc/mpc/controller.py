@@ -796,7 +796,6 @@ class LBMPCController:
         # Exactly the library's DualEKF (not a subclass): its x̂, β and d̂ are read
         # without the checks and copies an unknown estimator needs (~4 µs a step).
         self._own_ekf = self._trusted_beta and type(estimator) is DualEKF
-        self._exact_ekf = type(estimator) is DualEKF
         self._target = SteadyStateTarget(md, params.steady, target)
         nominal = nominal_prediction(md.A, md.B, md.k, params.K, N)
         constraints = build_constraints(params)
