@@ -533,3 +533,39 @@ def test_the_full_qp_follows_the_model_the_compiled_step_learns() -> None:
         np.testing.assert_array_equal(getattr(qa, name), getattr(qb, name), err_msg=name)
     fresh = make_quadrotor_controller("lbmpc")
     assert not np.array_equal(fresh.qp._H, qa._H)  # and it moved with it
+
+
+def test_an_estimator_initialised_again_is_followed(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Regression (review 2): ``estimator.__init__`` run again makes new arrays; the
+    compiled step kept writing the old ones (the estimate stayed at 0)."""
+    from lbmpc.learning.dual_ekf import DualEKF
+
+    built: dict[str, object] = {}
+    init = DualEKF.__init__
+
+    def recorded(self: DualEKF, *args: object, **kwargs: object) -> None:
+        built["args"], built["kwargs"] = args, kwargs
+        init(self, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(DualEKF, "__init__", recorded)
+    fast, slow = _twins("lbmpc")
+    monkeypatch.undo()
+    sim = QuadrotorSimulator(seed=8)
+    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=8)
+    fast.reset(y)
+    slow.reset(y)
+    for i in range(20):
+        u = fast.step(y, _manoeuvre(i))
+        slow.step(y, _manoeuvre(i))
+        y = sim.step(u)
+    for c in (fast, slow):  # a fresh start with the same arguments, new arrays
+        c.estimator.__init__(*built["args"], **built["kwargs"])  # type: ignore[misc]
+        c.reset(y)
+    for i in range(20, 40):
+        u = fast.step(y, _manoeuvre(i))
+        np.testing.assert_array_equal(u, slow.step(y, _manoeuvre(i)))
+        _assert_same_step(fast, slow, f"step {i}")
+        y = sim.step(u)
+    assert not np.all(fast.estimator.x_hat == 0.0)
+    assert fast._compiled is not None  # packed again for the new arrays
+    assert fast.estimator.arrays_id is fast._compiled_ids

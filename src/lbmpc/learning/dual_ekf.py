@@ -551,6 +551,8 @@ class DualEKF:
         self._work = np.zeros(n_work)
         self._iwork = np.zeros(n_iwork, dtype=np.int64)
         # β, P3 and the learned model, written in place from here on (reset, learning).
+        # ``arrays_id`` names this set of arrays (a new one if __init__ runs again).
+        self._arrays_id = object()
         self._beta = np.zeros(p)
         self._P3 = np.zeros((p, p))
         self._ABk = self._ABk0.copy()
@@ -573,7 +575,8 @@ class DualEKF:
         """The arguments of the compiled update (``dual_ekf_update`` of
         :mod:`lbmpc.mpc._kernels`) but ``y`` and ``u``, in its order: this estimator's own
         arrays, which keep their identity for its lifetime (and are bound again after a
-        copy). For a caller that runs the update inside its own compiled step
+        copy; :attr:`arrays_id` changes with them if ``__init__`` runs again). For a
+        caller that runs the update inside its own compiled step
         (:class:`~lbmpc.mpc.controller.LBMPCController`); it then calls
         :meth:`finish_compiled_update` with the kernel's flags, which is what
         :meth:`update` does after the kernel.
@@ -592,6 +595,12 @@ class DualEKF:
                 oi, os_, self._Pe, Pe_ss, W, R, yb, self._y_prev, self._ch, self._x_bounds,
                 self._hist_y, self._hist_u, self._counters, self._zeta, self._fcfg,
                 self._icfg, self._work, self._iwork)
+
+    @property
+    def arrays_id(self) -> object:
+        """An object naming this estimator's arrays of :meth:`compiled_update_arguments`
+        (another one if ``__init__`` runs again and makes new arrays)."""
+        return self._arrays_id
 
     def disturbance_rows(self) -> np.ndarray:
         """For each input, the row of the disturbance estimate in the compiled update's

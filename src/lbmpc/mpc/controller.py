@@ -456,7 +456,9 @@ class LBMPCStepInfo:
         Seconds: estimator update, QP data update, solver call, whole step. Where the
         step is one compiled call (:meth:`LBMPCController.step`), ``t_solve`` is that
         call (the estimate, the QP data, the solve and the estimator's update),
-        ``t_build`` and ``t_estimate`` are 0.
+        ``t_build`` is 0 and ``t_estimate`` is what follows the compiled update (0 in
+        the usual step; the estimator's diagnostics, or its Python update after a
+        failed solve).
 
     Examples
     --------
@@ -977,7 +979,7 @@ class LBMPCController:
         ``"paper"`` target (least squares), input limits other than a
         :class:`~lbmpc.mpc.limits.ThrustTiltLimit` (a Python policy is called). The arrays
         go to the kernel by address (:func:`lbmpc.mpc._step_kernel.pack_arrays`: one
-        argument instead of 126, ~5 µs of dispatch a step), so the controller keeps them
+        argument instead of 128, ~5 µs of dispatch a step), so the controller keeps them
         (``_compiled_arrays``) and builds the addresses again after a copy."""
         try:
             return self._pack_compiled_step()
@@ -1015,7 +1017,7 @@ class LBMPCController:
         theta_S = (self._theta_S if self._theta_S is not None
                    else np.zeros((self._theta_F.shape[0], 0)))
         head, tail, fixed = solver.compiled_solve_arguments()
-        self._compiled_est = est
+        self._compiled_est, self._compiled_ids = est, est.arrays_id
         no_index = np.zeros(0, dtype=np.int64)
         param, row, col, scale = self._oracle_args or (no_index, no_index, no_index,
                                                        np.zeros(0))
@@ -1033,7 +1035,9 @@ class LBMPCController:
         packed = _sk.pack_arrays(arrays)
         if packed is None:  # an array not as the kernel takes it: the Python step
             return None
-        self._compiled_arrays = arrays  # alive while the kernel has their addresses
+        # Alive while the kernel has their addresses (some are referenced only here: never
+        # rebind it while _compiled holds the table).
+        self._compiled_arrays = arrays
         self._compiled_step_data: tuple[FloatArray, ...] = tuple(arrays[-9:-2])  # type: ignore[arg-type]
         return (*packed, eps, self._target.kind == "nominal")
 
@@ -1235,10 +1239,17 @@ class LBMPCController:
         """
         est = self.estimator
         if (self._compiled is not None and self._initialised and est is self._compiled_est
-                and "update" not in est.__dict__):  # (an update replaced on the instance)
+                and "update" not in est.__dict__  # (an update replaced on the instance)
+                and (est.arrays_id is self._compiled_ids or self._packed_again())):
             # One compiled call with no BLAS product in it: no thread limit to set.
             return self._step_compiled(y, setpoint)
         return self._general(y, setpoint, 6)
+
+    def _packed_again(self) -> bool:
+        """The estimator made new arrays (``__init__`` again): the addresses of the
+        compiled step built anew; whether it still applies."""
+        self._compiled = self._compiled_step_arguments()
+        return self._compiled is not None
 
     def _general(self, y: ArrayLike, setpoint: ArrayLike, stacklevel: int) -> FloatArray:
         """:meth:`_step` with one BLAS thread (``stacklevel`` of the warnings, as seen from
@@ -1386,7 +1397,7 @@ class LBMPCController:
         info = self._conclude(x_hat.copy(), beta, sp, d.copy(), lo_t.copy(), hi_t.copy(),
                               delta.copy(), delta.copy() if moving else None, x_s.copy(),
                               u_s.copy(), fixed_ok, True, mu, qp_status, message,
-                              res.iterations, 0.0, t_kernel, None, None)
+                              res.iterations, 0.0, t_kernel)
         self._finish(info, yv, sp, sp, t_start, "ok", None, 6)
         return info.u.copy()
 
@@ -1592,7 +1603,9 @@ class LBMPCController:
     @property
     def last_qp_result(self) -> QPResult | None:
         """The solver's result of the last QP solved (multipliers for KKT checks), if any.
-        After a compiled step its ``solve_time`` is the whole compiled call's."""
+        After a compiled step it is made when first read, from the solver's arrays (read
+        it before solving through ``qp_solver`` yourself), and its ``solve_time`` is the
+        whole compiled call's."""
         if self._last_result is _RESULT_PENDING:  # the compiled step's: made when asked for
             self._last_result = self._solver.last_result()
         return self._last_result
@@ -1641,8 +1654,7 @@ class LBMPCController:
             mu = None
             solved = False
         return self._conclude(x_hat, beta, sp, d, lo_t, hi_t, delta, dl, x_s, u_s, fixed_ok,
-                              solved, mu, qp_status, message, iterations, t_build, t_solve,
-                              None, None)
+                              solved, mu, qp_status, message, iterations, t_build, t_solve)
 
     def _checked_solution(self, res: QPResult, fixed_ok: bool
                           ) -> tuple[FloatArray | None, str, str]:
@@ -1669,12 +1681,10 @@ class LBMPCController:
         x_s: FloatArray | None,
         u_s: FloatArray | None, fixed_ok: bool, solved: bool, mu: FloatArray | None,
         qp_status: str, message: str, iterations: int, t_build: float, t_solve: float,
-        u: FloatArray | None, snap: FloatArray | None,
     ) -> LBMPCStepInfo:
         """The step's command and info from the QP's checked μ (None: the fallbacks, in
         order); ``delta`` the bound shift of this step's box, ``dl`` the one the QP used
-        (None: none); ``u`` and ``snap``: the command and the plan's snapshot of μ, if the
-        compiled step computed them already."""
+        (None: none)."""
         status = StepStatus.OPTIMAL
         F, H, z = self._FHz
         if mu is None:
@@ -1690,13 +1700,11 @@ class LBMPCController:
             # The command and θ now; the rest of the plan when the info is read.
             theta = mu[self.N * self.m :].copy()
             xs_, us_ = self._nan_n if x_s is None else x_s, self._nan_m if u_s is None else u_s
-            if u is None or snap is None:
-                u = np.empty(self.m)
-                snap = np.empty(self._snap_size)
-                if not _kern.command_and_snapshot(mu, x_hat, xs_, us_, sp, d, lo_t, hi_t,
-                                                  self._K, u, snap):
-                    snap = np.concatenate((mu, x_hat, xs_, us_, sp, d, lo_t, hi_t))  # μ of
-                    # another length: as it is
+            u = np.empty(self.m)
+            snap = np.empty(self._snap_size)
+            if not _kern.command_and_snapshot(mu, x_hat, xs_, us_, sp, d, lo_t, hi_t, self._K,
+                                              u, snap):  # a μ of another length: as it is
+                snap = np.concatenate((mu, x_hat, xs_, us_, sp, d, lo_t, hi_t))
             objective = c = u_plan = x_bar = x_tilde = _PENDING
             plan_of = (snap, (F, H, z), self._plan_consts, self._plan_dims)
             self._prev_mu = mu

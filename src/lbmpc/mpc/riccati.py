@@ -238,10 +238,11 @@ class RiccatiQP:
         n_rows_full = qp.U.shape[0]
         self._mu = np.zeros(qp.n_var)
         self._y = np.zeros(n_rows_full)
-        self.status = np.zeros(G, dtype=np.int64)
-        self.iterations = np.zeros(G, dtype=np.int64)
-        self.objectives = np.zeros(G)
-        self.violations = np.zeros(G)
+        # Read-only properties: a compiled caller writes these arrays by address.
+        self._status = np.zeros(G, dtype=np.int64)
+        self._iterations = np.zeros(G, dtype=np.int64)
+        self._objectives = np.zeros(G)
+        self._violations = np.zeros(G)
         self._worst_violation = 0.0
         self._zero_delta = np.zeros(rows["S_lo"].shape[2])
         self._step: tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray] | None = None
@@ -299,7 +300,7 @@ class RiccatiQP:
             *self._const, gu, mu_idx, row_global, self._ABk, model_changed,
             *self._learned, x_hat, x_s, u_s, theta_sp, delta, self.primal_tol, self.max_iter,
             self._n_act, self._act_row, self._act_side, self._lam, *self._work,
-            mu, y, self.status, self.iterations, self.objectives, self.violations)
+            mu, y, self._status, self._iterations, self._objectives, self._violations)
         self._model_changed = False
         self._last_solve = (n_failed, first_bad, iters, objective, time.perf_counter() - t0)
         return self.last_result()
@@ -320,6 +321,26 @@ class RiccatiQP:
         return QPResult(_STATUS[first_bad], None, float("nan"), iters, elapsed, self.name)
 
     # ------------------------------------------------------------------ compiled callers
+    @property
+    def status(self) -> np.ndarray:
+        """Each group's status of the last solve (class notes; the solver's own array)."""
+        return self._status
+
+    @property
+    def iterations(self) -> np.ndarray:
+        """Each group's active-set iterations of the last solve (the solver's own array)."""
+        return self._iterations
+
+    @property
+    def objectives(self) -> FloatArray:
+        """Each group's objective of the last solve (the solver's own array)."""
+        return self._objectives
+
+    @property
+    def violations(self) -> FloatArray:
+        """Each group's largest row violation of the last solve (the solver's own array)."""
+        return self._violations
+
     @property
     def model_changed(self) -> bool:
         """Whether the learned model moved since the last factorisation (set by
@@ -360,8 +381,8 @@ class RiccatiQP:
         gu, mu_idx, row_global = self._grad
         head = (*self._const, gu, mu_idx, row_global, self._ABk)
         tail = (*self._learned, self._zero_delta, self._n_act, self._act_row, self._act_side,
-                self._lam, *self._work, self._mu, self._y, self.status, self.iterations,
-                self.objectives, self.violations)
+                self._lam, *self._work, self._mu, self._y, self._status, self._iterations,
+                self._objectives, self._violations)
         return head, tail, self._fixed
 
     def solved_by_caller(self, x_hat: FloatArray, x_s: FloatArray, u_s: FloatArray,
@@ -384,7 +405,7 @@ class RiccatiQP:
     @property
     def group_ok(self) -> np.ndarray:
         """Whether each group's last solve succeeded (G,)."""
-        ok: np.ndarray = self.status == _rk.RICCATI_OPTIMAL
+        ok: np.ndarray = self._status == _rk.RICCATI_OPTIMAL
         return ok
 
     def assembled(self) -> FloatArray:
