@@ -978,8 +978,8 @@ class LBMPCController:
         ``"riccati"`` or one whose groups are factored by BLAS (``dense_factor``), the
         ``"paper"`` target (least squares), input limits other than a
         :class:`~lbmpc.mpc.limits.ThrustTiltLimit` (a Python policy is called). The arrays
-        go to the kernel by address (:func:`lbmpc.mpc._step_kernel.pack_arrays`: one
-        argument instead of 128, ~5 µs of dispatch a step), so the controller keeps them
+        go to the kernel by address (:func:`lbmpc.mpc._step_kernel.pack_arrays`: two
+        arguments instead of 128, ~5 µs of dispatch a step), so the controller keeps them
         (``_compiled_arrays``) and builds the addresses again after a copy."""
         try:
             return self._pack_compiled_step()
