@@ -624,3 +624,22 @@ def test_a_copied_rotorpy_plant_is_independent(how) -> None:
     from lbmpc.quadrotor.rotorpy_plant import RotorpyPlant
 
     _check_independent_copies(RotorpyPlant, how)
+
+
+def test_osqp_refuses_a_linear_system_solver_its_algebra_does_not_have() -> None:
+    """Regression: ``solver_type="indirect"`` passed the settings check and OSQP's setup
+    failed on it later (C errors on stderr, ``OSQPException 2``) with the builtin algebra,
+    which has the direct solver only."""
+    import osqp
+
+    from lbmpc.quadrotor.controllers import make_quadrotor_controller
+    from lbmpc.solvers import SOLVERS
+
+    if str(osqp.default_algebra()) != "builtin":
+        pytest.skip("the check is for OSQP's builtin algebra")
+    assert SOLVERS["osqp"].check_settings({"solver_type": "direct"}) == {"solver_type": "direct"}
+    with pytest.raises(ValueError, match="solver_settings: QP solver 'osqp': setting "
+                                         "'solver_type' must be one of 'direct', got 'indirect'"
+                                         r" \(OSQP's algebra 'builtin' has the direct"):
+        make_quadrotor_controller("lbmpc", solver="osqp",
+                                  solver_settings={"solver_type": "indirect"})

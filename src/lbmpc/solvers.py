@@ -332,6 +332,12 @@ class QPSolver(ABC):
         return {}
 
     @classmethod
+    def _setting_choices(cls) -> tuple[dict[str, tuple[Any, ...]], str]:
+        """The settings that take one of a few values (this installation's), and a note
+        for the error message (why some values are not among them)."""
+        return cls._SETTING_CHOICES, ""
+
+    @classmethod
     def accepted_settings(cls) -> dict[str, type | None]:
         """Every setting this backend takes: name → the type of its values (None: not
         checked here). Read from the backend package (imported on the first call).
@@ -383,13 +389,15 @@ class QPSolver(ABC):
             raise ValueError(f"QP solver {cls.name!r}: unknown setting"
                              f"{'s' if len(unknown) > 1 else ''} {names}{hints}; "
                              f"accepted: {listed}")
+        all_choices, note = cls._setting_choices()
         for key, value in out.items():
-            choices = cls._SETTING_CHOICES.get(key)
+            choices = all_choices.get(key)
             if choices is not None:
                 if not any(value is c or (isinstance(value, str) and value == c)
                            for c in choices):
                     raise ValueError(f"QP solver {cls.name!r}: setting {key!r} must be one of "
-                                     f"{', '.join(repr(c) for c in choices)}, got {value!r}")
+                                     f"{', '.join(repr(c) for c in choices)}, got {value!r}"
+                                     f"{note}")
                 continue
             kind = accepted[key]
             if not _value_fits(value, kind):
@@ -1003,6 +1011,22 @@ class OSQPSolver(QPSolver):
                                                    "warm_start": "warm_starting"}
     _SETTING_CHOICES: ClassVar[dict[str, tuple[Any, ...]]] = {
         "solver_type": ("direct", "indirect"), "cg_preconditioner": (None, "diagonal")}
+    #: The linear-system solvers of OSQP's algebras (osqp.org, "Linear System Solvers"):
+    #: the builtin one has QDLDL (direct) only, CUDA the conjugate gradient (indirect).
+    _ALGEBRA_SOLVER_TYPES: ClassVar[dict[str, tuple[str, ...]]] = {
+        "builtin": ("direct",), "mkl": ("direct", "indirect"), "cuda": ("indirect",)}
+
+    @classmethod
+    def _setting_choices(cls) -> tuple[dict[str, tuple[Any, ...]], str]:
+        import osqp
+
+        algebra = str(osqp.default_algebra()) if hasattr(osqp, "default_algebra") else ""
+        types = cls._ALGEBRA_SOLVER_TYPES.get(algebra)
+        if types is None:  # an algebra not listed: OSQP's setup says
+            return cls._SETTING_CHOICES, ""
+        return ({**cls._SETTING_CHOICES, "solver_type": types},
+                f" (OSQP's algebra {algebra!r} has the {' and the '.join(types)} "
+                f"linear-system solver{'s' if len(types) > 1 else ''} only)")
 
     @classmethod
     def _backend_settings(cls) -> dict[str, type | None]:
