@@ -72,7 +72,9 @@ def test_a_wrongly_typed_setting_is_a_type_error_naming_backend_and_key(name, ke
 
 
 def test_a_setting_of_a_few_values_and_a_renamed_one_are_named() -> None:
-    with pytest.raises(ValueError, match=r"'solver_type' must be one of 'direct', 'indirect'"):
+    # The choices are those of OSQP's algebra (the builtin one: 'direct' only).
+    with pytest.raises(ValueError, match=r"'solver_type' must be one of 'direct'.*got "
+                                         r"'cholesky'"):
         make_solver("osqp", **_qp(), solver_type="cholesky")
     with pytest.raises(ValueError, match=r"osqp renamed 'polish' to 'polishing'"):
         make_solver("osqp", **_qp(), polish=True)
