@@ -902,6 +902,9 @@ def run_default_step(steps: int = 680, warmup: int = 20, seed: int = 0,
                  for k in range(0, min(len(t_fast), len(bare)) - block + 1, block)]
     return {"step": st, "call": ca, "bare": ba, "python_step": stats_us(t_twin),
             "python_around_median_us": st["median"] - ca["median"],
+            # The compiled call beyond the solver: the dual EKF's update, the learned block
+            # and target, the box and the row checks, the command and the snapshot.
+            "other_compiled_median_us": ca["median"] - ba["median"],
             "ratio_over_bare_median": st["median"] / ba["median"],
             "ratio_over_bare_mean": st["mean"] / ba["mean"],
             "ratio_blocks_quartiles": [round(float(q), 3) for q in
@@ -1438,9 +1441,12 @@ def report(payload: dict[str, Any], md: bool) -> str:
                 out += [f"C. The default step ({r['qp_path']} path, lbmpc, N = {r['N']}, "
                         f"{r['steps']} steps): median {ds['step']['median']:.1f} µs (mean "
                         f"{ds['step']['mean']:.1f}, p99 {ds['step']['p99']:.1f}), of which "
-                        f"its one compiled call {ds['call']['median']:.1f} µs and the Python "
-                        f"around it {ds['python_around_median_us']:.1f} µs (the argument "
-                        "checks, the fresh output arrays, the info) → "
+                        f"its one compiled call {ds['call']['median']:.1f} µs (the bare solver "
+                        f"and {ds['other_compiled_median_us']:.1f} µs beyond it: the dual "
+                        "EKF's update of eq. (19)–(25), the learned block and target, the "
+                        "box and row checks, the command and the plan's snapshot) and the "
+                        f"Python around it {ds['python_around_median_us']:.1f} µs (the "
+                        "argument checks, the fresh arrays the info keeps, the info) → "
                         f"**{ratio:.2f}× its bare solver work** (_rk.solve_groups as the "
                         f"Python step calls it, median {ds['bare']['median']:.1f} µs, on the "
                         f"same QPs, replayed measurements, the two controllers taking turns "
