@@ -569,3 +569,40 @@ def test_an_estimator_initialised_again_is_followed(monkeypatch: pytest.MonkeyPa
     assert not np.all(fast.estimator.x_hat == 0.0)
     assert fast._compiled is not None  # packed again for the new arrays
     assert fast.estimator.arrays_id is fast._compiled_ids
+
+
+def test_groups_factored_by_blas_take_the_compiled_step_bit_for_bit(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A group of 16+ states is factored by BLAS products (``refactor_dense``), which the
+    kernel cannot call: it stops before the solve when the model moved (STEP_FACTOR), the
+    solver factors under one BLAS thread, the kernel goes on. The cart chain of
+    ``benchmarks/bench_scale.py`` part B (8 carts, 16 states, the 128-variable system),
+    against its Python twin."""
+    import importlib
+    import sys
+    from pathlib import Path
+
+    from lbmpc.simulation.plants import LinearAffinePlant
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "benchmarks"))
+    bench = importlib.import_module("bench_scale")
+    codes = _count_codes(monkeypatch)
+    fast = bench.cart_chain_controller(8, "riccati")
+    assert fast.qp_solver.dense_factor and fast._compiled is not None
+    slow = copy.deepcopy(fast)
+    slow._compiled = None
+    model = fast.params.model
+    drift = np.tile([0.0, 0.01], 8)
+    plant = LinearAffinePlant(model, h=lambda x, u: drift, measurement_std=1e-3)
+    y = plant.reset(np.tile([-0.8, 0.0], 8), seed=0)
+    fast.reset(y)
+    slow.reset(y)
+    for i in range(120):
+        sp = np.full(8, 0.8 if (i // 40) % 2 == 0 else -0.8)
+        u = fast.step(y, sp)
+        np.testing.assert_array_equal(u, slow.step(y, sp), err_msg=f"step {i}")
+        _assert_same_step(fast, slow, f"step {i}")
+        y = plant.step(u)
+    assert codes.get(sk.STEP_FACTOR, 0) >= 100, codes  # the model moved, factored by BLAS
+    np.testing.assert_array_equal(fast.estimator.P3, slow.estimator.P3)
+    sys.modules.pop("bench_scale", None)

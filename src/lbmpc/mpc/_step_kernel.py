@@ -2,7 +2,8 @@
 
 :meth:`lbmpc.mpc.controller.LBMPCController.step` in its default configuration — the
 library's own :class:`~lbmpc.learning.dual_ekf.DualEKF`, the Riccati QP path, the learned
-target, an input box that is U's or a :class:`~lbmpc.mpc.limits.ThrustTiltLimit` —
+(or nominal) target, an input box that is U's or a
+:class:`~lbmpc.mpc.limits.ThrustTiltLimit` —
 calls the kernels of :mod:`lbmpc.mpc._kernels` and :mod:`lbmpc.mpc._riccati_kernels`
 one after the other with a few lines of Python between them. Measured item by item
 (``benchmarks/bench_scale.py`` part C), that Python cost as much as all the kernels but
@@ -19,6 +20,10 @@ Python code does what it does there (the fallbacks, a projected set point, the m
   learned model only into scratch arrays): the caller runs the general Python step. For a
   non-finite x̂, a set point that is not admissible (its projection is a QP), a singular
   target system (its least-squares fallback).
+* :data:`STEP_FACTOR` (``phase`` :data:`PHASE_UNTIL_FACTOR`, for groups the solver factors
+  by BLAS products, which a kernel without reference counting cannot call): committed up
+  to the solve, the learned model moved; the caller factors it
+  (``RiccatiQP.refactor_learned``) and calls again with :data:`PHASE_SOLVE`.
 * :data:`STEP_SOLVED`: the learned model and the QP are up to date and solved, but some
   group failed, the point violates (15) or x̂ violates the rows no input moves: the caller
   goes on from the solver's result (the fallbacks), then updates the estimator itself.
@@ -38,10 +43,13 @@ from lbmpc._validation import FloatArray
 from lbmpc.mpc import _kernels as _kern
 from lbmpc.mpc import _riccati_kernels as _rk
 
-__all__ = ["IOUT_LENGTH", "STATIC_ARRAYS", "STEP_DONE", "STEP_GENERAL", "STEP_SOLVED",
-           "lbmpc_step", "pack_arrays", "thrust_tilt_bounds"]
+__all__ = ["IOUT_LENGTH", "PHASE_ALL", "PHASE_SOLVE", "PHASE_UNTIL_FACTOR", "STATIC_ARRAYS",
+           "STEP_DONE", "STEP_FACTOR", "STEP_GENERAL", "STEP_SOLVED", "lbmpc_step",
+           "pack_arrays", "thrust_tilt_bounds"]
 
-STEP_DONE, STEP_GENERAL, STEP_SOLVED = 0, 1, 2
+STEP_DONE, STEP_GENERAL, STEP_SOLVED, STEP_FACTOR = 0, 1, 2, 3
+#: The parts of the step a call runs (``phase``).
+PHASE_ALL, PHASE_UNTIL_FACTOR, PHASE_SOLVE = 0, 1, 2
 #: ``iout``: model moved (0 no, 1 to a zero oracle, 2 yes), groups failed, first failure's status,
 #: iterations, estimator flags.
 IOUT_MOVED, IOUT_FAILED, IOUT_FIRST_BAD, IOUT_ITERS, IOUT_EKF = range(5)
@@ -286,6 +294,9 @@ def lbmpc_step(
     # tolerance and iteration limit
     model_changed: bool, oracle_zero: bool, moving: bool, feas_tol: float, ptol: float,
     max_iter: int,
+    # PHASE_ALL; PHASE_UNTIL_FACTOR (returns STEP_FACTOR before the solve if the learned
+    # model moved, for the caller's BLAS factor), then PHASE_SOLVE (from the solve on)
+    phase: int,
     # the measurement and the set point
     y: FloatArray, sp: FloatArray,
     # outputs (fresh arrays of the caller: the step's info keeps them)
@@ -425,68 +436,73 @@ def lbmpc_step(
     delta_w = _float_view(ptrs[127], (dims[508],))
     n = x_hat_w.shape[0]
     m = u.shape[0]
-    # x̂[n], β[n] of the last update and d̂ (the controller's _estimate, _disturbance).
-    for i in range(n):
-        x_hat_w[i] = Z[i, 0]
-    for i in range(beta.shape[0]):
-        beta[i] = e_beta[i]
-    finite_d = True
-    for i in range(m):
-        r = d_row[i]
-        d[i] = Z[r, 0] if r >= 0 else 0.0
-        if not math.isfinite(d[i]):
-            finite_d = False
-    if not finite_d:
-        for i in range(m):
-            d[i] = 0.0
-    for i in range(n):
-        if not math.isfinite(x_hat_w[i]):
-            return STEP_GENERAL  # the fallbacks, with their messages
-    for i in range(sp.shape[0]):
-        if not math.isfinite(sp[i]):
-            return STEP_GENERAL  # step() raises for it
-    # This step's box and the bound shift Δ (_input_box), the set point (_admissible).
-    if moving:
-        if law[0] >= 0.0:
-            thrust_tilt_bounds(law, tilt, d, lim_lo, lim_hi)
-            _kern.input_box(u_lo, u_hi, lim_lo, lim_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta_w)
-        else:
-            _kern.input_box(u_lo, u_hi, u_lo, u_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta_w)
+    if phase == PHASE_SOLVE:
+        model_changed = False  # factored by the caller
     else:
-        for i in range(m):
-            lo_t[i] = u_lo[i]
-            hi_t[i] = u_hi[i]
-        for i in range(delta_w.shape[0]):
-            delta_w[i] = 0.0
-    if not _kern.rows_hold_shifted(theta_F, theta_h, theta_S, delta_w, sp, 1e-9):
-        return STEP_GENERAL  # the projection of the set point (a QP)
-    # The learned model at β (_use_beta: learned_block), first into scratch arrays.
-    moved = 0
-    if _kern.beta_moved(beta, beta_used):
-        moved = _kern.oracle_block(beta, ABk0, o_param, o_row, o_col, o_scale, block, ABk_new)
-        ABk = ABk_new
-    else:
-        ABk = ABk_l
-    # The target of the cost (12) (the controller's SteadyStateTarget).
-    if nominal or moved == 1 or (moved == 0 and oracle_zero):
-        _kern.nominal_target(T_Lambda, T_x0, T_Psi, T_u0, sp, x_s, u_s)
-    elif not _kern.learned_target(ABk, T_S, T_s0, sp, x_s, u_s, T_work):
-        return STEP_GENERAL  # the least-squares target
-    # Committed from here on: the learned model, the solver's data, its working sets.
-    iout[IOUT_MOVED] = moved
-    for i in range(n):
-        x_hat[i] = x_hat_w[i]
-    for i in range(delta.shape[0]):
-        delta[i] = delta_w[i]
-    dl = delta if moving else zero_delta
-    if moved:
+        # x̂[n], β[n] of the last update and d̂ (the controller's _estimate, _disturbance).
+        for i in range(n):
+            x_hat_w[i] = Z[i, 0]
         for i in range(beta.shape[0]):
-            beta_used[i] = beta[i]
-        for i in range(ABk_l.shape[0]):
-            for j in range(ABk_l.shape[1]):
-                ABk_l[i, j] = ABk_new[i, j]
-                s_ABk[i, j] = ABk_new[i, j]
-        model_changed = True
+            beta[i] = e_beta[i]
+        finite_d = True
+        for i in range(m):
+            r = d_row[i]
+            d[i] = Z[r, 0] if r >= 0 else 0.0
+            if not math.isfinite(d[i]):
+                finite_d = False
+        if not finite_d:
+            for i in range(m):
+                d[i] = 0.0
+        for i in range(n):
+            if not math.isfinite(x_hat_w[i]):
+                return STEP_GENERAL  # the fallbacks, with their messages
+        for i in range(sp.shape[0]):
+            if not math.isfinite(sp[i]):
+                return STEP_GENERAL  # step() raises for it
+        # This step's box and the bound shift Δ (_input_box), the set point (_admissible).
+        if moving:
+            if law[0] >= 0.0:
+                thrust_tilt_bounds(law, tilt, d, lim_lo, lim_hi)
+                _kern.input_box(u_lo, u_hi, lim_lo, lim_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta_w)
+            else:
+                _kern.input_box(u_lo, u_hi, u_lo, u_hi, d, lo_t, hi_t, eff_lo, eff_hi, delta_w)
+        else:
+            for i in range(m):
+                lo_t[i] = u_lo[i]
+                hi_t[i] = u_hi[i]
+            for i in range(delta_w.shape[0]):
+                delta_w[i] = 0.0
+        if not _kern.rows_hold_shifted(theta_F, theta_h, theta_S, delta_w, sp, 1e-9):
+            return STEP_GENERAL  # the projection of the set point (a QP)
+        # The learned model at β (_use_beta: learned_block), first into scratch arrays.
+        moved = 0
+        if _kern.beta_moved(beta, beta_used):
+            moved = _kern.oracle_block(beta, ABk0, o_param, o_row, o_col, o_scale, block, ABk_new)
+            ABk = ABk_new
+        else:
+            ABk = ABk_l
+        # The target of the cost (12) (the controller's SteadyStateTarget).
+        if nominal or moved == 1 or (moved == 0 and oracle_zero):
+            _kern.nominal_target(T_Lambda, T_x0, T_Psi, T_u0, sp, x_s, u_s)
+        elif not _kern.learned_target(ABk, T_S, T_s0, sp, x_s, u_s, T_work):
+            return STEP_GENERAL  # the least-squares target
+        # Committed from here on: the learned model, the solver's data, its working sets.
+        iout[IOUT_MOVED] = moved
+        for i in range(n):
+            x_hat[i] = x_hat_w[i]
+        for i in range(delta.shape[0]):
+            delta[i] = delta_w[i]
+        if moved:
+            for i in range(beta.shape[0]):
+                beta_used[i] = beta[i]
+            for i in range(ABk_l.shape[0]):
+                for j in range(ABk_l.shape[1]):
+                    ABk_l[i, j] = ABk_new[i, j]
+                    s_ABk[i, j] = ABk_new[i, j]
+            model_changed = True
+        if phase == PHASE_UNTIL_FACTOR and model_changed:
+            return STEP_FACTOR  # the caller factors the model (BLAS), then PHASE_SOLVE
+    dl = delta if moving else zero_delta
     fixed = _rk.fixed_violation(E, f_lo, f_hi, fS_lo, fS_hi, x_hat, dl)
     fout[FOUT_FIXED] = fixed
     n_failed, first_bad, it, objective, worst = _rk.solve_groups(

@@ -952,7 +952,8 @@ class LBMPCController:
             try:
                 code = _sk.lbmpc_step(
                     *self._compiled, False, True, self._moving_box, self.feasibility_tol, 1e-9,
-                    1, np.zeros(self.params.model.n_outputs), np.full(self.n_theta, np.nan),
+                    1, self._compiled_phase, np.zeros(self.params.model.n_outputs),
+                    np.full(self.n_theta, np.nan),
                     np.empty_like(self._ABk0), np.empty(p), np.empty(m),
                     np.empty(self._snap_size), np.zeros(_sk.IOUT_LENGTH, dtype=np.int64),
                     np.zeros(3))
@@ -974,9 +975,8 @@ class LBMPCController:
         that stay the same from step to step (arrays kept by identity), or None where the
         step runs its kernels from Python: an estimator other than exactly the library's
         :class:`~lbmpc.learning.dual_ekf.DualEKF` with the controller's oracle (or with
-        no oracle for the controller: linear MPC), a QP path other than
-        ``"riccati"`` or one whose groups are factored by BLAS (``dense_factor``), the
-        ``"paper"`` target (least squares), input limits other than a
+        no oracle for the controller: linear MPC), a QP path other than ``"riccati"``,
+        the ``"paper"`` target (least squares), input limits other than a
         :class:`~lbmpc.mpc.limits.ThrustTiltLimit` (a Python policy is called). The arrays
         go to the kernel by address (:func:`lbmpc.mpc._step_kernel.pack_arrays`: two
         arguments instead of 128, ~5 µs of dispatch a step), so the controller keeps them
@@ -999,8 +999,9 @@ class LBMPCController:
                 self._own_ekf and est.oracle.n_params == self._n_beta):
             return None
         solver = path.solver
-        if solver.dense_factor:
-            return None
+        # Groups factored by BLAS: the kernel stops before the solve, the solver factors.
+        self._compiled_phase = (_sk.PHASE_UNTIL_FACTOR if solver.dense_factor
+                                else _sk.PHASE_ALL)
         m = self.m
         lim = self._input_limits
         if lim is None:
@@ -1230,9 +1231,10 @@ class LBMPCController:
         In the default configuration (the library's own
         :class:`~lbmpc.learning.dual_ekf.DualEKF`, the Riccati path, the learned or
         nominal target, U's box or a :class:`~lbmpc.mpc.limits.ThrustTiltLimit`) the
-        step is one compiled call (:mod:`lbmpc.mpc._step_kernel`, no BLAS in it), which
-        hands over to the step as Python between its kernels wherever the step is not
-        the usual one; the two give the same results bit for bit. The compiled call runs
+        step is one compiled call (:mod:`lbmpc.mpc._step_kernel`; two, with the solver's
+        BLAS factor between them, for groups of 16 states or more), which hands over to
+        the step as Python between its kernels wherever the step is not the usual one;
+        the two give the same results bit for bit. The compiled call runs
         the estimator's update kernel itself: an ``update`` replaced on the estimator
         instance (or another estimator) makes the controller take the Python step, a
         method patched on the DualEKF class does not.
@@ -1241,7 +1243,8 @@ class LBMPCController:
         if (self._compiled is not None and self._initialised and est is self._compiled_est
                 and "update" not in est.__dict__  # (an update replaced on the instance)
                 and (est.arrays_id is self._compiled_ids or self._packed_again())):
-            # One compiled call with no BLAS product in it: no thread limit to set.
+            # No BLAS product in the compiled call (the dense factor of 16+ states, between
+            # two calls, and the Python continuations set one thread themselves).
             return self._step_compiled(y, setpoint)
         return self._general(y, setpoint, 6)
 
@@ -1337,9 +1340,17 @@ class LBMPCController:
         t_call = time.perf_counter()
         # The tolerances as float and int (public attributes: an int would be another
         # specialisation of the kernel, compiled in the control loop).
+        feas_tol, ptol, max_iter = (float(self.feasibility_tol), float(solver.primal_tol),
+                                    int(solver.max_iter))
         code = _sk.lbmpc_step(*compiled, solver.model_changed, self._oracle_zero, moving,
-                              float(self.feasibility_tol), float(solver.primal_tol),
-                              int(solver.max_iter), yv, sp, block, beta, u, snap, iout, fout)
+                              feas_tol, ptol, max_iter, self._compiled_phase, yv, sp, block,
+                              beta, u, snap, iout, fout)
+        if code == _sk.STEP_FACTOR:  # groups factored by BLAS products: the solver, then on
+            with self._one_blas_thread():
+                solver.refactor_learned()
+            code = _sk.lbmpc_step(*compiled, False, self._oracle_zero, moving, feas_tol, ptol,
+                                  max_iter, _sk.PHASE_SOLVE, yv, sp, block, beta, u, snap,
+                                  iout, fout)
         t_kernel = time.perf_counter() - t_call
         if code == _sk.STEP_GENERAL:  # nothing kept was written: the Python step
             return self._general(yv, sp, 7)

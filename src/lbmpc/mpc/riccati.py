@@ -292,9 +292,7 @@ class RiccatiQP:
         mu, y = self._mu, self._y
         model_changed = self._model_changed
         if model_changed and self._dense_factor:
-            c = self._const
-            _rk.refactor_dense(self._ABk, c[8], c[9], *self._learned[:4], c[4], c[5], c[6],
-                               *self._learned[4:])
+            self.refactor_learned()
             model_changed = False  # factored: the solve only checks for a failed factor
         n_failed, first_bad, iters, objective, self._worst_violation = _rk.solve_groups(
             *self._const, gu, mu_idx, row_global, self._ABk, model_changed,
@@ -352,6 +350,15 @@ class RiccatiQP:
         """Whether a moved model is factored by BLAS products before the compiled solve
         (groups of ≥ ``DENSE_FACTOR_MIN_STATES`` states), not inside it."""
         return self._dense_factor
+
+    def refactor_learned(self) -> None:
+        """Factor the learned model in the solver's array by BLAS products now
+        (``refactor_dense``; for :attr:`dense_factor` groups, which a compiled caller's
+        kernel cannot factor itself: it writes the model, calls this, then solves with the
+        factor up to date). Run it with one BLAS thread."""
+        c = self._const
+        _rk.refactor_dense(self._ABk, c[8], c[9], *self._learned[:4], c[4], c[5], c[6],
+                           *self._learned[4:])
 
     @property
     def learned_model(self) -> FloatArray:
