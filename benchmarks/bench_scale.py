@@ -223,15 +223,18 @@ def fly_interleaved(ctrls: dict[str, Any], plant: Any, y0: Any, setpoint: Callab
     max_du_opt = {p: 0.0 for p in names if p != lead}
     # A controller whose step is one compiled call cannot time its solver alone: a twin
     # that runs the same step as Python between the kernels (bit for bit the same
-    # commands, hence QPs), stepped untimed after it, gives its bare solver time.
+    # commands, hence QPs) replays the flight's measurements after it, alone (stepped in
+    # the loop, its work would sit between the timed steps), and gives its bare solver.
     twins = {}
     for p, c in ctrls.items():
         if getattr(c, "_compiled", None) is not None:
             twins[p] = copy.deepcopy(c)
             twins[p]._compiled = None
     y = y0
-    for c in [*ctrls.values(), *twins.values()]:
+    for c in ctrls.values():
         c.reset(y)
+    flown: list[tuple[Any, Any]] = []
+    commands: dict[str, list[Any]] = {p: [] for p in twins}
     perf = time.perf_counter
     done = 0
     gc.collect()
@@ -245,15 +248,15 @@ def fly_interleaved(ctrls: dict[str, Any], plant: Any, y0: Any, setpoint: Callab
             t1 = perf()
             us[p] = u
             if p in twins:
-                twins[p].step(y, sp)
+                commands[p].append(u)
             if i >= warmup:
                 s = samples[p]
                 info = c.last
                 s["step"].append(t1 - t0)
                 s["build"].append(info.t_build)
                 s["solve"].append(info.t_solve)
-                res = twins.get(p, c).last_qp_result
-                if res is not None and res.solve_time == res.solve_time:
+                res = c.last_qp_result
+                if p not in twins and res is not None and res.solve_time == res.solve_time:
                     s["bare"].append(res.solve_time)
                 s["iters"].append(info.iterations)
                 _count(s["statuses"], str(info.status))
@@ -264,10 +267,22 @@ def fly_interleaved(ctrls: dict[str, Any], plant: Any, y0: Any, setpoint: Callab
                 max_du[p] = max(max_du[p], d)
                 if all_opt:
                     max_du_opt[p] = max(max_du_opt[p], d)
+        flown.append((np.array(y), np.array(sp)))
         y = plant.step(us[lead])
         done = i + 1
         if plant.done:
             break
+    for p, twin in twins.items():
+        twin.reset(flown[0][0])
+        for i, (yi, spi) in enumerate(flown):
+            u = twin.step(yi, spi)
+            # The same commands bit for bit, hence the same QPs (else no bare times).
+            if not np.array_equal(u, commands[p][i]):
+                samples[p]["bare"].clear()
+                break
+            res = twin.last_qp_result
+            if i >= warmup and res is not None and res.solve_time == res.solve_time:
+                samples[p]["bare"].append(res.solve_time)
     return {"samples": samples, "max_du": max_du, "max_du_optimal": max_du_opt,
             "steps_flown": done}
 
