@@ -489,18 +489,26 @@ def test_tolerances_set_as_ints_do_not_make_the_kernel_compile_again() -> None:
     assert len(sk.lbmpc_step.signatures) == n_sigs
 
 
+def _side_by_side(fast: LBMPCController, slow: LBMPCController, seed: int,
+                  steps: int) -> tuple[QuadrotorSimulator, np.ndarray]:
+    """Both reset and stepped on the manoeuvre (``fast`` drives the simulator); the
+    simulator and its next measurement."""
+    sim = QuadrotorSimulator(seed=seed)
+    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=seed)
+    fast.reset(y)
+    slow.reset(y)
+    for i in range(steps):
+        u = fast.step(y, _manoeuvre(i))
+        slow.step(y, _manoeuvre(i))
+        y = sim.step(u)
+    return sim, y
+
+
 def test_a_step_handed_to_python_leaves_the_solver_s_step_data_alone() -> None:
     """Regression (review B4): the kernel wrote x̂ into the buffer the solver keeps as its
     step's data before it found a non-finite set point; qp_data() then mixed two steps."""
     fast, slow = _twins("lbmpc")
-    sim = QuadrotorSimulator(seed=6)
-    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=6)
-    fast.reset(y)
-    slow.reset(y)
-    for i in range(50):
-        u = fast.step(y, _manoeuvre(i))
-        slow.step(y, _manoeuvre(i))
-        y = sim.step(u)
+    _, y = _side_by_side(fast, slow, 6, 50)
     for c in (fast, slow):
         with pytest.raises(ValueError, match="setpoint"):
             c.step(y, [np.nan, 0.0, 1.0])
@@ -550,14 +558,7 @@ def test_an_estimator_initialised_again_is_followed(monkeypatch: pytest.MonkeyPa
     monkeypatch.setattr(DualEKF, "__init__", recorded)
     fast, slow = _twins("lbmpc")
     monkeypatch.undo()
-    sim = QuadrotorSimulator(seed=8)
-    y = sim.reset(hover_state(-1.0, 0.0, 1.0), seed=8)
-    fast.reset(y)
-    slow.reset(y)
-    for i in range(20):
-        u = fast.step(y, _manoeuvre(i))
-        slow.step(y, _manoeuvre(i))
-        y = sim.step(u)
+    sim, y = _side_by_side(fast, slow, 8, 20)
     for c in (fast, slow):  # a fresh start with the same arguments, new arrays
         c.estimator.__init__(*built["args"], **built["kwargs"])  # type: ignore[misc]
         c.reset(y)
